@@ -2,7 +2,7 @@
 
     python samples/generate.py staged --out samples/staged [--seed 0] [--frames 160] [--k1 -0.2]
         [--brake-after-impact-s 0.01] [--container-fps 30] [--impact-frame 37] [--extra-refs] [--auto-distortion]
-        [--debris] [--crf 16] [--tune grain] [--noise 2] [--occluder 1.3,-3,0.35,2.0] [--track-static]
+        [--debris] [--crf 16] [--tune grain] [--noise 2] [--occluder 1.3,-3,0.35,2.0] [--occluder-target 1.0,0.025] [--track-static]
     python samples/generate.py cctv --out samples/cctv [--seed 0] [--drop 12,20] [--dup 7]
 
 Each writes video.mp4 (H.264, grey), case.json (what a user would know: reference points with
@@ -80,6 +80,9 @@ class StagedSpec:
     tune: str | None = None  # x264 tune, e.g. "grain": keeps the sensor noise that crf alone smooths away
     occluder: tuple | None = None  # (x_m, y_m, width_m, height_m): a dark post standing in front of the vehicle
     track_static: bool = False  # also list the floor and pole targets as `body: static` track points
+    # (z_m, r_m): a static quadrant target of the vehicle markers' pattern on the occluder post (a look-alike, not
+    # in the case; truth.json "lookalike")
+    occluder_target: tuple | None = None
 
 
 # spec fields left out of truth.json while at their default (keeps older samples byte-identical)
@@ -96,6 +99,7 @@ OCCLUDER_GREY = 60.0
 # vehicle-local coordinates (a forward from the front bumper = 0, b up from the ground)
 VEH_POLY = [(0.0, 0.22), (0.03, 0.5), (-0.05, 0.66), (-0.2, 0.76), (-1.15, 0.92), (-1.2, 0.98), (-3.8, 1.0),
             (-4.15, 0.95), (-4.2, 0.55), (-4.15, 0.22)]
+VEH_GREY = 150.0
 WHEELS = [(-0.85, 0.31), (-3.45, 0.31)]
 MARKERS = {"P0": (-0.6, 0.55), "P1": (-1.5, 0.8), "P2": (-3.3, 0.82), "Q1": (-2.3, 0.42), "Q2": (-3.0, 0.6)}
 MARKER_R = 0.05
@@ -132,7 +136,7 @@ def vehicle_layer(spec, t):
     ea = np.array([np.cos(th), 0, -np.sin(th)])
     eb = np.array([np.sin(th), 0, np.cos(th)])
     origin = np.array([x, spec.vehicle_y, z]) - PITCH_CENTRE[0] * ea - PITCH_CENTRE[1] * eb
-    shapes = [Polygon(VEH_POLY, 150.0)]
+    shapes = [Polygon(VEH_POLY, VEH_GREY)]
     for wa, wb in WHEELS:
         shapes += [Disc(wa, wb, 0.31, 35.0), Disc(wa, wb, 0.17, 120.0)]
     shapes += [Quadrant(a, b, MARKER_R, 0.0) for a, b in MARKERS.values()]
@@ -273,7 +277,11 @@ def occluder_layer(spec):
     if spec.occluder is None:
         return None
     x, y, w, h = spec.occluder
-    return Layer("occluder", np.array([x, y, 0.0]), EX.copy(), EZ.copy(), [rect(-w / 2, 0.0, w / 2, h, OCCLUDER_GREY)])
+    shapes = [rect(-w / 2, 0.0, w / 2, h, OCCLUDER_GREY)]
+    if spec.occluder_target is not None:  # on a plate of the vehicle's grey, as the markers on the vehicle side
+        z, r = spec.occluder_target[:2]
+        shapes += [Disc(0.0, z, 2.2 * r, VEH_GREY), Quadrant(0.0, z, r, 0.0)]
+    return Layer("occluder", np.array([x, y, 0.0]), EX.copy(), EZ.copy(), shapes)
 
 
 def staged_camera(spec):
@@ -297,6 +305,10 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
     names = list(MARKERS) + ["head"] + (["debris"] if spec.debris else [])
     truth_pts = {n: {"world": [], "px": [], "visible": []} for n in names + list(refs)}
     ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)])
+    if occ is not None and spec.occluder_target is not None:
+        w = occ.world([[0.0, spec.occluder_target[0]]])[0]
+        for _ in times:
+            _add_truth(truth_pts.setdefault("lookalike", {"world": [], "px": [], "visible": []}), cam, w, True)
     for i, t in enumerate(times):
         veh = vehicle_layer(spec, t)
         ped = pedestrian_layer(spec, t)
@@ -307,7 +319,7 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
         for L in deb:  # in front of the vehicle side
             render_layer_fine(img, cam, L)
         for L in front:
-            render_layer(img, cam, L)
+            render_layer_fine(img, cam, L)
         img += rng.normal(0, spec.noise_sigma, img.shape)
         frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
         # truth
@@ -562,7 +574,7 @@ def _r(px):
     return [round(float(px[0]), 2), round(float(px[1]), 2)]
 
 
-_LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False}  # recorded only when set
+_LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "occluder_target": None}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -607,6 +619,7 @@ def main(argv=None):
     p.add_argument("--tune", help="x264 tune, e.g. grain (keeps the sensor noise)")
     p.add_argument("--noise", type=float, help="sensor noise sigma (grey levels, default 2)")
     p.add_argument("--occluder", help="staged: x,y,width,height (m) of a dark post in front of the vehicle")
+    p.add_argument("--occluder-target", help="staged: z,r (m) of a static look-alike quadrant target on the occluder post")
     p.add_argument("--track-static", action="store_true", help="staged: also track the floor and pole targets (body static)")
     p.add_argument("--drop", default="", help="CCTV: comma-separated source frames missing from the recording")
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
@@ -623,6 +636,8 @@ def main(argv=None):
             spec.impact_frame = a.impact_frame
         if a.occluder:
             spec.occluder = tuple(float(x) for x in a.occluder.split(","))
+        if a.occluder_target:
+            spec.occluder_target = tuple(float(x) for x in a.occluder_target.split(","))
         spec.track_static = a.track_static
         _common_options(spec, a)
         render_staged(spec, Path(a.out))

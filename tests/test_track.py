@@ -17,14 +17,38 @@ FPS = 100.0  # a slow high-speed camera: 11 px/frame vehicle motion, the head tu
 OCCLUDER = (2.25, -5.0, 0.5, 1.4)  # a person-sized post 4 m from the camera, in front of the vehicle (y = -0.85)
 
 
+def lookalike_on_post(spec, name="P0", diameters=1.5):
+    """(z_m, r_m) of a quadrant target on the occluder post that looks like the vehicle marker
+    `name` (same pattern, same size in the image) and lies `diameters` target diameters above its
+    path where the path crosses the post's centre in the image."""
+    from samples.generate import MARKER_R, MARKERS, staged_camera, vehicle_local_to_world
+
+    cam = staged_camera(spec)
+    x, y = spec.occluder[0], spec.occluder[1]
+    t = np.arange(spec.frames) / spec.fps
+    W = np.array([vehicle_local_to_world(spec, tt, MARKERS[name]) for tt in t])
+    uv = cam.project(W)
+    u_post = cam.project(np.array([[x, y, 0.7]]))[0, 0]
+    v_path = float(np.interp(u_post, uv[:, 0], uv[:, 1]))
+    d_marker = float(np.median(cam.depth(W)))
+    r_img = MARKER_R * spec.f_px / d_marker
+    zs = np.linspace(0.0, spec.occluder[3], 2001)
+    vz = cam.project(np.column_stack([np.full_like(zs, x), np.full_like(zs, y), zs]))[:, 1]
+    z = float(np.interp(v_path - 2 * r_img * diameters, vz[::-1], zs[::-1]))  # above the path (smaller v)
+    d_post = float(cam.depth(np.array([[x, y, z]]))[0])
+    return z, MARKER_R * d_post / d_marker
+
+
 @pytest.fixture(scope="session")
 def clip(tmp_path_factory):
-    """32 frames at 100 fps, head rotating from frame 2 on, the occluding post, floor and pole
+    """32 frames at 100 fps, head rotating from frame 2 on, the occluding post carrying a static
+    look-alike of P1's target 1.5 diameters off P1's path (P1 passes behind the post), floor and pole
     targets tracked as static points (s_a1, ..., s_pole4)."""
     from samples.generate import StagedSpec, render_staged
 
     out = tmp_path_factory.mktemp("track_clip")
     spec = StagedSpec(frames=FRAMES, fps=FPS, impact_frame=2, tune="grain", occluder=OCCLUDER, track_static=True)
+    spec.occluder_target = lookalike_on_post(spec, "P1")
     render_staged(spec, out, progress=False)
     case = json.loads((out / "case.json").read_text())
     truth = json.loads((out / "truth.json").read_text())
@@ -33,7 +57,8 @@ def clip(tmp_path_factory):
 
 
 def _points(case):
-    return [{"name": t["name"], "frame": t["frame"], "px": t["px"], "target": t.get("target", "auto")} for t in case["track"]]
+    return [{"name": t["name"], "frame": t["frame"], "px": t["px"], "target": t.get("target", "auto"), "body": t["body"]}
+            for t in case["track"]]
 
 
 @pytest.fixture(scope="session")
@@ -239,3 +264,70 @@ def test_real_cctv_footage():
     assert set(range(0, 21)) <= set(frames)  # followed while in view
     assert np.all(np.diff(uv[:, 0]) < 0)  # walking left all the time: no jump back onto the background
     assert np.abs(uv[:, 1] - 246).max() < 15
+
+
+def _on_lookalike(clip, samples, within_px=3.0):
+    la = np.array(clip["truth"]["points"]["lookalike"]["px"][0])
+    return [x.frame for x in samples if np.hypot(x.u - la[0], x.v - la[1]) < within_px]
+
+
+def test_lookalike_is_a_real_trap(clip):
+    """The static look-alike on the post matches P1's template as well as P1 itself does, and
+    P1's predicted path passes within 2 target diameters of it while P1 is hidden."""
+    from vidrecon.track import _ncc_peak, _patch
+
+    fr, pts = clip["frames"], clip["truth"]["points"]
+    p1, la = np.array(pts["P1"]["px"]), np.array(pts["lookalike"]["px"][0])
+    vis = np.array(pts["P1"]["visible"])
+    hidden = np.flatnonzero(~vis)
+    conf = stage_config("track", {})
+    tmpl = _patch(fr[hidden[0] - 2], p1[hidden[0] - 2], conf["template_radius_px"])
+    _, score = _ncc_peak(fr[hidden[-1]], tmpl, la, 2)
+    assert score >= conf["reacquire_ncc"]  # a plain re-acquisition takes it
+    d_marker = 2 * 0.05 * clip["spec"].f_px / 8.15
+    assert np.min(np.hypot(*(p1[hidden] - la).T)) < 2 * d_marker
+
+
+def test_lookalike_not_taken(clip, tracked):
+    """No row of P1 lies on the static look-alike it passes while hidden; it resumes on its own
+    target (every row within 0.25 px of truth) or stays lost; the hidden frames say why."""
+    s, _ = tracked["P1"]
+    assert not _on_lookalike(clip, s)
+    fr, e = _errors(clip, tracked, "P1")
+    assert e.max() < 0.25
+    vis = np.array(clip["truth"]["points"]["P1"]["visible"])
+    assert set(np.flatnonzero(_fully_hidden(clip, "P1"))) <= set(s.lost)
+    assert "identity_gate" in s.lost.values()
+    print(f"P1: lost {sorted(s.lost)}: {sorted(set(s.lost.values()))}; rows after the post: {[f for f in fr if f > np.flatnonzero(~vis)[-1]]}")
+
+
+@pytest.mark.parametrize("over", [{"lookalike_ncc": 1.01}, {"gate_sigma": 1e9}, {"lookalike_ncc": 1.01, "gate_sigma": 1e9}],
+                         ids=["gate+stop", "lookalike+stop", "stop-only"])
+def test_lookalike_each_identity_check(clip, over):
+    """With the look-alike check or the motion gate switched off, the remaining checks still keep
+    P1 off the look-alike; with both off, the 'stopped dead while the prediction moves' check
+    cuts the segment it re-acquired on the look-alike."""
+    conf = stage_config("track", {}, {"track": over})
+    s, _ = track_points(clip["frames"], [p for p in _points(clip["case"]) if p["name"] == "P1"], conf, repeats=1)["P1"]
+    assert not _on_lookalike(clip, s)
+    if len(over) == 2:
+        assert "stopped_dead" in s.lost.values()
+
+
+def test_lookalike_declared_static(clip):
+    """The look-alike tracked as a static point: both tracks stay on their own targets."""
+    conf = stage_config("track", {})
+    la = clip["truth"]["points"]["lookalike"]["px"][0]
+    pts = [p for p in _points(clip["case"]) if p["name"] == "P1"] + [{"name": "la", "frame": 0, "px": la, "body": "static"}]
+    res = track_points(clip["frames"], pts, conf, repeats=1)
+    assert not _on_lookalike(clip, res["P1"][0])
+    assert len(res["la"][0]) == FRAMES and all(np.hypot(x.u - la[0], x.v - la[1]) < 0.3 for x in res["la"][0])
+
+
+def test_every_lost_frame_has_a_reason(clip, tracked):
+    from vidrecon.track import LOST_REASONS
+
+    for n, (s, _) in tracked.items():
+        have = {x.frame for x in s}
+        assert set(s.lost) == set(range(FRAMES)) - have, n
+        assert set(s.lost.values()) <= set(LOST_REASONS), n

@@ -17,19 +17,25 @@ Per point and frame, forwards and backwards in time from the pick (all points of
    Lucas-Kanade prediction; texture: ECC correlation with the first template. A failed frame is
    reported lost and gives no row; the point is searched for again around its extrapolated
    position in a growing window, and re-acquired only when the stricter `reacquire_ncc` and all
-   checks pass and no other point sits there.
+   checks pass;
+5. identity (re-acquisition): a constant-acceleration model per track predicts the position and
+   its uncertainty; a candidate outside the gate, on another tracked point, on a reference point
+   or where a look-alike of the target already stood while the point was elsewhere is rejected;
+   a point declared moving whose re-acquired segment stands still while the model moves is cut.
+   Every lost frame gets a reason (LOST_REASONS) in tracks_lost.csv.
 
 Repeated tracking (seed 000, Appendix B: "tracked three times and averaged"): `repeats` runs,
 run 0 from the pick, the others from the pick moved by N(0, `pick_perturb_px`) and with the
 fit windows varied by `vary_windows`; per frame the runs that found the point are averaged
 (runs more than `outlier_px` from their median are dropped) and their spread is written.
 
-tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs
+tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs,segment
   u, v px OpenCV convention (mean over runs); t s from the first frame; x, y, z world m on the
   point's declared plane; quality 0..1 = NCC peak x anchor score (point symmetry for quadrant
   targets, ECC correlation for texture targets), mean over runs; u_std, v_std px = standard
   deviation over the runs that found the point in that frame (nan for a single run); n_runs =
-  how many runs were averaged.
+  how many runs were averaged; segment = index (0, 1, ...) of the run of consecutive frames.
+tracks_lost.csv: name,frame,t,reason for every frame of every point without a row.
 """
 from __future__ import annotations
 
@@ -48,7 +54,26 @@ from vidrecon.outputs import provenance, write_csv_atomic
 from vidrecon.subpixel import point_symmetry, saddle_refine
 from vidrecon.video import open_video
 
-HEADER = ["name", "frame", "t", "u", "v", "x", "y", "z", "quality", "u_std", "v_std", "n_runs"]
+HEADER = ["name", "frame", "t", "u", "v", "x", "y", "z", "quality", "u_std", "v_std", "n_runs", "segment"]
+LOST_HEADER = ["name", "frame", "t", "reason"]
+
+# why a frame has no row (tracks_lost.csv); with the settings that may help when it happens often
+LOST_REASONS = {
+    "outside_image": ("the predicted position is outside the image (or too near its edge for the template)",
+                      "pick the point in a frame where it is well inside the image"),
+    "low_ncc": ("no template match reached min_ncc (reacquire_ncc while searching for a lost point)",
+                "min_ncc, reacquire_ncc (lower), template_radius_px (other size), search_first_px (larger for fast motion)"),
+    "occluded": ("matched, but the centre check failed: point symmetry (quadrant), ECC with the first template (texture)",
+                 "texture: drift_ref_ncc (lower) or drift_correction = false; quadrant: min_symmetry, symmetry_drop"),
+    "forward_backward": ("Lucas-Kanade failed its forward-backward check (or disagreed with the saddle) and no match "
+                         "was found around the velocity prediction", "fb_max_px, lk_agree_px (larger), predictor = \"velocity\""),
+    "identity_gate": ("a match was rejected as another target: outside the motion model's gate, on another tracked or "
+                      "reference point, or where a static look-alike stands", "gate_sigma, model_accel_px (larger)"),
+    "stopped_dead": ("re-acquired on something that stood still while the point (declared moving) was predicted to move",
+                     "stop_ratio, stop_min_px; or the body is not moving (body static)"),
+    "runs_disagree": ("the repeated runs found it in different places, or too few runs found it", "outlier_px, min_runs, repeats"),
+    "gave_up": ("lost for more than max_lost_frames before: not searched any more", "max_lost_frames (larger)"),
+}
 
 
 @dataclass
@@ -62,6 +87,7 @@ class Sample:
     u_std: float = float("nan")
     v_std: float = float("nan")
     n_runs: int = 1
+    segment: int = 0  # index of the run of consecutive frames this sample belongs to (0, 1, ... in time order)
 
 
 # --- measurements ------------------------------------------------------------------------------
@@ -72,24 +98,21 @@ def _patch(img, p, r):
     return cv2.getRectSubPix(img, (2 * r + 1, 2 * r + 1), (float(p[0]), float(p[1])), patchType=cv2.CV_32F)
 
 
-def _ncc_peak(img, tmpl, centre, search, nearest_above=None):
-    """Best NCC match of `tmpl` with its centre within `search` px of `centre`; (p, score) or
-    (None, -1). With `nearest_above`, the local NCC maximum nearest to `centre` among those
-    scoring at least that much (in a wide search, several identical targets may be in view)."""
+def _ncc_map(img, tmpl, centre, search):
+    """NCC of `tmpl` over centres within `search` px of `centre`: (map, x0 + r, y0 + r) or None
+    when the window does not fit in the image (map[i, j] is the score at centre (x0 + r + j, y0 + r + i))."""
     h, w = img.shape
     r = tmpl.shape[0] // 2
     cx, cy = int(round(centre[0])), int(round(centre[1]))
     x0, x1 = max(0, cx - search - r), min(w, cx + search + r + 1)
     y0, y1 = max(0, cy - search - r), min(h, cy + search + r + 1)
     if x1 - x0 < 2 * r + 3 or y1 - y0 < 2 * r + 3:
-        return None, -1.0
-    res = cv2.matchTemplate(img[y0:y1, x0:x1].astype(np.float32), tmpl, cv2.TM_CCOEFF_NORMED)
-    _, score, _, (j, i) = cv2.minMaxLoc(res)
-    if nearest_above is not None and score >= nearest_above:
-        peaks = np.argwhere((res >= nearest_above) & (res >= cv2.dilate(res, np.ones((3, 3), np.uint8))))
-        d = np.hypot(peaks[:, 1] + x0 + r - centre[0], peaks[:, 0] + y0 + r - centre[1])
-        i, j = peaks[int(np.argmin(d))]
-        score = float(res[i, j])
+        return None
+    return cv2.matchTemplate(img[y0:y1, x0:x1].astype(np.float32), tmpl, cv2.TM_CCOEFF_NORMED), x0 + r, y0 + r
+
+
+def _parabolic(res, i, j):
+    """Sub-pixel offset (dx, dy) of the peak res[i, j] by 1-D parabolas."""
     dx = dy = 0.0
     if 0 < j < res.shape[1] - 1:
         a, b, c = res[i, j - 1], res[i, j], res[i, j + 1]
@@ -99,7 +122,37 @@ def _ncc_peak(img, tmpl, centre, search, nearest_above=None):
         a, b, c = res[i - 1, j], res[i, j], res[i + 1, j]
         den = a - 2 * b + c
         dy = 0.5 * (a - c) / den if den < 0 else 0.0
-    return np.array([x0 + j + r + dx, y0 + i + r + dy]), float(score)
+    return dx, dy
+
+
+def _ncc_peak(img, tmpl, centre, search):
+    """Best NCC match of `tmpl` with its centre within `search` px of `centre`; (p, score) or (None, -1)."""
+    m = _ncc_map(img, tmpl, centre, search)
+    if m is None:
+        return None, -1.0
+    res, ox, oy = m
+    _, score, _, (j, i) = cv2.minMaxLoc(res)
+    dx, dy = _parabolic(res, i, j)
+    return np.array([ox + j + dx, oy + i + dy]), float(score)
+
+
+def _ncc_candidates(img, tmpl, centre, search, above):
+    """All local NCC maxima scoring at least `above` within `search` px of `centre` (in a wide
+    search several identical targets may be in view), or the best match alone when none does:
+    list of (p, score); empty when the window does not fit in the image."""
+    m = _ncc_map(img, tmpl, centre, search)
+    if m is None:
+        return []
+    res, ox, oy = m
+    peaks = np.argwhere((res >= above) & (res >= cv2.dilate(res, np.ones((3, 3), np.uint8))))
+    if not len(peaks):
+        _, _, _, (j, i) = cv2.minMaxLoc(res)
+        peaks = np.array([[i, j]])
+    out = []
+    for i, j in peaks:
+        dx, dy = _parabolic(res, i, j)
+        out.append((np.array([ox + j + dx, oy + i + dy]), float(res[i, j])))
+    return out
 
 
 def _ecc_to_reference(img, ref, p, lin, margin=6):
@@ -202,6 +255,12 @@ class _Run:
     steps: int = 0  # successful steps since the start
     done: bool = False
     out: dict = field(default_factory=dict)  # frame -> (u, v, quality)
+    moving: bool = False  # declared moving (body vehicle, pedestrian_head, free): a dead stop after re-acquisition is cut
+    hist: list = field(default_factory=list)  # (frame, u, v) of found frames, in tracking order (motion model)
+    lost: dict = field(default_factory=dict)  # frame -> reason the point has no position there
+    last_img: object = None  # image of the last found frame (static look-alike check)
+    banned: list = field(default_factory=list)  # positions found to hold a static look-alike (px)
+    snap: dict | None = None  # state before the current re-acquired segment (undone if it stops dead)
 
 
 def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_offset, vary):
@@ -234,6 +293,9 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
     for d in (+1, -1):
         runs.append(_Run(name, run, kind, d, start_frame, r, sigma, srad, ref, ref.copy(), p.copy(), sym))
     runs[0].out[start_frame] = (float(p[0]), float(p[1]), float(max(0.0, sym)))  # quality at the pick: the anchor score
+    for r in runs:
+        r.hist.append((start_frame, float(p[0]), float(p[1])))
+        r.last_img = img0
     return runs, kind
 
 
@@ -287,82 +349,178 @@ def _rotated(tmpl, deg):
     return cv2.warpAffine(tmpl, M, tmpl.shape[::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def _measure(run, img, pred, search, wide, lk_pred, conf):
-    """Template match around `pred`, anchor and checks; (p, NCC, anchor score) or None.
-    `lk_pred` (or NaN): a quadrant saddle further than `lk_agree_px` from it fails."""
+def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
+    """Template match around `pred`, centre model and checks, identity checks.
+
+    Returns ((p, NCC, anchor score, new affine part or None), None) or (None, reason). A wide
+    search (re-acquisition) tries the current, first and (quadrant) rotated templates and every
+    local NCC maximum above `reacquire_ncc`, nearest the prediction first. `lk_pred` (or NaN): a
+    quadrant saddle further than `lk_agree_px` from it fails. `ident` = (positions to keep clear
+    of (N, 2), predicted 1-sigma px or None): identity checks (see _identity)."""
     if not wide:
         p, score = _ncc_peak(img, run.tmpl, pred, search)
-    else:  # current, first and (quadrant) rotated templates; the acceptable match nearest the prediction
+        if p is None:
+            return None, "outside_image"
+        if score < conf["min_ncc"]:
+            return None, "low_ncc"
+        cands = [(p, score)]
+    else:
         near = conf["reacquire_ncc"]
         tmpls = [run.tmpl, run.ref]
         if run.kind == "quadrant":
             tmpls += [_rotated(run.tmpl, a) for a in conf["reacquire_rotations_deg"] if a]
-        found = [m for m in (_ncc_peak(img, t, pred, search, near) for t in tmpls) if m[0] is not None]
-        good = [m for m in found if m[1] >= near]
-        p, score = (min(good, key=lambda m: np.hypot(*(m[0] - pred))) if good
-                    else max(found, key=lambda m: m[1]) if found else (None, -1.0))
-    if p is None or score < (conf["reacquire_ncc"] if wide else conf["min_ncc"]):
-        return None
+        found = [c for t in tmpls for c in _ncc_candidates(img, t, pred, search, near)]
+        if not found:
+            return None, "outside_image"
+        found = sorted((c for c in found if c[1] >= near), key=lambda c: np.hypot(*(c[0] - pred)))
+        cands = []
+        for c in found:  # the same peak found with several templates: keep it once
+            if all(np.hypot(*(c[0] - d[0])) > 1.0 for d in cands):
+                cands.append(c)
+        if not cands:
+            return None, "low_ncc"
+    reasons = []
+    for p, score in cands[: conf["reacquire_candidates"]]:
+        m, why = _anchor(run, img, p, score, wide, lk_pred, conf)
+        if m is None:
+            reasons.append(why)
+            continue
+        if ident is not None:
+            why = _identity(run, m[0], pred, ident[0], ident[1], conf)
+            if why:
+                reasons.append(why)
+                continue
+        return m, None
+    return None, ("identity_gate" if "identity_gate" in reasons else reasons[0])
+
+
+def _anchor(run, img, p, score, wide, lk_pred, conf):
+    """Centre model at the NCC match p and its checks: ((q, score, anchor, affine part or None), None) or (None, reason)."""
     if run.kind == "quadrant":
         q, s = _saddle_at(img, p, run.saddle_sigma, run.saddle_radius, conf["saddle_max_shift_px"])
         if q is None or s < conf["saddle_min_strength"]:
-            return None
+            return None, "occluded"
         sym = point_symmetry(img, q, conf["symmetry_radius_px"])
         need = min(conf["min_symmetry"], run.sym_ref - conf["symmetry_drop"])
         if wide:
             need = min(conf["min_symmetry"] + 0.5 * (1 - conf["min_symmetry"]), run.sym_ref - 0.5 * conf["symmetry_drop"])
-        if sym < need or (np.isfinite(lk_pred[0]) and np.hypot(*(q - lk_pred)) > conf["lk_agree_px"]):
-            return None
-        return q, score, max(0.0, sym)
+        if sym < need:
+            return None, "occluded"
+        if np.isfinite(lk_pred[0]) and np.hypot(*(q - lk_pred)) > conf["lk_agree_px"]:
+            return None, "forward_backward"
+        return (q, score, max(0.0, sym), None), None
     if conf["drift_correction"]:
         q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin)
         if q is None or cc < conf["drift_ref_ncc"] or np.hypot(*(q - p)) >= conf["drift_max_px"]:
-            return None
-        run.lin = lin
-        return q, score, cc
-    return p, score, 1.0
+            return None, "occluded"
+        return (q, score, cc, lin), None
+    return (p, score, 1.0, None), None
+
+
+def _identity(run, q, pred, keep_clear, sigma, conf):
+    """'identity_gate' when position q cannot be this point's, else None: q is on another tracked
+    point or a reference point (`keep_clear`), on a place found earlier to hold a static
+    look-alike, outside the motion model's gate (`sigma` px predicted 1-sigma, gate
+    `gate_sigma` x sigma, at least `gate_min_px`), or a look-alike of the target already stood
+    at q in the last frame the point was found elsewhere (a static target of the same pattern)."""
+    sep = conf["min_separation_px"]
+    for pts in (keep_clear, run.banned):
+        if pts is not None and len(pts) and np.min(np.hypot(*(np.asarray(pts, float).reshape(-1, 2) - q).T)) < sep:
+            return "identity_gate"
+    if sigma is not None and np.hypot(*(q - pred)) > max(conf["gate_min_px"], conf["gate_sigma"] * sigma):
+        return "identity_gate"
+    if run.last_img is not None and np.hypot(*(q - run.pos)) > 2 * run.r + 2:
+        for t in (run.ref, run.tmpl):
+            p2, sc = _ncc_peak(run.last_img, t, q, 2)
+            if p2 is not None and sc >= conf["lookalike_ncc"]:
+                run.banned.append(np.asarray(q, float).copy())
+                return "identity_gate"
+    return None
+
+
+def _model(hist, k, conf):
+    """Constant-acceleration motion model (px, per image axis) fitted to the last `model_frames`
+    found positions `hist` [(frame, u, v)]: (predicted (u, v) at frame k, predicted 1-sigma px).
+    The sigma combines the fit's extrapolation variance (position noise at least
+    `model_noise_px`) with an unmodelled acceleration of `model_accel_px` px/frame^2."""
+    h = np.array(hist[-int(conf["model_frames"]):], float)
+    f0 = h[-1, 0]
+    t = h[:, 0] - f0
+    n = len(h)
+    dt = abs(k - f0)
+    span = float(np.ptp(t)) if n > 1 else 0.0
+    # the acceleration term only where the history spans the extrapolation (a quadratic runs away beyond it)
+    deg = 2 if (n >= 6 and dt <= span / 2) else 1 if n >= 2 else 0
+    A = np.vander(t, deg + 1)
+    coef = np.linalg.lstsq(A, h[:, 1:], rcond=None)[0]
+    dof = n - deg - 1
+    s2 = float(((h[:, 1:] - A @ coef) ** 2).sum()) / (2 * dof) if dof > 0 else 0.0
+    s2 = max(s2, conf["model_noise_px"] ** 2)
+    x = np.vander([float(k - f0)], deg + 1)[0]
+    var = s2 * (1 + float(x @ np.linalg.pinv(A.T @ A) @ x)) + (0.5 * conf["model_accel_px"] * dt * dt) ** 2
+    return x @ coef, math.sqrt(var)
+
+
+def _inside(img, p, r):
+    h, w = img.shape
+    return r <= p[0] <= w - 1 - r and r <= p[1] <= h - 1 - r
 
 
 def _step(run, img, k, lk_pred, conf, others):
-    """Advance `run` to frame k. `lk_pred` (2,) or NaN; `others`: positions of other points in
-    frame k (same run) that a point found by a wide search must keep clear of.
+    """Advance `run` to frame k. `lk_pred` (2,) or NaN; `others`: positions in frame k that this
+    point cannot be at (other tracked points found in that frame, reference points).
 
     First around a forward-backward consistent LK prediction; if that fails, around the
     constant-velocity prediction. A wide search (re-acquisition after lost frames, or a first
     step without a valid LK prediction) is held to the stricter re-acquisition thresholds,
     tries the first template and, for quadrant targets, the last template rotated (the target
-    may have turned while hidden), must keep clear of other points, and starts a new segment
-    flagged with how far from the prediction it landed."""
+    may have turned while hidden), is centred on the motion model's prediction and gated by its
+    uncertainty, must keep clear of other points and static look-alikes, and starts a new
+    segment. A point declared moving whose re-acquired segment stands still while the model
+    before the loss moves is a look-alike: the segment is undone and the point is lost again.
+    A lost frame gets its reason in run.lost."""
     lost = run.gap > 0
-    m = None
+    m = why = None
+    lk_failed = conf["predictor"] == "lk" and not lost and not np.isfinite(lk_pred[0])
     if not lost and np.isfinite(lk_pred[0]):
-        m = _measure(run, img, lk_pred, conf["search_px"], False, lk_pred, conf)
+        m, why = _measure(run, img, lk_pred, conf["search_px"], False, lk_pred, conf)
     wide = False
+    pred = run.pos + run.vel * (run.gap + 1)
     if m is None:
-        pred = run.pos + run.vel * (run.gap + 1)
+        sigma = None
+        if lost and len(run.hist) >= 2:
+            pred, sigma = _model(run.hist, k, conf)
         search = conf["search_velocity_px"] + float(np.abs(run.vel).max()) * (0.5 + run.gap) + conf["reacquire_grow_px"] * run.gap
         wide = lost or run.steps < 2
         if run.steps < 2 and not lost:  # no velocity yet: the point may move far in one frame (CCTV)
             search = max(search, conf["search_first_px"])
         search = int(math.ceil(min(search, conf["search_max_px"])))
-        m = _measure(run, img, pred, search, wide, np.full(2, np.nan), conf)
-        if m is not None and wide and others is not None and len(others) and np.min(np.hypot(*(others - m[0]).T)) < conf["min_separation_px"]:
-            m = None  # that is another tracked point, not this one (coming back)
+        m, why = _measure(run, img, pred, search, wide, np.full(2, np.nan), conf, (others, sigma))
     timing = False
     if m is None and not lost and run.steps >= 2 and np.abs(run.vel).max() > conf["search_px"]:
         # CCTV drops and repeats frames: try "the point moved twice as far" and "it did not move"
         for mult in (2.0, 0.0):
-            m = _measure(run, img, run.pos + run.vel * mult, conf["search_px"], False, np.full(2, np.nan), conf)
-            if m is not None:
-                timing = True
+            m2, _ = _measure(run, img, run.pos + run.vel * mult, conf["search_px"], False, np.full(2, np.nan), conf, (others, None))
+            if m2 is not None:
+                m, timing = m2, True
                 break
     if m is None:
+        if not _inside(img, pred, run.r):
+            why = "outside_image"
+        elif lk_failed and why == "low_ncc":
+            why = "forward_backward"
+        run.lost[k] = why or "low_ncc"
         run.gap += 1
         if run.gap > conf["max_lost_frames"]:
             run.done = True
         return None
-    p, score, anchor = m
+    p, score, anchor, lin = m
+    if lin is not None:
+        run.lin = lin
     if wide:
+        if lost:
+            run.snap = {"pos": run.pos.copy(), "vel": run.vel.copy(), "hist": list(run.hist), "last_img": run.last_img,
+                        "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k}
         run.seg += 1
         run.reacquired[run.seg] = float(np.hypot(*(p - pred)))
     run.seg_of[k] = run.seg
@@ -373,17 +531,56 @@ def _step(run, img, k, lk_pred, conf, others):
     run.gap = 0
     run.steps += 1
     run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score) * anchor))
+    run.hist.append((k, float(p[0]), float(p[1])))
+    run.last_img = img
     if score >= conf["update_ncc"]:
         run.tmpl = _patch(img, p, run.r)
+    if run.snap is not None and abs(k - run.snap["first"]) + 1 >= conf["stop_frames"]:
+        snap, run.snap = run.snap, None
+        if run.moving and _stopped_dead(run, snap, k, conf):
+            seg = [f for f, sg in run.seg_of.items() if sg == run.seg]
+            for f in seg:
+                run.out.pop(f, None)
+                run.seg_of.pop(f)
+                run.lost[f] = "stopped_dead"
+            run.banned.append(p.copy())
+            run.pos, run.vel, run.hist, run.last_img = snap["pos"], snap["vel"], snap["hist"], snap["last_img"]
+            run.tmpl, run.lin, run.steps = snap["tmpl"], snap["lin"], snap["steps"]
+            run.gap = abs(k - int(snap["hist"][-1][0]))
+            return None
     return p
 
 
-def track_points(frames, points, conf, repeats=None, progress=None):
-    """Track several points through `frames` (list of uint8 grey images).
+def _stopped_dead(run, snap, k, conf):
+    """True when the segment re-acquired at frame snap['first'] has moved less than
+    `stop_ratio` x what the motion model before the loss predicts over the same frames, and that
+    prediction is at least `stop_min_px`: a body declared moving does not stop dead while hidden."""
+    f0 = snap["first"]
+    a, _ = _model(snap["hist"], f0, conf)
+    b, _ = _model(snap["hist"], k, conf)
+    pred = float(np.hypot(*(b - a)))
+    moved = float(np.hypot(run.out[k][0] - run.out[f0][0], run.out[k][1] - run.out[f0][1]))
+    return pred >= conf["stop_min_px"] and moved < conf["stop_ratio"] * pred
 
-    points: list of dicts {name, frame, px, target ('auto'|'quadrant'|'texture'), radius (px or None)}.
-    Returns {name: (list of Sample sorted by frame, target kind)}; frames where the point was
-    lost (in too few runs) have no Sample."""
+
+MOVING_BODIES = ("vehicle", "pedestrian_head", "free")
+
+
+class Track(list):
+    """Samples of one point sorted by frame (a list of Sample), with `.lost` = {frame: reason}
+    for every frame of the clip that has no sample (reasons: LOST_REASONS)."""
+
+    lost: dict
+
+
+def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None):
+    """Track several points through `frames` (indexable by frame number; (H, W) uint8 grey images).
+
+    points: list of dicts {name, frame, px, target ('auto'|'quadrant'|'texture'), radius (px or
+    None), body (optional: vehicle|pedestrian_head|free|static)}. keep_clear: px positions of
+    static things (reference points) no re-acquired point may land on.
+    Returns {name: (Track of Sample sorted by frame, target kind)}; frames where the point was
+    lost (in too few runs) have no Sample and a reason in Track.lost."""
     n_rep = int(repeats if repeats is not None else conf["repeats"])
     if n_rep < 1:
         raise VidreconError(f"config.track.repeats: {n_rep}; must be >= 1")
@@ -395,9 +592,19 @@ def track_points(frames, points, conf, repeats=None, progress=None):
             target = pt.get("target", "auto") if i == 0 else kinds[pt["name"]]
             rs, kind = _start_runs(frames, pt["name"], pt["frame"], pt["px"], conf, target,
                                    pt.get("radius"), i, off, conf["vary_windows"])
+            for r in rs:
+                r.moving = pt.get("body") in MOVING_BODIES
             runs += rs
             if i == 0:
                 kinds[pt["name"]] = kind
+    # static positions: reference points and the picks of points declared static (each keeps clear of the others only)
+    static = [(None, np.asarray(p, float)) for p in (keep_clear or [])]
+    static += [(pt["name"], np.asarray(pt["px"], float)) for pt in points if pt.get("body") == "static"]
+    clear_of = {}
+    for pt in points:
+        own = np.asarray(pt["px"], float)
+        clear_of[pt["name"]] = [q for nm, q in static
+                                if nm != pt["name"] and np.hypot(*(q - own)) >= 2 * conf["min_separation_px"]]
     n = len(frames)
     for d in (+1, -1):
         mine = [r for r in runs if r.direction == d]
@@ -412,16 +619,14 @@ def track_points(frames, points, conf, repeats=None, progress=None):
             lk_of = {id(r): lk[i] for i, r in enumerate(tracking)}
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
-                others = None
-                if r.gap:
-                    others = np.array([q for (nm, q) in placed.get(r.run, []) if nm != r.name]).reshape(-1, 2)
-                p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf, others)
+                others = [q for (nm, q) in placed.get(r.run, []) if nm != r.name] + clear_of[r.name]
+                p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf, np.array(others, float).reshape(-1, 2))
                 if p is not None:
                     placed.setdefault(r.run, []).append((r.name, p))
                 if progress and r.run == 0:
                     progress()
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
-    return {pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf), kinds[pt["name"]]) for pt in points}
+    return {pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf, n), kinds[pt["name"]]) for pt in points}
 
 
 def _drop_mistaken_reacquisitions(runs, sep_px):
@@ -446,19 +651,22 @@ def _drop_mistaken_reacquisitions(runs, sep_px):
                     doomed.add((id(a), seg))
     for r in runs:
         for g in [g for g, sg in r.seg_of.items() if (id(r), sg) in doomed]:
-            r.out.pop(g, None)
+            if r.out.pop(g, None) is not None:
+                r.lost[g] = "identity_gate"
 
 
-def _merge(runs, n_rep, conf):
+def _merge(runs, n_rep, conf, n_frames):
     """Average the runs of one point per frame; drop runs far from the median (two runs that
-    disagree drop the frame); keep frames found by at least `min_runs` runs."""
+    disagree drop the frame); keep frames found by at least `min_runs` runs. Every other frame
+    gets a reason: run 0's, else the most common among the runs, else runs_disagree (some runs
+    found it) or gave_up (not searched: lost for more than max_lost_frames before)."""
     per = {}
     for r in runs:
         for f, s in r.out.items():
             per.setdefault(f, {})[r.run] = s
     need = conf["min_runs"] if conf["min_runs"] > 0 else (n_rep // 2 + 1)
     need = min(need, n_rep)
-    out = []
+    out = Track()
     for f in sorted(per):
         a = np.array(list(per[f].values()))
         if len(a) > 2:
@@ -471,6 +679,26 @@ def _merge(runs, n_rep, conf):
         m = a.mean(0)
         sd = a[:, :2].std(0, ddof=1) if len(a) > 1 else np.full(2, np.nan)
         out.append(Sample(f, float(m[0]), float(m[1]), float(m[2]), float(sd[0]), float(sd[1]), len(a)))
+    seg = 0
+    for i, s in enumerate(out):
+        if i and s.frame != out[i - 1].frame + 1:
+            seg += 1
+        s.segment = seg
+    have = {s.frame for s in out}
+    out.lost = {}
+    for f in range(n_frames):
+        if f in have:
+            continue
+        r0 = [r.lost[f] for r in runs if r.run == 0 and f in r.lost]
+        allr = [r.lost[f] for r in runs if f in r.lost]
+        if f in per:
+            out.lost[f] = "runs_disagree"
+        elif r0:
+            out.lost[f] = r0[0]
+        elif allr:
+            out.lost[f] = max(sorted(set(allr)), key=allr.count)
+        else:
+            out.lost[f] = "gave_up"
     return out
 
 
@@ -507,12 +735,20 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo) * (len(video) - 1), desc="tracking", unit="pt-frame", file=sys.stderr, disable=not conf["progress"])
-    res = track_points(video.frames, [{"name": t.name, "frame": t.frame, "px": t.px, "target": t.target,
-                                       "radius": t.template_radius_px} for t in todo], conf, progress=lambda: bar.update(1))
+    keep_clear = [r.px for r in case.reference_points if r.px is not None]
+    res = track_points(video.frames, [{"name": t.name, "frame": t.frame, "px": t.px, "target": t.target, "body": t.body,
+                                       "radius": t.template_radius_px} for t in todo], conf, progress=lambda: bar.update(1),
+                       keep_clear=keep_clear)
     bar.close()
-    rows, kinds = [], {}
+    rows, lost_rows, kinds, warnings = [], [], {}, []
     for t in todo:
         samples, kinds[t.name] = res[t.name]
+        for f, why in sorted(samples.lost.items()):
+            lost_rows.append([t.name, f, f"{video.times_s[f]:.6f}", why])
+        w = short_track_warning(t.name, t.body, samples, len(video), conf)
+        if w:
+            warnings.append(w)
+            print(f"WARNING {w}", file=sys.stderr)
         if not samples:
             continue
         uv = np.array([[s.u, s.v] for s in samples])
@@ -520,14 +756,53 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         for s, p in zip(samples, xyz):
             rows.append([t.name, s.frame, f"{video.times_s[s.frame]:.6f}", f"{s.u:.4f}", f"{s.v:.4f}",
                          f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.5f}", f"{s.quality:.4f}",
-                         _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs])
+                         _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs, s.segment])
     prov = provenance({"case": case.path, "video": case.video, "calibration": Path(out_dir) / "calibration.json"})
-    comments = [f"vidrecon {prov['version']} tracks; inputs: " + ", ".join(f"{k}={v['path']} sha256:{v['sha256']}" for k, v in prov["inputs"].items()),
+    head = f"vidrecon {prov['version']} tracks; inputs: " + ", ".join(f"{k}={v['path']} sha256:{v['sha256']}" for k, v in prov["inputs"].items())
+    write_csv_atomic(Path(out_dir) / "tracks_lost.csv", LOST_HEADER, lost_rows,
+                     [head.replace(" tracks;", " lost frames of tracks.csv;"),
+                      "one row per frame in which a tracked point has no row in tracks.csv; reason: "
+                      + "; ".join(f"{k} = {v[0]}" for k, v in LOST_REASONS.items())] + [f"WARNING {w}" for w in warnings])
+    comments = [head,
                 "targets: " + ", ".join(f"{n}={k}" for n, k in kinds.items()) + f"; repeats={conf['repeats']}",
                 "u,v px (OpenCV, origin at the centre of the top-left pixel), mean over runs; t s from the first frame; "
                 "x,y,z m on each point's plane; quality 0..1 = NCC peak x anchor score; "
-                "u_std,v_std px = spread (std) over the n_runs runs averaged (nan for one run)"]
+                "u_std,v_std px = spread (std) over the n_runs runs averaged (nan for one run); "
+                "segment = index of the run of consecutive frames (a new segment after lost frames: tracks_lost.csv says why)"]
     return write_csv_atomic(Path(out_dir) / "tracks.csv", HEADER, rows, comments)
+
+
+def lost_counts(lost: dict) -> dict:
+    """{reason: number of frames} of a Track.lost (or any {frame: reason}), most frequent first."""
+    c = {}
+    for why in lost.values():
+        c[why] = c.get(why, 0) + 1
+    return dict(sorted(c.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def short_track_warning(name, body, samples, n_frames, conf) -> str | None:
+    """A warning naming the reasons and the settings to try when a moving point has fewer than
+    `warn_min_frames` rows, else None."""
+    if body not in MOVING_BODIES or len(samples) >= min(conf["warn_min_frames"], n_frames):
+        return None
+    c = lost_counts(samples.lost)
+    tips = "; ".join(f"{k}: {LOST_REASONS[k][1]}" for k in list(c)[:3] if k in LOST_REASONS)
+    return (f"track: {name} has rows in only {len(samples)} of {n_frames} frames (lost: "
+            + ", ".join(f"{v} {k}" for k, v in c.items()) + f"). Settings to try ([track] in a --config TOML or the "
+            f"case's \"config\"): {tips}. The other stages still run; see overlay.mp4 / run.mcap for where it was lost.")
+
+
+def load_lost(out_dir) -> dict:
+    """tracks_lost.csv -> {name: {frame: reason}} ({} when the run has no such file)."""
+    from vidrecon.outputs import read_csv_rows
+
+    p = Path(out_dir) / "tracks_lost.csv"
+    if not p.exists():
+        return {}
+    out = {}
+    for r in read_csv_rows(p, "tracks_lost.csv"):
+        out.setdefault(r["name"], {})[int(r["frame"])] = r["reason"]
+    return out
 
 
 def load_tracks(out_dir) -> dict:
@@ -542,18 +817,29 @@ def load_tracks(out_dir) -> dict:
     for n, rs in out.items():
         d = {k: np.array([float(r[k]) for r in rs]) for k in rs[0] if k != "name"}
         d["frame"] = d["frame"].astype(int)
-        if "n_runs" in d:
-            d["n_runs"] = d["n_runs"].astype(int)
+        for k in ("n_runs", "segment"):
+            if k in d:
+                d[k] = d[k].astype(int)
         res[n] = d
     return res
+
+
+def tracking_summary(out_dir) -> str:
+    """One line per tracked point: frames with a row and the lost frames counted by reason."""
+    tr, lost = load_tracks(out_dir), load_lost(out_dir)
+    lines = []
+    for n in list(tr) + [n for n in lost if n not in tr]:
+        k = len(tr[n]["frame"]) if n in tr else 0
+        c = lost_counts(lost.get(n, {}))
+        lines.append(f"tracked {n}: {k} frames" + (" (lost " + ", ".join(f"{v} {r}" for r, v in c.items()) + ")" if c else ""))
+    return "\n".join(lines)
 
 
 def register(sub):
     from vidrecon.cli import stage_command
 
     def describe(path, args):
-        tr = load_tracks(args.out)
-        return "tracked: " + ", ".join(f"{n} {len(d['frame'])} frames" for n, d in tr.items()) + f" -> {path}"
+        return tracking_summary(args.out) + f" -> {path}"
 
     sp = stage_command(sub, "track", "track picked points through the video -> tracks.csv", main, describe,
                        lambda args: {} if args.repeats is None else {"repeats": args.repeats})

@@ -331,3 +331,37 @@ def test_every_lost_frame_has_a_reason(clip, tracked):
         have = {x.frame for x in s}
         assert set(s.lost) == set(range(FRAMES)) - have, n
         assert set(s.lost.values()) <= set(LOST_REASONS), n
+
+
+def test_short_track_still_writes_report_and_mcap(tmp_path, capsys):
+    """The bundled CCTV case with a setting that loses the hub within a few frames (a too strict
+    drift check): the track stage warns with the reasons and the settings to try, motion cannot
+    fit, and run.mcap and overlay.mp4 are still written, showing the reason per lost frame."""
+    import shutil
+
+    from mcap.reader import make_reader
+
+    from tests.conftest import ROOT
+    from vidrecon.errors import VidreconError
+    from vidrecon.pipeline import run, summary
+    from vidrecon.track import LOST_REASONS, load_lost
+
+    src = ROOT / "samples/cctv"
+    (tmp_path / "video.mp4").symlink_to(src / "video.mp4")
+    shutil.copy(src / "case.json", tmp_path / "case.json")
+    out = tmp_path / "out"
+    with pytest.raises(VidreconError, match="hub_front.*occluded"):
+        run(tmp_path / "case.json", out, {"track": {"drift_ref_ncc": 0.998, "progress": False}}, quiet=True)
+    err = capsys.readouterr().err
+    assert "WARNING track: hub_front has rows in only" in err and "occluded" in err and "drift_ref_ncc" in err
+    n_rows = len(load_tracks(out).get("hub_front", {"frame": []})["frame"])
+    lost = load_lost(out)["hub_front"]
+    assert n_rows < 10 and n_rows + len(lost) == 40 and set(lost.values()) <= set(LOST_REASONS)
+    assert (out / "overlay.mp4").stat().st_size > 0 and not (out / "motion.json").exists()
+    with open(out / "run.mcap", "rb") as fh:
+        r = make_reader(fh)
+        topics = {c.topic for c in r.get_summary().channels.values()}
+        msgs = [json.loads(m.data) for _, c, m in r.iter_messages(topics=["/tracks/hub_front/lost"])]
+    assert "/tracks/hub_front/lost" in topics and len(msgs) == len(lost) and msgs[0]["reason"] in LOST_REASONS
+    s = summary(out)
+    assert "tracked hub_front" in s and "occluded" in s

@@ -6,6 +6,8 @@ Topics (log time = video time, ns from the first frame, so the file is determini
   /camera/annotations      foxglove.ImageAnnotations: tracked points (green), the fitted
                            reference-point motion reprojected into the image (magenta), names
   /tracks/<name>           JSON per frame: t_s, frame, u_px, v_px, x_m, y_m, z_m, quality
+  /tracks/<name>/lost      JSON per frame without a position: t_s, frame, reason (tracks_lost.csv); the
+                           image annotations mark the point in red with the reason where it was last seen
   /motion/fit              JSON per frame: measured and fitted x_m, z_m, pitch_deg and the
                            fitted speed, for a Foxglove Plot panel (measured vs fit)
   /world/points            foxglove.SceneUpdate: reference points and tracked points in 3-D
@@ -29,6 +31,7 @@ from vidrecon.video import open_video
 GREEN = (0.1, 0.9, 0.2, 1.0)
 MAGENTA = (1.0, 0.1, 0.9, 1.0)
 YELLOW = (1.0, 0.85, 0.1, 1.0)
+RED = (1.0, 0.2, 0.2, 1.0)
 
 
 def _ts(t):
@@ -50,17 +53,22 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     )
     from vidrecon.calibrate import load_calibration
     from vidrecon.motion import CurveFunction
-    from vidrecon.track import load_tracks
+    from vidrecon.report import _last_seen
+    from vidrecon.track import load_lost, load_tracks
 
     case = load_case(case_path)
     conf = conf or stage_config("log", case.config)
     out_dir = Path(out_dir)
     cam, calib = load_calibration(out_dir)
     tracks = load_tracks(out_dir)
+    lost = load_lost(out_dir)
+    gone = _last_seen(tracks, lost)
     motion_path = out_dir / "motion.json"
     motion = read_json(motion_path) if motion_path.exists() else None
     video = video or open_video(case.video, case.fps)
     inputs = {"case": case.path, "video": case.video, "calibration": out_dir / "calibration.json", "tracks": out_dir / "tracks.csv"}
+    if (out_dir / "tracks_lost.csv").exists():
+        inputs["tracks_lost"] = out_dir / "tracks_lost.csv"
     if motion:
         inputs["motion"] = motion_path
     prov = provenance(inputs)
@@ -96,6 +104,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             ch_ann = ImageAnnotationsChannel("/camera/annotations", context=ctx)
             ch_scene = SceneUpdateChannel("/world/points", context=ctx)
             ch_tr = {n: foxglove.Channel(f"/tracks/{n}", context=ctx) for n in tracks}
+            ch_lost = {n: foxglove.Channel(f"/tracks/{n}/lost", context=ctx) for n in lost}
             ch_fit = foxglove.Channel("/motion/fit", context=ctx) if fits else None
             rows_by_frame = {}
             for n, d in tracks.items():
@@ -126,6 +135,12 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                     spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=d["x"][j], y=d["y"][j], z=d["z"][j]),
                                                              orientation=Quaternion(x=0, y=0, z=0, w=1)),
                                                    size=Vector3(x=0.04, y=0.04, z=0.04), color=col(GREEN)))
+                for n, u, v, why in gone.get(i, []):
+                    ch_lost[n].log({"t_s": t, "frame": i, "reason": why}, log_time=ns)
+                    if u is not None:
+                        texts.append(TextAnnotation(timestamp=stamp, position=Point2(x=u + 0.5 + 8, y=v + 0.5 + 14),
+                                                    text=f"{n} lost: {why}", font_size=12.0, text_color=col(RED),
+                                                    background_color=Color(r=0, g=0, b=0, a=0.5)))
                 points = [PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.Points, points=pts,
                                            outline_color=col(GREEN), fill_color=col(GREEN), thickness=6.0)]
                 if i in fit_px:

@@ -35,34 +35,68 @@ def load_pipeline(path) -> tuple[tuple, dict]:
     return stages, doc
 
 
-def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False) -> dict:
-    """Run `stages` in order on one case; returns {stage: path written}."""
+# stages whose failure still lets the later ones run (they draw what there is), with the file they would have written
+OPTIONAL = {"motion": "motion.json"}
+
+
+def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, keep_going=True) -> dict:
+    """Run `stages` in order on one case; returns {stage: path written}.
+
+    When `keep_going` and an OPTIONAL stage (motion) fails with a VidreconError (e.g. a point
+    tracked in too few frames), its stale output is removed, the error is printed as a WARNING,
+    the later stages (log, report) still run so run.mcap and overlay.mp4 show what happened, and
+    the error is raised at the end."""
     import importlib
+
+    from vidrecon.errors import VidreconError
 
     case = load_case(case_path)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     video = open_video(case.video, case.fps)
-    written = {}
+    written, failed = {}, None
     for name in stages:
         mod = importlib.import_module(f"vidrecon.{name}")
         conf = stage_config(name, case.config, override)
         t0 = time.perf_counter()
         kwargs = {"video": video} if "video" in mod.main.__code__.co_varnames else {}
-        written[name] = mod.main(conf, case.path, out_dir, **kwargs)
+        try:
+            written[name] = mod.main(conf, case.path, out_dir, **kwargs)
+        except VidreconError as e:
+            if not (keep_going and name in OPTIONAL and name != stages[-1]):
+                raise
+            stale = out_dir / OPTIONAL[name]
+            if stale.exists():
+                stale.unlink()
+            print(f"WARNING [{name}] failed: {e}; the later stages still run to show the tracking", file=sys.stderr)
+            failed = failed or (name, e)
+            continue
         if not quiet:
             print(f"[{name}] {time.perf_counter() - t0:.1f} s -> {written[name]}", file=sys.stderr)
+    if failed:
+        done = ", ".join(str(p) for p in written.values())
+        why = ""
+        if (out_dir / "tracks.csv").exists():
+            from vidrecon.track import tracking_summary
+
+            why = "; " + "; ".join(tracking_summary(out_dir).splitlines())
+        raise VidreconError(f"{failed[0]}: {failed[1]}{why} (written anyway: {done})")
     return written
 
 
 def summary(out_dir) -> str:
+    from vidrecon.track import tracking_summary
+
     out_dir = Path(out_dir)
     cal = read_json(out_dir / "calibration.json")
-    mo = read_json(out_dir / "motion.json")
-    lo, hi = mo["speed_ci95_mps"]
-    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points",
-             f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
-             f"({mo['speed_definition']})"]
+    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points"]
+    if (out_dir / "tracks.csv").exists():
+        lines.append(tracking_summary(out_dir))
+    if (out_dir / "motion.json").exists():
+        mo = read_json(out_dir / "motion.json")
+        lo, hi = mo["speed_ci95_mps"]
+        lines.append(f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
+                     f"({mo['speed_definition']})")
     for w in cal["warnings"]:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
@@ -114,7 +148,14 @@ def register(sub):
         stages, override = load_pipeline(args.pipeline) if args.pipeline else (STAGES, {})
         for k, v in load_override(args).items():
             override.setdefault(k, {}).update(v)
-        run(args.case, args.out, override, stages)
+        from vidrecon.errors import VidreconError
+
+        try:
+            run(args.case, args.out, override, stages)
+        except VidreconError:
+            if (Path(args.out) / "calibration.json").exists():
+                print(summary(args.out))  # what was measured, with the lost-frame reasons
+            raise
         print(summary(args.out))
         print(f"outputs in {args.out}")
         return 0

@@ -27,7 +27,24 @@ def _fits(motion):
     return {k: CurveFunction(c) for k, c in motion.get("curves", {}).items()}
 
 
-def overlay(case, video, cam, tracks, motion, path, fps_out=None):
+def _last_seen(tracks, lost):
+    """{frame: [(name, u, v, reason)]}: where each lost point was last (or next) seen, for marking it."""
+    out = {}
+    for n, fl in lost.items():
+        d = tracks.get(n)
+        for f, why in fl.items():
+            if d is None or not len(d["frame"]):
+                u = v = None
+            else:
+                j = int(np.clip(np.searchsorted(d["frame"], f) - 1, 0, len(d["frame"]) - 1))
+                u, v = d["u"][j], d["v"][j]
+            out.setdefault(int(f), []).append((n, u, v, why))
+    return out
+
+
+def overlay(case, video, cam, tracks, motion, path, fps_out=None, lost=None):
+    """Tracked points (green), the fitted reference point (magenta) and lost points (red: name
+    and reason at the last position seen) drawn on every frame."""
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = None
@@ -39,6 +56,7 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
     for n, d in tracks.items():
         for j, f in enumerate(d["frame"]):
             by_frame.setdefault(int(f), []).append((n, d["u"][j], d["v"][j]))
+    gone = _last_seen(tracks, lost or {})
     frames = []
     s = 1 << SHIFT
     for i, img in enumerate(video.frames):
@@ -48,6 +66,12 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
             cv2.drawMarker(im, (int(round(u)), int(round(v))), (60, 230, 60), cv2.MARKER_CROSS, 14, 1)
             cv2.circle(im, c, 2 * s, (60, 230, 60), 1, cv2.LINE_AA, SHIFT)
             cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1, cv2.LINE_AA)
+        for k, (n, u, v, why) in enumerate(gone.get(i, [])):
+            if u is not None:
+                cv2.drawMarker(im, (int(round(u)), int(round(v))), (40, 40, 230), cv2.MARKER_TILTED_CROSS, 10, 1)
+                cv2.putText(im, f"{n}: {why}", (int(u) + 8, int(v) + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (40, 40, 230), 1,
+                            cv2.LINE_AA)
+            cv2.putText(im, f"lost {n}: {why}", (12, 44 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 230), 1, cv2.LINE_AA)
         if fit_px is not None:
             c = (int(round(fit_px[i, 0] * s)), int(round(fit_px[i, 1] * s)))
             cv2.circle(im, c, 7 * s, (230, 40, 230), 1, cv2.LINE_AA, SHIFT)
@@ -108,7 +132,7 @@ def motion_plot(case, tracks, motion, path):
 def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     """Write overlay.mp4 and motion.png into out_dir; returns the overlay's path."""
     from vidrecon.calibrate import load_calibration
-    from vidrecon.track import load_tracks
+    from vidrecon.track import load_lost, load_tracks
 
     case = load_case(case_path)
     conf = conf or stage_config("report", case.config)
@@ -122,7 +146,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     if not conf["overlay"]:
         return out_dir / "motion.png"
     video = video or open_video(case.video, case.fps)
-    return overlay(case, video, cam, tracks, motion, out_dir / "overlay.mp4", conf["overlay_fps"] or None)
+    return overlay(case, video, cam, tracks, motion, out_dir / "overlay.mp4", conf["overlay_fps"] or None, load_lost(out_dir))
 
 
 def register(sub):

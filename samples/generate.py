@@ -2,7 +2,7 @@
 
     python samples/generate.py staged --out samples/staged [--seed 0] [--frames 160] [--k1 -0.2]
         [--brake-after-impact-s 0.01] [--container-fps 30] [--impact-frame 37] [--extra-refs] [--auto-distortion]
-        [--debris] [--crf 16] [--tune grain] [--noise 2] [--occluder 1.3,-3,0.35,2.0] [--occluder-target 1.0,0.025] [--track-static]
+        [--debris] [--crf 16] [--tune grain] [--codec mp4v] [--noise 2] [--occluder 1.3,-3,0.35,2.0] [--occluder-target 1.0,0.025] [--track-static]
     python samples/generate.py cctv --out samples/cctv [--seed 0] [--drop 12,20] [--dup 7]
 
 Each writes video.mp4 (H.264, grey), case.json (what a user would know: reference points with
@@ -78,6 +78,7 @@ class StagedSpec:
     gravity_mps2: float = 9.81
     # added later; at these defaults the output is byte-identical to earlier renders
     tune: str | None = None  # x264 tune, e.g. "grain": keeps the sensor noise that crf alone smooths away
+    codec: str | None = None  # None: H.264 (x264, crf); "mp4v": MPEG-4 Part 2 as cv2.VideoWriter writes it (crf unused)
     occluder: tuple | None = None  # (x_m, y_m, width_m, height_m): a dark post standing in front of the vehicle
     track_static: bool = False  # also list the floor and pole targets as `body: static` track points
     # (z_m, r_m): a static quadrant target of the vehicle markers' pattern on the occluder post (a look-alike, not
@@ -345,7 +346,7 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
             _add_truth(truth_pts[n], cam, w, vis)
         if progress and (i % 20 == 0 or i == spec.frames - 1):
             print(f"rendered {i + 1}/{spec.frames} frames", file=sys.stderr)
-    _write_video(out / "video.mp4", frames, spec.container_fps or spec.fps, spec.crf, spec.tune)
+    _write_video(out / "video.mp4", frames, spec.container_fps or spec.fps, spec.crf, spec.tune, spec.codec)
 
     # truth: vehicle pose and speeds
     x, z, th = staged_vehicle_pose(spec, times)
@@ -441,6 +442,9 @@ class CctvSpec:
     car_height: float = 1.45
     x_rear0: float = -9.0
     hub_height_m: float = 0.31
+    # added later; at these defaults the output is byte-identical to earlier renders
+    tune: str | None = None  # x264 tune (e.g. "grain")
+    codec: str | None = None  # None: H.264 (x264, crf); "mp4v": MPEG-4 Part 2 as cv2.VideoWriter writes it
 
 
 def cctv_camera(spec):
@@ -531,7 +535,7 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
             print(f"rendered {k + 1}/{len(src)} frames", file=sys.stderr)
     # timestamps: the recorder stamps each recorded frame with its true capture time; a
     # duplicate carries the next slot's time (the encoder repeats a frame to fill the slot)
-    _write_video(out / "video.mp4", frames, spec.fps, spec.crf)
+    _write_video(out / "video.mp4", frames, spec.fps, spec.crf, spec.tune, spec.codec)
     truth = {
         "kind": "cctv", "spec": _spec_dict(spec), "fps": spec.fps, "recorded_source_frames": src,
         "t_s": [i / spec.fps for i in src], "camera": cam.to_dict(), "speed_mps": spec.speed_mps,
@@ -553,7 +557,7 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
         "video": "video.mp4",
         "reference_points": ref_entries,
         "track": [{"name": "hub_front", "frame": f0, "px": _r(px), "plane": [0, 0, 1, spec.hub_height_m], "body": "vehicle",
-                   "target": "texture", "template_radius_px": 12}],
+                   "target": "auto", "template_radius_px": 12}],
         "notes": "CCTV sample: zebra-crossing stripe corners surveyed; front wheel hub tracked at hub height.",
     }
     write_bytes_atomic(out / "truth.json", dumps_json(truth).encode())
@@ -574,7 +578,7 @@ def _r(px):
     return [round(float(px[0]), 2), round(float(px[1]), 2)]
 
 
-_LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "occluder_target": None}  # recorded only when set
+_LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "occluder_target": None, "codec": None}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -582,9 +586,22 @@ def _spec_dict(spec):
             if not ((k in _QUIET_DEFAULTS and v == _QUIET_DEFAULTS[k]) or (k in _LATER_FIELDS and v == _LATER_FIELDS[k]))}
 
 
-def _write_video(path, frames, fps, crf, tune=None):
+def _write_video(path, frames, fps, crf, tune=None, codec=None):
     tmp = path.with_name(path.name + ".part.mp4")
-    write_video(tmp, frames, fps, crf=crf, tune=tune)
+    if codec == "mp4v":  # what an OpenCV user writes: cv2.VideoWriter with fourcc mp4v, default quality
+        import cv2
+
+        h, w = frames[0].shape[:2]
+        vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h), True)
+        if not vw.isOpened():
+            raise RuntimeError("cv2.VideoWriter cannot write mp4v here")
+        for im in frames:
+            vw.write(cv2.cvtColor(im, cv2.COLOR_GRAY2BGR) if im.ndim == 2 else im)
+        vw.release()
+    elif codec is None:
+        write_video(tmp, frames, fps, crf=crf, tune=tune)
+    else:
+        raise ValueError(f"codec: {codec!r} (None for H.264 or 'mp4v')")
     tmp.replace(path)
 
 
@@ -593,10 +610,10 @@ def _common_options(spec, a):
         spec.crf = a.crf
     if a.noise is not None:
         spec.noise_sigma = a.noise
-    if a.tune and isinstance(spec, StagedSpec):
+    if a.tune:
         spec.tune = a.tune
-    elif a.tune:
-        raise SystemExit("--tune: staged only")
+    if a.codec:
+        spec.codec = a.codec
 
 
 def main(argv=None):
@@ -617,6 +634,7 @@ def main(argv=None):
     p.add_argument("--impact-frame", type=int, help="staged: frame of first contact (default 37)")
     p.add_argument("--crf", type=int, help="x264 constant rate factor (default staged 16, CCTV 20)")
     p.add_argument("--tune", help="x264 tune, e.g. grain (keeps the sensor noise)")
+    p.add_argument("--codec", choices=["mp4v"], help="MPEG-4 Part 2 via cv2.VideoWriter instead of H.264")
     p.add_argument("--noise", type=float, help="sensor noise sigma (grey levels, default 2)")
     p.add_argument("--occluder", help="staged: x,y,width,height (m) of a dark post in front of the vehicle")
     p.add_argument("--occluder-target", help="staged: z,r (m) of a static look-alike quadrant target on the occluder post")

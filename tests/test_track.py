@@ -365,3 +365,79 @@ def test_short_track_still_writes_report_and_mcap(tmp_path, capsys):
     assert "/tracks/hub_front/lost" in topics and len(msgs) == len(lost) and msgs[0]["reason"] in LOST_REASONS
     s = summary(out)
     assert "tracked hub_front" in s and "occluded" in s
+
+
+@pytest.fixture(scope="session", params=["mp4v", "crf28"])
+def cctv_hubs(request, tmp_path_factory):
+    """Rendered CCTV (car at 50 km/h, 25 fps, sigma 2 noise) coded with mp4v (cv2.VideoWriter) or
+    x264 crf 28; both wheel hubs picked mid-track with a human-sized pick error (0.5 px)."""
+    from samples.generate import CctvSpec, render_cctv
+
+    codec = request.param
+    out = tmp_path_factory.mktemp(f"cctv_{codec}")
+    spec = CctvSpec(frames=30, x_rear0=-5.0, seed=3, codec="mp4v" if codec == "mp4v" else None,
+                    crf=28 if codec == "crf28" else 20)
+    render_cctv(spec, out, progress=False)
+    truth = json.loads((out / "truth.json").read_text())
+    rng = np.random.default_rng(11)
+    pts = []
+    for n in ("hub_front", "hub_rear"):
+        px = np.array(truth["points"][n]["px"])
+        inside = [k for k, p in enumerate(px) if 40 < p[0] < spec.width - 40]
+        f0 = inside[len(inside) // 2]
+        pts.append({"name": n, "frame": f0, "px": (px[f0] + rng.normal(0, 0.5, 2)).tolist(), "body": "vehicle", "radius": 12})
+    return {"codec": codec, "truth": truth, "frames": open_video(out / "video.mp4", 25.0).frames, "points": pts, "spec": spec}
+
+
+def _hub_errors(h, res, n):
+    s, kind = res[n]
+    px = np.array(h["truth"]["points"][n]["px"])
+    tyre_px = 0.31 * h["spec"].f_px / 12.0  # the whole wheel in view (~26 px radius at ~12 m)
+    in_view = (px[:, 0] > tyre_px) & (px[:, 0] < h["spec"].width - tyre_px)
+    f = np.array([x.frame for x in s], int)
+    e = np.hypot(*(np.array([[x.u, x.v] for x in s]) - px[f]).T)
+    return kind, e[in_view[f]], in_view[f].sum() / in_view.sum()
+
+
+def test_rendered_cctv_hubs_centre_model(cctv_hubs):
+    """Wheel hubs (dark hub disc in a light rim in a dark tyre) are recognised as circle targets and
+    tracked at their radial-symmetry centre: <= 0.3 px RMS, >= 90 % of the frames with the wheel in
+    view; the texture model (no centre) keeps the pick error."""
+    conf = stage_config("track", {})
+    auto = track_points(cctv_hubs["frames"], cctv_hubs["points"], conf)
+    tex = track_points(cctv_hubs["frames"], [dict(p, target="texture") for p in cctv_hubs["points"]], conf)
+    for n in ("hub_front", "hub_rear"):
+        kind, e, cover = _hub_errors(cctv_hubs, auto, n)
+        _, et, _ = _hub_errors(cctv_hubs, tex, n)
+        rms, rms_t = float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(et**2)))
+        print(f"{cctv_hubs['codec']} {n}: circle {rms:.3f} px RMS (max {e.max():.3f}), coverage {cover:.0%}; texture {rms_t:.3f} px")
+        assert kind == "circle" and rms <= 0.3 and cover >= 0.9
+        assert set(auto[n][0].lost.values()) <= {"outside_image"}
+
+
+def test_blob_centre_model():
+    """A plain dark blob (an unmarked head) moving at sub-pixel steps under sigma = 2 noise:
+    target 'blob' follows the centre of the blob (LoG extremum), not the pick."""
+    import cv2
+
+    S, n, size = 8, 20, 160
+    rng = np.random.default_rng(4)
+    g = (np.arange(size * S) + 0.5) / S - 0.5
+    X, Y = np.meshgrid(g, g)
+    centres = np.array([[40.3 + 3.37 * k, 70.6 + 0.41 * k] for k in range(n)])
+    frames = []
+    for c in centres:
+        fine = np.where((X - c[0]) ** 2 / 36 + (Y - c[1]) ** 2 / 49 < 1, 60.0, 150.0).astype(np.float32)
+        img = cv2.resize(fine, (size, size), interpolation=cv2.INTER_AREA) + rng.normal(0, 2, (size, size))
+        frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    conf = stage_config("track", {})
+    pick = (centres[0] + [1.2, -0.9]).tolist()
+    for target, limit in (("blob", 0.15), ("texture", None)):
+        s, kind = track_points(frames, [{"name": "b", "frame": 0, "px": pick, "target": target}], conf, repeats=1)["b"]
+        e = np.hypot(*(np.array([[x.u, x.v] for x in s]) - centres[[x.frame for x in s]]).T)
+        print(f"{target}: {np.sqrt(np.mean(e**2)):.3f} px RMS over {len(s)} frames")
+        assert len(s) == n
+        if limit:
+            assert kind == "blob" and np.sqrt(np.mean(e**2)) <= limit
+        else:
+            assert np.sqrt(np.mean(e**2)) > 1.0  # the texture model keeps the 1.5 px pick error

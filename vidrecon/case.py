@@ -88,7 +88,7 @@ SCHEMA = {
                     "px": _PX,
                     "plane": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4},
                     "body": {"enum": list(BODIES)},
-                    "target": {"enum": ["auto", "quadrant", "texture"]},
+                    "target": {"enum": ["auto", "quadrant", "circle", "blob", "texture"]},
                     "template_radius_px": {"type": "integer", "minimum": 3, "maximum": 64},
                 },
             },

@@ -150,7 +150,7 @@ class Geometry:
         return self._cache["nominal"]
 
     def is_texture(self, name):
-        return self.kinds.get(name, "texture") not in ("quadrant",)
+        return self.kinds.get(name, "texture") not in ("quadrant", "circle", "blob")  # those have a centre model
 
     def draws(self, source):
         """List of {name: world (n,3)} for source calibration | jackknife | pick | plane."""

@@ -122,3 +122,118 @@ def point_symmetry(img, p, radius: float = 7.0) -> float:
     D = P - float((w * P).sum() / w.sum())
     den = float((w * D * D).sum())
     return float((w * D * D[::-1, ::-1]).sum() / den) if den > 1e-6 else 0.0
+
+
+def _radial_ls(img, q, radius, sigma_px):
+    """One radial-symmetry solve with the window centred at q: (centre, gx, gy, X, Y) or None."""
+    R = int(math.ceil(1.5 * radius)) + 2  # the Gaussian window (sigma radius / 2) is ~0 at the patch edge
+    h, w = img.shape[:2]
+    x0, y0 = int(round(q[0])) - R, int(round(q[1])) - R
+    if x0 < 0 or y0 < 0 or x0 + 2 * R + 1 > w or y0 + 2 * R + 1 > h:
+        return None
+    P = np.asarray(img[y0 : y0 + 2 * R + 1, x0 : x0 + 2 * R + 1], np.float32)
+    if sigma_px > 0:
+        P = cv2.GaussianBlur(P, (0, 0), sigma_px)
+    a, b, c, d = P[:-1, :-1], P[:-1, 1:], P[1:, :-1], P[1:, 1:]
+    gx = cv2.blur(0.5 * ((b - a) + (d - c)), (3, 3))
+    gy = cv2.blur(0.5 * ((c - a) + (d - b)), (3, 3))
+    g = np.arange(2 * R, dtype=np.float32) + 0.5
+    X, Y = np.meshgrid(g + x0, g + y0)  # pixel-corner positions, image px
+    g2 = gx * gx + gy * gy
+    dist2 = (X - q[0]) ** 2 + (Y - q[1]) ** 2
+    wgt = g2 * np.exp(-dist2 / (0.5 * radius * radius))
+    gn = np.sqrt(g2) + 1e-12
+    nx, ny = -gy / gn, gx / gn  # unit normal of each gradient line
+    A = np.array([[np.sum(wgt * nx * nx), np.sum(wgt * nx * ny)], [np.sum(wgt * nx * ny), np.sum(wgt * ny * ny)]])
+    if float(np.trace(A)) <= 1e-9 or np.linalg.cond(A) > 1e6:
+        return None
+    proj = nx * X + ny * Y
+    rhs = np.array([np.sum(wgt * nx * proj), np.sum(wgt * ny * proj)])
+    return np.linalg.solve(A, rhs), gx, gy, X, Y
+
+
+def radial_center(img, p, radius: float = 10.0, sigma_px: float = 0.0, iters: int = 3, max_shift: float = 3.0):
+    """Centre of a radially symmetric feature near p (u, v) px: a disc, a ring, a wheel hub or rim
+    (a circle seen obliquely is an ellipse, which is point symmetric, so its centre is found too),
+    a blob (with `sigma_px` smoothing first). Radial-symmetry centre after Parthasarathy (2012,
+    Nature Methods 9:724): every intensity gradient (Roberts cross at the pixel corners, 3x3
+    smoothed) defines a line; the centre is the point nearest all these lines in least squares
+    weighted by |grad|^2 and a Gaussian window (sigma `radius`/2) around the centre. The window
+    follows the centre: the fixed point is found by Newton steps (`iters`, Jacobian by finite
+    differences), which converge where plain re-centring oscillates on an ellipse.
+    Returns (q, radial score) or (None, 0); the score 0..1 is the share of windowed gradient
+    energy pointing along the radius from q (~0.9 for rings and discs, ~0.25 for an X-corner,
+    ~0.5 for random texture). The image of a circle's centre differs from the centre of its
+    ellipse by ~f r^2 tan(tilt) / Z^2 px (0.02 px for a 5 px hub disc, 0.3 px for a 23 px tyre
+    in the CCTV sample): keep `radius` to the hub's scale."""
+    p = np.asarray(p, float)
+    q = p.copy()
+    hstep = 0.5
+    for _ in range(iters):
+        f0 = _radial_ls(img, q, radius, sigma_px)
+        fx = _radial_ls(img, q + [hstep, 0], radius, sigma_px)
+        fy = _radial_ls(img, q + [0, hstep], radius, sigma_px)
+        if f0 is None or fx is None or fy is None:
+            return None, 0.0
+        r0 = f0[0] - q  # residual of the fixed point F(q) = q
+        J = np.column_stack([(fx[0] - q - [hstep, 0] - r0) / hstep, (fy[0] - q - [0, hstep] - r0) / hstep])
+        try:
+            dq = -np.linalg.solve(J, r0)
+        except np.linalg.LinAlgError:
+            return None, 0.0
+        if not np.all(np.isfinite(dq)) or np.hypot(*dq) > 2 * max_shift:
+            dq = r0
+        q = q + dq
+        if math.hypot(q[0] - p[0], q[1] - p[1]) > max_shift:
+            return None, 0.0
+        if math.hypot(*dq) < 1e-3:
+            break
+    f = _radial_ls(img, q, radius, sigma_px)
+    if f is None:
+        return None, 0.0
+    _, gx, gy, X, Y = f
+    dx, dy = X - q[0], Y - q[1]
+    d2 = dx * dx + dy * dy
+    g2 = gx * gx + gy * gy
+    m = np.exp(-d2 / (0.5 * radius * radius)) * (d2 >= 1.0) * g2
+    e = float(m.sum())
+    score = float((m * (gx * dx + gy * dy) ** 2 / (g2 * d2 + 1e-12)).sum() / e) if e > 1e-9 else 0.0
+    return q, score
+
+
+def blob_refine(img, p, sigma_px: float = 4.0, iters: int = 8, max_shift: float = 3.0):
+    """Centre of a blob (an unmarked head, a dark or bright spot) near p: the extremum of the
+    scale-normalised Laplacian of Gaussian at scale `sigma_px` (~ blob radius / sqrt 2), located
+    by fitting a quadric around the estimate as saddle_refine does (a maximum or minimum instead of
+    a saddle). Returns (q, strength) or (None, 0) when there is no extremum or it runs further
+    than `max_shift` px; strength = sqrt(det H) of the LoG response (grey levels/px^2, scaled)."""
+    p = np.asarray(p, float)
+    R = int(math.ceil(4 * sigma_px)) + 6
+    h, w = img.shape[:2]
+    x0, y0 = int(round(p[0])) - R, int(round(p[1])) - R
+    if x0 < 0 or y0 < 0 or x0 + 2 * R + 1 > w or y0 + 2 * R + 1 > h:
+        return None, 0.0
+    P = cv2.GaussianBlur(np.asarray(img[y0 : y0 + 2 * R + 1, x0 : x0 + 2 * R + 1], np.float32), (0, 0), sigma_px)
+    L = cv2.Laplacian(P, cv2.CV_32F, ksize=3) * float(sigma_px**2)
+    radius = max(2.0, sigma_px / 2)
+    dx, dy, wg, pinv = _grid(radius, 0.5)
+    q = p - [x0, y0]
+    strength = 0.0
+    for _ in range(iters):
+        if not (radius + 2 <= q[0] < 2 * R - radius - 2 and radius + 2 <= q[1] < 2 * R - radius - 2):
+            return None, 0.0
+        mx = (q[0] + dx).astype(np.float32).reshape(1, -1)
+        my = (q[1] + dy).astype(np.float32).reshape(1, -1)
+        vals = cv2.remap(L, mx, my, cv2.INTER_CUBIC).ravel() * wg
+        a, b, c, d, e, _ = (pinv @ vals).tolist()
+        det = 4 * a * c - b * b
+        if det <= 0:
+            return None, 0.0
+        strength = math.sqrt(det)
+        su, sv = -(2 * c * d - b * e) / det, -(2 * a * e - b * d) / det
+        q = q + (su, sv)
+        if math.hypot(q[0] + x0 - p[0], q[1] + y0 - p[1]) > max_shift:
+            return None, 0.0
+        if math.hypot(su, sv) < 1e-4:
+            break
+    return q + [x0, y0], strength

@@ -51,7 +51,7 @@ from vidrecon.case import load_case
 from vidrecon.config import stage_config
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance, write_csv_atomic
-from vidrecon.subpixel import point_symmetry, saddle_refine
+from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine
 from vidrecon.video import open_video
 
 HEADER = ["name", "frame", "t", "u", "v", "x", "y", "z", "quality", "u_std", "v_std", "n_runs", "segment"]
@@ -218,14 +218,23 @@ def locate_saddle(img, p, conf, sigma=None, radius=None):
     return best, best_s
 
 
-def classify_target(img, p, conf):
-    """('quadrant', saddle point) when an X-corner target is found near p, else ('texture', p).
+def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None):
+    """(kind, centre) of the target picked at p: ('quadrant', saddle point) when an X-corner
+    target is found near p; else ('circle', radial-symmetry centre) when the feature within the
+    template radius is radially symmetric (a wheel hub or rim, a round marker); else ('texture', p).
 
     A quadrant target is a strong saddle that is also point-symmetric about it; real-world
-    features (a head, a wheel, a kerb) often have a saddle-like spot but are not symmetric."""
-    q, s = locate_saddle(img, p, conf)
+    features (a head, a wheel, a kerb) often have a saddle-like spot but are not symmetric. A
+    circle needs `circle_min_radial` of its gradient energy pointing along the radius and point
+    symmetry `circle_min_symmetry` (a hub in the CCTV sample: 0.95 and 0.99). Blobs (an unmarked
+    head) are not chosen automatically: set target = "blob" (real heads are rarely round enough)."""
+    q, s = locate_saddle(img, p, conf, sigma, radius)
     if q is not None and s >= conf["saddle_min_strength"] and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]:
         return "quadrant", q
+    r = int(template_radius or conf["template_radius_px"])
+    q, sc = radial_center(img, p, r, 0.0, max_shift=conf["circle_pick_search_px"])
+    if q is not None and sc >= conf["circle_min_radial"] and point_symmetry(img, q, r) >= conf["circle_min_symmetry"]:
+        return "circle", q
     return "texture", np.asarray(p, float)
 
 
@@ -271,32 +280,49 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
     if vary and run > 0:  # a repeat looks through slightly different windows, as a second operator would
         f = (1.0, 0.9, 1.1, 0.95, 1.05)[run % 5]
         sigma, srad = sigma * f, srad * f
+    r = int(radius or conf["template_radius_px"])
+    if vary and run > 0:
+        r = max(4, r + (0, -1, 1, -2, 2)[run % 5])
     p = np.asarray(px, float) + rng_offset
-    if target in ("quadrant", "texture"):
+    if target in ("quadrant", "texture", "circle", "blob"):
         kind = target
         if kind == "quadrant":
             q, _ = locate_saddle(img0, p, conf, sigma, srad)
             if q is None:  # the perturbed pick fell outside the target: start from the pick itself
                 q, _ = locate_saddle(img0, px, conf, sigma, srad)
             p = q if q is not None else p
+        elif kind in ("circle", "blob"):
+            q, _ = _centre_at(kind, img0, p, r, conf, conf["circle_pick_search_px"])
+            if q is None:
+                q, _ = _centre_at(kind, img0, np.asarray(px, float), r, conf, conf["circle_pick_search_px"])
+            p = q if q is not None else p
     else:
-        q, s = locate_saddle(img0, p, conf, sigma, srad)
-        quad = (q is not None and s >= conf["saddle_min_strength"]
-                and point_symmetry(img0, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"])
-        kind, p = ("quadrant", q) if quad else ("texture", p)
-    r = int(radius or conf["template_radius_px"])
-    if vary and run > 0:
-        r = max(4, r + (0, -1, 1, -2, 2)[run % 5])
+        kind, p = classify_target(img0, p, conf, sigma, srad, r)
     ref = _patch(img0, p, r)
-    sym = point_symmetry(img0, p, conf["symmetry_radius_px"]) if kind == "quadrant" else 1.0
+    if kind == "quadrant":
+        sym = point_symmetry(img0, p, conf["symmetry_radius_px"])
+    elif kind == "circle":
+        sym = point_symmetry(img0, p, r)
+    elif kind == "blob":
+        sym = _centre_at(kind, img0, p, r, conf, 1.0)[1]  # blob strength at the pick
+    else:
+        sym = 1.0
     runs = []
     for d in (+1, -1):
         runs.append(_Run(name, run, kind, d, start_frame, r, sigma, srad, ref, ref.copy(), p.copy(), sym))
-    runs[0].out[start_frame] = (float(p[0]), float(p[1]), float(max(0.0, sym)))  # quality at the pick: the anchor score
-    for r in runs:
-        r.hist.append((start_frame, float(p[0]), float(p[1])))
-        r.last_img = img0
+    q0 = 1.0 if kind == "blob" else max(0.0, sym)
+    runs[0].out[start_frame] = (float(p[0]), float(p[1]), float(q0))  # quality at the pick: the anchor score
+    for rr in runs:
+        rr.hist.append((start_frame, float(p[0]), float(p[1])))
+        rr.last_img = img0
     return runs, kind
+
+
+def _centre_at(kind, img, p, radius, conf, max_shift):
+    """Centre model of a circle (radial symmetry) or blob (LoG extremum) target near p: (q, score) or (None, 0)."""
+    if kind == "circle":
+        return radial_center(img, p, radius, 0.0, max_shift=max_shift)
+    return blob_refine(img, p, conf["blob_sigma_px"] or radius / 2.5, max_shift=max_shift)
 
 
 def _lk_predict(prev, cur, runs, conf):
@@ -409,6 +435,22 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
         if np.isfinite(lk_pred[0]) and np.hypot(*(q - lk_pred)) > conf["lk_agree_px"]:
             return None, "forward_backward"
         return (q, score, max(0.0, sym), None), None
+    if run.kind in ("circle", "blob"):
+        q, sc = _centre_at(run.kind, img, p, run.r, conf, conf["drift_max_px"])
+        if q is None:
+            return None, "occluded"
+        if run.kind == "circle":
+            sym = point_symmetry(img, q, run.r)
+            need = min(conf["circle_min_symmetry"], run.sym_ref - conf["symmetry_drop"])
+            if wide:
+                need = min(conf["circle_min_symmetry"] + 0.5 * (1 - conf["circle_min_symmetry"]), run.sym_ref - 0.5 * conf["symmetry_drop"])
+            if sc < conf["circle_min_radial"] or sym < need:
+                return None, "occluded"
+            return (q, score, max(0.0, sym), None), None
+        rel = sc / max(run.sym_ref, 1e-9)  # blob: LoG strength relative to the pick
+        if rel < conf["blob_min_strength"]:
+            return None, "occluded"
+        return (q, score, float(min(1.0, rel)), None), None
     if conf["drift_correction"]:
         q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin)
         if q is None or cc < conf["drift_ref_ncc"] or np.hypot(*(q - p)) >= conf["drift_max_px"]:

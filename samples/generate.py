@@ -290,7 +290,8 @@ def staged_camera(spec):
                           spec.camera_target, dist=[spec.k1, spec.k2, 0, 0, 0], width=spec.width, height=spec.height)
 
 
-def render_staged(spec: StagedSpec, out: Path, progress=True):
+def render_staged(spec: StagedSpec, out: Path, progress=True, on_frames=None):
+    """Render the staged clip into `out`; `on_frames(frames)` (optional) gets the uint8 frames before encoding."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(spec.seed)
@@ -346,6 +347,8 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
             _add_truth(truth_pts[n], cam, w, vis)
         if progress and (i % 20 == 0 or i == spec.frames - 1):
             print(f"rendered {i + 1}/{spec.frames} frames", file=sys.stderr)
+    if on_frames is not None:
+        on_frames(frames)
     _write_video(out / "video.mp4", frames, spec.container_fps or spec.fps, spec.crf, spec.tune, spec.codec)
 
     # truth: vehicle pose and speeds

@@ -264,6 +264,13 @@ def test_real_cctv_footage():
     assert set(range(0, 21)) <= set(frames)  # followed while in view
     assert np.all(np.diff(uv[:, 0]) < 0)  # walking left all the time: no jump back onto the background
     assert np.abs(uv[:, 1] - 246).max() < 15
+    from vidrecon.track import LOST_REASONS
+
+    # identity across the lamp post: the head goes behind the sign at frame ~22 and is not taken back on
+    # the background or the other pedestrians standing there; every frame without a row says why
+    assert set(head.lost) == set(range(60)) - set(frames) and set(head.lost.values()) <= set(LOST_REASONS)
+    after = uv[np.array(frames) > 21]
+    assert len(after) == 0 or (after[:, 0] < 449).all()
 
 
 def _on_lookalike(clip, samples, within_px=3.0):
@@ -441,3 +448,29 @@ def test_blob_centre_model():
             assert kind == "blob" and np.sqrt(np.mean(e**2)) <= limit
         else:
             assert np.sqrt(np.mean(e**2)) > 1.0  # the texture model keeps the 1.5 px pick error
+
+
+def test_real_cctv_dublin_car_followed():
+    """Real street CCTV (SafeCross Dublin, 384x330, 30 fps, 217 frames): the rear of the dark car
+    in the queue, picked in frame 0, is followed while it pulls away (v falls by > 15 px) and
+    cyclists ride past in front of it: rows in >= 90 % of the frames, every missing frame with a
+    reason, and no row further than 2.5 px from a smooth (quintic) motion through all rows (a jump
+    onto a cyclist or the background would be tens of px)."""
+    from pathlib import Path
+
+    from vidrecon.config import load_defaults
+    from vidrecon.track import LOST_REASONS
+
+    v = open_video(Path(__file__).parent / "data/safecross-dublin/example.mp4")
+    conf = load_defaults("track")
+    conf["progress"] = False
+    s, kind = track_points(v.frames, [{"name": "car", "frame": 0, "px": (183, 154), "body": "vehicle", "radius": 10}], conf)["car"]
+    fr = np.array([x.frame for x in s])
+    uv = np.array([[x.u, x.v] for x in s])
+    assert len(v) == 217 and len(s) >= 0.9 * len(v)
+    assert set(s.lost) == set(range(len(v))) - set(fr) and set(s.lost.values()) <= set(LOST_REASONS)
+    assert uv[0, 1] - uv[-1, 1] > 15
+    r = np.hypot(*[uv[:, j] - np.polyval(np.polyfit(fr, uv[:, j], 5), fr) for j in (0, 1)])
+    print(f"Dublin car: {kind}, {len(s)}/{len(v)} frames, lost {sorted(set(s.lost.values()))}, "
+          f"off a smooth motion by max {r.max():.2f} px (RMS {np.sqrt(np.mean(r ** 2)):.2f})")
+    assert r.max() < 2.5

@@ -36,7 +36,7 @@ def main():
         "grid": {"speed_kph": [20.0 + 2.0 * i for i in range(args.runs // per)]},
         "distributions": {"friction_pedestrian_ground": {"dist": "uniform", "low": 0.5, "high": 0.7}},
     } if args.mujoco else {
-        "runner": "vidrecon.throw.projection:sweep_runner",
+        "runner": "vidrecon.throw.sweeps:sweep_runner",
         "seed": 1,
         "samples": per,
         "fixed": {"model": "wrap", "n_mc": args.n_mc},

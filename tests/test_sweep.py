@@ -11,7 +11,7 @@ from vidrecon.errors import VidreconError
 from vidrecon.sweep import expand, load_sweep, run_sweep
 
 SWEEP = """
-runner = "vidrecon.throw.projection:sweep_runner"
+runner = "vidrecon.throw.sweeps:sweep_runner"
 seed = 7
 samples = 3
 [fixed]
@@ -100,7 +100,7 @@ def test_serial_pool_ray_identical(sweep_file, tmp_path, ray_local):
 
 
 def test_failed_runs_are_recorded(tmp_path):
-    spec = {"runner": "vidrecon.throw.projection:sweep_runner", "fixed": {"speed_mps": 10.0},
+    spec = {"runner": "vidrecon.throw.sweeps:sweep_runner", "fixed": {"speed_mps": 10.0},
             "grid": {"model": ["wrap", "bogus"]}}
     s = run_sweep(spec, tmp_path, workers=1, progress=False)
     assert s["n_failed"] == 1 and s["failed_runs"] == [1]

@@ -528,3 +528,89 @@ def model_spread(sel: Selection, t_eval, order, min_weight=1e-3):
             continue
         acc += wgt * (fit(t_eval, order) - q0) ** 2
     return np.sqrt(acc)
+
+
+# --------------------------------------------------------------------------------------------
+# JSON descriptions of fitted curves (motion.json "curves") and their evaluation
+# --------------------------------------------------------------------------------------------
+def curve_doc(fit, unit, scale=1.0, shift=0.0, sel=None, noise=None):
+    """JSON description of a fitted curve; evaluate it with evaluate_curve(doc, t_s).
+    `shift` (in the fit's unit) is subtracted from the curve; `scale` converts units."""
+    p = fit.params
+    d = {"model": fit.family, "label": fit.label, "unit": unit}
+    if fit.family == "polynomial":
+        coef = np.array(p["coef"], float)
+        coef[0] -= shift
+        d.update({"degree": p["degree"], "coef": (coef * scale).tolist(), "domain_s": p["domain_s"],
+                  "basis": "numpy.polynomial.Polynomial(coef, domain=domain_s): power series in s = (2t - (t0 + t1)) / (t1 - t0)"})
+    elif fit.family == "smoothing_spline":
+        d.update({"degree": 3, "coef": ((np.array(p["coef"]) - shift) * scale).tolist(), "knots_s": p["knots_s"],
+                  "domain_s": p["domain_s"], "lam_rel": p["lam_rel"], "effective_dof": fit.n_params,
+                  "basis": "scipy.interpolate.BSpline(knots_s, coef, 3) evaluated at t (s)"})
+    elif fit.family == "braking":
+        d.update({"degree": 2, "coef": [(p["c0"] - shift) * scale, p["c1"] * scale, p["a"] * scale],
+                  "onset_s": p["onset_s"], "t_ref_s": p["t_ref_s"], "domain_s": p["domain_s"],
+                  "basis": "y(t) = coef[0] + coef[1] (t - t_ref_s) - coef[2]/2 max(t - onset_s, 0)^2 (coef[2] = deceleration)"})
+    elif fit.family == "free_flight":
+        c3 = p.get("c3", -0.5 * p.get("g_fixed_mps2", 0.0))
+        d.update({"degree": 2, "coef": [(p["c0"] - shift) * scale, p["c1"] * scale, p.get("c2", 0.0) * scale, c3 * scale],
+                  "onset_s": p["onset_s"], "t_ref_s": p["t_ref_s"], "domain_s": p["domain_s"],
+                  "airborne_throughout": p["airborne_throughout"],
+                  "basis": "y(t) = coef[0] + coef[1] tau + coef[2] h + coef[3] h^2, tau = t - t_ref_s, h = max(t - onset_s, 0) "
+                           "(h = tau when airborne_throughout)"})
+    r = fit.residuals
+    d.update({"residual_rms": float(np.sqrt(np.mean(r**2))) * scale, "n": len(r)})
+    if noise:
+        d["residual_lag1_autocorr"] = noise["lag1_autocorr"]
+        d["noise"] = {k: (v * scale if k == "sigma_rms" else v) for k, v in noise.items()}
+    if sel is not None:
+        rows = sorted(sel.table, key=lambda r_: r_["cv_rms"])
+        win = next(r_ for r_ in rows if r_["label"] == fit.label)
+        others = [r_ for r_ in rows if r_["label"] != fit.label]
+        d["selection"] = {
+            "criterion": sel.criterion, "winner": fit.label,
+            "margin": (others[0]["cv_rms"] / win["cv_rms"] if others and win["cv_rms"] > 0 else None),
+            "margin_note": "CV RMS of the best other model / CV RMS of the winner (> 1: the winner predicts held-out frames better)",
+            "scores": [{**r_, "cv_rms": r_["cv_rms"] * scale, "residual_rms": r_["residual_rms"] * scale} for r_ in rows],
+        }
+    return d
+
+
+def evaluate_curve(c: dict, t, order=0):
+    """Evaluate a curve description written by curve_doc at times t (s); result in c["unit"]."""
+    t = np.asarray(t, float)
+    m = c.get("model", "polynomial")
+    if m == "polynomial":
+        P = Polynomial(c["coef"], domain=c["domain_s"])
+        return (P.deriv(order) if order else P)(t)
+    if m == "smoothing_spline":
+        from scipy.interpolate import BSpline
+
+        b = BSpline(np.asarray(c["knots_s"]), np.asarray(c["coef"]), 3)
+        return (b.derivative(order) if order else b)(t)
+    tau = t - c["t_ref_s"]
+    if m == "braking":
+        c0, c1, a = c["coef"]
+        h = np.clip(t - c["onset_s"], 0, None)
+        return [c0 + c1 * tau - 0.5 * a * h**2, c1 - a * h, -a * (h > 0), 0 * t][min(order, 3)]
+    if m == "free_flight":
+        c0, c1, c2, c3 = c["coef"]
+        if c.get("airborne_throughout") or c.get("onset_s") is None:
+            h, step = tau, np.ones_like(t)
+        else:
+            h, step = np.clip(t - c["onset_s"], 0, None), (t > c["onset_s"]).astype(float)
+        return [c0 + c1 * tau + c2 * h + c3 * h**2, c1 + c2 * step + 2 * c3 * h, 2 * c3 * step, 0 * t][min(order, 3)]
+    raise VidreconError(f"curve model '{m}' is unknown")
+
+
+class CurveFunction:
+    """Callable view of a curve description (motion.json curves.*): f(t_s), f.deriv()."""
+
+    def __init__(self, doc, order=0):
+        self.doc, self.order = doc, order
+
+    def __call__(self, t):
+        return evaluate_curve(self.doc, t, self.order)
+
+    def deriv(self, m=1):
+        return CurveFunction(self.doc, self.order + m)

@@ -12,3 +12,13 @@ class CaseError(VidreconError):
         self.file = str(file)
         self.field = field
         super().__init__(f"{file}: {field}: {message}" if field else f"{file}: {message}")
+
+
+def unknown_message(what: str, name: str, valid) -> str:
+    """"what: unknown 'name' (did you mean 'x'? valid: a, b, c)" -- for a misspelled stage, table or key."""
+    import difflib
+
+    valid = sorted(valid)
+    close = difflib.get_close_matches(str(name), valid, n=1)
+    hint = f"did you mean '{close[0]}'? " if close else ""
+    return f"{what}: unknown '{name}' ({hint}valid: {', '.join(valid)})"

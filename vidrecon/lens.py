@@ -640,10 +640,10 @@ def register(subparsers):
 
 
 def _conf(args):
-    from vidrecon.cli import load_override
+    from vidrecon.commands import load_override
     from vidrecon.config import stage_config
 
-    return stage_config("lens", None, load_override(args))
+    return stage_config("lens", None, load_override(args, ("lens",)))
 
 
 def _cli_lens(args) -> int:

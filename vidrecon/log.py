@@ -23,7 +23,7 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.outputs import atomic_path, provenance, read_json
+from vidrecon.outputs import atomic_path, provenance
 from vidrecon.video import open_video
 
 GREEN = (0.1, 0.9, 0.2, 1.0)
@@ -48,19 +48,21 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         CameraCalibration, Color, CompressedImage, ImageAnnotations, Point2, PointsAnnotation,
         PointsAnnotationType, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation, Vector3,
     )
-    from vidrecon.calibrate import load_calibration
-    from vidrecon.motion import CurveFunction
-    from vidrecon.track import load_tracks
+    from vidrecon.camera import Camera
+    from vidrecon.curves import CurveFunction
+    from vidrecon.rundir import RunDir
 
     case = load_case(case_path)
     conf = conf or stage_config("log", case.config)
     out_dir = Path(out_dir)
-    cam, calib = load_calibration(out_dir)
-    tracks = load_tracks(out_dir)
-    motion_path = out_dir / "motion.json"
-    motion = read_json(motion_path) if motion_path.exists() else None
+    rd = RunDir(out_dir)
+    calib = rd.read_calibration()
+    cam = Camera.from_dict(calib["camera"])
+    tracks = rd.read_tracks()
+    motion_path = rd.motion
+    motion = rd.read_motion() if motion_path.exists() else None
     video = video or open_video(case.video, case.fps)
-    inputs = {"case": case.path, "video": case.video, "calibration": out_dir / "calibration.json", "tracks": out_dir / "tracks.csv"}
+    inputs = {"case": case.path, "video": case.video, "calibration": rd.calibration, "tracks": rd.tracks}
     if motion:
         inputs["motion"] = motion_path
     prov = provenance(inputs)
@@ -87,7 +89,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         fit_px = {i: p for i, p in enumerate(cam.project(W))}
 
     ctx = foxglove.Context()
-    out = out_dir / "run.mcap"
+    out = rd.run_mcap
     with atomic_path(out) as tmp:
         tmp.unlink()
         with foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx) as writer:
@@ -162,7 +164,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
 
 
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
 
     stage_command(sub, "log", "write run.mcap (frames, tracks as image annotations, fits as series) for Foxglove", main,
                   lambda path, args: f"wrote {path}")

@@ -13,7 +13,7 @@ motion and pitch (a rigid offset fitted over the clip) and compared with their o
 000 Fig. B3). The speed at impact is dX/dt of the X model at the impact frame; `speed_series`
 gives it at every tracked frame.
 
-Case without a `vehicle` block (CCTV): the speed along the track of one point (vidrecon.speed).
+Case without a `vehicle` block (CCTV): the speed along the track of one point (`along_track`, below).
 
 Uncertainty (95 %, normal): the quadrature sum of
   tracking+fit   G Sigma G^T: G the model's linear influence on the speed, Sigma the noise of the
@@ -24,7 +24,7 @@ Uncertainty (95 %, normal): the quadrature sum of
                  point by the pick error (pick_sigma_px), i.e. it moves in a shifted plane;
   plane          the declared plane's position known to plane_sigma_m;
   model          spread of the candidate models' speeds weighted by their CV weights.
-Frames: duplicated frames are dropped and dropped frames re-timed first (vidrecon.speed).
+Frames: duplicated frames are dropped and dropped frames re-timed first (vidrecon.timing).
 Free bodies (track body "free") get a free-flight fit of Z; g_measured / g checks scale x fps^2.
 Writes motion.json and, with a vehicle, vehicle_motion.csv (t_s, x_m, z_m, pitch_rad at table_step_s).
 """
@@ -34,345 +34,99 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from numpy.polynomial import Polynomial
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.curves import Z95, model_spread, noise_covariance, parse_candidates, select
+from vidrecon.curves import Z95, CurveFunction, curve_doc, evaluate_curve, parse_candidates
 from vidrecon.errors import VidreconError
-from vidrecon.outputs import provenance, read_json, write_csv_atomic, write_json_atomic
+from vidrecon.outputs import provenance
+from vidrecon.rundir import RunDir
+from vidrecon.timing import prepare_timing, principal_s
+from vidrecon.uncertainty import UNC_NOTE, Geometry, Measured, derivative_series, uncertainty_doc
 
-
-# --------------------------------------------------------------------------------------------
-# geometry: world tracks and their perturbations
-# --------------------------------------------------------------------------------------------
-def _calibration_samples(calib, n, seed):
-    """Cameras drawn from the calibration covariance (Monte Carlo over the free parameters)."""
-    from vidrecon.calibrate import _pack, _unpack
-    from vidrecon.camera import Camera
-
-    cam = Camera.from_dict(calib["camera"])
-    names = calib["covariance"]["names"]
-    C = np.asarray(calib["covariance"]["matrix"], float)
-    if not names or n <= 1 or not np.all(np.isfinite(C)):
-        return []
-    base = _pack(cam)
-    mean = np.array([base[p] for p in names])
-    rng = np.random.default_rng(seed)
-    draws = rng.multivariate_normal(mean, C, size=n, method="eigh")
-    out = []
-    for x in draws:
-        vals = {**base, **dict(zip(names, x))}
-        if "f" in names:
-            vals["fx"] = vals["fy"] = vals["f"]
-        out.append(_unpack(vals, cam))
-    return out
-
-
-def _jackknife_cameras(calib):
-    """Cameras re-solved with each reference point left out (same method and free parameters).
-    The jackknife spread is robust to unequal and correlated reference-point errors, which the
-    least-squares covariance assumes away."""
-    from vidrecon.calibrate import solve
-    from vidrecon.camera import Camera
-
-    refs = calib.get("reference_points", [])
-    free = calib["covariance"]["names"]
-    if len(refs) < 6 or not free:
-        return []
-    cam = Camera.from_dict(calib["camera"])
-    intr_free = {"f", "fx", "fy"} & set(free)
-    known = None if intr_free else Camera(cam.fx, cam.fy, cam.cx, cam.cy, dist=cam.dist, width=cam.width, height=cam.height)
-    dist_free = [k for k in ("k1", "k2", "p1", "p2", "k3") if k in free]
-    distortion = {(): "none", ("k1",): "k1", ("k1", "k2"): "k1k2", ("k1", "k2", "k3"): "k1k2k3"}.get(tuple(dist_free), "full")
-    W = np.array([r["world"] for r in refs], float)
-    P = np.array([r["px_used"] for r in refs], float)
-    size = tuple(calib.get("image_size_px") or (cam.width, cam.height))
-    out = []
-    for i in range(len(refs)):
-        keep = np.arange(len(refs)) != i
-        try:
-            c, _, _ = solve(W[keep], P[keep], size, known, calib.get("method", "auto"), distortion, "cx" not in free)
-        except (VidreconError, ValueError, np.linalg.LinAlgError):
-            continue
-        out.append(c)
-    return out
+# re-exported: readers of motion.json curves (log, report, compare) import them from here
+__all__ = ["main", "CurveFunction", "curve_doc", "evaluate_curve", "target_kinds", "pitch_series", "speed_point",
+           "along_track", "motion_doc", "Geometry", "Measured"]
 
 
 def target_kinds(out_dir, case) -> dict:
-    """Target kind per tracked point (quadrant/texture) from the tracks.csv comment, else the case."""
+    """Target kind per tracked point (quadrant/texture) from tracks.csv's `target` column, else the case."""
     kinds = {t.name: t.target for t in case.track}
-    p = Path(out_dir) / "tracks.csv"
-    if p.exists():
-        with open(p) as fh:
-            for ln in fh:
-                if not ln.startswith("#"):
-                    break
-                if ln.startswith("# targets:"):
-                    for item in ln[len("# targets:"):].split(";")[0].split(","):
-                        if "=" in item:
-                            n, k = item.strip().split("=", 1)
-                            kinds[n.strip()] = k.strip()
+    kinds.update(RunDir(out_dir).read_track_targets())
     return kinds
 
 
-class Geometry:
-    """World tracks of every point and their Monte Carlo perturbations by source."""
+# --------------------------------------------------------------------------------------------
+# speed along the track (a case without a vehicle block; also the speed stage)
+# --------------------------------------------------------------------------------------------
+def speed_point(case, tr, conf, name=None) -> str:
+    """The point whose speed is measured: `name`, else config point, else the first tracked
+    vehicle point, then free, then pedestrian (a walking/running speed from CCTV)."""
+    want = name or conf.get("point") or ""
+    if want:
+        if case.track_point(want) is None:
+            raise VidreconError(f"speed point '{want}' is not a track point of the case (track[].name)")
+        if want not in tr:
+            raise VidreconError(f"speed point '{want}' was not tracked (no rows in tracks.csv)")
+        return want
+    for body in ("vehicle", "free", "pedestrian_head"):
+        for tp in case.track:
+            if tp.body == body and tp.name in tr:
+                return tp.name
+    raise VidreconError("motion: no tracked moving point (body vehicle, free or pedestrian_head) to measure a speed from; "
+                        "static points only give the camera's stability")
 
-    def __init__(self, case, cam, calib, tracks, kinds, conf):
-        self.case, self.cam, self.tr, self.kinds, self.conf, self.calib = case, cam, tracks, kinds, conf, calib
-        self.n_mc = int(conf["calibration_mc_samples"])
-        self.seed = int(conf["seed"])
-        self.cams = _calibration_samples(calib, self.n_mc, self.seed)
-        # the calibration covariance scales with the residual variance of 2N - p degrees of freedom
-        from scipy.stats import t as student_t
 
-        dof = max(1, 2 * len(calib.get("reference_points", [])) - len(calib["covariance"]["names"]))
-        self.calibration_dof = dof
-        self.calibration_t_factor = float(student_t.ppf(0.975, dof) / 1.959963984540054)
-        self._cache = {}
+def along_track(case, geo, ref, conf, timing):
+    """Speed of `ref` along its principal direction with model selection; dict of results."""
+    d = geo.tr[ref]
+    t = d["t"]
+    if len(t) < 5:
+        raise VidreconError(f"speed: {ref} was tracked in only {len(t)} frames")
+    W0 = geo.nominal()[ref]
+    _, u = principal_s(W0)
 
-    def plane(self, name):
-        return self.case.track_point(name).plane
+    def extract(W):
+        return (W[ref] - W[ref][0]) @ u
 
-    def uv(self, name):
-        d = self.tr[name]
-        return np.column_stack([d["u"], d["v"]])
+    cands = parse_candidates(conf["candidates_track"], conf["g_mps2"])
+    m = Measured(geo, t, extract, [ref], cands, conf, None, "speed along the track")
+    if case.impact_frame is not None:
+        t_eval = timing.time_of_frame(case.impact_frame)
+        where = f"at the impact frame {case.impact_frame}"
+    else:
+        t_eval = float(0.5 * (t[0] + t[-1]))
+        where = f"at the middle of the track (t = {t_eval:.3f} s)"
+    v, tot, comp = m.std_components([t_eval], 1)
+    v, tot = float(v[0]), float(tot[0])
+    series = derivative_series(m, d["frame"], t)
+    return {"point": ref, "measured": m, "direction": u, "t_eval": t_eval, "speed_mps": v, "std_mps": tot,
+            "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp,
+            "definition": f"d/dt of the displacement of {ref} along its principal direction {np.round(u, 4).tolist()} "
+                          f"({m.fit.label}, {len(t)} frames) {where}",
+            "uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
+                            "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
+                            "texture_target": geo.is_texture(ref)},
+            "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
 
-    def world(self, name, cam=None, uv=None, plane_shift=0.0):
-        pl = self.plane(name).copy()
-        pl[3] += plane_shift
-        return (cam or self.cam).backproject_to_plane(self.uv(name) if uv is None else uv, pl)
 
-    def nominal(self):
-        if "nominal" not in self._cache:
-            self._cache["nominal"] = {n: self.world(n) for n in self.tr if self.case.track_point(n) is not None}
-        return self._cache["nominal"]
+def motion_doc(res):
+    """motion.json keys for a case without a vehicle block."""
+    m = res["measured"]
+    curve = m.curve_doc("m")
+    curve["definition"] = "displacement along the track's principal direction " + str(np.round(res["direction"], 4).tolist())
+    return {"reference_point": res["point"], "t_impact_s": res["t_eval"], "impact_frame": None,
+            "speed_at_impact_mps": res["speed_mps"], "speed_ci95_mps": res["ci95_mps"], "speed_at_impact_kmh": res["speed_mps"] * 3.6,
+            "speed_definition": res["definition"], "speed_uncertainty": res["uncertainty"],
+            "speed_series": {"definition": f"speed of {res['point']} along its track at each tracked frame, m/s, 95 % interval",
+                             **{("speed_mps" if k == "value" else k): v for k, v in res["series"].items()}},
+            "curves": {"x": curve}}
 
-    def is_texture(self, name):
-        return self.kinds.get(name, "texture") not in ("quadrant",)
-
-    def draws(self, source):
-        """List of {name: world (n,3)} for source calibration | jackknife | pick | plane."""
-        if source in self._cache:
-            return self._cache[source]
-        names = list(self.nominal())
-        out = []
-        if source == "calibration":
-            for c in self.cams:
-                out.append({n: self.world(n, cam=c) for n in names})
-        elif source == "jackknife":
-            for c in _jackknife_cameras(self.calib):
-                out.append({n: self.world(n, cam=c) for n in names})
-        elif source == "pick":
-            sig = float(self.conf["pick_sigma_px"])
-            tex = [n for n in names if self.is_texture(n)]
-            if sig > 0 and tex:
-                rng = np.random.default_rng(self.seed + 1)
-                R = self.cam.R
-                f = 0.5 * (self.cam.fx + self.cam.fy)
-                for _ in range(self.n_mc):
-                    d = dict(self.nominal())
-                    for n in tex:
-                        W = self.nominal()[n]
-                        tp = self.case.track_point(n)
-                        fr = self.tr[n]["frame"]
-                        i = int(np.argmin(np.abs(fr - tp.frame)))
-                        depth = float(self.cam.depth(W[i][None])[0])
-                        du, dv = rng.normal(0.0, sig, 2)
-                        off = depth / f * (du * R[0] + dv * R[1])  # world offset of the picked point
-                        uv = self.cam.project(W + off)
-                        d[n] = self.world(n, uv=uv)
-                    out.append(d)
-        elif source == "plane":
-            sig = float(self.conf["plane_sigma_m"])
-            if sig > 0:
-                rng = np.random.default_rng(self.seed + 2)
-                keys = {}
-                for n in names:
-                    keys.setdefault(tuple(np.round(self.plane(n), 9)), []).append(n)
-                for _ in range(self.n_mc):
-                    d = {}
-                    for _, ns in keys.items():
-                        s = rng.normal(0.0, sig)
-                        for n in ns:
-                            d[n] = self.world(n, plane_shift=s)
-                    out.append(d)
-        self._cache[source] = out
-        return out
-
-    def pixel_jacobians(self, extract, names, h=1e-3):
-        """d quantity / d(u or v) of each named point, per sample: one array per (point, axis)."""
-        nom = self.nominal()
-        y0 = extract(nom)
-        out = []
-        for n in names:
-            for j in (0, 1):
-                uv = self.uv(n).copy()
-                uv[:, j] += h
-                d = dict(nom)
-                d[n] = self.world(n, uv=uv)
-                out.append((extract(d) - y0) / h)
-        return out
-
-    def track_sigma(self, extract, names):
-        """Per-sample sigma of the quantity extract(worlds) from repeated-tracking u_std/v_std,
-        or None when tracks.csv has no such columns for every name."""
-        if not all("u_std" in self.tr[n] and "v_std" in self.tr[n] for n in names):
-            return None
-        nom = self.nominal()
-        y0 = extract(nom)
-        var = np.zeros_like(y0)
-        h = 1e-3
-        for n in names:
-            for j, col in ((0, "u_std"), (1, "v_std")):
-                s = np.nan_to_num(self.tr[n][col], nan=0.0)
-                uv = self.uv(n).copy()
-                uv[:, j] += h * s
-                d = dict(nom)
-                d[n] = self.world(n, uv=uv)
-                var += ((extract(d) - y0) / h) ** 2
-        sig = np.sqrt(var)
-        return sig if np.all(sig > 0) else None
 
 
 # --------------------------------------------------------------------------------------------
 # one measured quantity: model selection and uncertainty of its derivatives
 # --------------------------------------------------------------------------------------------
-class Measured:
-    """A coordinate y(t) = extract(world tracks), fitted with model selection."""
-
-    def __init__(self, geo: Geometry, t, extract, names, candidates, conf, fixed=None, what=""):
-        self.geo, self.t, self.extract, self.names, self.conf = geo, np.asarray(t, float), extract, names, conf
-        self.y = extract(geo.nominal())
-        self.sigma_track = geo.track_sigma(extract, names)
-        w = 1.0 / self.sigma_track**2 if self.sigma_track is not None else np.ones_like(self.y)
-        self.w = w / np.mean(w)
-        try:
-            self.sel = select(self.t, self.y, self.w, candidates, conf["cv_block"], conf["cv_folds"], fixed,
-                              conf["selection_rule"])
-        except VidreconError as e:
-            raise VidreconError(f"{what}: {e}") from None
-        self.fit = self.sel.winner
-        self.noise = noise_covariance(self.fit, self.sigma_track, conf["hac_lags"])
-        self.noise_info = dict(self.noise.info)
-        sb, tau = float(conf["track_bias_px"]), float(conf["track_bias_frames"])
-        if sb > 0 and tau > 0 and len(self.t) > 1:
-            dt = float(np.median(np.diff(self.t)))
-            K = np.exp(-np.abs(np.subtract.outer(self.t, self.t)) / (tau * dt))
-            for J in geo.pixel_jacobians(extract, names):
-                self.noise.add_slow(np.outer(J, J) * K * sb**2)
-            self.noise_info["slow_tracking_error"] = {"sigma_px": sb, "correlation_frames": tau,
-                                                      "model": "exponential (Ornstein-Uhlenbeck) per point and image axis"}
-
-    def std_components(self, t_eval, order):
-        """Value of the derivative at t_eval and the std of each uncertainty source (arrays)."""
-        t_eval = np.atleast_1d(np.asarray(t_eval, float))
-        G = self.fit.influence(t_eval, order)
-        q = self.fit(t_eval, order)
-        comp = {"tracking_fit": self.noise.std(G)}
-        tf = self.geo.calibration_t_factor
-        for src in ("calibration", "pick", "plane"):
-            ds = self.geo.draws(src)
-            if len(ds) > 1:
-                Q = np.array([G @ self.extract(d) for d in ds])
-                comp[src] = Q.std(axis=0) * (tf if src == "calibration" else 1.0)
-            else:
-                comp[src] = np.zeros_like(q)
-        jk = self.geo.draws("jackknife")
-        if len(jk) > 2:  # the calibration part is the larger of the covariance and the jackknife estimate
-            Q = np.array([G @ self.extract(d) for d in jk])
-            self.jackknife_std = np.sqrt((len(jk) - 1) * Q.var(axis=0))
-            comp["calibration"] = np.maximum(comp["calibration"], self.jackknife_std)
-        comp["model_selection"] = model_spread(self.sel, t_eval, order)
-        total = np.sqrt(sum(c**2 for c in comp.values()))
-        return q, total, comp
-
-    def curve_doc(self, unit, scale=1.0, shift=0.0):
-        return curve_doc(self.fit, unit, scale, shift, self.sel, self.noise_info)
-
-
-def curve_doc(fit, unit, scale=1.0, shift=0.0, sel=None, noise=None):
-    """JSON description of a fitted curve; evaluate it with evaluate_curve(doc, t_s).
-    `shift` (in the fit's unit) is subtracted from the curve; `scale` converts units."""
-    p = fit.params
-    d = {"model": fit.family, "label": fit.label, "unit": unit}
-    if fit.family == "polynomial":
-        coef = np.array(p["coef"], float)
-        coef[0] -= shift
-        d.update({"degree": p["degree"], "coef": (coef * scale).tolist(), "domain_s": p["domain_s"],
-                  "basis": "numpy.polynomial.Polynomial(coef, domain=domain_s): power series in s = (2t - (t0 + t1)) / (t1 - t0)"})
-    elif fit.family == "smoothing_spline":
-        d.update({"degree": 3, "coef": ((np.array(p["coef"]) - shift) * scale).tolist(), "knots_s": p["knots_s"],
-                  "domain_s": p["domain_s"], "lam_rel": p["lam_rel"], "effective_dof": fit.n_params,
-                  "basis": "scipy.interpolate.BSpline(knots_s, coef, 3) evaluated at t (s)"})
-    elif fit.family == "braking":
-        d.update({"degree": 2, "coef": [(p["c0"] - shift) * scale, p["c1"] * scale, p["a"] * scale],
-                  "onset_s": p["onset_s"], "t_ref_s": p["t_ref_s"], "domain_s": p["domain_s"],
-                  "basis": "y(t) = coef[0] + coef[1] (t - t_ref_s) - coef[2]/2 max(t - onset_s, 0)^2 (coef[2] = deceleration)"})
-    elif fit.family == "free_flight":
-        c3 = p.get("c3", -0.5 * p.get("g_fixed_mps2", 0.0))
-        d.update({"degree": 2, "coef": [(p["c0"] - shift) * scale, p["c1"] * scale, p.get("c2", 0.0) * scale, c3 * scale],
-                  "onset_s": p["onset_s"], "t_ref_s": p["t_ref_s"], "domain_s": p["domain_s"],
-                  "airborne_throughout": p["airborne_throughout"],
-                  "basis": "y(t) = coef[0] + coef[1] tau + coef[2] h + coef[3] h^2, tau = t - t_ref_s, h = max(t - onset_s, 0) "
-                           "(h = tau when airborne_throughout)"})
-    r = fit.residuals
-    d.update({"residual_rms": float(np.sqrt(np.mean(r**2))) * scale, "n": len(r)})
-    if noise:
-        d["residual_lag1_autocorr"] = noise["lag1_autocorr"]
-        d["noise"] = {k: (v * scale if k == "sigma_rms" else v) for k, v in noise.items()}
-    if sel is not None:
-        rows = sorted(sel.table, key=lambda r_: r_["cv_rms"])
-        win = next(r_ for r_ in rows if r_["label"] == fit.label)
-        others = [r_ for r_ in rows if r_["label"] != fit.label]
-        d["selection"] = {
-            "criterion": sel.criterion, "winner": fit.label,
-            "margin": (others[0]["cv_rms"] / win["cv_rms"] if others and win["cv_rms"] > 0 else None),
-            "margin_note": "CV RMS of the best other model / CV RMS of the winner (> 1: the winner predicts held-out frames better)",
-            "scores": [{**r_, "cv_rms": r_["cv_rms"] * scale, "residual_rms": r_["residual_rms"] * scale} for r_ in rows],
-        }
-    return d
-
-
-def evaluate_curve(c: dict, t, order=0):
-    """Evaluate a curve description written by curve_doc at times t (s); result in c["unit"]."""
-    t = np.asarray(t, float)
-    m = c.get("model", "polynomial")
-    if m == "polynomial":
-        P = Polynomial(c["coef"], domain=c["domain_s"])
-        return (P.deriv(order) if order else P)(t)
-    if m == "smoothing_spline":
-        from scipy.interpolate import BSpline
-
-        b = BSpline(np.asarray(c["knots_s"]), np.asarray(c["coef"]), 3)
-        return (b.derivative(order) if order else b)(t)
-    tau = t - c["t_ref_s"]
-    if m == "braking":
-        c0, c1, a = c["coef"]
-        h = np.clip(t - c["onset_s"], 0, None)
-        return [c0 + c1 * tau - 0.5 * a * h**2, c1 - a * h, -a * (h > 0), 0 * t][min(order, 3)]
-    if m == "free_flight":
-        c0, c1, c2, c3 = c["coef"]
-        if c.get("airborne_throughout") or c.get("onset_s") is None:
-            h, step = tau, np.ones_like(t)
-        else:
-            h, step = np.clip(t - c["onset_s"], 0, None), (t > c["onset_s"]).astype(float)
-        return [c0 + c1 * tau + c2 * h + c3 * h**2, c1 + c2 * step + 2 * c3 * h, 2 * c3 * step, 0 * t][min(order, 3)]
-    raise VidreconError(f"curve model '{m}' is unknown")
-
-
-class CurveFunction:
-    """Callable view of a curve description (motion.json curves.*): f(t_s), f.deriv()."""
-
-    def __init__(self, doc, order=0):
-        self.doc, self.order = doc, order
-
-    def __call__(self, t):
-        return evaluate_curve(self.doc, t, self.order)
-
-    def deriv(self, m=1):
-        return CurveFunction(self.doc, self.order + m)
 
 
 # --------------------------------------------------------------------------------------------
@@ -410,50 +164,26 @@ def _pitch_extract(p1, p2, ia, ib):
     return f
 
 
-def _series(m: Measured, frames, t, order=1):
-    q, tot, comp = m.std_components(t, order)
-    return {"frame": [int(f) for f in frames], "t_s": [float(x) for x in t], "value": q.tolist(),
-            "ci95_lo": (q - Z95 * tot).tolist(), "ci95_hi": (q + Z95 * tot).tolist(), "std": tot.tolist()}
-
-
-def _uncertainty_doc(comp, total, note):
-    d = {"std_mps": float(total)}
-    for k, v in comp.items():
-        d[f"{k}_std_mps"] = float(np.atleast_1d(v)[0])
-    d["fit_std_mps"] = d["tracking_fit_std_mps"]  # name used before model selection existed
-    d["note"] = note
-    return d
-
-
-UNC_NOTE = ("quadrature sum: tracking+fit (model influence G Sigma G^T, Sigma from repeated tracking or residuals "
-            "with serial correlation, t-expanded, plus a slow tracking error track_bias_px), calibration (the larger of "
-            "a Monte Carlo over the calibration covariance, t-expanded, and a leave-one-reference-point-out jackknife), "
-            "pick (texture targets: the tracked point is off the intended one by the pick error), plane (declared "
-            "plane position known to plane_sigma_m), model_selection (CV-weighted spread of the candidate models)")
-
-
 def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     """Fit the motion; write out_dir/motion.json (and vehicle_motion.csv); return motion.json's path."""
-    from vidrecon import speed as spd
     from vidrecon.camera import Camera
-    from vidrecon.track import load_tracks
 
     case = load_case(case_path)
     conf = conf or stage_config("motion", case.config)
     out_dir = Path(out_dir)
-    tr = load_tracks(out_dir)
-    calib = read_json(out_dir / "calibration.json", "calibration.json")
+    rd = RunDir(out_dir)
+    tr = rd.read_tracks()
+    calib = rd.read_calibration()
     cam = Camera.from_dict(calib["camera"])
     kinds = target_kinds(out_dir, case)
-    prov = provenance({"case": case.path, "video": case.video, "calibration": out_dir / "calibration.json",
-                       "tracks": out_dir / "tracks.csv"})
+    prov = provenance({"case": case.path, "video": case.video, "calibration": rd.calibration, "tracks": rd.tracks})
     if case.vehicle:
         ref = case.vehicle["reference"]
         if ref not in tr:
             raise VidreconError(f"vehicle.reference: '{ref}' was not tracked (no rows in tracks.csv)")
     else:
-        ref = spd.speed_point(case, tr, conf)
-    timing = spd.prepare_timing(case, tr, cam, conf, video, ref, kinds)
+        ref = speed_point(case, tr, conf)
+    timing = prepare_timing(case, tr, cam, conf, video, ref, kinds)
     tr = timing.tracks
     geo = Geometry(case, cam, calib, tr, kinds, conf)
     doc = {"provenance": prov}
@@ -464,8 +194,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         doc.update(res["doc"])
         table = res["table"]
     else:
-        res = spd.along_track(case, geo, ref, conf, timing)
-        doc.update(spd.motion_doc(res))
+        res = along_track(case, geo, ref, conf, timing)
+        doc.update(motion_doc(res))
     doc["timing"] = timing.report
     free = _free_bodies(case, geo, tr, conf, timing)
     if free:
@@ -477,17 +207,19 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                 warnings.append(g["message"])
     doc["warnings"] = warnings
     if table is not None:
-        write_csv_atomic(out_dir / "vehicle_motion.csv", ["t_s", "x_m", "z_m", "pitch_rad"], table,
-                         [f"vidrecon {prov['version']} prescribed vehicle motion of {ref} (world X along travel, Z up); "
-                          f"the body pitches about {ref}; pitch about +Y, nose-down positive, relative to the first frame; "
-                          f"models x={doc['curves']['x']['label']}, z={doc['curves']['z']['label']}"
-                          + (f", pitch={doc['curves']['pitch']['label']}" if "pitch" in doc["curves"] else ""),
-                          "inputs: " + ", ".join(f"{k} sha256:{v_['sha256']}" for k, v_ in prov["inputs"].items())])
-        doc["motion_table"] = {"path": "vehicle_motion.csv", "step_s": conf["table_step_s"], "rows": len(table),
+        rd.write_vehicle_motion(table, {
+            "provenance": prov,
+            "description": f"prescribed vehicle motion of {ref} (world X along travel, Z up); the body pitches about {ref}; "
+                           "pitch about +Y, nose-down positive, relative to the first frame",
+            "models": {k: doc["curves"][k]["label"] for k in ("x", "z", "pitch") if k in doc["curves"]},
+            "columns": {"t_s": "s from the first tracked frame", "x_m": "world X of the reference point (m)",
+                        "z_m": "world Z of the reference point (m)", "pitch_rad": "rotation about +Y, nose-down positive (rad)"},
+            "step_s": conf["table_step_s"], "rows": len(table)})
+        doc["motion_table"] = {"path": rd.vehicle_motion.name, "step_s": conf["table_step_s"], "rows": len(table),
                                "columns": "t_s from the first tracked frame; x_m, z_m of the reference point; pitch_rad"}
     for w in warnings:
         print(f"motion: warning: {w}", file=sys.stderr)
-    return write_json_atomic(out_dir / "motion.json", doc)
+    return rd.write_motion(doc)
 
 
 # --------------------------------------------------------------------------------------------
@@ -525,12 +257,12 @@ def _vehicle(case, geo, tr, ref, conf, timing):
     # per-candidate speed at impact, for the score table
     for row in curves["x"]["selection"]["scores"]:
         row["speed_at_impact_mps"] = float(mx.sel.fits[row["label"]](np.array([t_imp]), 1)[0])
-    series = _series(mx, d["frame"], t)
+    series = derivative_series(mx, d["frame"], t)
     doc = {
         "reference_point": ref, "t_impact_s": t_imp, "impact_frame": case.impact_frame,
         "speed_at_impact_mps": v, "speed_ci95_mps": [v - Z95 * tot, v + Z95 * tot], "speed_at_impact_kmh": v * 3.6,
         "speed_definition": definition,
-        "speed_uncertainty": {**_uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
+        "speed_uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                               "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
                               "texture_targets": [n for n in [ref] if geo.is_texture(n)]},
         "speed_series": {"definition": f"dX/dt of {ref} ({mx.fit.label}) at each tracked frame, m/s, 95 % interval",
@@ -654,10 +386,10 @@ def _gravity(geo, n, d, conf, timing):
 
 # --------------------------------------------------------------------------------------------
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
 
     def describe(path, args):
-        d = read_json(path)
+        d = RunDir(Path(path).parent).read_motion()
         lo, hi = d["speed_ci95_mps"]
         lines = [f"speed {d['speed_at_impact_mps']:.3f} m/s ({d['speed_at_impact_kmh']:.2f} km/h), 95% [{lo:.3f}, {hi:.3f}] m/s -> {path}"]
         for k, c in d.get("curves", {}).items():

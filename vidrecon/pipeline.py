@@ -1,9 +1,10 @@
-"""Pipelines chain stages; they hold no measurement logic of their own.
+"""Pipelines chain registered stages (vidrecon.stages); they hold no measurement logic of their own.
 
   vidrecon run CASE --out DIR [--pipeline pipelines/NAME.toml]
                                   calibrate -> track -> motion -> log -> report, or the stages a
-                                  pipeline file lists (`stages = [...]`), with its per-stage
-                                  tables ([track], [motion], ...) overriding the defaults
+                                  pipeline file lists (`stages = [...]`, any registered stage),
+                                  with its per-stage tables ([track], [motion], ...) overriding
+                                  the defaults; an unknown stage or table is an error naming it
   vidrecon demo [--out DIR]       `run` on the bundled samples, compared with their truth.json
 """
 from __future__ import annotations
@@ -13,52 +14,49 @@ import sys
 import time
 from pathlib import Path
 
+from vidrecon import stages as registry
 from vidrecon.case import load_case, project_root
-from vidrecon.config import stage_config
-from vidrecon.outputs import read_json
+from vidrecon.rundir import RunDir
 from vidrecon.video import open_video
 
-STAGES = ("calibrate", "track", "motion", "log", "report")
+STAGES = registry.DEFAULT_PIPELINE
 
 
 def load_pipeline(path) -> tuple[tuple, dict]:
-    """A pipeline file: `stages = [...]` plus per-stage override tables. Returns (stages, override)."""
+    """A pipeline file: `stages = [...]` plus per-stage override tables. Returns (stages, override).
+    A stage or table that is not registered is an error naming it and the valid ones."""
     from vidrecon.config import load_toml
-    from vidrecon.errors import VidreconError
 
     doc = load_toml(path)
     stages = tuple(doc.pop("stages", STAGES))
-    unknown = [s for s in stages if s not in STAGES]
-    if unknown:
-        raise VidreconError(f"{path}: stages: unknown stage(s) {', '.join(unknown)} (known: {', '.join(STAGES)})")
+    for s in stages:
+        registry.get(s, f"{path}: stages")
     doc.pop("description", None)
+    registry.check_config_tables(doc, f"{path}: table")
     return stages, doc
 
 
 def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False) -> dict:
-    """Run `stages` in order on one case; returns {stage: path written}."""
-    import importlib
-
+    """Run `stages` (registered names) in order on one case; returns {stage: path written}."""
     case = load_case(case_path)
+    for name in stages:
+        registry.get(name)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    video = open_video(case.video, case.fps)
+    video = open_video(case.video, case.fps) if any("video" in registry.get(n).kwargs for n in stages) else None
     written = {}
     for name in stages:
-        mod = importlib.import_module(f"vidrecon.{name}")
-        conf = stage_config(name, case.config, override)
         t0 = time.perf_counter()
-        kwargs = {"video": video} if "video" in mod.main.__code__.co_varnames else {}
-        written[name] = mod.main(conf, case.path, out_dir, **kwargs)
+        written[name] = registry.run_stage(name, case, out_dir, override, video=video)
         if not quiet:
             print(f"[{name}] {time.perf_counter() - t0:.1f} s -> {written[name]}", file=sys.stderr)
     return written
 
 
 def summary(out_dir) -> str:
-    out_dir = Path(out_dir)
-    cal = read_json(out_dir / "calibration.json")
-    mo = read_json(out_dir / "motion.json")
+    rd = RunDir(out_dir)
+    cal = rd.read_calibration()
+    mo = rd.read_motion()
     lo, hi = mo["speed_ci95_mps"]
     lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points",
              f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
@@ -80,7 +78,8 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         out = Path(out_root) / name
         print(f"== sample {name}: {case}")
         run(case, out)
-        mo = read_json(out / "motion.json")
+        rd = RunDir(out)
+        mo = rd.read_motion()
         truth = json.loads((root / name / "truth.json").read_text())
         v_true = truth.get("speed_at_impact_mps", truth.get("speed_mps"))
         v = mo["speed_at_impact_mps"]
@@ -90,9 +89,7 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         print(f"outputs: {out}/calibration.json tracks.csv motion.json run.mcap (open in Foxglove) overlay.mp4 motion.png")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
-            from vidrecon.simulate.stage import main as simulate
-
-            sim = read_json(simulate(None, case, out))
+            sim = RunDir(registry.run_stage("simulate", load_case(case), out).parent).read_sim()
             ev = sim["events"]
             cps = sim.get("check_points", {}).get("comparison", {})
             print("simulation (MuJoCo, driven by the fitted motion): check points "
@@ -104,14 +101,15 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
 
 
 def register(sub):
-    from vidrecon.cli import add_case_args, load_override
+    from vidrecon.commands import add_case_args, load_override
 
-    sp = sub.add_parser("run", help="calibrate, track, motion, log, report in one go")
+    sp = sub.add_parser("run", help="calibrate, track, motion, log, report in one go (or a pipeline file's stages)")
     add_case_args(sp)
     sp.add_argument("--pipeline", help="pipeline file (pipelines/*.toml): stages to run and their settings")
 
     def _run(args):
         stages, override = load_pipeline(args.pipeline) if args.pipeline else (STAGES, {})
+        override = {k: dict(v) for k, v in override.items()}
         for k, v in load_override(args).items():
             override.setdefault(k, {}).update(v)
         run(args.case, args.out, override, stages)

@@ -14,7 +14,7 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.outputs import atomic_path, read_json
+from vidrecon.outputs import atomic_path
 from vidrecon.video import open_video, write_video
 
 SHIFT = 4  # cv2 drawing with 1/16 px precision
@@ -22,7 +22,7 @@ SHIFT = 4  # cv2 drawing with 1/16 px precision
 
 def _fits(motion):
     """Callable curves of motion.json, whatever model won (polynomial, spline, braking, ...)."""
-    from vidrecon.motion import CurveFunction
+    from vidrecon.curves import CurveFunction
 
     return {k: CurveFunction(c) for k, c in motion.get("curves", {}).items()}
 
@@ -107,26 +107,25 @@ def motion_plot(case, tracks, motion, path):
 
 def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     """Write overlay.mp4 and motion.png into out_dir; returns the overlay's path."""
-    from vidrecon.calibrate import load_calibration
-    from vidrecon.track import load_tracks
+    from vidrecon.rundir import RunDir
 
     case = load_case(case_path)
     conf = conf or stage_config("report", case.config)
-    out_dir = Path(out_dir)
-    cam, _ = load_calibration(out_dir)
-    tracks = load_tracks(out_dir)
-    mp = out_dir / "motion.json"
-    motion = read_json(mp) if mp.exists() else None
+    rd = RunDir(out_dir)
+    cam = rd.camera()
+    tracks = rd.read_tracks()
+    motion = rd.read_motion() if rd.motion.exists() else None
     if motion and conf["plot"]:
-        motion_plot(case, tracks, motion, out_dir / "motion.png")
+        motion_plot(case, tracks, motion, rd.motion_png)
     if not conf["overlay"]:
-        return out_dir / "motion.png"
+        return rd.motion_png
     video = video or open_video(case.video, case.fps)
-    return overlay(case, video, cam, tracks, motion, out_dir / "overlay.mp4", conf["overlay_fps"] or None)
+    return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None)
 
 
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
+    from vidrecon.rundir import RunDir
 
     stage_command(sub, "report", "overlay.mp4 (tracked + fitted points on the video) and motion.png (fits, residuals)", main,
-                  lambda path, args: f"wrote {path} and {Path(args.out) / 'motion.png'}")
+                  lambda path, args: f"wrote {path} and {RunDir(args.out).motion_png}")

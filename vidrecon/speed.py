@@ -9,16 +9,7 @@
                              when the case has one, else at the middle of the track; at every
                              tracked frame in `speed_series`.
 
-Frame timing. Real recorders drop and repeat frames and often stamp frames at a constant rate
-regardless, so neither shows in the timestamps. Duplicated frames are found as near-identical
-images: the mean absolute difference to the previous frame, around the tracked point, falls
-below `dup_ratio` x its local median. They are removed (their image shows the same instant as
-the frame before). Dropped frames are found from the per-frame displacement along the track:
-it comes in integer multiples of the local step per frame interval; the time between two
-samples becomes (their timestamp difference) + (multiple - timestamp slots) x the nominal
-interval, so real irregular timestamps are kept and hidden gaps are re-timed. A track broken by
-such frames (the tracker's constant-velocity prediction fails across them) is tracked again on
-the de-duplicated frames with a search window wide enough for a doubled step.
+Frame timing (duplicated and dropped frames, re-timing): vidrecon.timing.
 
 Reads calibration.json and tracks.csv from DIR (runs `calibrate`/`track` when they are missing
 or were made from another case file); writes DIR/speed.json; prints m/s and km/h.
@@ -26,348 +17,23 @@ or were made from another case file); writes DIR/speed.json; prints m/s and km/h
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from vidrecon import stages
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.curves import Z95, parse_candidates
+from vidrecon.curves import Z95
 from vidrecon.errors import VidreconError
-from vidrecon.outputs import provenance, read_json, sha256_file, write_json_atomic
+from vidrecon.motion import along_track, motion_doc, speed_point, target_kinds  # noqa: F401 (motion_doc re-exported)
+from vidrecon.outputs import provenance
+from vidrecon.rundir import RunDir
+from vidrecon.timing import Timing, prepare_timing  # noqa: F401 (re-exported)
+from vidrecon.uncertainty import Geometry
 
 
 # --------------------------------------------------------------------------------------------
-def speed_point(case, tr, conf, name=None) -> str:
-    """The point whose speed is measured: `name`, else config point, else the first tracked
-    vehicle point, then free, then pedestrian (a walking/running speed from CCTV)."""
-    want = name or conf.get("point") or ""
-    if want:
-        if case.track_point(want) is None:
-            raise VidreconError(f"speed point '{want}' is not a track point of the case (track[].name)")
-        if want not in tr:
-            raise VidreconError(f"speed point '{want}' was not tracked (no rows in tracks.csv)")
-        return want
-    for body in ("vehicle", "free", "pedestrian_head"):
-        for tp in case.track:
-            if tp.body == body and tp.name in tr:
-                return tp.name
-    raise VidreconError("motion: no tracked moving point (body vehicle, free or pedestrian_head) to measure a speed from; "
-                        "static points only give the camera's stability")
-
-
-def image_differences(frames, uv_by_frame, margin=40):
-    """d[k] = mean |I_k - I_(k-1)| (grey levels) in a box around the tracked point's positions in
-    frames k-1 and k (+- margin px), for the frames in uv_by_frame's span (lost frames in between
-    interpolated); nan elsewhere."""
-    n = len(frames)
-    d = np.full(n, np.nan)
-    if not uv_by_frame:
-        return d
-    fr = np.array(sorted(uv_by_frame))
-    uv = np.array([uv_by_frame[f] for f in fr], float)
-    h, w = frames[0].shape[:2]
-    for k in range(int(fr[0]) + 1, int(fr[-1]) + 1):
-        p = [np.interp(k, fr, uv[:, 0]), np.interp(k, fr, uv[:, 1])]
-        q = [np.interp(k - 1, fr, uv[:, 0]), np.interp(k - 1, fr, uv[:, 1])]
-        x0, x1 = int(max(0, min(p[0], q[0]) - margin)), int(min(w, max(p[0], q[0]) + margin + 1))
-        y0, y1 = int(max(0, min(p[1], q[1]) - margin)), int(min(h, max(p[1], q[1]) + margin + 1))
-        if x1 - x0 < 8 or y1 - y0 < 8:
-            continue
-        a, b = frames[k - 1][y0:y1, x0:x1], frames[k][y0:y1, x0:x1]
-        d[k] = float(np.mean(np.abs(a.astype(np.int16) - b.astype(np.int16))))
-    return d
-
-
-def detect_duplicates(d, ratio=0.25, window=5, floor=0.05):
-    """Frames k whose difference to frame k-1 is below ratio x the local median (k-window..k+window,
-    k excluded) -- near-identical images amid motion. A static scene (local median below `floor`
-    grey levels) is never flagged."""
-    n = len(d)
-    out = []
-    for k in range(1, n):
-        if not np.isfinite(d[k]):
-            continue
-        nb = [d[j] for j in range(max(1, k - window), min(n, k + window + 1)) if j != k and np.isfinite(d[j])]
-        if len(nb) < 2:
-            continue
-        med = float(np.median(nb))
-        if med > floor and d[k] < ratio * med:
-            out.append(k)
-    return out
-
-
-def _running_median(x, w):
-    x = np.asarray(x, float)
-    return np.array([np.median(x[max(0, i - w): i + w + 1]) for i in range(len(x))])
-
-
-def retime_samples(s, stamps, dt_n, tol=0.3, iterations=3):
-    """Re-time samples of a track from their displacements.
-
-    s (m) along the track and stamps (s) per sample (duplicates removed), dt_n the nominal frame
-    interval. Returns (t_new, slots per gap, multiples per gap (float), events) where events lists
-    the gaps whose slot count differs from the timestamps or is not near an integer multiple."""
-    s, stamps = np.asarray(s, float), np.asarray(stamps, float)
-    ds, dtau = np.abs(np.diff(s)), np.diff(stamps)
-    n_st = np.maximum(np.rint(dtau / dt_n).astype(int), 1)
-    step = _running_median(ds / n_st, 4)
-    slots = n_st.copy()
-    m = ds / np.maximum(step, 1e-12)
-    for _ in range(iterations):
-        m = ds / np.maximum(step, 1e-12)
-        slots = np.maximum(np.rint(m).astype(int), 0)
-        # local step per slot from a smooth fit of s against the slot count
-        k = np.concatenate([[0], np.cumsum(slots)]).astype(float)
-        keep = np.concatenate([[True], slots > 0])
-        if keep.sum() >= 4 and k[-1] > 0:
-            deg = min(2, int(keep.sum()) - 2)
-            from numpy.polynomial import Polynomial
-
-            P = Polynomial.fit(k[keep], np.sign(s[-1] - s[0]) * s[keep], deg)
-            mid = 0.5 * (k[:-1] + k[1:])
-            step = np.abs(P.deriv()(mid))
-    t = np.concatenate([[stamps[0]], stamps[0] + np.cumsum(dtau + (slots - n_st) * dt_n)])
-    events = []
-    for i in range(len(ds)):
-        frac = abs(m[i] - slots[i])
-        if slots[i] != n_st[i] or frac > tol:
-            events.append({"gap": i, "multiple": float(m[i]), "slots": int(slots[i]), "timestamp_slots": int(n_st[i]),
-                           "integer": bool(frac <= tol)})
-    return t, slots, m, events
-
-
-@dataclass
-class Timing:
-    """Frame timing after duplicate removal and re-timing, and the corrected tracks."""
-
-    tracks: dict
-    report: dict
-    warnings: list = field(default_factory=list)
-    frames: np.ndarray = None  # frame indices with a time
-    times: np.ndarray = None  # re-timed time per frame (s)
-    duplicates: list = field(default_factory=list)
-    fps_used: float = 0.0
-
-    def time_of_frame(self, f):
-        return float(np.interp(f, self.frames, self.times))
-
-
-def _principal_s(P):
-    c = P.mean(0)
-    _, _, vt = np.linalg.svd(P - c)
-    u = vt[0] if vt[0] @ (P[-1] - P[0]) >= 0 else -vt[0]
-    return (P - P[0]) @ u, u
-
-
-def _track_dict(frames_idx, uv, quality, times, cam, plane):
-    W = cam.backproject_to_plane(uv, plane)
-    return {"frame": np.asarray(frames_idx, int), "t": times[np.asarray(frames_idx, int)], "u": uv[:, 0], "v": uv[:, 1],
-            "x": W[:, 0], "y": W[:, 1], "z": W[:, 2], "quality": np.asarray(quality, float)}
-
-
-def retrack(case, video, cam, name, dups, step_px):
-    """Track `name` again on the de-duplicated frames with a search window for a doubled step."""
-    from vidrecon.track import track_point
-
-    tp = case.track_point(name)
-    conf = stage_config("track", case.config)
-    conf["progress"] = False
-    conf["search_px"] = int(max(conf["search_px"], np.ceil(1.3 * step_px)))
-    dset = set(dups)
-    keep = [k for k in range(len(video)) if k not in dset]
-    start = tp.frame
-    while start in dset and start > 0:
-        start -= 1
-    j0 = keep.index(start)
-    samples, kind = track_point([video.frames[k] for k in keep], j0, tp.px, conf, tp.target, tp.template_radius_px)
-    fr = np.array([keep[s.frame] for s in samples])
-    uv = np.array([[s.u, s.v] for s in samples])
-    q = np.array([s.quality for s in samples])
-    return _track_dict(fr, uv, q, video.times_s, cam, tp.plane), kind, conf["search_px"]
-
-
-def _step_px(d):
-    fr = d["frame"]
-    uv = np.column_stack([d["u"], d["v"]])
-    one = np.diff(fr) == 1
-    return float(np.median(np.linalg.norm(np.diff(uv, axis=0), axis=1)[one])) if np.any(one) else 0.0
-
-
-def _find_duplicates(video, d, conf):
-    uvf = {int(f): (u, v) for f, u, v in zip(d["frame"], d["u"], d["v"])}
-    diffs = image_differences(video.frames, uvf, margin=int(max(40, 1.5 * _step_px(d))))
-    return detect_duplicates(diffs, conf["dup_ratio"])
-
-
-def _broken(d, dups):
-    fr = d["frame"]
-    span = set(range(int(fr.min()), int(fr.max()) + 1))
-    gaps = sorted(span - set(int(f) for f in fr) - set(dups))
-    dups_in = [k for k in dups if fr.min() < k <= fr.max()]
-    return gaps, dups_in
-
-
-def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
-    """Detect duplicated/dropped frames from the reference point `ref`, re-track it when its track
-    is broken by them, re-time, and return the tracks with duplicates removed and times corrected."""
-    from vidrecon.video import open_video
-
-    tr = {k: dict(v) for k, v in tracks.items()}
-    d_ref = tr[ref]
-    report = {"reference_point": ref, "retime": bool(conf["retime"])}
-    warnings = []
-    if not conf["retime"]:
-        n = int(max(d["frame"].max() for d in tr.values())) + 1
-        frames = np.concatenate([d["frame"] for d in tr.values()])
-        tt = np.concatenate([d["t"] for d in tr.values()])
-        fr_u, i_u = np.unique(frames, return_index=True)
-        times = np.interp(np.arange(n), fr_u, tt[i_u])
-        dt = float(np.median(np.diff(d_ref["t"]))) if len(d_ref["t"]) > 1 else 1.0
-        return Timing(tr, report, [], np.arange(n), times, [], 1.0 / dt)
-    video = video or open_video(case.video, case.fps)
-    stamps = np.asarray(video.times_s, float)
-    dt_n = float(np.median(np.diff(stamps))) if len(stamps) > 1 else 1.0
-    report["nominal_interval_s"] = dt_n
-    report["fps_used"] = 1.0 / dt_n
-    # duplicates (near-identical images around the reference point); re-track a broken track
-    dups = _find_duplicates(video, d_ref, conf)
-    gaps, dups_in = _broken(d_ref, dups)
-    n_before = len(d_ref["frame"])
-    step_px = _step_px(d_ref)
-    if (gaps or dups_in) and step_px > 0:
-        reason = ", ".join(x for x in ((f"{len(gaps)} lost frames" if gaps else ""),
-                                       (f"{len(dups_in)} duplicated frames" if dups_in else "")) if x)
-        for _ in range(3):
-            try:
-                new, kind, search = retrack(case, video, cam, ref, dups, step_px)
-            except (VidreconError, ValueError) as e:
-                warnings.append(f"re-tracking {ref} across duplicated/dropped frames failed: {e}")
-                break
-            if len(new["frame"]) <= n_before - len(dups_in):
-                break
-            tr[ref] = d_ref = new
-            if kinds is not None:
-                kinds[ref] = kind
-            report["retracked"] = {"point": ref, "reason": f"stored track had {reason}", "search_px": search,
-                                   "frames_before": int(n_before), "frames_after": int(len(new["frame"]))}
-            more = _find_duplicates(video, d_ref, conf)
-            if set(more) <= set(dups):
-                break
-            dups = sorted(set(dups) | set(more))
-    report["duplicate_test"] = (f"mean |I_k - I_k-1| around {ref} below {conf['dup_ratio']} x its local median "
-                                f"(near-identical image amid motion), frames {int(d_ref['frame'][0])}-{int(d_ref['frame'][-1])}")
-    report["drops"] = []
-    times = stamps.copy()
-    # re-time from the displacement of the reference point; a gap without motion is a duplicate too
-    for _ in range(3):
-        dset = set(dups)
-        keep = np.array([int(f) not in dset for f in d_ref["frame"]], bool)
-        fr = d_ref["frame"][keep]
-        if len(fr) < 6:
-            break
-        P = np.column_stack([d_ref["x"], d_ref["y"], d_ref["z"]])[keep]
-        uv = np.column_stack([d_ref["u"], d_ref["v"]])[keep]
-        s, _ = _principal_s(P)
-        px_step = float(np.median(np.linalg.norm(np.diff(uv, axis=0), axis=1)))
-        if px_step < conf["min_step_px"]:
-            report["drop_test"] = f"skipped: {ref} moves {px_step:.2f} px per frame (< min_step_px {conf['min_step_px']})"
-            break
-        t_new, slots, mult, events = retime_samples(s, stamps[fr], dt_n, conf["drop_tolerance"])
-        still = [int(fr[e["gap"] + 1]) for e in events if e["slots"] == 0]
-        if still:
-            dups = sorted(set(dups) | set(still))
-            report.setdefault("duplicates_by_motion", []).extend(still)
-            continue
-        corr = t_new - stamps[fr]
-        idx = np.clip(np.searchsorted(fr, np.arange(len(stamps)), side="right") - 1, 0, len(fr) - 1)
-        times = stamps + corr[idx]
-        n_st_all = np.maximum(np.rint(np.diff(stamps[fr]) / dt_n).astype(int), 1)
-        bad = {e["gap"] for e in events if not e["integer"]}
-        for i in range(len(fr) - 1):
-            a, b = int(fr[i]), int(fr[i + 1])
-            n_dup = sum(1 for k in dups if a < k < b)
-            expected = int(n_st_all[i]) - n_dup  # source intervals the timestamps allow once duplicates are removed
-            if slots[i] == expected and i not in bad:
-                continue
-            item = {"between_frames": [a, b], "displacement_multiple": round(float(mult[i]), 3), "slots": int(slots[i]),
-                    "timestamp_slots": int(n_st_all[i]), "duplicates_between": n_dup}
-            if slots[i] > expected:
-                kind = "dropped" + (" (a duplicate filled the slot)" if slots[i] == n_st_all[i] else "")
-                report["drops"].append({**item, "kind": kind, "missing_frames": int(slots[i] - expected)})
-            elif slots[i] < expected:
-                report.setdefault("irregular", []).append({**item, "kind": "less motion than the timestamps allow "
-                                                           "(repeated frame not near-identical, or slowing)"})
-            if i in bad:
-                report.setdefault("irregular", []).append({**item, "kind": "not an integer multiple"})
-                warnings.append(f"frames {a}-{b}: displacement is {mult[i]:.2f} x the local step per frame "
-                                "(not an integer multiple): tracking error or abrupt speed change")
-        report["drop_test"] = (f"per-interval displacement of {ref} along its track in integer multiples of the local "
-                               f"step (tolerance {conf['drop_tolerance']}); median step {px_step:.1f} px")
-        break
-    report["duplicate_frames"] = sorted(dups)
-    dset = set(dups)
-    for n, d in tr.items():
-        keep = np.array([int(f) not in dset for f in d["frame"]], bool)
-        tr[n] = {k: v[keep] for k, v in d.items()}
-    for k in sorted(dups):  # a duplicate shows the instant of the frame before it
-        times[k] = times[k - 1]
-    for d in tr.values():
-        d["t"] = times[d["frame"]]
-    n_drop = sum(x.get("missing_frames", 0) for x in report["drops"])
-    report["summary"] = f"{len(dups)} duplicated frame(s) {sorted(dups)}, {n_drop} dropped frame(s) in {len(report['drops'])} gap(s)"
-    report["retimed"] = bool(dups or report["drops"])
-    return Timing(tr, report, warnings, np.arange(len(times)), times, sorted(dups), 1.0 / dt_n)
-
-
-# --------------------------------------------------------------------------------------------
-def along_track(case, geo, ref, conf, timing):
-    """Speed of `ref` along its principal direction with model selection; dict of results."""
-    from vidrecon.motion import Measured, _series, _uncertainty_doc, UNC_NOTE
-
-    d = geo.tr[ref]
-    t = d["t"]
-    if len(t) < 5:
-        raise VidreconError(f"speed: {ref} was tracked in only {len(t)} frames")
-    W0 = geo.nominal()[ref]
-    _, u = _principal_s(W0)
-
-    def extract(W):
-        return (W[ref] - W[ref][0]) @ u
-
-    cands = parse_candidates(conf["candidates_track"], conf["g_mps2"])
-    m = Measured(geo, t, extract, [ref], cands, conf, None, "speed along the track")
-    if case.impact_frame is not None:
-        t_eval = timing.time_of_frame(case.impact_frame)
-        where = f"at the impact frame {case.impact_frame}"
-    else:
-        t_eval = float(0.5 * (t[0] + t[-1]))
-        where = f"at the middle of the track (t = {t_eval:.3f} s)"
-    v, tot, comp = m.std_components([t_eval], 1)
-    v, tot = float(v[0]), float(tot[0])
-    series = _series(m, d["frame"], t)
-    return {"point": ref, "measured": m, "direction": u, "t_eval": t_eval, "speed_mps": v, "std_mps": tot,
-            "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp,
-            "definition": f"d/dt of the displacement of {ref} along its principal direction {np.round(u, 4).tolist()} "
-                          f"({m.fit.label}, {len(t)} frames) {where}",
-            "uncertainty": {**_uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
-                            "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
-                            "texture_target": geo.is_texture(ref)},
-            "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
-
-
-def motion_doc(res):
-    """motion.json keys for a case without a vehicle block."""
-    m = res["measured"]
-    curve = m.curve_doc("m")
-    curve["definition"] = "displacement along the track's principal direction " + str(np.round(res["direction"], 4).tolist())
-    return {"reference_point": res["point"], "t_impact_s": res["t_eval"], "impact_frame": None,
-            "speed_at_impact_mps": res["speed_mps"], "speed_ci95_mps": res["ci95_mps"], "speed_at_impact_kmh": res["speed_mps"] * 3.6,
-            "speed_definition": res["definition"], "speed_uncertainty": res["uncertainty"],
-            "speed_series": {"definition": f"speed of {res['point']} along its track at each tracked frame, m/s, 95 % interval",
-                             **{("speed_mps" if k == "value" else k): v for k, v in res["series"].items()}},
-            "curves": {"x": curve}}
 
 
 def pair_speed(geo, ref, timing, res, a, b):
@@ -410,41 +76,24 @@ def pair_speed(geo, ref, timing, res, a, b):
 
 
 # --------------------------------------------------------------------------------------------
-def _fresh(path, case):
-    """True when an output exists and was made from this case file."""
-    if not path.exists():
-        return False
-    sha = sha256_file(case.path)
-    if path.suffix == ".json":
-        try:
-            return read_json(path)["provenance"]["inputs"]["case"]["sha256"] == sha
-        except (KeyError, TypeError):
-            return False
-    with open(path) as fh:
-        return sha in fh.readline()
-
-
 def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=False) -> Path:
     """Measure the speed; write out_dir/speed.json and return its path."""
     from vidrecon.camera import Camera
-    from vidrecon.motion import Geometry, target_kinds
-    from vidrecon.track import load_tracks
     from vidrecon.video import open_video
 
     case = load_case(case_path)
     conf = conf or stage_config("motion", case.config)
     out_dir = Path(out_dir)
+    rd = RunDir(out_dir)
     video = video or open_video(case.video, case.fps)
-    need = [s for s, f in (("calibrate", "calibration.json"), ("track", "tracks.csv")) if not _fresh(out_dir / f, case)]
+    need = [stages.producer(a).name for a in ("calibration", "tracks") if not rd.is_fresh(a, {"case": case.path})]
     if need:
-        from vidrecon.pipeline import run
-
         if not quiet:
             print(f"speed: running {', '.join(need)} first (outputs missing or made from another case file)", file=sys.stderr)
-        stages = ("calibrate", "track") if "calibrate" in need else ("track",)
-        run(case.path, out_dir, stages=stages, quiet=True)
-    tr = load_tracks(out_dir)
-    calib = read_json(out_dir / "calibration.json", "calibration.json")
+        for name in (("calibrate", "track") if "calibrate" in need else ("track",)):
+            stages.run_stage(name, case, out_dir, video=video)
+    tr = rd.read_tracks()
+    calib = rd.read_calibration()
     cam = Camera.from_dict(calib["camera"])
     kinds = target_kinds(out_dir, case)
     ref = speed_point(case, tr, conf, point)
@@ -452,8 +101,8 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
     geo = Geometry(case, cam, calib, timing.tracks, kinds, conf)
     res = along_track(case, geo, ref, conf, timing)
     m = res["measured"]
-    doc = {"provenance": provenance({"case": case.path, "video": case.video, "calibration": out_dir / "calibration.json",
-                                     "tracks": out_dir / "tracks.csv"}),
+    doc = {"provenance": provenance({"case": case.path, "video": case.video, "calibration": rd.calibration,
+                                     "tracks": rd.tracks}),
            "point": ref, "timing": timing.report,
            "along_track": {"speed_mps": res["speed_mps"], "speed_kmh": res["speed_mps"] * 3.6, "ci95_mps": res["ci95_mps"],
                            "t_s": res["t_eval"], "definition": res["definition"], "model": m.fit.label,
@@ -463,7 +112,7 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
            "warnings": timing.warnings}
     if frames:
         doc["between_frames"] = pair_speed(geo, ref, timing, res, int(frames[0]), int(frames[1]))
-    return write_json_atomic(out_dir / "speed.json", doc)
+    return rd.write_speed(doc)
 
 
 def _fmt(v, lo, hi):
@@ -471,7 +120,7 @@ def _fmt(v, lo, hi):
 
 
 def register(sub):
-    from vidrecon.cli import add_case_args, load_override
+    from vidrecon.commands import add_case_args, load_override
 
     sp = sub.add_parser("speed", help="speed of a tracked point (CCTV): between two frames and along the track, "
                                       "with duplicated/dropped frames re-timed -> speed.json")
@@ -484,7 +133,7 @@ def register(sub):
         case = load_case(args.case)
         conf = stage_config("motion", case.config, load_override(args))
         path = main(conf, args.case, args.out, args.frames, args.point)
-        d = read_json(path)
+        d = RunDir(Path(path).parent).read_speed()
         tm = d["timing"]
         print(f"timing: {tm.get('summary', 'not re-timed')}" + (f"; {d['point']} re-tracked ({tm['retracked']['reason']})" if tm.get("retracked") else ""))
         a = d["along_track"]

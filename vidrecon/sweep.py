@@ -4,7 +4,7 @@
 
 A runner is any importable callable `runner(params: dict, seed: int) -> dict` returning scalar
 results (numbers, strings, booleans); it is named by "dotted.module:function", e.g.
-`vidrecon.throw.projection:sweep_runner` (seed 004 models) or `vidrecon.simulate:sweep_runner`
+`vidrecon.throw.sweeps:sweep_runner` (seed 004 models) or `vidrecon.simulate:sweep_runner`
 (the MuJoCo reconstruction). Runs execute serially (--workers 1), on a local process pool
 (default), or on Ray (--ray-address). Per-run seeds come from numpy SeedSequence(sweep seed)
 spawned per run index, and parameter draws are made up front in the driver, so the same sweep
@@ -12,7 +12,7 @@ file and seed give the same results.csv bytes on every engine.
 
 Sweep file (TOML or JSON):
 
-    runner = "vidrecon.throw.projection:sweep_runner"   # optional; --runner overrides
+    runner = "vidrecon.throw.sweeps:sweep_runner"   # optional; --runner overrides
     seed = 0          # sweep seed
     samples = 1       # draws from [distributions] per grid point
     record = [0, 7]   # run indices asked to write an MCAP (runners that can: see below)

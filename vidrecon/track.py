@@ -24,12 +24,13 @@ run 0 from the pick, the others from the pick moved by N(0, `pick_perturb_px`) a
 fit windows varied by `vary_windows`; per frame the runs that found the point are averaged
 (runs more than `outlier_px` from their median are dropped) and their spread is written.
 
-tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs
+tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs,target (plain CSV, one header line)
   u, v px OpenCV convention (mean over runs); t s from the first frame; x, y, z world m on the
   point's declared plane; quality 0..1 = NCC peak x anchor score (point symmetry for quadrant
   targets, ECC correlation for texture targets), mean over runs; u_std, v_std px = standard
   deviation over the runs that found the point in that frame (nan for a single run); n_runs =
-  how many runs were averaged.
+  how many runs were averaged; target = the target kind tracked (quadrant | texture).
+tracks.meta.json (sidecar): provenance (tool version, input sha256), column units, settings used.
 """
 from __future__ import annotations
 
@@ -44,11 +45,12 @@ import numpy as np
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
 from vidrecon.errors import VidreconError
-from vidrecon.outputs import provenance, write_csv_atomic
+from vidrecon.outputs import provenance
+from vidrecon.rundir import TRACK_COLUMNS, RunDir
 from vidrecon.subpixel import point_symmetry, saddle_refine
 from vidrecon.video import open_video
 
-HEADER = ["name", "frame", "t", "u", "v", "x", "y", "z", "quality", "u_std", "v_std", "n_runs"]
+HEADER = TRACK_COLUMNS
 
 
 @dataclass
@@ -489,11 +491,10 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     """Track all picked points of the case; write out_dir/tracks.csv and return its path.
 
     Needs out_dir/calibration.json (stage `calibrate`) to put x, y, z on each point's plane."""
-    from vidrecon.calibrate import load_calibration
-
     case = load_case(case_path)
     conf = conf or stage_config("track", case.config)
-    cam, _ = load_calibration(out_dir)
+    rd = RunDir(out_dir)
+    cam = rd.camera()
     video = video or open_video(case.video, case.fps)
     todo = [t for t in case.track if t.px is not None]
     missing = [t.name for t in case.track if t.px is None]
@@ -520,36 +521,26 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         for s, p in zip(samples, xyz):
             rows.append([t.name, s.frame, f"{video.times_s[s.frame]:.6f}", f"{s.u:.4f}", f"{s.v:.4f}",
                          f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.5f}", f"{s.quality:.4f}",
-                         _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs])
-    prov = provenance({"case": case.path, "video": case.video, "calibration": Path(out_dir) / "calibration.json"})
-    comments = [f"vidrecon {prov['version']} tracks; inputs: " + ", ".join(f"{k}={v['path']} sha256:{v['sha256']}" for k, v in prov["inputs"].items()),
-                "targets: " + ", ".join(f"{n}={k}" for n, k in kinds.items()) + f"; repeats={conf['repeats']}",
-                "u,v px (OpenCV, origin at the centre of the top-left pixel), mean over runs; t s from the first frame; "
-                "x,y,z m on each point's plane; quality 0..1 = NCC peak x anchor score; "
-                "u_std,v_std px = spread (std) over the n_runs runs averaged (nan for one run)"]
-    return write_csv_atomic(Path(out_dir) / "tracks.csv", HEADER, rows, comments)
+                         _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs, kinds[t.name]])
+    prov = provenance({"case": case.path, "video": case.video, "calibration": rd.calibration})
+    meta = {"provenance": prov, "targets": dict(kinds), "repeats": conf["repeats"],
+            "columns": {"name": "track point name (case track[].name)", "frame": "frame index from 0",
+                        "t": "s from the first frame (container timestamps or case fps)",
+                        "u": "px, OpenCV convention (origin at the centre of the top-left pixel), mean over runs",
+                        "v": "px, as u", "x": "m, world, on the point's declared plane", "y": "m, as x", "z": "m, as x",
+                        "quality": "0..1 = NCC peak x anchor score, mean over runs",
+                        "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)", "v_std": "px, as u_std",
+                        "n_runs": "runs averaged in this frame", "target": "target kind tracked: quadrant | texture"}}
+    return rd.write_tracks(rows, meta, HEADER)
 
 
 def load_tracks(out_dir) -> dict:
     """tracks.csv -> {name: dict of numpy arrays frame, t, u, v, x, y, z, quality[, u_std, v_std, n_runs]}."""
-    from vidrecon.outputs import read_csv_rows
-
-    rows = read_csv_rows(Path(out_dir) / "tracks.csv", "tracks.csv")
-    out = {}
-    for r in rows:
-        out.setdefault(r["name"], []).append(r)
-    res = {}
-    for n, rs in out.items():
-        d = {k: np.array([float(r[k]) for r in rs]) for k in rs[0] if k != "name"}
-        d["frame"] = d["frame"].astype(int)
-        if "n_runs" in d:
-            d["n_runs"] = d["n_runs"].astype(int)
-        res[n] = d
-    return res
+    return RunDir(out_dir).read_tracks()
 
 
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
 
     def describe(path, args):
         tr = load_tracks(args.out)

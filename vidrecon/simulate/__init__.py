@@ -2,8 +2,10 @@
 
 Prescribed vehicle (profile -> geoms, driven by the motion table), scaled 15-segment pedestrian,
 explicit force-deformation contacts, key events, HIC15/HIC36/BrIC, throw distance. See
-docs/simulate.md.
+docs/simulate.md. Public API: vidrecon.simulate.run; stage entry: vidrecon.simulate.stage.main.
 """
-from vidrecon.simulate.stage import main, run_scenario, summary_scalars, sweep_runner
+from vidrecon.simulate.run import run_scenario, summary_scalars
+from vidrecon.simulate.stage import main
+from vidrecon.simulate.sweeps import sweep_runner
 
 __all__ = ["main", "run_scenario", "sweep_runner", "summary_scalars"]

@@ -25,7 +25,8 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.errors import CaseError, VidreconError
-from vidrecon.outputs import read_csv_rows, read_json
+from vidrecon.outputs import read_csv_rows
+from vidrecon.rundir import RunDir
 from vidrecon.simulate import prescribed
 from vidrecon.simulate import scenario as sc
 
@@ -133,7 +134,7 @@ def case_scenario(case, out_dir: Path) -> dict:
     scn.setdefault("vehicle", {})
     scn["vehicle"]["profile"] = str((case.folder / veh["profile"]).resolve()) if (case.folder / veh["profile"]).exists() else veh["profile"]
     scn["vehicle"]["reference_in_profile_m"] = [float(ref[0]), float(ref[1])]
-    scn["vehicle"].setdefault("motion", {})["table"] = str((out_dir / "vehicle_motion.csv").resolve())
+    scn["vehicle"].setdefault("motion", {})["table"] = str(RunDir(out_dir).vehicle_motion.resolve())
     pedd = raw.get("pedestrian") or {}
     scn.setdefault("pedestrian", {})
     for k in ("height_m", "mass_kg", "sex"):
@@ -146,17 +147,21 @@ def case_scenario(case, out_dir: Path) -> dict:
 
 def run_case(case_path, out_dir, conf_over=None, overrides=None) -> dict:
     """Run the reconstruction of a case whose motion stage already wrote out_dir/vehicle_motion.csv."""
-    from vidrecon.simulate import stage
+    from vidrecon.simulate import run
 
     case = load_case(case_path)
     if out_dir is None:
         raise VidreconError("simulate CASE: --out must be the case's run folder (it holds vehicle_motion.csv)")
     out_dir = Path(out_dir)
-    tracks_path = out_dir / "tracks.csv"
+    rd = RunDir(out_dir)
+    tracks_path = rd.tracks
     tracks = read_tracks(tracks_path) if tracks_path.exists() else None
     scn = case_scenario(case, out_dir)
-    res, conf = stage._prepare(scn, overrides, conf_over)
-    table = prescribed.load_motion_table(out_dir / "vehicle_motion.csv")
+    # settings: defaults <- scenario [sim] <- the case's "config": {"simulate": ...} <- conf_over
+    # (pipeline file / --config [simulate]); the resolved settings are sim.json "settings"
+    conf_over = {**((case.config or {}).get("simulate") or {}), **(conf_over or {})}
+    res, conf = run.prepare(scn, overrides, conf_over)
+    table = prescribed.load_motion_table(rd.vehicle_motion)
     table.decel_after_mps2 = res["vehicle"]["motion"]["after_table_decel_mps2"]
     veh = case.vehicle or {}
     names = list(veh.get("check_points", []))
@@ -169,20 +174,20 @@ def run_case(case_path, out_dir, conf_over=None, overrides=None) -> dict:
     if heads and tracks is not None and heads[0] in tracks:
         fx = float(tracks[heads[0]]["x"][0])
         fy = float(tracks[heads[0]]["y"][0])
-    w, angles, x_m = stage._build(res, conf, offsets, forehead_target_x=fx)
+    w, angles, x_m = run.build_world(res, conf, offsets, forehead_target_x=fx)
     x0z0 = (float(table.x[0]), float(table.z[0]))
     ground_offset = x0z0[1] - res["vehicle"]["reference_in_profile_m"][1]
     report = check_point_report(w, table, tracks, names) if offsets else {}
-    inputs = {"case": case.path, "motion_table": out_dir / "vehicle_motion.csv",
+    inputs = {"case": case.path, "motion_table": rd.vehicle_motion,
               "vehicle_profile": res["vehicle"]["profile_data"]["_path"],
               "contact_characteristics": res["contact"]["characteristics_data"]["_path"]}
     if tracks is not None:
         inputs["tracks"] = tracks_path
-    mj = out_dir / "motion.json"
-    motion_json = read_json(mj, "motion.json") if mj.exists() else None
+    mj = rd.motion
+    motion_json = rd.read_motion() if mj.exists() else None
     if motion_json is not None:
         inputs["motion"] = mj
-    minfo = {"kind": "table", "table": "vehicle_motion.csv", "step_s": table.step_s,
+    minfo = {"kind": "table", "table": rd.vehicle_motion.name, "step_s": table.step_s,
              "t_impact_s_motion_json": (motion_json or {}).get("t_impact_s"),
              "speed_at_impact_mps_motion_json": (motion_json or {}).get("speed_at_impact_mps")}
     extra = {"check_points": {"offsets_body_m": {k: list(v) for k, v in offsets.items()}, "comparison": report,
@@ -193,8 +198,8 @@ def run_case(case_path, out_dir, conf_over=None, overrides=None) -> dict:
                                       "forehead_y_tracked_m": fy, "pelvis_y_m": res["pedestrian"]["y_m"],
                                       "note": "X from the tracked forehead at its first frame; Y from pedestrian.y_m "
                                               "(vehicle centreline at vehicle.y_offset_m)"}}
-    doc, run = stage._simulate_doc(res, conf, w, table, minfo, inputs, extra, progress=conf["progress"])
+    doc, result = run.simulate_doc(res, conf, w, table, minfo, inputs, extra, progress=conf["progress"])
     if motion_json and doc["events"].get("first_vehicle_contact_table_s") is not None and motion_json.get("t_impact_s") is not None:
         doc["events"]["first_contact_minus_motion_t_impact_s"] = round(doc["events"]["first_vehicle_contact_table_s"] - motion_json["t_impact_s"], 6)
-    stage._write(out_dir, doc, run, w, conf)
+    run.write_outputs(out_dir, doc, result, w, conf)
     return doc

@@ -57,9 +57,9 @@ def register(sub):
 
 
 def _run(args) -> int:
-    from vidrecon.cli import load_override
+    from vidrecon.commands import load_override
     from vidrecon.simulate import scenario as sc
-    from vidrecon.simulate import stage
+    from vidrecon.simulate import run as stage
 
     if not args.out and not args.table:
         raise VidreconError("simulate: give --out DIR (or --table to only print results)")

@@ -1,0 +1,329 @@
+"""Camera solvers from reference points: PnP with known intrinsics, homography + focal estimate for
+coplanar points, DLT-11 for non-coplanar points, then refinement (vidrecon.calibrate.refine) with
+the lens model chosen by F-test / BIC; scale_bar and two_pair (seed 000 Appendix B) through
+vidrecon.frontal. World metres, pixels in the OpenCV convention.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy import stats
+
+from vidrecon import frontal
+from vidrecon.calibrate.refine import POSE, jacobian, pack_camera, refine, refine_pycolmap
+from vidrecon.camera import Camera
+from vidrecon.errors import VidreconError
+
+METHODS = ("auto", "scale_bar", "two_pair", "homography", "pnp", "dlt")
+
+
+MIN_POINTS = {"scale_bar": 2, "two_pair": 4, "homography": 4, "pnp": 4, "dlt": 6}
+
+
+DISTORTION_MODELS = {"none": [], "k1": ["k1"], "k1k2": ["k1", "k2"], "k1k2k3": ["k1", "k2", "k3"],
+                     "full": ["k1", "k2", "p1", "p2", "k3"]}
+
+
+AUTO_CANDIDATES = ("none", "k1", "k1k2")
+
+
+AUTO_MIN_POINTS = {"none": 0, "k1": 6, "k1k2": 8}
+
+
+FRONTAL_ASSUMPTION = ("fronto-parallel: the plane {plane} is assumed perpendicular to the optical axis, so image and "
+                      "plane differ by a similarity (one scale). A plane tilted by t degrees shortens lengths along the "
+                      "tilt by 1 - cos t (0.4 % at 5 deg, 1.5 % at 10 deg), and the scale changes across the plane with "
+                      "the depth (a point 10 % nearer is 10 % too large). Neither is in the stated uncertainty.")
+
+
+def plane_fit(world):
+    """Best plane through points (N,3): (unit normal, rms distance m, singular values)."""
+    c = world.mean(0)
+    u, s, vt = np.linalg.svd(world - c)
+    n = vt[2]
+    return n, float(np.sqrt(np.mean(((world - c) @ n) ** 2))), s
+
+
+def is_coplanar(world) -> bool:
+    _, rms, s = plane_fit(world)
+    return bool(rms < 1e-3 * max(1.0, s[0] / np.sqrt(len(world))))
+
+
+def check_geometry(world, names, min_points, what):
+    """Raise for too few, collinear or clustered reference points."""
+    n = len(world)
+    if n < min_points:
+        raise VidreconError(f"reference_points: {what} needs at least {min_points} picked points, the case has {n} "
+                            f"({', '.join(names) or 'none'})")
+    if n < 3:
+        return
+    _, _, s = plane_fit(world)
+    span = s[0] / np.sqrt(n)
+    if span < 1e-3:
+        raise VidreconError("reference_points: all picked points are at the same place")
+    if s[1] / s[0] < 0.02:
+        raise VidreconError(f"reference_points: the points {', '.join(names)} are collinear (all on one line): "
+                            "add points off that line")
+
+
+def focal_from_homography(H, cx, cy):
+    """Focal length (px) from a plane->image homography, square pixels and principal point (cx, cy).
+
+    Uses r1.r2 = 0 and |r1| = |r2| (Zhang 2000 with one view); None when the plane faces the
+    camera (the focal length is then unobservable)."""
+    T = np.array([[1, 0, -cx], [0, 1, -cy], [0, 0, 1.0]])
+    G = T @ H
+    h1, h2 = G[:, 0], G[:, 1]
+    # each constraint: a * (1/f^2) + b = 0
+    a = np.array([h1[0] * h2[0] + h1[1] * h2[1], h1[0] ** 2 + h1[1] ** 2 - h2[0] ** 2 - h2[1] ** 2])
+    b = np.array([h1[2] * h2[2], h1[2] ** 2 - h2[2] ** 2])
+    scale = np.abs(a).max()
+    if scale == 0 or np.abs(b).max() * 1e6 < scale * 1e-12:
+        return None
+    w = -np.dot(a, b) / np.dot(a, a)
+    if w <= 0:
+        return None
+    return float(1 / np.sqrt(w))
+
+
+def dlt11(world, px):
+    """Direct linear transform: 3x4 projection matrix from >= 6 non-coplanar points."""
+    X = np.column_stack([world, np.ones(len(world))])
+    rows = []
+    for Xi, (u, v) in zip(X, px):
+        rows.append(np.concatenate([Xi, np.zeros(4), -u * Xi]))
+        rows.append(np.concatenate([np.zeros(4), Xi, -v * Xi]))
+    _, _, vt = np.linalg.svd(np.asarray(rows))
+    return vt[-1].reshape(3, 4)
+
+
+def _decompose(P):
+    K, R, c = cv2.decomposeProjectionMatrix(P)[:3]
+    K = K / K[2, 2]
+    return K, R, c
+
+
+def resolve_method(method, known, coplanar):
+    if method == "auto":
+        return "pnp" if known is not None else ("homography" if coplanar else "dlt")
+    if method not in METHODS:
+        raise VidreconError(f"calibration.method: unknown method '{method}' ({', '.join(METHODS)})")
+    return method
+
+
+def initial_camera(world, px, size, known: Camera | None, method, coplanar, fix_principal_point=True):
+    """Linear (closed-form) camera for pnp / homography / dlt. Returns (camera, free params, info)."""
+    w, h = size
+    info = {}
+    if method == "pnp":
+        if known is None:
+            raise VidreconError("calibration.method: 'pnp' needs known intrinsics: set camera {fx, fy, cx, cy}")
+        cam = Camera(known.fx, known.fy, known.cx, known.cy, dist=known.dist, width=w, height=h)
+        flag = cv2.SOLVEPNP_IPPE if coplanar else cv2.SOLVEPNP_SQPNP
+        ok, rvec, tvec = cv2.solvePnP(world, px, cam.K, cam.dist, flags=flag)
+        if not ok:
+            raise VidreconError("reference_points: PnP found no pose; check the picks against the world coordinates")
+        cam.rvec, cam.tvec = rvec.ravel(), tvec.ravel()
+        return cam, list(POSE), info
+    if method == "homography":
+        if not coplanar:
+            raise VidreconError("calibration.method: 'homography' needs coplanar reference points; these are not")
+        n, _, _ = plane_fit(world)
+        c0 = world.mean(0)
+        e1 = world[np.argmax(np.linalg.norm(world - c0, axis=1))] - c0
+        e1 -= (e1 @ n) * n
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(n, e1)
+        ab = np.column_stack([(world - c0) @ e1, (world - c0) @ e2])
+        H, _ = cv2.findHomography(ab, px, 0)
+        cx, cy = (known.cx, known.cy) if known is not None else ((w - 1) / 2, (h - 1) / 2)
+        if known is not None:
+            f = (known.fx + known.fy) / 2
+        else:
+            f = focal_from_homography(H, cx, cy)
+            if f is None:
+                raise VidreconError("reference_points: the focal length cannot be found from this plane: it faces the "
+                                    "camera squarely (or the points are too few/too close); give camera.fx/fy, or add "
+                                    "points off the plane")
+        cam = Camera(f, f, cx, cy, dist=known.dist if known is not None else None, width=w, height=h)
+        ok, rvec, tvec = cv2.solvePnP(world, px, cam.K, cam.dist, flags=cv2.SOLVEPNP_IPPE)
+        cam.rvec, cam.tvec = rvec.ravel(), tvec.ravel()
+        info["focal_from_homography_px"] = f
+        return cam, list(POSE) + ([] if known is not None else ["f"]), info
+    if method == "dlt":
+        if coplanar:
+            raise VidreconError("calibration.method: 'dlt' needs non-coplanar reference points (use homography)")
+        P = dlt11(world, px)
+        K, R, t = _decompose(P)
+        cx, cy = (w - 1) / 2, (h - 1) / 2
+        f = float((abs(K[0, 0]) + abs(K[1, 1])) / 2)
+        cam = Camera(f, f, cx, cy, width=w, height=h)
+        ok, rvec, tvec = cv2.solvePnP(world, px, cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP)
+        cam.rvec, cam.tvec = rvec.ravel(), tvec.ravel()
+        info["dlt_focal_px"] = f
+        info["dlt_principal_point_px"] = [float(K[0, 2]), float(K[1, 2])]
+        return cam, list(POSE) + ["f"] + ([] if fix_principal_point else ["cx", "cy"]), info
+    raise VidreconError(f"calibration.method: '{method}' is not a least-squares method")
+
+
+def _radial_reach(cam, px):
+    """Largest distance of a reference point from the principal point / half image diagonal."""
+    r = np.linalg.norm(px - [cam.cx, cam.cy], axis=1)
+    return float(r.max() / (0.5 * np.hypot(cam.width, cam.height)))
+
+
+def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", alpha=0.01, min_reach=0.4, bic_margin=2.0):
+    """Fit each candidate lens model (none, k1, k1k2) and choose one by sequential F-tests at
+    level `alpha` (default) or by BIC (a richer model must lower it by more than `bic_margin`).
+    Returns (chosen, fits {model: refine tuple}, table)."""
+    n_obs = 2 * len(world)
+    reach = _radial_reach(cam0, px)
+    fits, table = {}, []
+    start = cam0
+    for model in AUTO_CANDIDATES:
+        free = base_free + DISTORTION_MODELS[model]
+        row = {"model": model, "parameters": len(free)}
+        if model != "none" and (len(world) < AUTO_MIN_POINTS[model] or n_obs - len(free) < 4):
+            row["skipped"] = f"needs at least {AUTO_MIN_POINTS[model]} points"
+            table.append(row)
+            continue
+        if model != "none" and reach < min_reach:
+            row["skipped"] = (f"the points reach only {100 * reach:.0f} % of the half-diagonal from the image centre: "
+                              "distortion is not observable")
+            table.append(row)
+            continue
+        fit = refiner(start, world, px, free)
+        start = fit[0]
+        rss = float(np.sum(fit[1] ** 2))
+        rss_eff = max(rss, n_obs * 1e-12)
+        row.update({"rms_px": float(np.sqrt(rss / len(world))), "rss_px2": rss,
+                    "bic": float(n_obs * np.log(rss_eff / n_obs) + len(free) * np.log(n_obs))})
+        prev = [m for m in fits]
+        if prev:
+            p_prev = table[[r["model"] for r in table].index(prev[-1])]
+            dp = len(free) - p_prev["parameters"]
+            dof = n_obs - len(free)
+            F = ((p_prev["rss_px2"] - rss) / dp) / (rss_eff / dof)
+            row["f_test_vs"] = prev[-1]
+            row["f_statistic"] = float(F)
+            row["p_value"] = float(stats.f.sf(F, dp, dof))
+        fits[model] = fit
+        table.append(row)
+    done = [r for r in table if "rss_px2" in r]
+    if criterion == "ftest":
+        chosen = "none"
+        for r in done[1:]:
+            if r["p_value"] < alpha:
+                chosen = r["model"]
+            else:
+                break
+    elif criterion == "bic":
+        # a richer model must lower BIC by more than `bic_margin` (2: "positive evidence", Kass & Raftery 1995)
+        chosen, best = "none", done[0]["bic"]
+        for r in done[1:]:
+            if r["bic"] < best - bic_margin:
+                chosen, best = r["model"], r["bic"]
+    else:
+        raise VidreconError(f"config.calibrate.distortion_criterion: '{criterion}' (bic, ftest)")
+    for r in table:
+        r["chosen"] = r["model"] == chosen
+    return chosen, fits, table
+
+
+def solve(world, px, size, known: Camera | None, method="auto", distortion="none", fix_principal_point=True,
+          refine_with="scipy", criterion="ftest", alpha=0.01):
+    """Camera from reference points by least squares. world (N,3) m, px (N,2), size (w, h).
+
+    Returns (camera, residuals (N,2) px, info) with info['covariance'], ['free_parameters'],
+    ['sigma_px'] and, for distortion = 'auto', ['distortion_selection']."""
+    coplanar = is_coplanar(world)
+    info = {"coplanar": coplanar}
+    method = resolve_method(method, known, coplanar)
+    if method in ("scale_bar", "two_pair"):
+        raise VidreconError(f"calibration.method: '{method}' is solved by solve_frontal")
+    info["method"] = method
+    need = MIN_POINTS[method]
+    if len(world) < need:
+        raise VidreconError(f"reference_points: calibration ({method}) needs at least {need} picked points, the case "
+                            f"has {len(world)}")
+    cam0, base_free, extra = initial_camera(world, px, size, known, method, coplanar, fix_principal_point)
+    info.update(extra)
+    refiner = {"scipy": refine, "pycolmap": refine_pycolmap}.get(refine_with)
+    if refiner is None:
+        raise VidreconError(f"calibration.refine: unknown refiner '{refine_with}' (scipy, pycolmap)")
+    info["refined_with"] = refine_with
+    if distortion == "auto":
+        chosen, fits, table = select_distortion(cam0, world, px, base_free, refiner, criterion, alpha)
+        info["distortion_selection"] = {"criterion": criterion, "alpha": alpha if criterion == "ftest" else None,
+                                        "chosen": chosen, "candidates": table}
+        info["distortion_model"] = chosen
+        cam, res, cov, free, sigma = fits[chosen]
+    else:
+        if distortion not in DISTORTION_MODELS:
+            raise VidreconError(f"calibration.distortion: unknown model '{distortion}' "
+                                f"(auto, {', '.join(DISTORTION_MODELS)})")
+        free = base_free + DISTORTION_MODELS[distortion]
+        if 2 * len(world) <= len(free):
+            raise VidreconError(f"reference_points: {len(world)} points are too few to solve {len(free)} camera "
+                                f"parameters ({', '.join(free)}); add points or give more intrinsics")
+        info["distortion_model"] = distortion
+        cam, res, cov, free, sigma = refiner(cam0, world, px, free)
+    if cam.depth(world).min() <= 0:
+        raise VidreconError("reference_points: solution puts reference points behind the camera; check world coordinates")
+    info.update({"free_parameters": free, "covariance": cov, "sigma_px": sigma})
+    return cam, res, info
+
+
+def _rvec_near(rvec, ref):
+    """The rotation vector equivalent to `rvec` that is closest to `ref` (continuity near pi)."""
+    th = np.linalg.norm(rvec)
+    if th < 1e-9:
+        return rvec
+    alt = rvec * (1 - 2 * np.pi / th)
+    return alt if np.linalg.norm(alt - ref) < np.linalg.norm(rvec - ref) else rvec
+
+
+def solve_frontal(method, world, px, names, size, known: Camera | None, plane, sigmas_px, interpolation="linear"):
+    """scale_bar / two_pair. world, px, names: the points the method uses, in order (bar: 2,
+    pairs: a1 a2 a3 a4). sigmas_px: pick uncertainty per point (px), propagated to the camera.
+
+    Returns (camera, info) with info['covariance'] over info['free_parameters']."""
+    w, h = size
+    if known is not None:
+        f, cx, cy, dist = (known.fx + known.fy) / 2, known.cx, known.cy, known.dist
+    else:
+        f, cx, cy, dist = float(max(w, h)), (w - 1) / 2, (h - 1) / 2, None
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+
+    def ideal(p):
+        if known is None or not np.any(known.dist):
+            return np.asarray(p, float)
+        return known.undistort_normalized(p) @ K[:2, :2].T + [cx, cy]
+
+    def build(p):
+        pi = ideal(p)
+        if method == "scale_bar":
+            return frontal.scale_bar(world, pi, names, plane, size, f, cx, cy, dist)
+        return frontal.two_pair(world, pi, names, plane, size, f if known is not None else None, cx, cy, dist,
+                                interpolation)
+
+    cam, info = build(px)
+    estimated_f = method == "two_pair" and known is None and info["focal_source"].startswith("from")
+    free = (["f"] if estimated_f else []) + list(POSE)
+    base = pack_camera(cam)
+    x0 = np.array([base[k] for k in free])
+
+    def theta(p_flat):
+        c, _ = build(p_flat.reshape(-1, 2))
+        vals = pack_camera(c)
+        r = _rvec_near(np.array([vals["rx"], vals["ry"], vals["rz"]]), x0[-6:-3])
+        vals.update(rx=r[0], ry=r[1], rz=r[2])
+        return np.array([vals[k] for k in free])
+
+    J = jacobian(theta, np.asarray(px, float).ravel(), rel=1e-3)  # 0.001 px steps on pixel coordinates
+    S = np.diag(np.repeat(np.asarray(sigmas_px, float) ** 2, 2))
+    cov = J @ S @ J.T
+    info.update({"method": method, "free_parameters": free, "covariance": cov,
+                 "focal_nominal": known is None and not estimated_f,
+                 "assumption": FRONTAL_ASSUMPTION.format(plane=np.round(plane, 4).tolist())})
+    return cam, info

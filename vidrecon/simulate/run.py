@@ -1,0 +1,236 @@
+"""The simulation's public API: scenario -> MuJoCo world -> run -> sim.json content.
+
+  prepare(scenario, overrides, conf_override) -> (resolved scenario, settings)
+  build_world(resolved, settings, check_sites_local, forehead_target_x) -> (world, joint angles, pelvis x)
+  synthetic_motion(resolved, world, out_dir) -> (motion table, info, path)    constant speed / braking
+  simulate_doc(resolved, settings, world, table, motion_info, inputs, extra) -> (sim.json doc, run)
+  write_outputs(out_dir, doc, run, world, settings)   sim.json (+ sim.mcap)
+  run_scenario(scenario, out_dir=None, overrides=None, conf_override=None) -> sim.json content
+  summary_scalars(doc) -> scalar results of a sim.json
+The stage entry is vidrecon.simulate.stage.main; a case run is vidrecon.simulate.casefile.run_case.
+"""
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from vidrecon import __version__
+from vidrecon.errors import VidreconError
+from vidrecon.outputs import provenance, write_bytes_atomic
+from vidrecon.rundir import RunDir
+from vidrecon.simulate import engine, prescribed
+from vidrecon.simulate import pedestrian as ped
+from vidrecon.simulate import scenario as sc
+from vidrecon.simulate import world as wd
+
+
+def _r(x, n=6):
+    return None if x is None else round(float(x), n)
+
+
+def prepare(scn_raw: dict, overrides: dict | None, conf_override: dict | None = None):
+    scn = sc.merged(scn_raw)
+    scn = sc.apply_overrides(scn, overrides)
+    conf = sc.stage_conf(scn, conf_override)
+    if conf["timestep_s"] <= 0 or conf["timestep_s"] > 0.002:
+        raise VidreconError(f"sim.timestep_s: {conf['timestep_s']} s outside (0, 0.002]")
+    res = sc.resolve(scn)
+    res["_conf"] = conf
+    return res, conf
+
+
+def build_world(res: dict, conf: dict, check_sites_local=None, forehead_target_x=None):
+    P = res["pedestrian"]
+    w = wd.build_world(res, conf, (0.0, 0.0), check_sites_local)
+    angles = ped.posture_angles(P["posture"], P["joint_angles_deg"], P["joint_offsets_deg"])
+    x_m = P["x_m"]
+    wd.set_posture(w, angles, x_m, P["y_m"], P["velocity_mps"], P["facing_deg"], conf["stand_penetration_m"])
+    if forehead_target_x is not None:
+        fx = float(w.data.site_xpos[w.forehead_site][0])
+        x_m = x_m + (forehead_target_x - fx)
+        wd.set_posture(w, angles, x_m, P["y_m"], P["velocity_mps"], P["facing_deg"], conf["stand_penetration_m"])
+    return w, angles, x_m
+
+
+def synthetic_motion(res: dict, w: wd.World, out_dir):
+    V = res["vehicle"]
+    M = V["motion"]
+    conf = res["_conf"]
+    s_ref, z_ref = V["reference_in_profile_m"]
+    rear = wd.pedestrian_front_x(w)
+    x0 = rear - M["initial_gap_m"] - s_ref
+    v = M["speed_mps_resolved"]
+    t_pred = M["initial_gap_m"] / v
+    brake = t_pred + M["brake_delay_s"] if M["brake_decel_mps2"] > 0 else None
+    # long enough for the run (after its end the table is extrapolated with its last velocity)
+    dur = t_pred + conf["duration_after_contact_s"] + 0.1
+    if brake is not None:
+        dur = max(dur, brake + v / M["brake_decel_mps2"] + 0.01)
+    dur = min(dur, conf["max_time_s"] + 0.01)
+    text = prescribed.synthetic_table_text(x0, z_ref, v, dur, M["step_s"], brake, M["brake_decel_mps2"],
+                                           note=f"scenario {res['scenario']['name'] or '?'}")
+    src = "vehicle_motion_synthetic.csv"
+    path = None
+    if out_dir is not None:
+        path = write_bytes_atomic(Path(out_dir) / src, text.encode())
+    table = prescribed.parse_motion_table(text, src)
+    table.decel_after_mps2 = M["after_table_decel_mps2"]
+    info = {"kind": "synthetic", "speed_mps": v, "speed_kph": v * 3.6, "initial_gap_m": M["initial_gap_m"],
+            "predicted_first_contact_s": t_pred, "brake_start_s": brake, "brake_decel_mps2": M["brake_decel_mps2"],
+            "table": src, "step_s": M["step_s"]}
+    return table, info, path
+
+
+def simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, progress=True):
+    run = engine.simulate(w, table, res, conf, progress=progress)
+    ev = engine.events(run, w, conf)
+    inj = engine.injury_criteria(run, ev, conf)
+    k0 = run.k0
+    ser = run.series
+    sk = run.series_k
+    doc = {"provenance": provenance(prov_inputs), "tool": f"vidrecon {__version__}",
+           "scenario": {k: res["scenario"][k] for k in ("name", "description", "source")} | {"path": Path(res["_path"]).name if res.get("_path") else None}}
+    V, P = res["vehicle"], res["pedestrian"]
+    pm = w.ped_model
+    doc["inputs"] = {
+        "vehicle": {"profile": V["profile"], "profile_path": Path(V["profile_data"]["_path"]).name,
+                    "bleh_m": V["bleh_m"], "bleh_source": V["bleh_source"], "hip_height_m": _r(V["hip_height_m"]),
+                    "reference_in_profile_m": V["reference_in_profile_m"], "y_offset_m": V["y_offset_m"],
+                    "outline": {k: _r(v) if isinstance(v, float) else [_r(x) for x in v] for k, v in w.vehicle_outline.items() if k != "lower_bumper"}},
+        "motion": motion_info,
+        "pedestrian": {"height_m": P["height_m"], "mass_kg": P["mass_kg"], "sex": P["sex"], "posture": P["posture"],
+                       "joint_angles_deg": {k: v for k, v in ped.posture_angles(P["posture"], P["joint_angles_deg"], P["joint_offsets_deg"]).items() if v},
+                       "joint_offsets_deg": P["joint_offsets_deg"], "velocity_mps": P["velocity_mps"], "facing_deg": P["facing_deg"],
+                       "x_m": _r(w.qpos_init[w.ped_qadr.start]), "release": P["release"],
+                       "joint_damping_scale": P["joint_damping_scale"], "joint_friction_scale": P["joint_friction_scale"],
+                       "segment_mass_kg": {n: _r(s["mass"], 4) for n, s in pm["segments"].items()},
+                       "hip_joint_centre_height_m": _r(pm["hip_joint_height_m"]), "ankle_height_m": _r(pm["ankle_height_m"]),
+                       "anthropometry": "de Leva 1996 Table 4 (scaled by height and mass); head inertia from seed 000 Table 1"},
+        "contact": {k: res["contact"][k] for k in ("characteristics", "head_ground", "stiffness_scale", "ground_stiffness_scale",
+                                                   "hysteresis_slope_scale", "damping_scale", "damping_add_Nspm")}
+                   | {"characteristics_used": {c.name: c.to_dict() for c in run.contact.table.chars}},
+        "friction": res["friction"],
+    }
+    doc["settings"] = conf
+    doc["stability"] = engine.stability_report(w, run.contact, run.dt)
+    evs = {k: v for k, v in ev.items() if not k.startswith("_")}
+    doc["events"] = {"t0": "first vehicle-pedestrian contact (seconds below are from it)",
+                     **{k: evs[k] for k in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")},
+                     **{k: v for k, v in evs.items() if k not in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")}}
+    doc["injury"] = inj
+    if k0 is not None:
+        t_rel = (run.t_start + sk * run.dt) - run.t[k0]
+        i0 = int(np.searchsorted(sk, k0))
+        com0, head0 = ser["com"][min(i0, len(sk) - 1)], ser["forehead"][min(i0, len(sk) - 1)]
+        rot = engine.body_rotation_deg(ser)
+        kl = ev["_k"]["k_land"]
+        rot_land = float(rot[min(int(np.searchsorted(sk, kl)), len(rot) - 1)] - rot[i0]) if kl is not None else None
+        hg_side = next((s for kk, s in run.contact.head_sides if kk >= k0), None)
+        doc["throw"] = {"throw_distance_m": _r(ser["com"][-1][0] - com0[0], 4),
+                        "throw_distance_head_m": _r(ser["forehead"][-1][0] - head0[0], 4),
+                        "definition": "body CG (resp. forehead) X at the end minus at the first vehicle contact",
+                        "rest_position_com_m": [_r(x, 4) for x in ser["com"][-1]],
+                        "rest_position_forehead_m": [_r(x, 4) for x in ser["forehead"][-1]],
+                        "com_at_first_contact_m": [_r(x, 4) for x in com0],
+                        "at_rest": run.at_rest, "t_rest_s": _r(run.t_rest),
+                        "max_segment_speed_at_end_mps": _r(ser["speed_max"][-1], 4)}
+        doc["ground_contact"] = {"mechanism": ev["ground_contact_mechanism"], "first_segment": ev["ground_contact_first_segment"],
+                                 "body_rotation_at_landing_deg": _r(rot_land, 2), "head_ground_side": hg_side,
+                                 "head_ground_stiffness_Npm": (None if hg_side is None else
+                                                               run.contact.table.chars[run.contact.char_index[f"ground.head_{hg_side}"]].secant(0.01)),
+                                 "mechanism_naming": "first segment group to land after being airborne >= landing_min_airborne_s "
+                                                     "(head, shoulder = upper torso/upper arm, hand/arm = forearm, hip = lower torso/pelvis/thigh, "
+                                                     "feet = shank/foot); seed 000 classifies after Crocetta et al. 2015, names not given in the seed"}
+        veh_speed = float(ser["veh"][min(i0, len(sk) - 1)][3])
+        doc["vehicle"] = {"speed_at_first_contact_mps": _r(veh_speed, 4), "speed_at_first_contact_kph": _r(veh_speed * 3.6, 3),
+                          "max_penetration_into_vehicle_m": _r(run.max_vehicle_penetration_m, 4)}
+        sel = t_rel >= -1e-12
+        doc["series"] = {"t_s": [_r(x, 4) for x in t_rel[sel]],
+                         "forehead_x_m": [_r(x, 5) for x in ser["forehead"][sel, 0]],
+                         "forehead_z_m": [_r(x, 5) for x in ser["forehead"][sel, 2]],
+                         "com_x_m": [_r(x, 5) for x in ser["com"][sel, 0]],
+                         "com_z_m": [_r(x, 5) for x in ser["com"][sel, 2]],
+                         "vehicle_p0_x_m": [_r(x, 5) for x in ser["veh"][sel, 0]],
+                         "body_rotation_deg": [_r(x - rot[i0], 2) for x in rot[sel]],
+                         "note": "t_s from the first vehicle-pedestrian contact; world X along travel, Z up"}
+    else:
+        doc["throw"] = None
+        doc["ground_contact"] = None
+        doc["vehicle"] = {"note": "no vehicle-pedestrian contact"}
+        doc["series"] = None
+    doc["run"] = {"stop_reason": run.stop_reason, "steps": run.n_steps, "timestep_s": run.dt,
+                  "simulated_s": _r(run.n_steps * run.dt), "first_row_t_s": _r(run.t_start),
+                  "impulse_on_pedestrian_Ns": [_r(x, 4) for x in run.contact.impulse]}
+    if extra:
+        doc.update(extra)
+    return doc, run
+
+
+def run_scenario(scenario: dict, out_dir=None, overrides: dict | None = None, conf_override: dict | None = None,
+                 progress: bool | None = None) -> dict:
+    """Run one scenario dict (as loaded from a TOML; "_path" locates relative files). Writes
+    sim.json / sim.mcap / vehicle_motion_synthetic.csv into out_dir if given. Returns sim.json's content."""
+    res, conf = prepare(scenario, overrides, conf_override)
+    prog = conf["progress"] if progress is None else progress
+    w, angles, x_m = build_world(res, conf)
+    inputs = {}
+    if res.get("_path"):
+        inputs["scenario"] = res["_path"]
+    inputs["vehicle_profile"] = res["vehicle"]["profile_data"]["_path"]
+    inputs["contact_characteristics"] = res["contact"]["characteristics_data"]["_path"]
+    M = res["vehicle"]["motion"]
+    tmp = None
+    if M["table"]:
+        base = Path(res["_path"]).parent if res.get("_path") else Path.cwd()
+        tpath = (base / M["table"]).resolve()
+        table = prescribed.load_motion_table(tpath)
+        table.decel_after_mps2 = M["after_table_decel_mps2"]
+        inputs["motion_table"] = tpath
+        minfo = {"kind": "table", "table": tpath.name, "step_s": table.step_s, "after_table_decel_mps2": M["after_table_decel_mps2"]}
+    else:
+        if out_dir is None:
+            tmp = tempfile.TemporaryDirectory()
+        table, minfo, tp = synthetic_motion(res, w, out_dir if out_dir is not None else tmp.name)
+        inputs["motion_table"] = tp if tp is not None else Path(tmp.name) / "vehicle_motion_synthetic.csv"
+    try:
+        doc, run = simulate_doc(res, conf, w, table, minfo, inputs, progress=prog)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    if out_dir is not None:
+        write_outputs(out_dir, doc, run, w, conf)
+    return doc
+
+
+def write_outputs(out_dir, doc, run, w, conf):
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rd = RunDir(out_dir)
+    if conf["write_mcap"]:
+        from vidrecon.simulate import mcaplog
+
+        mcaplog.write_mcap(rd.sim_mcap, run, w, doc)
+        doc.setdefault("outputs", {})["mcap"] = rd.sim_mcap.name
+    rd.write_sim(doc)
+
+
+def summary_scalars(doc: dict) -> dict:
+    """Scalar results of a sim.json (None where absent)."""
+    ev = doc["events"]
+    inj = doc["injury"] or {}
+    g = lambda ph, k: (inj.get(ph) or {}).get(k) if inj.get(ph) else None  # noqa: E731
+    th = doc.get("throw") or {}
+    gc = doc.get("ground_contact") or {}
+    return {
+        "throw_distance_m": th.get("throw_distance_m"), "throw_distance_head_m": th.get("throw_distance_head_m"),
+        "hic15": g("whole", "hic15"), "hic36": g("whole", "hic36"), "bric": g("whole", "bric"),
+        "hic15_vehicle": g("vehicle_contact", "hic15"), "hic15_ground": g("ground_contact", "hic15"),
+        "bric_vehicle": g("vehicle_contact", "bric"), "bric_ground": g("ground_contact", "bric"),
+        "head_vehicle_contact_s": ev.get("head_vehicle_contact_s"), "head_vehicle_region": ev.get("head_vehicle_region"),
+        "separation_s": ev.get("separation_s"),
+        "head_ground_contact_s": ev.get("head_ground_contact_s"), "first_ground_contact_s": ev.get("first_ground_contact_s"),
+        "ground_contact_mechanism": gc.get("mechanism"), "body_rotation_at_landing_deg": gc.get("body_rotation_at_landing_deg"),
+        "at_rest": th.get("at_rest"),
+    }

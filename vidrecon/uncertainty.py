@@ -1,0 +1,274 @@
+"""Uncertainty of quantities measured from tracks: world tracks and their perturbations by source
+(`Geometry`), and one fitted coordinate with the standard deviation of its derivatives by source
+(`Measured`). Shared by the motion and speed stages.
+
+Sources (95 %, normal; combined in quadrature):
+  tracking+fit   G Sigma G^T: G the model's linear influence on the value, Sigma the noise of the
+                 coordinate (scale from repeated tracking when tracks.csv has u_std/v_std, else
+                 from residuals; serial correlation from the residuals, Bartlett-tapered), plus a
+                 slow tracking error (track_bias_px, exponential correlation);
+  calibration    cameras drawn from the calibration covariance (Monte Carlo, t-expanded) or, when
+                 larger, the leave-one-reference-point-out jackknife;
+  pick           texture targets are tied to their pick: the tracked point is off the intended
+                 point by the pick error (pick_sigma_px), i.e. it moves in a shifted plane;
+  plane          the declared plane's position known to plane_sigma_m;
+  model          spread of the candidate models' values weighted by their CV weights.
+World frame: X along travel, Z up, Y lateral, metres; t in s.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from vidrecon.curves import Z95, curve_doc, model_spread, noise_covariance, select
+from vidrecon.errors import VidreconError
+
+
+# --------------------------------------------------------------------------------------------
+# geometry: world tracks and their perturbations
+# --------------------------------------------------------------------------------------------
+def _calibration_samples(calib, n, seed):
+    """Cameras drawn from the calibration covariance (Monte Carlo over the free parameters)."""
+    from vidrecon.calibrate.refine import pack_camera, unpack_camera
+    from vidrecon.camera import Camera
+
+    cam = Camera.from_dict(calib["camera"])
+    names = calib["covariance"]["names"]
+    C = np.asarray(calib["covariance"]["matrix"], float)
+    if not names or n <= 1 or not np.all(np.isfinite(C)):
+        return []
+    base = pack_camera(cam)
+    mean = np.array([base[p] for p in names])
+    rng = np.random.default_rng(seed)
+    draws = rng.multivariate_normal(mean, C, size=n, method="eigh")
+    out = []
+    for x in draws:
+        vals = {**base, **dict(zip(names, x))}
+        if "f" in names:
+            vals["fx"] = vals["fy"] = vals["f"]
+        out.append(unpack_camera(vals, cam))
+    return out
+
+
+def _jackknife_cameras(calib):
+    """Cameras re-solved with each reference point left out (same method and free parameters).
+    The jackknife spread is robust to unequal and correlated reference-point errors, which the
+    least-squares covariance assumes away."""
+    from vidrecon.calibrate.solve import solve
+    from vidrecon.camera import Camera
+
+    refs = calib.get("reference_points", [])
+    free = calib["covariance"]["names"]
+    if len(refs) < 6 or not free:
+        return []
+    cam = Camera.from_dict(calib["camera"])
+    intr_free = {"f", "fx", "fy"} & set(free)
+    known = None if intr_free else Camera(cam.fx, cam.fy, cam.cx, cam.cy, dist=cam.dist, width=cam.width, height=cam.height)
+    dist_free = [k for k in ("k1", "k2", "p1", "p2", "k3") if k in free]
+    distortion = {(): "none", ("k1",): "k1", ("k1", "k2"): "k1k2", ("k1", "k2", "k3"): "k1k2k3"}.get(tuple(dist_free), "full")
+    W = np.array([r["world"] for r in refs], float)
+    P = np.array([r["px_used"] for r in refs], float)
+    size = tuple(calib.get("image_size_px") or (cam.width, cam.height))
+    out = []
+    for i in range(len(refs)):
+        keep = np.arange(len(refs)) != i
+        try:
+            c, _, _ = solve(W[keep], P[keep], size, known, calib.get("method", "auto"), distortion, "cx" not in free)
+        except (VidreconError, ValueError, np.linalg.LinAlgError):
+            continue
+        out.append(c)
+    return out
+
+
+class Geometry:
+    """World tracks of every point and their Monte Carlo perturbations by source."""
+
+    def __init__(self, case, cam, calib, tracks, kinds, conf):
+        self.case, self.cam, self.tr, self.kinds, self.conf, self.calib = case, cam, tracks, kinds, conf, calib
+        self.n_mc = int(conf["calibration_mc_samples"])
+        self.seed = int(conf["seed"])
+        self.cams = _calibration_samples(calib, self.n_mc, self.seed)
+        # the calibration covariance scales with the residual variance of 2N - p degrees of freedom
+        from scipy.stats import t as student_t
+
+        dof = max(1, 2 * len(calib.get("reference_points", [])) - len(calib["covariance"]["names"]))
+        self.calibration_dof = dof
+        self.calibration_t_factor = float(student_t.ppf(0.975, dof) / 1.959963984540054)
+        self._cache = {}
+
+    def plane(self, name):
+        return self.case.track_point(name).plane
+
+    def uv(self, name):
+        d = self.tr[name]
+        return np.column_stack([d["u"], d["v"]])
+
+    def world(self, name, cam=None, uv=None, plane_shift=0.0):
+        pl = self.plane(name).copy()
+        pl[3] += plane_shift
+        return (cam or self.cam).backproject_to_plane(self.uv(name) if uv is None else uv, pl)
+
+    def nominal(self):
+        if "nominal" not in self._cache:
+            self._cache["nominal"] = {n: self.world(n) for n in self.tr if self.case.track_point(n) is not None}
+        return self._cache["nominal"]
+
+    def is_texture(self, name):
+        return self.kinds.get(name, "texture") not in ("quadrant",)
+
+    def draws(self, source):
+        """List of {name: world (n,3)} for source calibration | jackknife | pick | plane."""
+        if source in self._cache:
+            return self._cache[source]
+        names = list(self.nominal())
+        out = []
+        if source == "calibration":
+            for c in self.cams:
+                out.append({n: self.world(n, cam=c) for n in names})
+        elif source == "jackknife":
+            for c in _jackknife_cameras(self.calib):
+                out.append({n: self.world(n, cam=c) for n in names})
+        elif source == "pick":
+            sig = float(self.conf["pick_sigma_px"])
+            tex = [n for n in names if self.is_texture(n)]
+            if sig > 0 and tex:
+                rng = np.random.default_rng(self.seed + 1)
+                R = self.cam.R
+                f = 0.5 * (self.cam.fx + self.cam.fy)
+                for _ in range(self.n_mc):
+                    d = dict(self.nominal())
+                    for n in tex:
+                        W = self.nominal()[n]
+                        tp = self.case.track_point(n)
+                        fr = self.tr[n]["frame"]
+                        i = int(np.argmin(np.abs(fr - tp.frame)))
+                        depth = float(self.cam.depth(W[i][None])[0])
+                        du, dv = rng.normal(0.0, sig, 2)
+                        off = depth / f * (du * R[0] + dv * R[1])  # world offset of the picked point
+                        uv = self.cam.project(W + off)
+                        d[n] = self.world(n, uv=uv)
+                    out.append(d)
+        elif source == "plane":
+            sig = float(self.conf["plane_sigma_m"])
+            if sig > 0:
+                rng = np.random.default_rng(self.seed + 2)
+                keys = {}
+                for n in names:
+                    keys.setdefault(tuple(np.round(self.plane(n), 9)), []).append(n)
+                for _ in range(self.n_mc):
+                    d = {}
+                    for _, ns in keys.items():
+                        s = rng.normal(0.0, sig)
+                        for n in ns:
+                            d[n] = self.world(n, plane_shift=s)
+                    out.append(d)
+        self._cache[source] = out
+        return out
+
+    def pixel_jacobians(self, extract, names, h=1e-3):
+        """d quantity / d(u or v) of each named point, per sample: one array per (point, axis)."""
+        nom = self.nominal()
+        y0 = extract(nom)
+        out = []
+        for n in names:
+            for j in (0, 1):
+                uv = self.uv(n).copy()
+                uv[:, j] += h
+                d = dict(nom)
+                d[n] = self.world(n, uv=uv)
+                out.append((extract(d) - y0) / h)
+        return out
+
+    def track_sigma(self, extract, names):
+        """Per-sample sigma of the quantity extract(worlds) from repeated-tracking u_std/v_std,
+        or None when tracks.csv has no such columns for every name."""
+        if not all("u_std" in self.tr[n] and "v_std" in self.tr[n] for n in names):
+            return None
+        nom = self.nominal()
+        y0 = extract(nom)
+        var = np.zeros_like(y0)
+        h = 1e-3
+        for n in names:
+            for j, col in ((0, "u_std"), (1, "v_std")):
+                s = np.nan_to_num(self.tr[n][col], nan=0.0)
+                uv = self.uv(n).copy()
+                uv[:, j] += h * s
+                d = dict(nom)
+                d[n] = self.world(n, uv=uv)
+                var += ((extract(d) - y0) / h) ** 2
+        sig = np.sqrt(var)
+        return sig if np.all(sig > 0) else None
+
+
+class Measured:
+    """A coordinate y(t) = extract(world tracks), fitted with model selection."""
+
+    def __init__(self, geo: Geometry, t, extract, names, candidates, conf, fixed=None, what=""):
+        self.geo, self.t, self.extract, self.names, self.conf = geo, np.asarray(t, float), extract, names, conf
+        self.y = extract(geo.nominal())
+        self.sigma_track = geo.track_sigma(extract, names)
+        w = 1.0 / self.sigma_track**2 if self.sigma_track is not None else np.ones_like(self.y)
+        self.w = w / np.mean(w)
+        try:
+            self.sel = select(self.t, self.y, self.w, candidates, conf["cv_block"], conf["cv_folds"], fixed,
+                              conf["selection_rule"])
+        except VidreconError as e:
+            raise VidreconError(f"{what}: {e}") from None
+        self.fit = self.sel.winner
+        self.noise = noise_covariance(self.fit, self.sigma_track, conf["hac_lags"])
+        self.noise_info = dict(self.noise.info)
+        sb, tau = float(conf["track_bias_px"]), float(conf["track_bias_frames"])
+        if sb > 0 and tau > 0 and len(self.t) > 1:
+            dt = float(np.median(np.diff(self.t)))
+            K = np.exp(-np.abs(np.subtract.outer(self.t, self.t)) / (tau * dt))
+            for J in geo.pixel_jacobians(extract, names):
+                self.noise.add_slow(np.outer(J, J) * K * sb**2)
+            self.noise_info["slow_tracking_error"] = {"sigma_px": sb, "correlation_frames": tau,
+                                                      "model": "exponential (Ornstein-Uhlenbeck) per point and image axis"}
+
+    def std_components(self, t_eval, order):
+        """Value of the derivative at t_eval and the std of each uncertainty source (arrays)."""
+        t_eval = np.atleast_1d(np.asarray(t_eval, float))
+        G = self.fit.influence(t_eval, order)
+        q = self.fit(t_eval, order)
+        comp = {"tracking_fit": self.noise.std(G)}
+        tf = self.geo.calibration_t_factor
+        for src in ("calibration", "pick", "plane"):
+            ds = self.geo.draws(src)
+            if len(ds) > 1:
+                Q = np.array([G @ self.extract(d) for d in ds])
+                comp[src] = Q.std(axis=0) * (tf if src == "calibration" else 1.0)
+            else:
+                comp[src] = np.zeros_like(q)
+        jk = self.geo.draws("jackknife")
+        if len(jk) > 2:  # the calibration part is the larger of the covariance and the jackknife estimate
+            Q = np.array([G @ self.extract(d) for d in jk])
+            self.jackknife_std = np.sqrt((len(jk) - 1) * Q.var(axis=0))
+            comp["calibration"] = np.maximum(comp["calibration"], self.jackknife_std)
+        comp["model_selection"] = model_spread(self.sel, t_eval, order)
+        total = np.sqrt(sum(c**2 for c in comp.values()))
+        return q, total, comp
+
+    def curve_doc(self, unit, scale=1.0, shift=0.0):
+        return curve_doc(self.fit, unit, scale, shift, self.sel, self.noise_info)
+
+
+def derivative_series(m: Measured, frames, t, order=1):
+    q, tot, comp = m.std_components(t, order)
+    return {"frame": [int(f) for f in frames], "t_s": [float(x) for x in t], "value": q.tolist(),
+            "ci95_lo": (q - Z95 * tot).tolist(), "ci95_hi": (q + Z95 * tot).tolist(), "std": tot.tolist()}
+
+
+def uncertainty_doc(comp, total, note):
+    d = {"std_mps": float(total)}
+    for k, v in comp.items():
+        d[f"{k}_std_mps"] = float(np.atleast_1d(v)[0])
+    d["fit_std_mps"] = d["tracking_fit_std_mps"]  # name used before model selection existed
+    d["note"] = note
+    return d
+
+
+UNC_NOTE = ("quadrature sum: tracking+fit (model influence G Sigma G^T, Sigma from repeated tracking or residuals "
+            "with serial correlation, t-expanded, plus a slow tracking error track_bias_px), calibration (the larger of "
+            "a Monte Carlo over the calibration covariance, t-expanded, and a leave-one-reference-point-out jackknife), "
+            "pick (texture targets: the tracked point is off the intended one by the pick error), plane (declared "
+            "plane position known to plane_sigma_m), model_selection (CV-weighted spread of the candidate models)")

@@ -18,7 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from vidrecon.simulate import engine, stage  # noqa: E402
+from vidrecon.simulate import engine  # noqa: E402
+from vidrecon.simulate import run as sim_run  # noqa: E402
 from vidrecon.simulate import scenario as sc  # noqa: E402
 
 
@@ -26,9 +27,9 @@ def one(path, dt, window):
     over = {"sim.timestep_s": dt, "sim.max_time_s": window, "sim.duration_after_contact_s": 100.0,
             "sim.stop_at_rest": False, "sim.progress": False}
     t_all = time.perf_counter()
-    res, conf = stage._prepare(sc.load_scenario_file(path), over)
-    w, _, _ = stage._build(res, conf)
-    table, _, _ = stage._synthetic_motion(res, w, None)
+    res, conf = sim_run.prepare(sc.load_scenario_file(path), over)
+    w, _, _ = sim_run.build_world(res, conf)
+    table, _, _ = sim_run.synthetic_motion(res, w, None)
     t0 = time.perf_counter()
     run = engine.simulate(w, table, res, conf, progress=False)
     t_loop = time.perf_counter() - t0

@@ -235,11 +235,11 @@ def test_two_pair_focal_from_the_pairs():
 def test_frontal_covariance_drives_motion_monte_carlo(staged_case_copy, tmp_path):
     """calibration.json of a scale-only method feeds motion's Monte Carlo: the sampled cameras'
     scatter of P0 matches the stated calibration error."""
-    from vidrecon.motion import _calibration_samples
+    from vidrecon.uncertainty import calibration_samples
 
     edit_case(staged_case_copy, lambda d: d.__setitem__("calibration", {"method": "two_pair"}))
     c = json.loads(calibrate(None, staged_case_copy, tmp_path / "o").read_text())
-    cams = _calibration_samples(c, 400, 0)
+    cams = calibration_samples(c, 400, 0)
     p0 = next(p for p in c["planes"] if p["track"] == "P0")
     px = np.array(json.loads(staged_case_copy.read_text())["track"][0]["px"])
     Q = np.array([k.backproject_to_plane(px[None], p0["plane"])[0] for k in cams])

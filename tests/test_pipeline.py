@@ -61,9 +61,11 @@ def test_outputs_carry_provenance(staged_run):
     for f in ("calibration.json", "motion.json"):
         prov = json.loads((staged_run / f).read_text())["provenance"]
         assert prov["inputs"]["case"]["sha256"] == case_sha and prov["version"]
+    # CSVs are plain (header first); their provenance is in the JSON sidecar
     head = (staged_run / "tracks.csv").read_text().splitlines()
-    assert head[0].startswith("# vidrecon") and case_sha in head[0]
-    assert any(h.startswith("name,frame,t,u,v,x,y,z,quality") for h in head)
+    assert head[0].startswith("name,frame,t,u,v,x,y,z,quality")
+    meta = json.loads((staged_run / "tracks.meta.json").read_text())
+    assert meta["provenance"]["inputs"]["case"]["sha256"] == case_sha and meta["provenance"]["version"]
     from mcap.reader import make_reader
 
     with open(staged_run / "run.mcap", "rb") as fh:

@@ -7,7 +7,7 @@ import pytest
 
 from vidrecon.errors import VidreconError
 from vidrecon.simulate import pedestrian as ped
-from vidrecon.simulate import stage
+from vidrecon.simulate import run as sim_run
 from vidrecon.simulate import vehicle as veh
 
 REF = [0.9, 0.31]  # P0 in the profile frame
@@ -17,8 +17,8 @@ def _world(bleh=0.0):
     scn = {"vehicle": {"profile": "peugeot_307", "reference_in_profile_m": REF, "bleh_m": bleh,
                        "motion": {"speed_kph": 30.0}},
            "pedestrian": {"height_m": 1.75, "mass_kg": 75.0, "x_m": 50.0}}
-    res, conf = stage._prepare(scn, None)
-    w, _, _ = stage._build(res, conf)
+    res, conf = sim_run.prepare(scn, None)
+    w, _, _ = sim_run.build_world(res, conf)
     return res, w
 
 
@@ -96,8 +96,8 @@ def test_pedestrian_mass_and_stature(sex):
     scn = {"vehicle": {"profile": "generic_sedan", "motion": {"speed_kph": 30.0}},
            "pedestrian": {"height_m": 1.62, "mass_kg": 58.0, "sex": sex, "posture": "standing",
                           "joint_angles_deg": {j: 0.0 for j in ped.POSTURES["standing"]}}}
-    res, conf = stage._prepare(scn, {"sim.stand_penetration_m": 0.0})
-    w, _, _ = stage._build(res, conf)
+    res, conf = sim_run.prepare(scn, {"sim.stand_penetration_m": 0.0})
+    w, _, _ = sim_run.build_world(res, conf)
     m, d = w.model, w.data
     assert sum(m.body_mass[b] for b in w.ped_bodies) == pytest.approx(58.0)
     gh = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "g_head")

@@ -3,15 +3,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from vidrecon.simulate import engine, stage
+from vidrecon.simulate import engine
+from vidrecon.simulate import run as sim_run
 
 SCN = {"scenario": {"name": "t"}, "vehicle": {"profile": "generic_sedan", "motion": {"speed_kph": 30.0, "initial_gap_m": 0.02}},
        "pedestrian": {"height_m": 1.75, "mass_kg": 75.0, "posture": "walking"}}
 
 
 def _world(over=None):
-    res, conf = stage._prepare(SCN, over)
-    w, _, _ = stage._build(res, conf)
+    res, conf = sim_run.prepare(SCN, over)
+    w, _, _ = sim_run.build_world(res, conf)
     return res, conf, w
 
 
@@ -81,7 +82,7 @@ def test_contact_impulse_equals_pedestrian_momentum_change():
     res, conf, w = _world({"pedestrian.release": "start", "sim.max_time_s": 0.12, "sim.stop_at_rest": False})
     m, d = w.model, w.data
     m.opt.gravity[:] = 0
-    table, _, _ = stage._synthetic_motion(res, w, None)
+    table, _, _ = sim_run.synthetic_motion(res, w, None)
     p0, L0, c0 = _momenta(m, d)
     run = engine.simulate(w, table, res, conf, progress=False)
     p1, L1, c1 = _momenta(m, d)  # state after the last mj_step2 lags one step: compare with impulses to that step

@@ -26,7 +26,7 @@ from vidrecon.errors import VidreconError
 # --------------------------------------------------------------------------------------------
 # geometry: world tracks and their perturbations
 # --------------------------------------------------------------------------------------------
-def _calibration_samples(calib, n, seed):
+def calibration_samples(calib, n, seed):
     """Cameras drawn from the calibration covariance (Monte Carlo over the free parameters)."""
     from vidrecon.calibrate.refine import pack_camera, unpack_camera
     from vidrecon.camera import Camera
@@ -49,7 +49,7 @@ def _calibration_samples(calib, n, seed):
     return out
 
 
-def _jackknife_cameras(calib):
+def jackknife_cameras(calib):
     """Cameras re-solved with each reference point left out (same method and free parameters).
     The jackknife spread is robust to unequal and correlated reference-point errors, which the
     least-squares covariance assumes away."""
@@ -86,7 +86,7 @@ class Geometry:
         self.case, self.cam, self.tr, self.kinds, self.conf, self.calib = case, cam, tracks, kinds, conf, calib
         self.n_mc = int(conf["calibration_mc_samples"])
         self.seed = int(conf["seed"])
-        self.cams = _calibration_samples(calib, self.n_mc, self.seed)
+        self.cams = calibration_samples(calib, self.n_mc, self.seed)
         # the calibration covariance scales with the residual variance of 2N - p degrees of freedom
         from scipy.stats import t as student_t
 
@@ -125,7 +125,7 @@ class Geometry:
             for c in self.cams:
                 out.append({n: self.world(n, cam=c) for n in names})
         elif source == "jackknife":
-            for c in _jackknife_cameras(self.calib):
+            for c in jackknife_cameras(self.calib):
                 out.append({n: self.world(n, cam=c) for n in names})
         elif source == "pick":
             sig = float(self.conf["pick_sigma_px"])

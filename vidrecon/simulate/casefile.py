@@ -122,7 +122,7 @@ def case_scenario(case, out_dir: Path) -> dict:
         if not bp.is_absolute():
             bp = (case.folder / bp) if (case.folder / bp).exists() else (Path(__file__).resolve().parents[2] / bp)
         scn = sc.load_scenario_file(bp)
-    scn = sc._merge_open(scn, sim) if sim else scn
+    scn = sc.merge_open(scn, sim) if sim else scn
     veh = raw.get("vehicle") or {}
     for k in ("profile", "reference_in_profile_m"):
         if k not in veh:

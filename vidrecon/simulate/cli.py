@@ -58,6 +58,7 @@ def register(sub):
 
 def _run(args) -> int:
     from vidrecon.commands import load_override
+    from vidrecon.rundir import RunDir
     from vidrecon.simulate import scenario as sc
     from vidrecon.simulate import run as stage
 
@@ -88,7 +89,7 @@ def _run(args) -> int:
         row["v_kph"] = (doc.get("vehicle") or {}).get("speed_at_first_contact_kph")
         rows.append(row)
         if out is not None:
-            print(f"{p.name}: -> {out / 'sim.json'}", file=sys.stderr)
+            print(f"{p.name}: -> {RunDir(out).sim}", file=sys.stderr)
     if args.table:
         print(event_table(rows))
     return 0

@@ -71,10 +71,10 @@ def synthetic_motion(res: dict, w: wd.World, out_dir):
     dur = min(dur, conf["max_time_s"] + 0.01)
     text = prescribed.synthetic_table_text(x0, z_ref, v, dur, M["step_s"], brake, M["brake_decel_mps2"],
                                            note=f"scenario {res['scenario']['name'] or '?'}")
-    src = "vehicle_motion_synthetic.csv"
+    src = RunDir(out_dir or ".").sim_motion_synthetic.name
     path = None
     if out_dir is not None:
-        path = write_bytes_atomic(Path(out_dir) / src, text.encode())
+        path = write_bytes_atomic(RunDir(out_dir).sim_motion_synthetic, text.encode())
     table = prescribed.parse_motion_table(text, src)
     table.decel_after_mps2 = M["after_table_decel_mps2"]
     info = {"kind": "synthetic", "speed_mps": v, "speed_kph": v * 3.6, "initial_gap_m": M["initial_gap_m"],
@@ -193,7 +193,7 @@ def run_scenario(scenario: dict, out_dir=None, overrides: dict | None = None, co
         if out_dir is None:
             tmp = tempfile.TemporaryDirectory()
         table, minfo, tp = synthetic_motion(res, w, out_dir if out_dir is not None else tmp.name)
-        inputs["motion_table"] = tp if tp is not None else Path(tmp.name) / "vehicle_motion_synthetic.csv"
+        inputs["motion_table"] = tp if tp is not None else RunDir(tmp.name).sim_motion_synthetic
     try:
         doc, run = simulate_doc(res, conf, w, table, minfo, inputs, progress=prog)
     finally:

@@ -86,7 +86,7 @@ def merge(base: dict, over: dict, where: str = "scenario", path=()) -> dict:
             if not isinstance(v, dict) and path + (k,) in OPEN_TABLES:
                 raise VidreconError(f"{where}.{k}: must be a table")
             if isinstance(v, dict) and isinstance(out.get(k), dict):
-                out[k] = _merge_open(out[k], v)
+                out[k] = merge_open(out[k], v)
             else:
                 out[k] = copy.deepcopy(v)
             continue
@@ -100,11 +100,11 @@ def merge(base: dict, over: dict, where: str = "scenario", path=()) -> dict:
     return out
 
 
-def _merge_open(a: dict, b: dict) -> dict:
+def merge_open(a: dict, b: dict) -> dict:
     out = copy.deepcopy(a)
     for k, v in b.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge_open(out[k], v)
+            out[k] = merge_open(out[k], v)
         else:
             out[k] = copy.deepcopy(v)
     return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from vidrecon.errors import VidreconError
+from vidrecon.rundir import RunDir
 from vidrecon.simulate import scenario as sc
 from vidrecon.simulate.run import run_scenario, summary_scalars
 
@@ -27,7 +28,7 @@ def sweep_runner(params: dict, seed: int) -> dict:
 
         run_dir = Path(mcap_path).with_suffix("")
         doc = run_scenario(sc.load_scenario_file(path), run_dir, over, progress=False)
-        shutil.move(run_dir / "sim.mcap", mcap_path)
+        shutil.move(RunDir(run_dir).sim_mcap, mcap_path)
     else:
         doc = run_scenario(sc.load_scenario_file(path), None, over, progress=False)
     out = summary_scalars(doc)

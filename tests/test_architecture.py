@@ -1,0 +1,187 @@
+"""The architecture holds: no import cycles, no private names across modules, every stage in the
+registry with its artifacts in RunDir, no stage building another stage's file path by hand."""
+import ast
+import inspect
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from vidrecon import rundir, stages
+
+ROOT = Path(__file__).resolve().parents[1]
+PKG = ROOT / "vidrecon"
+
+
+def _modules() -> dict:
+    """{dotted module name: path} of every module in the vidrecon package."""
+    out = {}
+    for p in sorted(PKG.rglob("*.py")):
+        parts = list(p.relative_to(ROOT).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = p
+    return out
+
+
+def _imports(name: str, path: Path, modules: dict) -> list[tuple[str, list[str], int]]:
+    """(imported vidrecon module, names imported from it, line) for every import in the file,
+    at any depth (function-level imports included: they are cycles too, just deferred)."""
+    tree = ast.parse(path.read_text())
+    pkg = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in modules:
+                    out.append((a.name, [], node.lineno))
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = pkg.split(".")
+                up = up[: len(up) - node.level + 1]
+                base = ".".join(up + ([node.module] if node.module else []))
+            for a in node.names:
+                sub = f"{base}.{a.name}"
+                if sub in modules:
+                    out.append((sub, [], node.lineno))
+                elif base in modules:
+                    out.append((base, [a.name], node.lineno))
+    return out
+
+
+def _graph():
+    mods = _modules()
+    g = {m: set() for m in mods}
+    for m, p in mods.items():
+        for dep, _, _ in _imports(m, p, mods):
+            if dep != m:
+                g[m].add(dep)
+    return g
+
+
+def _cycles(g) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+    counter = [0]
+    sys.setrecursionlimit(10000)
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in g[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in g:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycles():
+    g = _graph()
+    assert len(g) > 40 and "vidrecon.stages" in g and "vidrecon.calibrate.solve" in g
+    assert _cycles(g) == []
+
+
+def test_cycle_check_detects_a_cycle():
+    """The checker itself finds the kind of cycle the code used to have (motion <-> speed)."""
+    g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycles(g) == [["a", "b", "c"]]
+    mods = _modules()
+    deps = {d for d, _, _ in _imports("vidrecon.speed", mods["vidrecon.speed"], mods)}
+    assert {"vidrecon.motion", "vidrecon.timing", "vidrecon.uncertainty"} <= deps
+
+
+def test_no_private_name_crosses_a_module():
+    mods = _modules()
+    bad = []
+    for m, p in mods.items():
+        tree = ast.parse(p.read_text())
+        aliases = {}
+        for dep, names, line in _imports(m, p, mods):
+            bad += [f"{m}:{line} imports {dep}.{n}" for n in names if n.startswith("_") and not n.startswith("__")]
+        for node in ast.walk(tree):  # `import vidrecon.x as x` / `from vidrecon import x` then x._private
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                for a in node.names:
+                    aliases[a.asname or a.name.split(".")[-1]] = a.name
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.attr.startswith("_")
+                    and not node.attr.startswith("__") and node.value.id in aliases
+                    and any(k.endswith(aliases[node.value.id]) for k in mods)):
+                bad.append(f"{m}:{node.lineno} uses {node.value.id}.{node.attr}")
+    assert bad == []
+
+
+def test_every_module_imports_in_a_fresh_interpreter():
+    """`import vidrecon` and every submodule (pkgutil.walk_packages) import cleanly together."""
+    code = ("import importlib, pkgutil, vidrecon\n"
+            "names = [m.name for m in pkgutil.walk_packages(vidrecon.__path__, 'vidrecon.')]\n"
+            "for n in names:\n    if not n.endswith('__main__'): importlib.import_module(n)\n"
+            "print(len(names))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout.strip()) > 40
+
+
+# --------------------------------------------------------------------------------------------
+def test_registry_stages_resolve_and_name_their_artifacts():
+    from vidrecon.config import DEFAULTS_DIR
+
+    assert set(stages.DEFAULT_PIPELINE) <= set(stages.names())
+    assert {"calibrate", "track", "motion", "speed", "log", "report", "simulate"} <= set(stages.names())
+    for st in stages.REGISTRY.values():
+        fn = st.entry()
+        params = list(inspect.signature(fn).parameters)
+        assert len(params) >= 3, st.name  # main(conf, case_path, out_dir, ...)
+        for a in st.reads + st.writes + st.optional_reads:
+            assert a in rundir.ARTIFACTS, (st.name, a)
+        assert (DEFAULTS_DIR / f"{st.config_name}.toml").exists(), st.name
+        for k in st.kwargs:
+            assert k in params, (st.name, k)
+    # every artifact a stage reads is written by some stage
+    for st in stages.REGISTRY.values():
+        for a in st.reads:
+            assert stages.producer(a).name != st.name
+
+
+def test_unknown_stage_names_the_valid_ones():
+    from vidrecon.errors import VidreconError
+
+    with pytest.raises(VidreconError, match=r"unknown 'moton' \(did you mean 'motion'\?.*valid: .*calibrate"):
+        stages.get("moton")
+    with pytest.raises(VidreconError, match="artifact: unknown 'tracks_csv'"):
+        rundir.RunDir("x").path("tracks_csv")
+
+
+def test_no_stage_builds_an_artifact_path_by_hand():
+    """Artifact file names appear as path parts (`dir / "tracks.csv"`) only in vidrecon/rundir.py."""
+    names = set(rundir.ARTIFACTS.values())
+    bad = []
+    for m, p in _modules().items():
+        if m == "vidrecon.rundir":
+            continue
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Div):
+                for side in (node.left, node.right):
+                    if isinstance(side, ast.Constant) and side.value in names:
+                        bad.append(f"{m}:{node.lineno} {side.value}")
+    assert bad == []

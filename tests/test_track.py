@@ -356,6 +356,7 @@ def test_short_track_still_writes_report_and_mcap(tmp_path, capsys):
     src = ROOT / "samples/cctv"
     (tmp_path / "video.mp4").symlink_to(src / "video.mp4")
     shutil.copy(src / "case.json", tmp_path / "case.json")
+    edit_case(tmp_path / "case.json", lambda d: d["track"][0].update(target="texture"))  # as a texture feature on real footage
     out = tmp_path / "out"
     with pytest.raises(VidreconError, match="hub_front.*occluded"):
         run(tmp_path / "case.json", out, {"track": {"drift_ref_ncc": 0.998, "progress": False}}, quiet=True)

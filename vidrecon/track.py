@@ -29,13 +29,16 @@ run 0 from the pick, the others from the pick moved by N(0, `pick_perturb_px`) a
 fit windows varied by `vary_windows`; per frame the runs that found the point are averaged
 (runs more than `outlier_px` from their median are dropped) and their spread is written.
 
-tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs,segment
+tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs,target,segment (plain CSV, one header line)
   u, v px OpenCV convention (mean over runs); t s from the first frame; x, y, z world m on the
   point's declared plane; quality 0..1 = NCC peak x anchor score (point symmetry for quadrant
   targets, ECC correlation for texture targets), mean over runs; u_std, v_std px = standard
   deviation over the runs that found the point in that frame (nan for a single run); n_runs =
-  how many runs were averaged; segment = index (0, 1, ...) of the run of consecutive frames.
-tracks_lost.csv: name,frame,t,reason for every frame of every point without a row.
+  how many runs were averaged; target = the target kind tracked (quadrant | circle | blob | texture);
+  segment = index (0, 1, ...) of the run of consecutive frames (a new one after lost frames).
+tracks_lost.csv: name,frame,t,reason for every frame of every point without a row (LOST_REASONS).
+tracks.meta.json (sidecar): provenance (tool version, input sha256), column units, settings used,
+  the lost-frame reasons and counts, warnings.
 """
 from __future__ import annotations
 
@@ -50,12 +53,13 @@ import numpy as np
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
 from vidrecon.errors import VidreconError
-from vidrecon.outputs import provenance, write_csv_atomic
+from vidrecon.outputs import provenance
+from vidrecon.rundir import LOST_COLUMNS, TRACK_COLUMNS, RunDir
 from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine
 from vidrecon.video import open_video
 
-HEADER = ["name", "frame", "t", "u", "v", "x", "y", "z", "quality", "u_std", "v_std", "n_runs", "segment"]
-LOST_HEADER = ["name", "frame", "t", "reason"]
+HEADER = TRACK_COLUMNS
+LOST_HEADER = LOST_COLUMNS
 
 # why a frame has no row (tracks_lost.csv); with the settings that may help when it happens often
 LOST_REASONS = {
@@ -759,11 +763,10 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     """Track all picked points of the case; write out_dir/tracks.csv and return its path.
 
     Needs out_dir/calibration.json (stage `calibrate`) to put x, y, z on each point's plane."""
-    from vidrecon.calibrate import load_calibration
-
     case = load_case(case_path)
     conf = conf or stage_config("track", case.config)
-    cam, _ = load_calibration(out_dir)
+    rd = RunDir(out_dir)
+    cam = rd.camera()
     video = video or open_video(case.video, case.fps)
     todo = [t for t in case.track if t.px is not None]
     missing = [t.name for t in case.track if t.px is None]
@@ -798,20 +801,26 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         for s, p in zip(samples, xyz):
             rows.append([t.name, s.frame, f"{video.times_s[s.frame]:.6f}", f"{s.u:.4f}", f"{s.v:.4f}",
                          f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.5f}", f"{s.quality:.4f}",
-                         _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs, s.segment])
-    prov = provenance({"case": case.path, "video": case.video, "calibration": Path(out_dir) / "calibration.json"})
-    head = f"vidrecon {prov['version']} tracks; inputs: " + ", ".join(f"{k}={v['path']} sha256:{v['sha256']}" for k, v in prov["inputs"].items())
-    write_csv_atomic(Path(out_dir) / "tracks_lost.csv", LOST_HEADER, lost_rows,
-                     [head.replace(" tracks;", " lost frames of tracks.csv;"),
-                      "one row per frame in which a tracked point has no row in tracks.csv; reason: "
-                      + "; ".join(f"{k} = {v[0]}" for k, v in LOST_REASONS.items())] + [f"WARNING {w}" for w in warnings])
-    comments = [head,
-                "targets: " + ", ".join(f"{n}={k}" for n, k in kinds.items()) + f"; repeats={conf['repeats']}",
-                "u,v px (OpenCV, origin at the centre of the top-left pixel), mean over runs; t s from the first frame; "
-                "x,y,z m on each point's plane; quality 0..1 = NCC peak x anchor score; "
-                "u_std,v_std px = spread (std) over the n_runs runs averaged (nan for one run); "
-                "segment = index of the run of consecutive frames (a new segment after lost frames: tracks_lost.csv says why)"]
-    return write_csv_atomic(Path(out_dir) / "tracks.csv", HEADER, rows, comments)
+                         _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs, kinds[t.name], s.segment])
+    prov = provenance({"case": case.path, "video": case.video, "calibration": rd.calibration})
+    counts = {n: lost_counts(res[n][0].lost) for n in res}
+    meta = {"provenance": prov, "targets": dict(kinds), "repeats": conf["repeats"],
+            "columns": {"name": "track point name (case track[].name)", "frame": "frame index from 0",
+                        "t": "s from the first frame (container timestamps or case fps)",
+                        "u": "px, OpenCV convention (origin at the centre of the top-left pixel), mean over runs",
+                        "v": "px, as u", "x": "m, world, on the point's declared plane", "y": "m, as x", "z": "m, as x",
+                        "quality": "0..1 = NCC peak x anchor score, mean over runs",
+                        "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)", "v_std": "px, as u_std",
+                        "n_runs": "runs averaged in this frame",
+                        "target": "target kind tracked: quadrant | circle | blob | texture",
+                        "segment": "index (0, 1, ...) of the run of consecutive frames; a new segment follows lost frames"},
+            "lost_frames": {"file": rd.tracks_lost.name, "columns": {"name": "track point", "frame": "frame index",
+                                                                     "t": "s", "reason": "why there is no row"},
+                            "reasons": {k: {"meaning": v[0], "settings_to_try": v[1]} for k, v in LOST_REASONS.items()},
+                            "counts": counts},
+            "warnings": warnings}
+    rd.write_tracks_lost(lost_rows)
+    return rd.write_tracks(rows, meta, HEADER)
 
 
 def lost_counts(lost: dict) -> dict:
@@ -836,34 +845,27 @@ def short_track_warning(name, body, samples, n_frames, conf) -> str | None:
 
 def load_lost(out_dir) -> dict:
     """tracks_lost.csv -> {name: {frame: reason}} ({} when the run has no such file)."""
-    from vidrecon.outputs import read_csv_rows
-
-    p = Path(out_dir) / "tracks_lost.csv"
-    if not p.exists():
-        return {}
-    out = {}
-    for r in read_csv_rows(p, "tracks_lost.csv"):
-        out.setdefault(r["name"], {})[int(r["frame"])] = r["reason"]
-    return out
+    return RunDir(out_dir).read_tracks_lost()
 
 
 def load_tracks(out_dir) -> dict:
     """tracks.csv -> {name: dict of numpy arrays frame, t, u, v, x, y, z, quality[, u_std, v_std, n_runs]}."""
-    from vidrecon.outputs import read_csv_rows
+    return RunDir(out_dir).read_tracks()
 
-    rows = read_csv_rows(Path(out_dir) / "tracks.csv", "tracks.csv")
+
+def last_seen(tracks, lost):
+    """{frame: [(name, u, v, reason)]}: where each lost point was last (or next) seen, for marking it."""
     out = {}
-    for r in rows:
-        out.setdefault(r["name"], []).append(r)
-    res = {}
-    for n, rs in out.items():
-        d = {k: np.array([float(r[k]) for r in rs]) for k in rs[0] if k != "name"}
-        d["frame"] = d["frame"].astype(int)
-        for k in ("n_runs", "segment"):
-            if k in d:
-                d[k] = d[k].astype(int)
-        res[n] = d
-    return res
+    for n, fl in lost.items():
+        d = tracks.get(n)
+        for f, why in fl.items():
+            if d is None or not len(d["frame"]):
+                u = v = None
+            else:
+                j = int(np.clip(np.searchsorted(d["frame"], f) - 1, 0, len(d["frame"]) - 1))
+                u, v = d["u"][j], d["v"][j]
+            out.setdefault(int(f), []).append((n, u, v, why))
+    return out
 
 
 def tracking_summary(out_dir) -> str:
@@ -878,7 +880,7 @@ def tracking_summary(out_dir) -> str:
 
 
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
 
     def describe(path, args):
         return tracking_summary(args.out) + f" -> {path}"

@@ -25,8 +25,9 @@ def test_cli_speed_on_bundled_cctv(cctv_run, capsys):
         assert abs(r["speed_mps"] / vt - 1) <= 0.01 and lo <= vt <= hi
     assert b["time_s"] == pytest.approx(9 / 25, abs=1e-9) and b["frame_intervals"] == 9
     assert d["timing"]["duplicate_frames"] == [] and d["timing"]["drops"] == []
-    # the interval counts the pick of the texture target (hub): the skeleton's fit-only interval missed the truth
-    assert a["uncertainty"]["pick_std_mps"] > 2 * a["uncertainty"]["tracking_fit_std_mps"]
+    # the hub is tracked as a circle target (radial-symmetry centre): the pick error does not enter
+    # (for a texture target it does: test_speed_texture_pick_counted); the interval still covers the truth
+    assert a["uncertainty"]["pick_std_mps"] == 0
 
 
 @pytest.fixture(scope="module")
@@ -69,3 +70,23 @@ def test_frames_option_rejects_duplicate_or_untracked(dupdrop):
         speed(None, dupdrop / "case.json", dupdrop / "out", frames=(8, 19))
     with pytest.raises(VidreconError, match="not tracked in frame 39"):
         speed(None, dupdrop / "case.json", dupdrop / "out", frames=(10, 39))
+
+
+def test_speed_texture_pick_counted(tmp_path):
+    """The bundled CCTV hub tracked as a texture target (no centre model): the interval counts the
+    pick error, which then dominates the fit's (the skeleton's fit-only interval missed the truth)."""
+    import shutil
+
+    from tests.conftest import edit_case
+    from vidrecon.pipeline import run
+
+    src = ROOT / "samples/cctv"
+    (tmp_path / "video.mp4").symlink_to(src / "video.mp4")
+    shutil.copy(src / "case.json", tmp_path / "case.json")
+    edit_case(tmp_path / "case.json", lambda d: d["track"][0].update(target="texture"))
+    run(tmp_path / "case.json", tmp_path / "out", stages=("calibrate", "track", "motion"), quiet=True)
+    m = json.loads((tmp_path / "out/motion.json").read_text())
+    u = m["speed_uncertainty"]
+    assert u["pick_std_mps"] > 2 * u["tracking_fit_std_mps"]
+    lo, hi = m["speed_ci95_mps"]
+    assert lo <= truth("cctv")["speed_mps"] <= hi

@@ -204,6 +204,26 @@ def _resolve_camera(case_path: Path, cam):
     raise CaseError(case_path, "camera", f"camera profile '{cam}' not found next to the case or in the project")
 
 
+def _config_problems(config: dict) -> list[str]:
+    """A "config" table that names no stage's settings, or a key that is not a setting, is an error
+    naming it and the valid ones (`"moton"` -> did you mean 'motion')."""
+    from vidrecon.config import deep_merge, load_defaults
+    from vidrecon.errors import VidreconError, unknown_message
+    from vidrecon.stages import config_tables
+
+    out = []
+    valid = config_tables()
+    for name, table in config.items():
+        if name not in valid:
+            out.append(unknown_message("config", name, valid))
+            continue
+        try:
+            deep_merge(load_defaults(name), table if isinstance(table, dict) else {}, f"config.{name}")
+        except VidreconError as e:
+            out.append(str(e))
+    return out
+
+
 def load_case(path) -> Case:
     """Load and validate a case file; raise CaseError naming every wrong field."""
     path = Path(path).resolve()
@@ -265,6 +285,7 @@ def load_case(path) -> Case:
                 problems.append(f"calibration.pairs[{j}][{k}]: '{nme}' is not a reference point (reference_points[].name)")
     if "plane" in cal and np.linalg.norm(cal["plane"][:3]) < 1e-9:
         problems.append("calibration.plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
+    problems += _config_problems(raw.get("config") or {})
     if problems:
         raise CaseError(path, "", "invalid case:\n  " + "\n  ".join(problems))
     camera = _resolve_camera(path, raw.get("camera"))

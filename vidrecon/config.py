@@ -16,7 +16,11 @@ def deep_merge(base: dict, override: dict, where: str = "config") -> dict:
     out = copy.deepcopy(base)
     for k, v in (override or {}).items():
         if k not in out:
-            raise VidreconError(f"{where}.{k}: unknown setting (known: {', '.join(sorted(out))})")
+            import difflib
+
+            close = difflib.get_close_matches(str(k), list(out), n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise VidreconError(f"{where}.{k}: unknown setting ({hint}known: {', '.join(sorted(out))})")
         if isinstance(out[k], dict) and isinstance(v, dict):
             out[k] = deep_merge(out[k], v, f"{where}.{k}")
         else:

@@ -155,7 +155,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                     if "pitch" in fits:
                         rec["pitch_fit_deg"] = float(fits["pitch"](t))
                     ch_fit.log(rec, log_time=ns)
-            meta = {"provenance": json.dumps(prov, sort_keys=True)}
+            meta = {"provenance": json.dumps(prov, sort_keys=True), "settings": json.dumps(conf, sort_keys=True)}
             if motion:
                 meta.update({"speed_at_impact_mps": f"{motion['speed_at_impact_mps']:.6f}",
                              "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]), "t_impact_s": f"{motion['t_impact_s']:.6f}"})

@@ -186,7 +186,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     timing = prepare_timing(case, tr, cam, conf, video, ref, kinds)
     tr = timing.tracks
     geo = Geometry(case, cam, calib, tr, kinds, conf)
-    doc = {"provenance": prov}
+    doc = {"provenance": prov, "settings": conf}
     warnings = list(timing.warnings)
     table = None
     if case.vehicle:
@@ -209,6 +209,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     if table is not None:
         rd.write_vehicle_motion(table, {
             "provenance": prov,
+            "settings": conf,
             "description": f"prescribed vehicle motion of {ref} (world X along travel, Z up); the body pitches about {ref}; "
                            "pitch about +Y, nose-down positive, relative to the first frame",
             "models": {k: doc["curves"][k]["label"] for k in ("x", "z", "pitch") if k in doc["curves"]},

@@ -33,6 +33,10 @@ def load_pipeline(path) -> tuple[tuple, dict]:
         registry.get(s, f"{path}: stages")
     doc.pop("description", None)
     registry.check_config_tables(doc, f"{path}: table")
+    from vidrecon.config import deep_merge, load_defaults
+
+    for name, table in doc.items():  # a misspelled setting is an error here, naming the file
+        deep_merge(load_defaults(name), table, f"{path}: [{name}]")
     return stages, doc
 
 

@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -14,7 +15,7 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.outputs import atomic_path
+from vidrecon.outputs import atomic_path, provenance
 from vidrecon.video import open_video, write_video
 
 SHIFT = 4  # cv2 drawing with 1/16 px precision
@@ -27,7 +28,7 @@ def _fits(motion):
     return {k: CurveFunction(c) for k, c in motion.get("curves", {}).items()}
 
 
-def overlay(case, video, cam, tracks, motion, path, fps_out=None):
+def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None):
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = None
@@ -55,11 +56,11 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
                     (255, 255, 255), 1, cv2.LINE_AA)
         frames.append(im)
     with atomic_path(path) as tmp:
-        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20)
+        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20, metadata={"comment": comment} if comment else None)
     return path
 
 
-def motion_plot(case, tracks, motion, path):
+def motion_plot(case, tracks, motion, path, comment=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -100,7 +101,7 @@ def motion_plot(case, tracks, motion, path):
                  f"({motion['speed_at_impact_kmh']:.1f} km/h), 95% [{lo:.3f}, {hi:.3f}]", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
+        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None, **({"Comment": comment} if comment else {})})
     plt.close(fig)
     return path
 
@@ -115,12 +116,16 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     cam = rd.camera()
     tracks = rd.read_tracks()
     motion = rd.read_motion() if rd.motion.exists() else None
+    # provenance and the settings used, as a PNG text chunk / MP4 comment tag
+    comment = json.dumps({"provenance": provenance({"case": case.path, "video": case.video, "calibration": rd.calibration,
+                                                    "tracks": rd.tracks, **({"motion": rd.motion} if motion else {})}),
+                          "settings": conf}, sort_keys=True)
     if motion and conf["plot"]:
-        motion_plot(case, tracks, motion, rd.motion_png)
+        motion_plot(case, tracks, motion, rd.motion_png, comment)
     if not conf["overlay"]:
         return rd.motion_png
     video = video or open_video(case.video, case.fps)
-    return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None)
+    return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None, comment)
 
 
 def register(sub):

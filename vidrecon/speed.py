@@ -103,7 +103,7 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
     m = res["measured"]
     doc = {"provenance": provenance({"case": case.path, "video": case.video, "calibration": rd.calibration,
                                      "tracks": rd.tracks}),
-           "point": ref, "timing": timing.report,
+           "settings": conf, "point": ref, "timing": timing.report,
            "along_track": {"speed_mps": res["speed_mps"], "speed_kmh": res["speed_mps"] * 3.6, "ci95_mps": res["ci95_mps"],
                            "t_s": res["t_eval"], "definition": res["definition"], "model": m.fit.label,
                            "frames": res["frames"], "uncertainty": res["uncertainty"],

@@ -31,8 +31,9 @@ DIR/mcap/); a runner that can record writes an MCAP there and returns it as "mca
 results table then has an "mcap" column (path relative to DIR). Keys starting with "_" are not
 written to the results.
 
-Outputs in DIR: results.csv (provenance comment lines, then one row per run: run, seed, the
-parameters, the results, error), results.parquet when pyarrow is installed, sweep.json (summary).
+Outputs in DIR: results.csv (plain CSV, header then one row per run: run, seed, the parameters,
+the results, error), results.parquet when pyarrow is installed, sweep.json (provenance, runner,
+seeds, summary).
 A run that raises is recorded with its error message; the others still run.
 """
 from __future__ import annotations
@@ -378,18 +379,9 @@ def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | Non
 
     header, rows = table(runs, results, record_rel, bool(record))
     prov = provenance({"sweep": spec_path} if spec_path else {})
-    comments = [
-        f"vidrecon {__version__} sweep results",
-        f"runner: {runner_path}",
-        f"sweep seed: {int(spec.get('seed', 0))}; per-run seeds: numpy SeedSequence(sweep seed).spawn(2)[1].spawn(n_runs)",
-    ]
-    if spec_path:
-        comments.append(f"sweep file: {Path(spec_path).name} sha256 {prov['inputs']['sweep']['sha256']}")
     buf = io.StringIO()
     import csv
 
-    for c in comments:
-        buf.write(f"# {c}\n")
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     w.writerows([[_cell(v) for v in r] for r in rows])
@@ -402,6 +394,8 @@ def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | Non
         "provenance": prov,
         "runner": runner_path,
         "seed": int(spec.get("seed", 0)),
+        "per_run_seeds": "numpy SeedSequence(sweep seed).spawn(2)[1].spawn(n_runs)",
+        "tool": f"vidrecon {__version__}",
         "n_runs": len(runs),
         "n_failed": len(failed),
         "failed_runs": failed[:100],

@@ -523,7 +523,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                          f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.5f}", f"{s.quality:.4f}",
                          _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs, kinds[t.name]])
     prov = provenance({"case": case.path, "video": case.video, "calibration": rd.calibration})
-    meta = {"provenance": prov, "targets": dict(kinds), "repeats": conf["repeats"],
+    meta = {"provenance": prov, "settings": conf, "targets": dict(kinds), "repeats": conf["repeats"],
             "columns": {"name": "track point name (case track[].name)", "frame": "frame index from 0",
                         "t": "s from the first frame (container timestamps or case fps)",
                         "u": "px, OpenCV convention (origin at the centre of the top-left pixel), mean over runs",

@@ -100,10 +100,12 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
     return Video(path, frames, t, eff_fps, container_fps)
 
 
-def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None):
+def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
+                metadata: dict | None = None):
     """Encode grey or BGR uint8 frames to H.264 (PyAV), deterministically (single thread).
 
-    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away)."""
+    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away);
+    `metadata` ({"comment": text, ...}) is written as container tags."""
     from fractions import Fraction
 
     import av
@@ -112,6 +114,8 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     h, w = frames[0].shape[:2]
     rate = Fraction(fps).limit_denominator(1001)
     with av.open(str(path), "w", format="mp4") as out:
+        if metadata:
+            out.metadata.update({str(k): str(v) for k, v in metadata.items()})
         s = out.add_stream(codec, rate=rate)
         s.width, s.height = w, h
         s.pix_fmt = "yuv420p"

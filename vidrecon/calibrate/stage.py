@@ -185,6 +185,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     norms = np.linalg.norm(res, axis=1)
     doc = {
         "provenance": provenance({"case": case.path, "video": case.video}),
+        "settings": conf,
         "method": info["method"],
         "camera": cam.to_dict(),
         "image_size_px": [w, h],

@@ -73,13 +73,15 @@ def synthetic_motion(res: dict, w: wd.World, out_dir):
                                            note=f"scenario {res['scenario']['name'] or '?'}")
     src = RunDir(out_dir or ".").sim_motion_synthetic.name
     path = None
-    if out_dir is not None:
-        path = write_bytes_atomic(RunDir(out_dir).sim_motion_synthetic, text.encode())
+    if out_dir is not None:  # plain CSV (header, rows); its description goes to sim.json inputs.motion
+        body = "".join(ln for ln in text.splitlines(keepends=True) if not ln.startswith("#"))
+        path = write_bytes_atomic(RunDir(out_dir).sim_motion_synthetic, body.encode())
     table = prescribed.parse_motion_table(text, src)
     table.decel_after_mps2 = M["after_table_decel_mps2"]
     info = {"kind": "synthetic", "speed_mps": v, "speed_kph": v * 3.6, "initial_gap_m": M["initial_gap_m"],
             "predicted_first_contact_s": t_pred, "brake_start_s": brake, "brake_decel_mps2": M["brake_decel_mps2"],
-            "table": src, "step_s": M["step_s"]}
+            "table": src, "step_s": M["step_s"],
+            "description": "; ".join(ln[1:].strip() for ln in text.splitlines() if ln.startswith("#"))}
     return table, info, path
 
 

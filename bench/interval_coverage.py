@@ -1,8 +1,9 @@
 """Coverage of the 95 % speed interval over seeded renders with exact ground truth.
 
-    python bench/interval_coverage.py --kind cctv --seeds 20            # CCTV sample, 40 frames (~10 s each)
-    python bench/interval_coverage.py --kind cctv-dd --seeds 20         # CCTV with 1-2 duplicated and 1-2 dropped frames
-    python bench/interval_coverage.py --kind staged --seeds 20 --frames 60   # staged 250 fps, odd seeds brake 10 ms after impact
+    python bench/interval_coverage.py --kind cctv --seeds 20       # CCTV sample, 40 frames (~10 s each)
+    python bench/interval_coverage.py --kind cctv-dd --seeds 20    # CCTV with 1-2 duplicated and 1-2 dropped frames
+    python bench/interval_coverage.py --kind staged --seeds 20 --frames 60
+                                      # staged 250 fps, odd seeds brake 10 ms after impact
 
 Each seed renders a fresh clip (new sensor noise, new reference/track picks), runs calibrate ->
 track -> motion and compares speed_at_impact_mps with the truth. Prints one line per seed and the
@@ -64,7 +65,8 @@ def one(kind, seed, frames, work: Path, override=None, reuse=False):
     from vidrecon.motion import main as motion
 
     lab = m["curves"]["x"]["label"]  # the same model, so the difference is the camera's alone
-    spec = {"braking": "braking", "smoothing_spline": "spline"}.get(lab, lab.replace("polynomial(", "poly:").rstrip(")"))
+    spec = {"braking": "braking", "smoothing_spline": "spline"}.get(lab,
+                                                                    lab.replace("polynomial(", "poly:").rstrip(")"))
     key = "candidates_x" if "vehicle" in json.loads((out / "case.json").read_text()) else "candidates_track"
     conf = stage_config("motion", {}, {"motion": {"plane_sigma_m": 0.0, key: [spec]}})
     mt = json.loads(motion(conf, out / "case.json", diag).read_text())
@@ -74,7 +76,8 @@ def one(kind, seed, frames, work: Path, override=None, reuse=False):
     z_track = (v_tc - v_true) / max(1e-12, np.sqrt(ut["tracking_fit_std_mps"] ** 2 + ut["model_selection_std_mps"] ** 2
                                                    + ut["pick_std_mps"] ** 2))
     z_geom = (v - v_tc) / max(1e-12, np.hypot(u["calibration_std_mps"], u["plane_std_mps"]))
-    return {"z_track": z_track, "z_geometry": z_geom, "v_true_camera": v_tc,"seed": seed, "v": v, "truth": v_true, "err_pct": 100 * (v - v_true) / v_true, "lo": lo, "hi": hi,
+    return {"z_track": z_track, "z_geometry": z_geom, "v_true_camera": v_tc,"seed": seed, "v": v, "truth": v_true,
+            "err_pct": 100 * (v - v_true) / v_true, "lo": lo, "hi": hi,
             "covered": bool(lo <= v_true <= hi), "z": (v - v_true) / m["speed_uncertainty"]["std_mps"],
             "half_pct": 100 * (hi - lo) / 2 / v_true, "model": m["curves"]["x"]["label"],
             "timing": m.get("timing", {}).get("summary", ""), "unc": m["speed_uncertainty"]}
@@ -88,7 +91,8 @@ def main(argv=None):
     p.add_argument("--frames", type=int)
     p.add_argument("--work", help="keep renders here (default: a temporary folder)")
     p.add_argument("--json", help="write per-seed results to this file")
-    p.add_argument("--reuse", action="store_true", help="with --work: re-run only the motion stage on earlier renders/tracks")
+    p.add_argument("--reuse", action="store_true",
+                   help="with --work: re-run only the motion stage on earlier renders/tracks")
     a = p.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -96,16 +100,19 @@ def main(argv=None):
         for s in range(a.first_seed, a.first_seed + a.seeds):
             r = one(a.kind, s, a.frames, work, reuse=a.reuse)
             rows.append(r)
-            print(f"seed {s:3d}: {r['v']:.4f} m/s vs {r['truth']:.4f} ({r['err_pct']:+.3f} %), 95% +-{r['half_pct']:.3f} %, "
-                  f"z {r['z']:+.2f} (tracking+pick {r['z_track']:+.2f}, calibration+plane {r['z_geometry']:+.2f}), "
-                  f"{'covered' if r['covered'] else 'MISSED'} [{r['model']}] {r['timing']}", flush=True)
+            print(f"seed {s:3d}: {r['v']:.4f} m/s vs {r['truth']:.4f} ({r['err_pct']:+.3f} %), 95% "
+                  f"+-{r['half_pct']:.3f} %, z {r['z']:+.2f} (tracking+pick {r['z_track']:+.2f}, calibration+plane "
+                  f"{r['z_geometry']:+.2f}), {'covered' if r['covered'] else 'MISSED'} [{r['model']}] {r['timing']}",
+                  flush=True)
     cov = np.mean([r["covered"] for r in rows])
     err = np.array([r["err_pct"] for r in rows])
     z = np.array([r["z"] for r in rows])
     print(f"{a.kind}: coverage {100 * cov:.0f} % ({sum(r['covered'] for r in rows)}/{len(rows)}) of the 95 % interval; "
-          f"speed error mean {err.mean():+.3f} %, max |err| {np.abs(err).max():.3f} %, RMS z {np.sqrt(np.mean(z**2)):.2f} "
-          f"(1 = calibrated; tracking+pick part {np.sqrt(np.mean([r['z_track'] ** 2 for r in rows])):.2f}, calibration+plane part "
-          f"{np.sqrt(np.mean([r['z_geometry'] ** 2 for r in rows])):.2f}), mean half-width {np.mean([r['half_pct'] for r in rows]):.3f} %")
+          f"speed error mean {err.mean():+.3f} %, max |err| {np.abs(err).max():.3f} %, RMS z "
+          f"{np.sqrt(np.mean(z**2)):.2f} (1 = calibrated; tracking+pick part "
+          f"{np.sqrt(np.mean([r['z_track'] ** 2 for r in rows])):.2f}, calibration+plane part "
+          f"{np.sqrt(np.mean([r['z_geometry'] ** 2 for r in rows])):.2f}), mean half-width "
+          f"{np.mean([r['half_pct'] for r in rows]):.3f} %")
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1))
     return 0

@@ -59,9 +59,12 @@ def main():
           f"{'head_veh_s':>10} {'HIC15':>8} {'forehead_z_end':>14}")
     for r in rows:
         per = r["loop_s"] / r["sim_s"]
-        print(f"{r['dt'] * 1e3:6.3f} {r['steps']:6d} {r['loop_s']:7.3f} {r['total_s']:7.3f} {per:10.3f} "
-              f"{per / (base['loop_s'] / base['sim_s']):7.2f} {r['head_vehicle_s'] if r['head_vehicle_s'] is not None else float('nan'):10.4f} "
-              f"{r['hic15'] or 0:8.1f} {r['forehead_z_end']:14.4f}")
+        print(
+            f"{r['dt'] * 1e3:6.3f} {r['steps']:6d} {r['loop_s']:7.3f} {r['total_s']:7.3f} {per:10.3f} "
+            f"{per / (base['loop_s'] / base['sim_s']):7.2f} "
+            f"{r['head_vehicle_s'] if r['head_vehicle_s'] is not None else float('nan'):10.4f} {r['hic15'] or 0:8.1f} "
+            f"{r['forehead_z_end']:14.4f}"
+        )
     ok = base["total_s"] <= 2.0
     print(f"default step {base['dt'] * 1e3:g} ms: {a.window} s reconstructed in {base['total_s']:.2f} s wall "
           f"(loop {base['loop_s']:.2f} s) -> target <= 2 s: {'met' if ok else 'NOT met'}")

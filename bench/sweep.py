@@ -54,18 +54,22 @@ def main():
         times[workers] = time.perf_counter() - t0
         assert s["n_failed"] == 0, s
     same = (tmp / "w1" / "results.csv").read_bytes() == (tmp / "w2" / "results.csv").read_bytes()
-    out = {"runner": spec["runner"], "runs": s["n_runs"], "n_mc": None if args.mujoco else args.n_mc, "cpus": os.cpu_count(),
+    out = {"runner": spec["runner"], "runs": s["n_runs"], "n_mc": None if args.mujoco else args.n_mc,
+           "cpus": os.cpu_count(),
            "seconds_1_worker": round(times[1], 2), "seconds_2_workers": round(times[2], 2),
            "speedup_2_vs_1": round(times[1] / times[2], 3), "identical_results": same}
     if args.ray:
         import ray
 
         os.environ.setdefault("RAY_AUTH_MODE", "disabled")
-        ray.init(num_cpus=2, include_dashboard=False, _temp_dir=tempfile.mkdtemp(prefix="ray", dir="/tmp"), log_to_driver=False)
+        ray.init(num_cpus=2, include_dashboard=False, _temp_dir=tempfile.mkdtemp(prefix="ray", dir="/tmp"),
+                 log_to_driver=False)
         t0 = time.perf_counter()
         run_sweep(spec, tmp / "ray", ray_address="auto", progress=False)
         out["seconds_ray_2_cpus"] = round(time.perf_counter() - t0, 2)
-        out["ray_identical_results"] = (tmp / "w1" / "results.csv").read_bytes() == (tmp / "ray" / "results.csv").read_bytes()
+        out["ray_identical_results"] = (tmp / "w1" / "results.csv").read_bytes() == (
+            tmp / "ray" / "results.csv"
+        ).read_bytes()
         ray.shutdown()
     print(json.dumps(out))
 

@@ -205,7 +205,8 @@ def bench_clip(d: Path, n_timing: int):
     bodies = {t["name"]: t["body"] for t in case["track"]}
     starts = {
         "pick": {t["name"]: (t["frame"], np.asarray(t["px"], float)) for t in case["track"]},
-        "truth": {t["name"]: (t["frame"], np.asarray(truth["points"][t["name"]]["px"][t["frame"]])) for t in case["track"]},
+        "truth": {t["name"]: (t["frame"],
+                              np.asarray(truth["points"][t["name"]]["px"][t["frame"]])) for t in case["track"]},
     }
     conf = stage_config("track", {})
     conf["progress"] = False
@@ -233,7 +234,8 @@ def main(argv=None):
     ap.add_argument("--encodings", default="crf16,grain")
     ap.add_argument("--work", default=str(ROOT / "bench/out/track"))
     ap.add_argument("--timing", type=int, default=3, help="timing runs per tracker (best is kept)")
-    ap.add_argument("--occluder", action="store_true", help="add the occluding post (OpenCV trackers do not report loss)")
+    ap.add_argument("--occluder", action="store_true",
+                    help="add the occluding post (OpenCV trackers do not report loss)")
     a = ap.parse_args(argv)
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -242,9 +244,12 @@ def main(argv=None):
     for enc in a.encodings.split(","):
         d = render(work, enc, a.frames, a.occluder)
         rows, n, (w, h) = bench_clip(d, a.timing)
-        print(f"\n== {d.name}: {n} frames {w}x{h}, sigma 2 noise, H.264 crf 16{' tune=grain' if enc == 'grain' else ''} ==")
-        hdr = (f"{'start':6s} {'tracker':32s} {'static':>8s} {'st.clear':>8s} {'vehicle':>8s} {'head':>8s} {'all':>8s} {'ratio':>6s} "
-               f"{'<1px':>6s} {'cover':>6s} {'pt-fr/s':>8s}")
+        print(
+            f"\n== {d.name}: {n} frames {w}x{h}, sigma 2 noise, H.264 crf 16{' tune=grain' if enc == 'grain' else ''} "
+            "=="
+        )
+        hdr = (f"{'start':6s} {'tracker':32s} {'static':>8s} {'st.clear':>8s} {'vehicle':>8s} {'head':>8s} {'all':>8s} "
+               f"{'ratio':>6s} {'<1px':>6s} {'cover':>6s} {'pt-fr/s':>8s}")
         print(hdr + "\n" + "-" * len(hdr))
         for start in ("pick", "truth"):
             ref = rows[(start, "vidrecon")][0]["all"]
@@ -261,9 +266,10 @@ def main(argv=None):
             summary.append((d.name, start, best_cv / ref, per))
         pfs = rows[("pick", "vidrecon")][1]
         rep = next(k for (_, k) in rows if k.startswith("vidrecon x"))
-        print(f"vidrecon throughput: {pfs:.0f} point-frames/s single run, {rows[('pick', rep)][1]:.0f} with {rep[-2:]} repeats "
-              f"(target >= 1000 at {w}x{h})")
-    print("\nbest OpenCV tracker RMS / vidrecon RMS (target >= 3), same picks; per group the best OpenCV tracker of that group:")
+        print(f"vidrecon throughput: {pfs:.0f} point-frames/s single run, {rows[('pick', rep)][1]:.0f} with {rep[-2:]} "
+              f"repeats (target >= 1000 at {w}x{h})")
+    print("\nbest OpenCV tracker RMS / vidrecon RMS (target >= 3), same picks; per group the best OpenCV tracker of "
+          "that group:")
     for name, start, ratio, per in summary:
         if start == "pick":
             print(f"  {name:20s} all {ratio:6.1f}x   " + "  ".join(f"{g} {x:5.1f}x" for g, x in per.items()))

@@ -59,12 +59,15 @@ def main(argv=None):
         sw, s1, t1, s2, t2 = q
         return sw**2 + s1**2 * (1 - np.exp(-lags / t1)) + s2**2 * (1 - np.exp(-lags / t2))
 
-    r = least_squares(lambda q: (model(q) - g) / g, [0.02, 0.015, 3, 0.01, 20], bounds=([0, 0, 0.5, 0, 5], [1, 1, 50, 1, 1e4]))
+    r = least_squares(lambda q: (model(q) - g) / g, [0.02, 0.015, 3, 0.01, 20],
+                      bounds=([0, 0, 0.5, 0, 5], [1, 1, 50, 1, 1e4]))
     sw, s1, t1, s2, t2 = r.x
     print(f"{len(curves)} error series (point x image axis x render)")
     print("lag (frames):        " + " ".join(f"{k:5d}" for k in lags[[0, 4, 9, 19, 29, 39, 49]] if k <= lags[-1]))
-    print("sqrt(semivariogram): " + " ".join(f"{1000 * np.sqrt(g[k - 1]):5.1f}" for k in (1, 5, 10, 20, 30, 40, 50)) + "  (0.001 px)")
-    print("model:               " + " ".join(f"{1000 * np.sqrt(model(r.x)[k - 1]):5.1f}" for k in (1, 5, 10, 20, 30, 40, 50)))
+    print("sqrt(semivariogram): " + " ".join(f"{1000 * np.sqrt(g[k - 1]):5.1f}" for k in (1, 5, 10, 20, 30, 40,
+                                                                                          50)) + "  (0.001 px)")
+    print("model:               " + " ".join(f"{1000 * np.sqrt(model(r.x)[k - 1]):5.1f}" for k in (1, 5, 10, 20, 30, 40,
+                                                                                                   50)))
     print(f"white {sw:.4f} px; fast {s1:.4f} px over {t1:.1f} frames; slow {s2:.4f} px over {t2:.1f} frames "
           f"-> track_bias_px = {s2:.3f}, track_bias_frames = {t2:.0f}")
     return 0

@@ -189,7 +189,8 @@ def debris_state(spec, t):
         return np.array([w[0], y, w[2]]), -float(staged_vehicle_pose(spec, t)[2])
     h = 1e-6
     w0 = vehicle_local_to_world(spec, tr, spec.debris_local)
-    v0 = (vehicle_local_to_world(spec, tr + h, spec.debris_local) - vehicle_local_to_world(spec, tr - h, spec.debris_local)) / (2 * h)
+    v0 = (vehicle_local_to_world(spec, tr + h, spec.debris_local) - vehicle_local_to_world(spec, tr - h,
+                                                                                           spec.debris_local)) / (2 * h)
     vx, vz = v0[0] + spec.debris_velocity_mps[0], v0[2] + spec.debris_velocity_mps[1]
     tau = t - tr
     a0 = -float(staged_vehicle_pose(spec, tr)[2])
@@ -346,7 +347,8 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
         "camera": cam.to_dict(),
         "impact_frame": spec.impact_frame, "t_impact_s": t_imp,
         "speed_at_impact_mps": float(v_imp[0]),
-        "vehicle": {"pitch_centre_local_m": PITCH_CENTRE, "x_m": x.tolist(), "z_m": z.tolist(), "pitch_rad": (th - th[0]).tolist(),
+        "vehicle": {"pitch_centre_local_m": PITCH_CENTRE, "x_m": x.tolist(), "z_m": z.tolist(),
+                    "pitch_rad": (th - th[0]).tolist(),
                     "markers_local_m": MARKERS, "polygon_local_m": VEH_POLY},
         "points": truth_pts,
     }
@@ -362,16 +364,23 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
     track_entries = []
     for n in MARKERS:
         px = np.array(truth_pts[n]["px"][0]) + rng.normal(0, spec.pick_sigma_px, 2)
-        track_entries.append({"name": n, "frame": 0, "px": _r(px), "plane": [0, 1, 0, spec.vehicle_y], "body": "vehicle"})
+        track_entries.append({"name": n, "frame": 0, "px": _r(px), "plane": [0, 1, 0, spec.vehicle_y],
+                              "body": "vehicle"})
     px = np.array(truth_pts["head"]["px"][0]) + rng.normal(0, spec.pick_sigma_px, 2)
-    track_entries.append({"name": "head", "frame": 0, "px": _r(px), "plane": [0, 1, 0, spec.ped_y], "body": "pedestrian_head"})
+    track_entries.append({"name": "head", "frame": 0, "px": _r(px), "plane": [0, 1, 0, spec.ped_y],
+                          "body": "pedestrian_head"})
     if spec.debris:
         px = np.array(truth_pts["debris"]["px"][0]) + rng.normal(0, spec.pick_sigma_px, 2)
         yd = spec.vehicle_y - 0.12 if spec.debris_y is None else spec.debris_y
         track_entries.append({"name": "debris", "frame": 0, "px": _r(px), "plane": [0, 1, 0, yd], "body": "free"})
-        truth["debris"] = {"release_frame": spec.impact_frame if spec.debris_release_frame is None else spec.debris_release_frame,
-                           "g_mps2": spec.gravity_mps2, "plane_y_m": yd}
-    if spec.track_static:  # floor and pole targets also as static track points "s_<name>", picked in their first visible frame
+        truth["debris"] = {
+            "release_frame": spec.impact_frame if spec.debris_release_frame is None else spec.debris_release_frame,
+            "g_mps2": spec.gravity_mps2,
+            "plane_y_m": yd,
+        }
+    if (
+        spec.track_static
+    ):  # floor and pole targets also as static track points "s_<name>", picked in their first visible frame
         for n, (layer, w, _) in refs.items():
             vis = np.array(truth_pts[n]["visible"])
             if not vis.any():
@@ -384,7 +393,8 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
     case = {
         "video": "video.mp4",
         "fps": spec.fps,
-        "camera": {"fx": spec.f_px, "fy": spec.f_px, "cx": cam.cx, "cy": cam.cy, "dist": [0, 0, 0, 0, 0] if spec.k1 == 0 and spec.k2 == 0 else None},
+        "camera": {"fx": spec.f_px, "fy": spec.f_px, "cx": cam.cx, "cy": cam.cy,
+                   "dist": [0, 0, 0, 0, 0] if spec.k1 == 0 and spec.k2 == 0 else None},
         "reference_points": ref_entries,
         "track": track_entries,
         "vehicle": {"reference": "P0", "pitch_pair": ["P1", "P2"], "check_points": ["Q1", "Q2"],
@@ -444,7 +454,8 @@ def cctv_car_layers(spec, t, cam):
     L, W, H = spec.car_len, spec.car_width, spec.car_height
     yn = spec.car_y_near
     side = Layer("car_side", np.array([xr, yn, 0.0]), EX.copy(), EZ.copy(),
-                 [Polygon([(0, 0.18), (L, 0.18), (L, 0.75), (L - 0.9, 0.9), (L - 1.7, 1.4), (1.0, H), (0.2, 1.35), (0, 0.9)], 165.0),
+                 [Polygon([(0, 0.18), (L, 0.18), (L, 0.75), (L - 0.9, 0.9), (L - 1.7, 1.4), (1.0, H), (0.2, 1.35),
+                           (0, 0.9)], 165.0),
                   Polygon([(L - 1.75, 0.95), (L - 1.0, 0.95), (L - 1.75, 1.35)], 55.0),
                   Polygon([(1.1, 0.95), (L - 1.9, 0.95), (L - 1.9, 1.36), (1.05, 1.4)], 55.0)])
     for wa in CCTV_WHEELS:
@@ -492,7 +503,8 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
         if i in spec.dup:
             src.append(i)
     rendered = {}
-    truth_pts = {"hub_front": {"world": [], "px": [], "visible": []}, "hub_rear": {"world": [], "px": [], "visible": []}}
+    truth_pts = {"hub_front": {"world": [], "px": [], "visible": []},
+                 "hub_rear": {"world": [], "px": [], "visible": []}}
     ref_truth = {n: {"world": w.tolist(), "px": cam.project(w)[0].tolist(), "visible": []} for n, w in refs.items()}
     ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)])
     frames = []
@@ -534,13 +546,18 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
         px = np.array(ref_truth[n]["px"]) + rng.normal(0, spec.pick_sigma_px, 2)
         ref_entries.append({"name": n, "world": [round(float(c), 4) for c in w], "frame": frame, "px": _r(px)})
     # first recorded frame where the front hub is in view, well inside the image
-    vis = [k for k, p in enumerate(truth_pts["hub_front"]["px"]) if 40 < p[0] < spec.width - 40 and truth_pts["hub_front"]["visible"][k]]
+    vis = [
+        k
+        for k, p in enumerate(truth_pts["hub_front"]["px"])
+        if 40 < p[0] < spec.width - 40 and truth_pts["hub_front"]["visible"][k]
+    ]
     f0 = vis[0] if vis else 0
     px = np.array(truth_pts["hub_front"]["px"][f0]) + rng.normal(0, spec.pick_sigma_px, 2)
     case = {
         "video": "video.mp4",
         "reference_points": ref_entries,
-        "track": [{"name": "hub_front", "frame": f0, "px": _r(px), "plane": [0, 0, 1, spec.hub_height_m], "body": "vehicle",
+        "track": [{"name": "hub_front", "frame": f0, "px": _r(px), "plane": [0, 0, 1, spec.hub_height_m],
+                   "body": "vehicle",
                    "target": "texture", "template_radius_px": 12}],
         "notes": "CCTV sample: zebra-crossing stripe corners surveyed; front wheel hub tracked at hub height.",
     }
@@ -566,8 +583,11 @@ _LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False}  # recor
 
 
 def _spec_dict(spec):
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in spec.__dict__.items()
-            if not ((k in _QUIET_DEFAULTS and v == _QUIET_DEFAULTS[k]) or (k in _LATER_FIELDS and v == _LATER_FIELDS[k]))}
+    return {
+        k: (list(v) if isinstance(v, tuple) else v)
+        for k, v in spec.__dict__.items()
+        if not ((k in _QUIET_DEFAULTS and v == _QUIET_DEFAULTS[k]) or (k in _LATER_FIELDS and v == _LATER_FIELDS[k]))
+    }
 
 
 def _write_video(path, frames, fps, crf, tune=None):
@@ -598,16 +618,19 @@ def main(argv=None):
     p.add_argument("--speed", type=float, help="vehicle speed (m/s)")
     p.add_argument("--brake-after-impact-s", type=float)
     p.add_argument("--container-fps", type=float)
-    p.add_argument("--extra-refs", action="store_true", help="staged: more reference targets (wall, left pole, near floor)")
+    p.add_argument("--extra-refs", action="store_true",
+                   help="staged: more reference targets (wall, left pole, near floor)")
     p.add_argument("--auto-distortion", action="store_true",
                    help="staged with --k1/--k2: do not tell the case which lens model to fit (the tool selects it)")
-    p.add_argument("--debris", action="store_true", help="staged: a loose part knocked off at impact, then in free flight (gravity check)")
+    p.add_argument("--debris", action="store_true",
+                   help="staged: a loose part knocked off at impact, then in free flight (gravity check)")
     p.add_argument("--impact-frame", type=int, help="staged: frame of first contact (default 37)")
     p.add_argument("--crf", type=int, help="x264 constant rate factor (default staged 16, CCTV 20)")
     p.add_argument("--tune", help="x264 tune, e.g. grain (keeps the sensor noise)")
     p.add_argument("--noise", type=float, help="sensor noise sigma (grey levels, default 2)")
     p.add_argument("--occluder", help="staged: x,y,width,height (m) of a dark post in front of the vehicle")
-    p.add_argument("--track-static", action="store_true", help="staged: also track the floor and pole targets (body static)")
+    p.add_argument("--track-static", action="store_true",
+                   help="staged: also track the floor and pole targets (body static)")
     p.add_argument("--drop", default="", help="CCTV: comma-separated source frames missing from the recording")
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
     a = p.parse_args(argv)
@@ -627,7 +650,8 @@ def main(argv=None):
         _common_options(spec, a)
         render_staged(spec, Path(a.out))
     else:
-        spec = CctvSpec(seed=a.seed, drop=[int(x) for x in a.drop.split(",") if x], dup=[int(x) for x in a.dup.split(",") if x])
+        spec = CctvSpec(seed=a.seed, drop=[int(x) for x in a.drop.split(",") if x],
+                        dup=[int(x) for x in a.dup.split(",") if x])
         if a.frames:
             spec.frames = a.frames
         if a.speed:

@@ -37,7 +37,8 @@ def test_collinear_points(staged_case_copy, tmp_path):
 
 def test_point_outside_image(staged_case_copy, tmp_path):
     edit_case(staged_case_copy, lambda d: d["reference_points"][0].__setitem__("px", [1500.0, 20.0]))
-    with pytest.raises(VidreconError, match=r"reference_points\.\w+\.px: \[1500.0, 20.0\] is outside the 1280x720 image"):
+    with pytest.raises(VidreconError,
+                       match=r"reference_points\.\w+\.px: \[1500.0, 20.0\] is outside the 1280x720 image"):
         calibrate(None, staged_case_copy, tmp_path / "o")
 
 
@@ -80,7 +81,8 @@ def test_two_pair_needs_its_four_points(staged_case_copy, tmp_path):
 
 
 def test_two_pair_pairs_must_be_parallel(staged_case_copy, tmp_path):
-    edit_case(staged_case_copy, lambda d: d.__setitem__("calibration", {"method": "two_pair", "pairs": [["a1", "a2"], ["a3", "g1"]]}))
+    edit_case(staged_case_copy,
+              lambda d: d.__setitem__("calibration", {"method": "two_pair", "pairs": [["a1", "a2"], ["a3", "g1"]]}))
     with pytest.raises(VidreconError, match="the pairs must be equally long"):
         calibrate(None, staged_case_copy, tmp_path / "o")
 
@@ -103,10 +105,16 @@ def test_unknown_reference_in_calibration_is_a_case_error(staged_case_copy):
         load_case(staged_case_copy)
 
 
-@pytest.mark.parametrize("plane, needle", [
-    ([0, 0, 1, 1.5], r"passes \d+ mm from the camera, \d+.\d m from the scene, so it is parallel to the line of sight"),  # z = camera height
-    (None, r"is parallel to the line of sight \(the ray through the pick meets it at 0.0 deg\)"),
-])
+@pytest.mark.parametrize(
+    "plane, needle",
+    [
+        (
+            [0, 0, 1, 1.5],
+            r"passes \d+ mm from the camera, \d+.\d m from the scene, so it is parallel to the line of sight",
+        ),  # z = camera height
+        (None, r"is parallel to the line of sight \(the ray through the pick meets it at 0.0 deg\)"),
+    ],
+)
 def test_plane_parallel_to_line_of_sight(staged_case_copy, tmp_path, plane, needle):
     from vidrecon.camera import Camera
 

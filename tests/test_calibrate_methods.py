@@ -116,7 +116,8 @@ def test_covariance_predicts_the_scatter_of_world_points():
         pts.append(q[0])
         lens.append(np.linalg.norm(q[1] - q[0]))
     mc = np.std(pts, axis=0)
-    print(f"stated std {1000 * std} mm, Monte Carlo {1000 * mc} mm; 1 m length {100 * len_std:.3f} % vs {100 * np.std(lens):.3f} %")
+    print(f"stated std {1000 * std} mm, Monte Carlo {1000 * mc} mm; 1 m length {100 * len_std:.3f} % vs "
+          f"{100 * np.std(lens):.3f} %")
     for i in (0, 2):  # X and Z (Y is fixed by the plane)
         assert 0.6 < std[i] / mc[i] < 1.6
     assert 0.6 < len_std / np.std(lens) < 1.6
@@ -171,7 +172,8 @@ def test_scale_bar_through_the_stage(staged_case_copy, tmp_path):
     pitch = np.arctan2(0.8, 9.0)  # the sample camera looks from z = 1.5 at z = 0.7, 9 m away
     print(f"vertical 0.2 m measured {ratio:.4f} x, cos(pitch) = {np.cos(pitch):.4f}")
     assert abs(ratio - np.cos(pitch)) < 0.004
-    # the covariance comes from the picks (0.5 px each, clicked): a 1 m length is uncertain by ~0.5 px * sqrt(2) / 137 px
+    # the covariance comes from the picks (0.5 px each, clicked): a 1 m length is uncertain by
+    # ~0.5 px * sqrt(2) / 137 px
     p0 = next(p for p in c["planes"] if p["track"] == "P0")
     assert 0.3 < p0["scale_std_pct"] < 0.8
 
@@ -194,8 +196,8 @@ def test_two_pair_on_the_staged_sample(staged_case_copy, tmp_path, interp):
     lam = -0.85 / 0.75
     hand = _two_pair_by_hand(cam_t.project(A), lam)  # seed 000's construction on the exact projections
     true_scale = np.linalg.norm(np.diff(cam_t.project([[0, -0.85, 0], [1, -0.85, 0]]), axis=0))  # px per m at b1b2
-    print(f"{interp}: scale {n['scale_px_per_m']:.3f} px/m, by hand (linear) {hand:.3f}, true at y=-0.85 {true_scale:.3f}, "
-          f"other interpolation differs by {n['scale_difference_pct']:+.2f} %")
+    print(f"{interp}: scale {n['scale_px_per_m']:.3f} px/m, by hand (linear) {hand:.3f}, true at y=-0.85 "
+          f"{true_scale:.3f}, other interpolation differs by {n['scale_difference_pct']:+.2f} %")
     assert abs(n["lambda"] - lam) < 1e-12 and n["plane_offset_m"] == pytest.approx(-0.85)
     if interp == "linear":
         assert abs(n["scale_px_per_m"] / hand - 1) < 0.002  # refined picks, ~0.1 px

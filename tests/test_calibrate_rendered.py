@@ -80,7 +80,8 @@ def test_barrel_lens_pycolmap_agrees_with_scipy(barrel_staged, tmp_path):
     assert b["notes"]["refined_with"] == "pycolmap" and b["notes"]["distortion_selection"]["chosen"] == "k1"
     dk = abs(a["camera"]["dist"][0] - b["camera"]["dist"][0])
     dpos = np.linalg.norm(np.subtract(a["camera"]["pose"]["position_m"], b["camera"]["pose"]["position_m"]))
-    print(f"pycolmap vs scipy: |dk1| {dk:.2e}, |dposition| {1000 * dpos:.2e} mm, RMS {b['rms_px']:.4f} vs {a['rms_px']:.4f} px")
+    print(f"pycolmap vs scipy: |dk1| {dk:.2e}, |dposition| {1000 * dpos:.2e} mm, RMS {b['rms_px']:.4f} vs "
+          f"{a['rms_px']:.4f} px")
     assert dk < 1e-6 and dpos < 1e-5 and abs(a["rms_px"] - b["rms_px"]) < 1e-6
 
 
@@ -97,7 +98,12 @@ def test_cctv_eight_ground_points_focal_within_2pct(tmp_path):
     err = 100 * (f / f_true - 1)
     print(f"8 coplanar points: f = {f:.1f} px (+/- {c['parameter_std']['f']:.1f}), truth {f_true}, error {err:+.2f} %; "
           f"lens model {c['notes']['distortion_model']}")
-    assert c["method"] == "homography" and len(c["reference_points"]) == 8 and "camera" not in json.loads((tmp_path / "case.json").read_text())
+    assert (
+        c["method"] == ("homography")
+        and len(c["reference_points"]) == 8
+        and "camera" not in json.loads((tmp_path / "case.json").read_text())
+    )
     assert abs(err) < 2.0
-    pos_err = np.linalg.norm(np.subtract(c["camera"]["pose"]["position_m"], truth("cctv")["camera"]["pose"]["position_m"]))
+    pos_err = np.linalg.norm(np.subtract(c["camera"]["pose"]["position_m"],
+                                         truth("cctv")["camera"]["pose"]["position_m"]))
     assert pos_err < 0.05  # 5 cm at 11 m

@@ -44,7 +44,8 @@ def test_not_json(tmp_path):
 def test_camera_profile_reference(staged_case_copy, tmp_path):
     import json
 
-    (tmp_path / "cam.json").write_text(json.dumps({"camera": {"fx": 1000, "fy": 1001, "cx": 1, "cy": 2, "dist": [0.1]}}))
+    (tmp_path / "cam.json").write_text(json.dumps({"camera": {"fx": 1000, "fy": 1001, "cx": 1, "cy": 2,
+                                                              "dist": [0.1]}}))
     edit_case(staged_case_copy, lambda d: d.__setitem__("camera", "cam.json"))
     c = load_case(staged_case_copy)
     assert c.camera["fy"] == 1001 and c.camera["profile"].endswith("cam.json")

@@ -24,7 +24,8 @@ def braking_track(n=160, v0=8.4, tb=0.158, a=7.0, sigma=3e-4, rho=0.0, seed=0):
 
 
 @pytest.mark.parametrize("cand", [Candidate("polynomial", 3), Candidate("smoothing_spline", lam_rel=1e-6),
-                                  Candidate("braking"), Candidate("free_flight", g=None), Candidate("free_flight", g=9.81)])
+                                  Candidate("braking"), Candidate("free_flight", g=None),
+                                  Candidate("free_flight", g=9.81)])
 def test_influence_predicts_refit(cand):
     """G @ dy equals the change of the refitted derivative (exact for linear smoothers, first
     order for the fitted onset time)."""
@@ -110,7 +111,8 @@ def test_curve_doc_round_trip():
         for order in (0, 1):
             want = 2.0 * (fit(te, order) - (0.5 if order == 0 else 0.0))
             assert np.allclose(evaluate_curve(d, te, order), want, atol=1e-9), lab
-    ff = fit_onset(np.arange(50) / 100, 1 + np.arange(50) / 100 - 4.9 * np.clip(np.arange(50) / 100 - 0.1, 0, None) ** 2,
+    ff = fit_onset(np.arange(50) / 100,
+                   1 + np.arange(50) / 100 - 4.9 * np.clip(np.arange(50) / 100 - 0.1, 0, None) ** 2,
                    np.ones(50), "free_flight", None)
     assert np.allclose(evaluate_curve(curve_doc(ff, "m"), np.arange(50) / 100), ff(np.arange(50) / 100))
 
@@ -130,7 +132,8 @@ def test_retime_recovers_hidden_drops_and_duplicates():
     s2 = 13.9 * k * dt
     stamps2 = (k + (k >= 5)) * dt  # the repeated frame took the slot before source frame 5
     t2, _, _, ev2 = retime_samples(s2, stamps2, dt)
-    assert np.allclose(t2, k * dt, atol=1e-9) and [(e["gap"], e["slots"], e["timestamp_slots"]) for e in ev2] == [(4, 1, 2)]
+    assert np.allclose(t2, k * dt,
+                       atol=1e-9) and [(e["gap"], e["slots"], e["timestamp_slots"]) for e in ev2] == [(4, 1, 2)]
     # real timestamps of an irregular recording: nothing to correct
     t3, _, _, ev3 = retime_samples(s, src * dt, dt)
     assert np.allclose(t3, src * dt) and not ev3

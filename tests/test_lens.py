@@ -242,7 +242,8 @@ def test_short_line_named_by_index(tmp_path, capsys):
     p.write_text(json.dumps({"lines": [[[0, 0], [10, 1], [20, 3]], [[5, 5], [9, 9]]]}))
     with pytest.raises(VidreconError, match=r"lines\.json: lines\[1\]: 2 point\(s\); a line needs at least 3 points"):
         load_lines(p)
-    rc = cli_main(["calib", "plumbline", str(p), "--width", "640", "--height", "480", "--out", str(tmp_path / "o.json")])
+    rc = cli_main(["calib", "plumbline", str(p), "--width", "640", "--height", "480", "--out",
+                   str(tmp_path / "o.json")])
     assert rc == 2 and "lines[1]: 2 point(s)" in capsys.readouterr().err
     assert not (tmp_path / "o.json").exists()
 

@@ -28,8 +28,10 @@ def test_staged_constant_speed_within_0_3_percent(staged_run):
     assert abs(v / vt - 1) <= 0.003
     assert lo <= vt <= hi
     u = m["speed_uncertainty"]
-    assert u["std_mps"] ** 2 == pytest.approx(sum(u[k] ** 2 for k in ("tracking_fit_std_mps", "calibration_std_mps", "pick_std_mps",
-                                                                       "plane_std_mps", "model_selection_std_mps")), rel=1e-9)
+    assert u["std_mps"] ** 2 == pytest.approx(sum(u[k] ** 2 for k in ("tracking_fit_std_mps", "calibration_std_mps",
+                                                                      "pick_std_mps",
+                                                                       "plane_std_mps", "model_selection_std_mps")),
+                                              rel=1e-9)
     assert u["pick_std_mps"] == 0.0  # quadrant targets are located by their saddle point, not by the pick
     sel = m["curves"]["x"]["selection"]
     assert sel["winner"] == m["curves"]["x"]["label"] and sel["margin"] > 0
@@ -56,7 +58,8 @@ def test_speed_series_and_motion_table(staged_run):
     x = np.array([float(r["x_m"]) for r in rows])
     pitch = np.array([float(r["pitch_rad"]) for r in rows])
     assert np.abs(x - np.interp(ts, t["t_s"], w[:, 0])).max() < 2e-3
-    assert np.degrees(pitch) == pytest.approx(evaluate_curve(m["curves"]["pitch"], ts), abs=1e-6)  # same model as motion.json
+    assert np.degrees(pitch) == pytest.approx(evaluate_curve(m["curves"]["pitch"], ts),
+                                              abs=1e-6)  # same model as motion.json
     assert np.abs(np.degrees(pitch) - np.interp(ts, t["t_s"], np.degrees(t["vehicle"]["pitch_rad"]))).max() < 0.1
 
 
@@ -94,7 +97,11 @@ def test_repeated_tracking_columns_set_the_noise(staged_run, tmp_path):
     out = _copy_outputs(staged_run, tmp_path)
     lines = (staged_run / "tracks.csv").read_text().splitlines()
     body = [ln for ln in lines if not ln.startswith("#")]
-    new = [ln for ln in lines if ln.startswith("#")] + [body[0] + ",u_std,v_std,n_runs"] + [ln + ",1.0,1.0,3" for ln in body[1:]]
+    new = (
+        [ln for ln in lines if ln.startswith("#")]
+        + [body[0] + ",u_std,v_std,n_runs"]
+        + [ln + ",1.0,1.0,3" for ln in body[1:]]
+    )
     (out / "tracks.csv").write_text("\n".join(new) + "\n")
     m = json.loads(motion(None, ROOT / "samples/staged/case.json", out).read_text())
     base = _motion(staged_run)
@@ -113,7 +120,8 @@ def gravity_sample(tmp_path_factory):
     from vidrecon.pipeline import run
 
     root = tmp_path_factory.mktemp("gravity")
-    spec = StagedSpec(frames=60, fps=100.0, impact_frame=10, debris=True, brake_after_impact_s=0.01, container_fps=25.0, seed=3)
+    spec = StagedSpec(frames=60, fps=100.0, impact_frame=10, debris=True, brake_after_impact_s=0.01, container_fps=25.0,
+                      seed=3)
     render_staged(spec, root / "sample", progress=False)
     case = json.loads((root / "sample/case.json").read_text())
     assert "fps" not in case  # the user did not know: the container's 25 fps is used
@@ -127,7 +135,8 @@ def gravity_sample(tmp_path_factory):
 def test_gravity_check_flags_wrong_container_fps(gravity_sample):
     m = _motion(gravity_sample / "wrong")
     g = m["gravity_check"]["debris"]
-    print(f"wrong fps: g ratio {g['ratio']:.5f} (expected (25/100)^2 = 0.0625), implied fps {g['implied_fps_if_scale_right']:.2f}")
+    print(f"wrong fps: g ratio {g['ratio']:.5f} (expected (25/100)^2 = 0.0625), implied fps "
+          f"{g['implied_fps_if_scale_right']:.2f}")
     assert g["flagged"] and g["ratio"] == pytest.approx((25 / 100) ** 2, rel=0.02)
     assert g["implied_fps_if_scale_right"] == pytest.approx(100.0, rel=0.01)
     assert any("gravity check failed for 'debris'" in w and "fps" in w for w in m["warnings"])
@@ -139,7 +148,8 @@ def test_gravity_check_passes_and_braking_speed_with_right_fps(gravity_sample):
     g = m["gravity_check"]["debris"]
     v, vt = m["speed_at_impact_mps"], t["speed_at_impact_mps"]
     print(f"right fps: g ratio {g['ratio']:.5f} 95% {np.round(g['ratio_ci95'], 5).tolist()}; braking speed {v:.4f} vs "
-          f"{vt:.4f} ({100 * (v / vt - 1):+.3f} %), model {m['curves']['x']['label']}, onset {m['curves']['x'].get('onset_s')}")
+          f"{vt:.4f} ({100 * (v / vt - 1):+.3f} %), model {m['curves']['x']['label']}, onset "
+          f"{m['curves']['x'].get('onset_s')}")
     assert not g["flagged"] and abs(g["ratio"] - 1) < 0.01
     assert abs(g["release_s"] - 0.1) < 0.005
     assert m["curves"]["x"]["label"] == "braking" and abs(m["curves"]["x"]["onset_s"] - 0.11) < 0.005

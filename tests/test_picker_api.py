@@ -119,7 +119,8 @@ def test_pick_undo_finish_writes_case(case):
     assert [list(p) for p in new["track"]] == [["name", "frame", "px", "plane", "body"],
                                                ["name", "plane", "body", "frame", "px", "target"]]
     for o, n in zip(old["reference_points"] + old["track"], new["reference_points"] + new["track"]):
-        assert {k: v for k, v in n.items() if k not in ("px", "frame")} == {k: v for k, v in o.items() if k not in ("px", "frame")}
+        assert {k: v for k, v in n.items() if k not in ("px", "frame")} == {k: v for k,
+                                                                            v in o.items() if k not in ("px", "frame")}
     assert {k: new[k] for k in new if k not in ("reference_points", "track")} == \
            {k: old[k] for k in old if k not in ("reference_points", "track")}
     assert case.read_text() == json.dumps(new, indent=2) + "\n"  # indent 2

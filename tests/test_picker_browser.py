@@ -8,7 +8,6 @@ import shutil
 import threading
 import time
 
-import cv2
 import numpy as np
 import pytest
 

@@ -23,14 +23,19 @@ def test_staged_speed_at_impact(staged_run):
     t = truth("staged")
     m = json.loads((staged_run / "motion.json").read_text())
     rel = (m["speed_at_impact_mps"] - t["speed_at_impact_mps"]) / t["speed_at_impact_mps"]
-    print(f"staged speed {m['speed_at_impact_mps']:.4f} m/s vs truth {t['speed_at_impact_mps']:.4f}: {100 * rel:+.3f} %")
+    print(
+        f"staged speed {m['speed_at_impact_mps']:.4f} m/s vs truth {t['speed_at_impact_mps']:.4f}: {100 * rel:+.3f} %"
+    )
     assert abs(rel) <= 0.01
     lo, hi = m["speed_ci95_mps"]
     assert lo < m["speed_at_impact_mps"] < hi
     assert abs(m["t_impact_s"] - t["t_impact_s"]) < 1e-9
     for k, deg in (("x", 3), ("z", 9), ("pitch", 4)):  # the paper's degrees are scored among the candidates
         c = m["curves"][k]
-        assert any(r["label"] == f"polynomial({deg})" for r in c["selection"]["scores"]) and c["label"] == c["selection"]["winner"]
+        assert (
+            any(r["label"] == f"polynomial({deg})" for r in c["selection"]["scores"])
+            and c["label"] == c["selection"]["winner"]
+        )
 
 
 def test_staged_pitch_follows_truth(staged_run):
@@ -81,7 +86,8 @@ def test_same_inputs_same_bytes(staged_run, tmp_path):
     from vidrecon.pipeline import run
 
     run(ROOT / "samples/staged/case.json", tmp_path, quiet=True)
-    for f in ("calibration.json", "tracks.csv", "motion.json", "vehicle_motion.csv", "run.mcap", "motion.png", "overlay.mp4"):
+    for f in ("calibration.json", "tracks.csv", "motion.json", "vehicle_motion.csv", "run.mcap", "motion.png",
+              "overlay.mp4"):
         assert (tmp_path / f).read_bytes() == (staged_run / f).read_bytes(), f
 
 

@@ -10,7 +10,8 @@ from vidrecon.subpixel import saddle_refine, smooth
 
 @pytest.mark.parametrize("k1", [0.0, -0.2])
 def test_quadrant_centre_is_projection(k1):
-    cam = Camera.look_at(1100, 1100, 639.5, 359.5, (2, -9, 1.5), (2, 0, 0.7), dist=[k1, 0, 0, 0, 0], width=1280, height=720)
+    cam = Camera.look_at(1100, 1100, 639.5, 359.5, (2, -9, 1.5), (2, 0, 0.7), dist=[k1, 0, 0, 0, 0], width=1280,
+                         height=720)
     errs = []
     for trial in range(6):
         rng = np.random.default_rng(trial)
@@ -26,7 +27,8 @@ def test_quadrant_centre_is_projection(k1):
 
 def test_supersampling_converged():
     cam = Camera.look_at(1100, 1100, 639.5, 359.5, (2, -9, 1.5), (2, 0, 0.7), width=1280, height=720)
-    L = Layer("v", np.array([1.3, -0.85, 0.0]), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), [Quadrant(0.0, 0.6, 0.05, 0.4)])
+    L = Layer("v", np.array([1.3, -0.85, 0.0]), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]),
+              [Quadrant(0.0, 0.6, 0.05, 0.4)])
     a, b = np.full((720, 1280), 100.0), np.full((720, 1280), 100.0)
     render_layer_fine(a, cam, L, fine=16)
     render_layer_fine(b, cam, L, fine=48)

@@ -86,7 +86,8 @@ def test_native_mujoco_direct_solref_is_mass_normalised():
     def duration(mass):
         xml = f"""<mujoco><option timestep="0.0001" gravity="0 0 0"/><worldbody>
         <geom type="plane" size="1 1 0.1" solref="-20000 0" solimp="0.99 0.99 0.001"/>
-        <body pos="0 0 0.1"><freejoint/><geom type="sphere" size="0.1" mass="{mass}" solref="-20000 0" solimp="0.99 0.99 0.001"/></body>
+        <body pos="0 0 0.1"><freejoint/>
+          <geom type="sphere" size="0.1" mass="{mass}" solref="-20000 0" solimp="0.99 0.99 0.001"/></body>
         </worldbody></mujoco>"""
         m = mujoco.MjModel.from_xml_string(xml)
         d = mujoco.MjData(m)

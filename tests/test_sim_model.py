@@ -49,7 +49,9 @@ def test_profile_heights_and_front_position_through_p0():
     a = math.radians(prof["bonnet"]["angle_deg"])
     s_end = s_ble + r + prof["bonnet"]["length_m"] * math.cos(a)
     z, name = _ray_down(w, front - s_end + 0.01)
-    assert name == "bonnet" and z == pytest.approx(0.70 + (prof["bonnet"]["length_m"] * math.cos(a) - 0.01) * math.tan(a), abs=1e-4)
+    assert name == ("bonnet") and z == pytest.approx(
+        0.70 + (prof["bonnet"]["length_m"] * math.cos(a) - 0.01) * math.tan(a), abs=1e-4
+    )
     z, name = _ray_down(w, front - s_end - 0.2)   # further back: windscreen
     assert name == "windscreen"
     # horizontal ray at bumper height hits the bumper face at the front-most point

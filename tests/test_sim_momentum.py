@@ -6,7 +6,8 @@ import pytest
 from vidrecon.simulate import engine
 from vidrecon.simulate import run as sim_run
 
-SCN = {"scenario": {"name": "t"}, "vehicle": {"profile": "generic_sedan", "motion": {"speed_kph": 30.0, "initial_gap_m": 0.02}},
+SCN = {"scenario": {"name": "t"},
+       "vehicle": {"profile": "generic_sedan", "motion": {"speed_kph": 30.0, "initial_gap_m": 0.02}},
        "pedestrian": {"height_m": 1.75, "mass_kg": 75.0, "posture": "walking"}}
 
 
@@ -18,7 +19,6 @@ def _world(over=None):
 
 def _momenta(m, d):
     mujoco.mj_subtreeVel(m, d)
-    r = 1  # pedestrian root body? find the pelvis
     b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pelvis")
     M = m.body_subtreemass[b]
     p = M * d.subtree_linvel[b].copy()

@@ -13,7 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 TESTS = {  # seed 000 Table A1: speed km/h, height m, mass kg, NBLEH, profile; Table 2 head-ground side
     "01": (30.5, 1.74, 66, 0.7, "peugeot_307", "posterior"), "02": (30.4, 1.72, 69, 0.7, "peugeot_307", "posterior"),
     "03": (20.4, 1.67, 64, 0.9, "citroen_c4", "anterior"), "04": (21.0, 1.67, 55, 0.9, "citroen_c4", "anterior"),
-    "05": (30.1, 1.58, 38, 1.2, "renault_kangoo_2", "posterior"), "06": (30.4, 1.62, 69, 1.1, "renault_kangoo_2", "posterior"),
+    "05": (30.1, 1.58, 38, 1.2, "renault_kangoo_2", "posterior"),
+    "06": (30.4, 1.62, 69, 1.1, "renault_kangoo_2", "posterior"),
 }
 SHORT = {"sim.duration_after_contact_s": 0.25, "sim.progress": False}
 
@@ -54,7 +55,8 @@ def test_overrides_and_their_errors():
     assert o["pedestrian"]["joint_offsets_deg"] == {"hip_flex_l": 5}
     assert sc.stage_conf(o)["timestep_s"] == 0.0002
     res = sc.resolve(o)
-    assert res["contact"]["characteristics_data"]["vehicle"]["bonnet"] == {"stiffness_Npm": 1.2e5, "hysteresis_slope_Npm": 9e6,
+    assert res["contact"]["characteristics_data"]["vehicle"]["bonnet"] == {"stiffness_Npm": 1.2e5,
+                                                                           "hysteresis_slope_Npm": 9e6,
                                                                          "unloading_fraction": 0.0}
     with pytest.raises(VidreconError, match="pedestrian.weight"):
         sc.apply_overrides(base, {"pedestrian.weight": 3})
@@ -62,17 +64,22 @@ def test_overrides_and_their_errors():
         sc.apply_overrides(base, {"pedestrian.mass_kg": "heavy"})
     with pytest.raises(VidreconError, match="simulate settings|scenario \\[sim\\]"):
         sc.stage_conf(sc.apply_overrides(base, {"sim.time_step": 1}))
-    assert sc.parse_set_args(["a.b=1.5", "c=true", "d=[1, 2]", "e=word"]) == {"a.b": 1.5, "c": True, "d": [1, 2], "e": "word"}
+    assert sc.parse_set_args(["a.b=1.5", "c=true", "d=[1, 2]", "e=word"]) == {"a.b": 1.5, "c": True, "d": [1, 2],
+                                                                              "e": "word"}
 
 
 def test_cli_event_table_for_several_scenarios(tmp_path, capsys):
-    rc = cli_main(["simulate", str(ROOT / "pipelines/shang2020_test01.toml"), str(ROOT / "pipelines/shang2020_test03.toml"),
-                   "--out", str(tmp_path), "--table", "--set", "sim.duration_after_contact_s=0.25", "--set", "sim.progress=false"])
+    rc = cli_main(["simulate", str(ROOT / "pipelines/shang2020_test01.toml"),
+                   str(ROOT / "pipelines/shang2020_test03.toml"),
+                   "--out", str(tmp_path), "--table", "--set", "sim.duration_after_contact_s=0.25", "--set",
+                   "sim.progress=false"])
     assert rc == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].split()[:3] == ["scenario", "speed", "head_veh"]
     assert out[1].startswith("shang2020_test01") and out[2].startswith("shang2020_test03")
-    assert (tmp_path / "shang2020_test01" / "sim.json").exists() and (tmp_path / "shang2020_test03" / "sim.mcap").exists()
+    assert (tmp_path / "shang2020_test01" / "sim.json").exists() and (
+        tmp_path / "shang2020_test03" / "sim.mcap"
+    ).exists()
 
 
 def test_same_inputs_same_bytes(tmp_path):
@@ -104,7 +111,8 @@ def test_sweep_runner_returns_scalars():
     out = sweep_runner({"scenario": str(ROOT / "pipelines/shang2020_test03.toml"), "speed_kph": 18.0,
                         "sim.duration_after_contact_s": 0.2, "joint_offsets_deg": {"knee_l": 5}}, seed=7)
     assert out["seed"] == 7
-    assert set(out) >= {"throw_distance_m", "hic15", "bric", "head_vehicle_contact_s", "separation_s", "head_ground_contact_s"}
+    assert set(out) >= {"throw_distance_m", "hic15", "bric", "head_vehicle_contact_s", "separation_s",
+                        "head_ground_contact_s"}
     assert all(v is None or isinstance(v, (int, float, str, bool)) for v in out.values())
     with pytest.raises(VidreconError, match="scenario"):
         sweep_runner({"speed_kph": 18.0}, 0)

@@ -13,7 +13,8 @@ from vidrecon.speed import main as speed
 def test_cli_speed_on_bundled_cctv(cctv_run, capsys):
     from vidrecon.cli import main
 
-    assert main(["speed", str(ROOT / "samples/cctv/case.json"), "--out", str(cctv_run), "--frames", "10", "19", "--at", "12"]) == 0
+    assert main(["speed", str(ROOT / "samples/cctv/case.json"), "--out", str(cctv_run), "--frames", "10", "19", "--at",
+                 "12"]) == 0
     out = capsys.readouterr().out
     print(out)
     assert "km/h" in out and "m/s" in out and "speed between frames 10 and 19" in out and "frame 12" in out

@@ -40,7 +40,8 @@ def test_case_config_simulate_sets_the_time_step(staged_run, tmp_path):
     for step in (0.0002, 0.0001):
         d = tmp_path / f"dt{step}"
         d.mkdir()
-        case, out = _run_folder(staged_run, d, lambda c, s=step: c.setdefault("config", {}).update(simulate=_sim_config(s)))
+        case, out = _run_folder(staged_run, d, lambda c,
+                                s=step: c.setdefault("config", {}).update(simulate=_sim_config(s)))
         stages.run_stage("simulate", load_case(case), out)
         docs[step] = RunDir(out).read_sim()
     for step, doc in docs.items():
@@ -92,7 +93,8 @@ def test_outputs_record_the_settings_used(staged_run, tmp_path):
     from vidrecon.cli import main
     from vidrecon.config import stage_config
 
-    case, out = _run_folder(staged_run, tmp_path, lambda c: c.setdefault("config", {}).update(motion={"table_step_s": 0.002}))
+    case, out = _run_folder(staged_run, tmp_path,
+                            lambda c: c.setdefault("config", {}).update(motion={"table_step_s": 0.002}))
     conf = tmp_path / "c.toml"
     conf.write_text("[motion]\ncalibration_mc_samples = 40\n")
     assert main(["motion", str(case), "--out", str(out), "--config", str(conf)]) == 0

@@ -32,7 +32,8 @@ def test_fall_and_slide_without_height_is_pure_slide():
 
 def test_searle_min_max_hand_worked():
     # D = 20, mu = 0.66, H2 = 1: 2 mu g (D - mu H2) = 12.9492 * 19.34 = 250.4375
-    # eq. 4: max = sqrt(250.4375) = 15.82522 m/s; eq. 3: min = 15.82522 / sqrt(1.4356) = 15.82522 / 1.198165 = 13.20788 m/s
+    # eq. 4: max = sqrt(250.4375) = 15.82522 m/s;
+    # eq. 3: min = 15.82522 / sqrt(1.4356) = 15.82522 / 1.198165 = 13.20788 m/s
     num = math.sqrt(2 * 0.66 * 9.81 * (20 - 0.66 * 1.0))
     assert num == pytest.approx(15.82522, abs=1e-5)
     assert hc.searle_max_vp_mps(20.0, 0.66, 1.0) == pytest.approx(num, rel=1e-12)

@@ -91,7 +91,8 @@ def test_cli_throw_all_methods(capsys):
     rc = main(["throw", "--distance", "20", "25", "--n", "5000", "--json"])
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
-    names = {"fall_and_slide", "searle", "rau", "toor_araszewski", "simms", "wood_ssm", "forward_projection", "wrap_projection"}
+    names = {"fall_and_slide", "searle", "rau", "toor_araszewski", "simms", "wood_ssm", "forward_projection",
+             "wrap_projection"}
     assert set(res["methods"]) == names
     for name, m in res["methods"].items():
         lo, hi = m["v_kmh"]

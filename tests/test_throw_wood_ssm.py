@@ -47,7 +47,8 @@ def test_eq9_terms():
     assert r.theta_secondary_rad == pytest.approx(r.omega_after_primary_radps * r.t_secondary_s, rel=1e-12)
     # the remainder is Searle's distance from H2 = hcg - bw = 0.87 m
     assert r.h2_m == pytest.approx(0.87, abs=1e-12)
-    assert r.searle_distance_m == pytest.approx(hc.searle_distance_m(r.vp_mps, r.launch_angle_rad, 0.66, 0.87), rel=1e-12)
+    assert r.searle_distance_m == pytest.approx(hc.searle_distance_m(r.vp_mps, r.launch_angle_rad, 0.66, 0.87),
+                                                rel=1e-12)
     assert r.throw_distance_m == pytest.approx(r.wrap_distance_m + r.searle_distance_m, rel=1e-12)
 
 

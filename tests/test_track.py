@@ -33,7 +33,8 @@ def clip(tmp_path_factory):
 
 
 def _points(case):
-    return [{"name": t["name"], "frame": t["frame"], "px": t["px"], "target": t.get("target", "auto")} for t in case["track"]]
+    return [{"name": t["name"], "frame": t["frame"], "px": t["px"],
+             "target": t.get("target", "auto")} for t in case["track"]]
 
 
 @pytest.fixture(scope="session")
@@ -135,7 +136,8 @@ def test_repeated_runs_spread(clip, tracked):
     sd = np.array([[x.u_std, x.v_std] for x in s])
     assert (n == 3).mean() > 0.9 and n.min() >= 2
     assert np.all(np.isfinite(sd)) and 0 < np.median(sd) < 0.05
-    one = track_points(clip["frames"], [p for p in _points(clip["case"]) if p["name"] == "P1"], stage_config("track", {}), repeats=1)
+    one = track_points(clip["frames"], [p for p in _points(clip["case"]) if p["name"] == "P1"],
+                       stage_config("track", {}), repeats=1)
     assert all(x.n_runs == 1 and np.isnan(x.u_std) for x in one["P1"][0])
 
 
@@ -144,7 +146,8 @@ def test_pick_error_is_absorbed(clip):
     conf = stage_config("track", {})
     true0 = np.array(clip["truth"]["points"]["Q1"]["px"][0])
     for off in ([1.5, 0.0], [-1.0, 1.0]):
-        res = track_points(clip["frames"][:10], [{"name": "Q1", "frame": 0, "px": (true0 + off).tolist()}], conf, repeats=1)
+        res = track_points(clip["frames"][:10], [{"name": "Q1", "frame": 0, "px": (true0 + off).tolist()}], conf,
+                           repeats=1)
         s, kind = res["Q1"]
         assert kind == "quadrant" and np.hypot(s[0].u - true0[0], s[0].v - true0[1]) < 0.1
 
@@ -171,13 +174,15 @@ def test_symmetry_check_catches_occlusion_before_it_biases():
     X, Y = np.meshgrid(g, g)
     for ang in (0.0, 0.3, 0.6, 1.2):
         c, s = np.cos(ang), np.sin(ang)
-        fine = np.where(((X - c0[0]) * c + (Y - c0[1]) * s) * (-(X - c0[0]) * s + (Y - c0[1]) * c) > 0, 230, 20).astype(np.float32)
+        fine = np.where(((X - c0[0]) * c + (Y - c0[1]) * s) * (-(X - c0[0]) * s + (Y - c0[1]) * c) > 0, 230,
+                        20).astype(np.float32)
         base = None
         for edge in np.arange(8.0, 0.4, -0.5):
             f2 = fine.copy()
             f2[X > c0[0] + edge] = 60.0
             img = cv2.resize(f2, (41, 41), interpolation=cv2.INTER_AREA)
-            q, _ = saddle_refine(cv2.GaussianBlur(img, (0, 0), conf["saddle_sigma_px"]), c0, radius=conf["saddle_radius_px"])
+            q, _ = saddle_refine(cv2.GaussianBlur(img, (0, 0), conf["saddle_sigma_px"]), c0,
+                                 radius=conf["saddle_radius_px"])
             sym = point_symmetry(img, c0 if q is None else q, conf["symmetry_radius_px"])
             if base is None:
                 base = q

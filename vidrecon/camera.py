@@ -44,7 +44,9 @@ class Camera:
     def __post_init__(self):
         src = np.asarray(self.dist if self.dist is not None else [], float).ravel()
         if src.size > 8:
-            raise VidreconError(f"camera.dist: {src.size} coefficients; the OpenCV model has 5 (k1 k2 p1 p2 k3) or 8 (+ k4 k5 k6)")
+            raise VidreconError(
+                f"camera.dist: {src.size} coefficients; the OpenCV model has 5 (k1 k2 p1 p2 k3) or 8 (+ k4 k5 k6)"
+            )
         d = np.zeros(8 if src.size > 5 else 5)
         d[: src.size] = src
         self.dist = d

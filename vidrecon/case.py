@@ -262,7 +262,8 @@ def load_case(path) -> Case:
         if n < 1e-9:
             problems.append(f"track[{i}].plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
             n = 1.0
-        tracks.append(TrackPoint(t["name"], int(t.get("frame", 0)), None if "px" not in t else np.asarray(t["px"], float),
+        tracks.append(TrackPoint(t["name"], int(t.get("frame", 0)),
+                                 None if "px" not in t else np.asarray(t["px"], float),
                                  plane / n, t["body"], t.get("target", "auto"), t.get("template_radius_px")))
     veh = raw.get("vehicle")
     if veh:
@@ -282,7 +283,8 @@ def load_case(path) -> Case:
     for j, pair in enumerate(cal.get("pairs", [])):
         for k, nme in enumerate(pair):
             if nme not in rnames:
-                problems.append(f"calibration.pairs[{j}][{k}]: '{nme}' is not a reference point (reference_points[].name)")
+                problems.append(f"calibration.pairs[{j}][{k}]: '{nme}' is not a reference point "
+                                "(reference_points[].name)")
     if "plane" in cal and np.linalg.norm(cal["plane"][:3]) < 1e-9:
         problems.append("calibration.plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
     problems += _config_problems(raw.get("config") or {})

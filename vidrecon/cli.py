@@ -48,7 +48,8 @@ def main(argv=None) -> int:
         print(f"vidrecon: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("vidrecon: interrupted; outputs already written are complete, nothing half-written was kept", file=sys.stderr)
+        print("vidrecon: interrupted; outputs already written are complete, nothing half-written was kept",
+              file=sys.stderr)
         return 130
 
 

@@ -222,8 +222,10 @@ def fit_onset(t, y, w, kind, g=None, domain=None, min_pre=3, min_post=4) -> Fit:
         c2 = p.get("c2", 0.0)
         c3 = p["c3"] if g is None else -0.5 * g
         if airborne:
-            return [p["c0"] + p["c1"] * tau + c3 * tau**2, p["c1"] + 2 * c3 * tau, 2 * c3 + 0 * tt, 0 * tt][min(order, 3)]
-        return [p["c0"] + p["c1"] * tau + c2 * h + c3 * h**2, p["c1"] + c2 * step + 2 * c3 * h, 2 * c3 * step, 0 * tt][min(order, 3)]
+            return [p["c0"] + p["c1"] * tau + c3 * tau**2, p["c1"] + 2 * c3 * tau, 2 * c3 + 0 * tt,
+                    0 * tt][min(order, 3)]
+        return [p["c0"] + p["c1"] * tau + c2 * h + c3 * h**2, p["c1"] + c2 * step + 2 * c3 * h, 2 * c3 * step,
+                0 * tt][min(order, 3)]
 
     def jac(tt, order):
         """Partial derivatives of d^order y/dt^order with respect to (names..., t_on)."""
@@ -232,7 +234,8 @@ def fit_onset(t, y, w, kind, g=None, domain=None, min_pre=3, min_post=4) -> Fit:
         z, one = np.zeros_like(tt), np.ones_like(tt)
         if kind == "braking":
             a = p["a"]
-            cols = {0: [one, tau, -0.5 * h**2, a * h], 1: [z, one, -h, a * step], 2: [z, z, -step, z]}.get(order, [z] * 4)
+            cols = {0: [one, tau, -0.5 * h**2, a * h], 1: [z, one, -h, a * step], 2: [z, z, -step, z]}.get(order,
+                                                                                                           [z] * 4)
         else:
             c2 = p.get("c2", 0.0)
             c3 = p["c3"] if g is None else -0.5 * g
@@ -294,7 +297,8 @@ class Candidate:
         raise VidreconError(f"motion: unknown model family '{self.family}'")
 
     def min_samples(self):
-        return {"polynomial": (self.degree or 0) + 2, "smoothing_spline": 6, "braking": 9, "free_flight": 8}[self.family]
+        return {"polynomial": (self.degree or 0) + 2, "smoothing_spline": 6, "braking": 9,
+                "free_flight": 8}[self.family]
 
 
 def parse_candidates(spec: list, g: float) -> list[Candidate]:
@@ -315,7 +319,8 @@ def parse_candidates(spec: list, g: float) -> list[Candidate]:
         elif s == "flight_free_g":
             out.append(Candidate("free_flight", g=None))
         else:
-            raise VidreconError(f"motion: unknown model '{s}' in a candidate list (poly:A-B, spline, braking, flight, flight_free_g)")
+            raise VidreconError(f"motion: unknown model '{s}' in a candidate list (poly:A-B, spline, braking, flight, "
+                                "flight_free_g)")
     seen, uniq = set(), []
     for c in out:
         if c.label not in seen:
@@ -381,7 +386,8 @@ def select(t, y, w, candidates: list[Candidate], block=0, k=5, fixed: str | None
     t, y, w = np.asarray(t, float), np.asarray(y, float), np.asarray(w, float)
     n = len(t)
     if n > 1 and not np.all(np.diff(t) > 0):
-        raise VidreconError("motion: sample times must increase strictly (duplicated frames are removed before fitting)")
+        raise VidreconError("motion: sample times must increase strictly (duplicated frames are removed before "
+                            "fitting)")
     block = block or max(3, int(round(n / 40)))
     fold, k = folds_hblock(n, block, k)
     domain = (t[0], t[-1])
@@ -390,7 +396,8 @@ def select(t, y, w, candidates: list[Candidate], block=0, k=5, fixed: str | None
         if n < c.min_samples() + 2:
             continue
         if c.family == "smoothing_spline":
-            scores = [(cv_mse(Candidate("smoothing_spline", lam_rel=L), t, y, w, fold, k, domain, block), L) for L in SPLINE_LAMS]
+            scores = [(cv_mse(Candidate("smoothing_spline", lam_rel=L), t, y, w, fold, k, domain, block),
+                       L) for L in SPLINE_LAMS]
             (mse, se), lam = min(scores, key=lambda x: x[0][0])
             c = Candidate("smoothing_spline", lam_rel=float(lam))
         else:
@@ -422,7 +429,8 @@ def select(t, y, w, candidates: list[Candidate], block=0, k=5, fixed: str | None
     rho = lag1(fits[win_label].residuals)
     n_eff = max(2.0, n * (1 - rho) / (1 + rho))
     mse_min = best["cv_rms"] ** 2
-    raw = {r["label"]: np.exp(-0.5 * n_eff * np.log(max(r["cv_rms"] ** 2, 1e-300) / max(mse_min, 1e-300))) for r in rows}
+    raw = {r["label"]: np.exp(-0.5 * n_eff * np.log(max(r["cv_rms"] ** 2, 1e-300) / max(mse_min,
+                                                                                        1e-300))) for r in rows}
     tot = sum(raw.values())
     weights = {kk: float(v / tot) for kk, v in raw.items()}
     for r in sorted(rows, key=lambda r: r["cv_rms"]):
@@ -430,7 +438,7 @@ def select(t, y, w, candidates: list[Candidate], block=0, k=5, fixed: str | None
         r["weight"] = weights[r["label"]]
     rows.sort(key=lambda r: r["cv_rms"])
     how = {"one_se": "fewest parameters within one standard error of the lowest CV error",
-           "min": "lowest CV error"}[rule] if not (fixed in fits) else f"fixed: {fixed}"
+           "min": "lowest CV error"}[rule] if fixed not in fits else f"fixed: {fixed}"
     crit = (f"h-block cross-validation: {k} folds, blocks of {block} consecutive samples (block j in fold j mod {k}); "
             f"score = weighted RMS of held-out prediction errors; choice: {how}; "
             f"weight = exp(-Delta/2), Delta = n_eff ln(MSE/MSE_best), n_eff = {n_eff:.1f}")
@@ -501,7 +509,8 @@ def noise_covariance(fit: Fit, track_sigma=None, lags=0) -> Noise:
     dof = max(2.0, n_eff - fit.n_params)
     from scipy.stats import t as student_t
 
-    info = {"source": source, "sigma_rms": float(np.sqrt(np.mean(sig**2))), "lag1_autocorr": float(acf[1]) if L >= 1 else 0.0,
+    info = {"source": source, "sigma_rms": float(np.sqrt(np.mean(sig**2))),
+            "lag1_autocorr": float(acf[1]) if L >= 1 else 0.0,
             "ar1_rho_bias_corrected": rho1, "hac_lags": L, "effective_dof": float(dof),
             "t_factor": float(student_t.ppf(0.975, dof) / Z95),
             "model": "max(Bartlett-tapered residual autocorrelation (>= 0), AR(1) with bias-corrected lag-1); "
@@ -542,7 +551,8 @@ def curve_doc(fit, unit, scale=1.0, shift=0.0, sel=None, noise=None):
         coef = np.array(p["coef"], float)
         coef[0] -= shift
         d.update({"degree": p["degree"], "coef": (coef * scale).tolist(), "domain_s": p["domain_s"],
-                  "basis": "numpy.polynomial.Polynomial(coef, domain=domain_s): power series in s = (2t - (t0 + t1)) / (t1 - t0)"})
+                  "basis": "numpy.polynomial.Polynomial(coef, domain=domain_s): power series in s = (2t - (t0 + t1)) / "
+                           "(t1 - t0)"})
     elif fit.family == "smoothing_spline":
         d.update({"degree": 3, "coef": ((np.array(p["coef"]) - shift) * scale).tolist(), "knots_s": p["knots_s"],
                   "domain_s": p["domain_s"], "lam_rel": p["lam_rel"], "effective_dof": fit.n_params,
@@ -550,14 +560,16 @@ def curve_doc(fit, unit, scale=1.0, shift=0.0, sel=None, noise=None):
     elif fit.family == "braking":
         d.update({"degree": 2, "coef": [(p["c0"] - shift) * scale, p["c1"] * scale, p["a"] * scale],
                   "onset_s": p["onset_s"], "t_ref_s": p["t_ref_s"], "domain_s": p["domain_s"],
-                  "basis": "y(t) = coef[0] + coef[1] (t - t_ref_s) - coef[2]/2 max(t - onset_s, 0)^2 (coef[2] = deceleration)"})
+                  "basis": "y(t) = coef[0] + coef[1] (t - t_ref_s) - coef[2]/2 max(t - onset_s, 0)^2 (coef[2] = "
+                           "deceleration)"})
     elif fit.family == "free_flight":
         c3 = p.get("c3", -0.5 * p.get("g_fixed_mps2", 0.0))
-        d.update({"degree": 2, "coef": [(p["c0"] - shift) * scale, p["c1"] * scale, p.get("c2", 0.0) * scale, c3 * scale],
+        d.update({"degree": 2,
+                  "coef": [(p["c0"] - shift) * scale, p["c1"] * scale, p.get("c2", 0.0) * scale, c3 * scale],
                   "onset_s": p["onset_s"], "t_ref_s": p["t_ref_s"], "domain_s": p["domain_s"],
                   "airborne_throughout": p["airborne_throughout"],
-                  "basis": "y(t) = coef[0] + coef[1] tau + coef[2] h + coef[3] h^2, tau = t - t_ref_s, h = max(t - onset_s, 0) "
-                           "(h = tau when airborne_throughout)"})
+                  "basis": "y(t) = coef[0] + coef[1] tau + coef[2] h + coef[3] h^2, tau = t - t_ref_s, h = max(t - "
+                           "onset_s, 0) (h = tau when airborne_throughout)"})
     r = fit.residuals
     d.update({"residual_rms": float(np.sqrt(np.mean(r**2))) * scale, "n": len(r)})
     if noise:
@@ -570,8 +582,10 @@ def curve_doc(fit, unit, scale=1.0, shift=0.0, sel=None, noise=None):
         d["selection"] = {
             "criterion": sel.criterion, "winner": fit.label,
             "margin": (others[0]["cv_rms"] / win["cv_rms"] if others and win["cv_rms"] > 0 else None),
-            "margin_note": "CV RMS of the best other model / CV RMS of the winner (> 1: the winner predicts held-out frames better)",
-            "scores": [{**r_, "cv_rms": r_["cv_rms"] * scale, "residual_rms": r_["residual_rms"] * scale} for r_ in rows],
+            "margin_note": "CV RMS of the best other model / CV RMS of the winner (> 1: the winner predicts held-out "
+                           "frames better)",
+            "scores": [{**r_, "cv_rms": r_["cv_rms"] * scale,
+                        "residual_rms": r_["residual_rms"] * scale} for r_ in rows],
         }
     return d
 

@@ -87,9 +87,9 @@ def on_plane(plane, X, name, what):
     n = np.asarray(plane[:3], float)
     dist = abs(float(n @ X - plane[3]) / np.linalg.norm(n))
     if dist > 0.005:
-        raise VidreconError(f"calibration: {what}: reference point {name} {np.round(X, 4).tolist()} is {1000 * dist:.0f} mm "
-                            f"off the plane {np.round(plane, 4).tolist()} the scale applies in; give calibration.plane "
-                            "through the bar (or move the bar's world coordinates onto it)")
+        raise VidreconError(f"calibration: {what}: reference point {name} {np.round(X, 4).tolist()} is "
+                            f"{1000 * dist:.0f} mm off the plane {np.round(plane, 4).tolist()} the scale applies in; "
+                            "give calibration.plane through the bar (or move the bar's world coordinates onto it)")
 
 
 def scale_bar(world, px_ideal, names, plane, size, f_px, cx, cy, dist=None):
@@ -119,15 +119,17 @@ def two_pair_geometry(world, names):
                             f"{names[2]}-{names[3]} is {L2:.3f} m")
     e = e / L
     if np.degrees(np.arccos(min(1.0, abs(e @ e2) / L2))) > 1.0 or e @ e2 < 0:
-        raise VidreconError(f"calibration.pairs: {names[0]}->{names[1]} and {names[2]}->{names[3]} must point the same way "
-                            "(parallel, within 1 deg)")
+        raise VidreconError(f"calibration.pairs: {names[0]}->{names[1]} and {names[2]}->{names[3]} must point the same "
+                            "way (parallel, within 1 deg)")
     o = A3 - A1
     if abs(o @ e) > 0.01:
         raise VidreconError(f"calibration.pairs: {names[2]} must lie straight across from {names[0]} "
-                            f"({names[0]}->{names[2]} perpendicular to {names[0]}->{names[1]}); it is {100 * (o @ e):.1f} cm along")
+                            f"({names[0]}->{names[2]} perpendicular to {names[0]}->{names[1]}); it is "
+                            f"{100 * (o @ e):.1f} cm along")
     T = float(np.linalg.norm(o))
     if T < 0.05:
-        raise VidreconError("calibration.pairs: the two pairs are at the same place; they must be apart across the line of sight")
+        raise VidreconError("calibration.pairs: the two pairs are at the same place; they must be apart across the "
+                            "line of sight")
     return e, o / T, float(L), T
 
 
@@ -157,8 +159,9 @@ def two_pair(world, px_ideal, names, plane, size, f_known, cx, cy, dist=None, in
     n = _unit(plane[:3])
     d0 = float(plane[3]) / np.linalg.norm(plane[:3])
     if abs(n @ ep) < np.cos(np.radians(10)):
-        raise VidreconError(f"calibration.plane: two_pair measures in a plane parallel to the pairs ({names[0]}->{names[1]}) "
-                            f"and facing across them ({names[0]}->{names[2]}); the plane {np.round(plane, 4).tolist()} is not")
+        raise VidreconError("calibration.plane: two_pair measures in a plane parallel to the pairs "
+                            f"({names[0]}->{names[1]}) and facing across them ({names[0]}->{names[2]}); the plane "
+                            f"{np.round(plane, 4).tolist()} is not")
     A1, A2 = world[0], world[1]
     t = (d0 - n @ A1) / (n @ ep)  # lateral position of the plane, from the a1-a2 line (m)
     lam = t / T

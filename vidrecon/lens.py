@@ -455,7 +455,8 @@ def fit_plumbline(lines, width: int, height: int, fx: float | None, conf: dict, 
     grid = np.column_stack([gu.ravel(), gv.ravel()])
     rg = np.linalg.norm(grid - c, axis=1)
     grid, rg = grid[rg < 0.999 * r_inv], rg[rg < 0.999 * r_inv]
-    shift = float(np.linalg.norm(undistort_radial_px(grid, k1, k2, c, f) - grid, axis=1).max()) if len(grid) else math.nan
+    shift = float(np.linalg.norm(undistort_radial_px(grid, k1, k2, c, f) - grid,
+                                 axis=1).max()) if len(grid) else math.nan
     sig_all = sig_reach = math.nan
     if cov is not None and len(grid):
         G = np.zeros((len(grid), 2, len(pnames)))
@@ -484,8 +485,10 @@ def fit_plumbline(lines, width: int, height: int, fx: float | None, conf: dict, 
         warnings.append(f"line points reach only {100 * reach:.0f}% of the way to the image corners: "
                         "distortion beyond is extrapolated")
     if r_inv < r_img:
-        warnings.append(f"the fitted model folds over beyond {r_inv:.0f} px from the centre (image corners at "
-                        f"{r_img:.0f} px): undistortion is undefined there; fit k2 (--k2) or add lines near the corners")
+        warnings.append(
+            f"the fitted model folds over beyond {r_inv:.0f} px from the centre (image corners at "
+            f"{r_img:.0f} px): undistortion is undefined there; fit k2 (--k2) or add lines near the corners"
+        )
     for i, nm in enumerate(pnames):
         if nm.startswith("k") and not (std[nm] < abs(sol.x[i])):
             warnings.append(f"{nm} = {sol.x[i]:.4g} +/- {std[nm]:.2g} is not determined by these lines")
@@ -592,8 +595,8 @@ def format_plumbline_report(prof: dict) -> str:
         L.append(f"  {k:3s} = {vals[k]:.6g} +/- " + (f"{std[k]:.2g}" if std[k] is not None else "(undetermined)"))
     us = prof["undistortion_std_px"]
     L.append(f"  k1/fx^2 = {prof['observable']['k1_over_fx2_per_px2']:.6g} px^-2; undistortion moves pixels by up to "
-             f"{_fmt(prof['max_correction_px'], '.1f')} px, uncertain by (1 sigma) {_fmt(us['max_over_image'], '.2f')} px "
-             f"at worst in the image, {_fmt(us['max_within_lines_reach'], '.2f')} px within the lines' reach "
+             f"{_fmt(prof['max_correction_px'], '.1f')} px, uncertain by (1 sigma) {_fmt(us['max_over_image'], '.2f')} "
+             f"px at worst in the image, {_fmt(us['max_within_lines_reach'], '.2f')} px within the lines' reach "
              f"({100 * prof['radius_reached_frac']:.0f}% of the corner radius)")
     for p in prof["per_line"]:
         L.append(f"  {p['line']:24s} n={p['n_points']:4d}  rms {p['rms_before_px']:.3f} -> {p['rms_px']:.3f} px"

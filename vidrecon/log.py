@@ -85,7 +85,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         ts = video.times_s
         W = np.column_stack([fits["x"](ts), np.full(len(ts), y_plane), fits["z"](ts)])
         if abs(plane[1]) < 0.9:  # not a y = const plane: put the fit back on the plane along y
-            W[:, 1] = (plane[3] - plane[0] * W[:, 0] - plane[2] * W[:, 2]) / plane[1] if abs(plane[1]) > 1e-9 else y_plane
+            W[:, 1] = (
+                (plane[3] - plane[0] * W[:, 0] - plane[2] * W[:, 2]) / plane[1] if abs(plane[1]) > 1e-9 else y_plane
+            )
         fit_px = {i: p for i, p in enumerate(cam.project(W))}
 
     ctx = foxglove.Context()
@@ -114,16 +116,19 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                 ns = int(round(t * 1e9))
                 stamp = _ts(t)
                 ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-                ch_img.log(CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(), format="jpeg"), log_time=ns)
+                ch_img.log(CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(), format="jpeg"),
+                           log_time=ns)
                 ch_cal.log(CameraCalibration(timestamp=stamp, **calib_msg), log_time=ns)
                 pts, texts, spheres = [], [], []
                 for n, j in rows_by_frame.get(i, []):
                     d = tracks[n]
                     u, v = d["u"][j] + 0.5, d["v"][j] + 0.5
                     pts.append(Point2(x=u, y=v))
-                    texts.append(TextAnnotation(timestamp=stamp, position=Point2(x=u + 8, y=v - 8), text=n, font_size=14.0,
+                    texts.append(TextAnnotation(timestamp=stamp, position=Point2(x=u + 8, y=v - 8), text=n,
+                                                font_size=14.0,
                                                 text_color=col(GREEN), background_color=Color(r=0, g=0, b=0, a=0.5)))
-                    ch_tr[n].log({"t_s": t, "frame": i, "u_px": d["u"][j], "v_px": d["v"][j], "x_m": d["x"][j], "y_m": d["y"][j],
+                    ch_tr[n].log({"t_s": t, "frame": i, "u_px": d["u"][j], "v_px": d["v"][j], "x_m": d["x"][j],
+                                  "y_m": d["y"][j],
                                   "z_m": d["z"][j], "quality": d["quality"][j]}, log_time=ns)
                     spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=d["x"][j], y=d["y"][j], z=d["z"][j]),
                                                              orientation=Quaternion(x=0, y=0, z=0, w=1)),
@@ -133,14 +138,16 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                 if i in fit_px:
                     p = fit_px[i]
                     points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.Points,
-                                                   points=[Point2(x=p[0] + 0.5, y=p[1] + 0.5)], outline_color=col(MAGENTA),
+                                                   points=[Point2(x=p[0] + 0.5, y=p[1] + 0.5)],
+                                                   outline_color=col(MAGENTA),
                                                    fill_color=col(MAGENTA), thickness=4.0))
                 ch_ann.log(ImageAnnotations(points=points, texts=texts), log_time=ns)
                 for n, w in refs_world:
                     spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=w[0], y=w[1], z=w[2]),
                                                              orientation=Quaternion(x=0, y=0, z=0, w=1)),
                                                    size=Vector3(x=0.05, y=0.05, z=0.05), color=col(YELLOW)))
-                ch_scene.log(SceneUpdate(entities=[SceneEntity(timestamp=stamp, frame_id="world", id="points", spheres=spheres)]),
+                ch_scene.log(SceneUpdate(entities=[SceneEntity(timestamp=stamp, frame_id="world", id="points",
+                                                               spheres=spheres)]),
                              log_time=ns)
                 if ch_fit is not None:
                     rec = {"t_s": t, "frame": i}
@@ -158,7 +165,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             meta = {"provenance": json.dumps(prov, sort_keys=True), "settings": json.dumps(conf, sort_keys=True)}
             if motion:
                 meta.update({"speed_at_impact_mps": f"{motion['speed_at_impact_mps']:.6f}",
-                             "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]), "t_impact_s": f"{motion['t_impact_s']:.6f}"})
+                             "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]),
+                             "t_impact_s": f"{motion['t_impact_s']:.6f}"})
             writer.write_metadata("vidrecon", meta)
     return out
 

@@ -73,8 +73,8 @@ def speed_point(case, tr, conf, name=None) -> str:
         for tp in case.track:
             if tp.body == body and tp.name in tr:
                 return tp.name
-    raise VidreconError("motion: no tracked moving point (body vehicle, free or pedestrian_head) to measure a speed from; "
-                        "static points only give the camera's stability")
+    raise VidreconError("motion: no tracked moving point (body vehicle, free or pedestrian_head) to measure a speed "
+                        "from; static points only give the camera's stability")
 
 
 def along_track(case, geo, ref, conf, timing):
@@ -114,11 +114,14 @@ def motion_doc(res):
     """motion.json keys for a case without a vehicle block."""
     m = res["measured"]
     curve = m.curve_doc("m")
-    curve["definition"] = "displacement along the track's principal direction " + str(np.round(res["direction"], 4).tolist())
+    direction = np.round(res["direction"], 4).tolist()
+    curve["definition"] = "displacement along the track's principal direction " + str(direction)
     return {"reference_point": res["point"], "t_impact_s": res["t_eval"], "impact_frame": None,
-            "speed_at_impact_mps": res["speed_mps"], "speed_ci95_mps": res["ci95_mps"], "speed_at_impact_kmh": res["speed_mps"] * 3.6,
+            "speed_at_impact_mps": res["speed_mps"], "speed_ci95_mps": res["ci95_mps"],
+            "speed_at_impact_kmh": res["speed_mps"] * 3.6,
             "speed_definition": res["definition"], "speed_uncertainty": res["uncertainty"],
-            "speed_series": {"definition": f"speed of {res['point']} along its track at each tracked frame, m/s, 95 % interval",
+            "speed_series": {"definition": f"speed of {res['point']} along its track at each tracked frame, m/s, 95 % "
+                                           "interval",
                              **{("speed_mps" if k == "value" else k): v for k, v in res["series"].items()}},
             "curves": {"x": curve}}
 
@@ -210,14 +213,16 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         rd.write_vehicle_motion(table, {
             "provenance": prov,
             "settings": conf,
-            "description": f"prescribed vehicle motion of {ref} (world X along travel, Z up); the body pitches about {ref}; "
-                           "pitch about +Y, nose-down positive, relative to the first frame",
+            "description": f"prescribed vehicle motion of {ref} (world X along travel, Z up); the body pitches about "
+                           f"{ref}; pitch about +Y, nose-down positive, relative to the first frame",
             "models": {k: doc["curves"][k]["label"] for k in ("x", "z", "pitch") if k in doc["curves"]},
             "columns": {"t_s": "s from the first tracked frame", "x_m": "world X of the reference point (m)",
-                        "z_m": "world Z of the reference point (m)", "pitch_rad": "rotation about +Y, nose-down positive (rad)"},
+                        "z_m": "world Z of the reference point (m)",
+                        "pitch_rad": "rotation about +Y, nose-down positive (rad)"},
             "step_s": conf["table_step_s"], "rows": len(table)})
         doc["motion_table"] = {"path": rd.vehicle_motion.name, "step_s": conf["table_step_s"], "rows": len(table),
-                               "columns": "t_s from the first tracked frame; x_m, z_m of the reference point; pitch_rad"}
+                               "columns": "t_s from the first tracked frame; x_m, z_m of the reference point; "
+                                          "pitch_rad"}
     for w in warnings:
         print(f"motion: warning: {w}", file=sys.stderr)
     return rd.write_motion(doc)
@@ -244,8 +249,8 @@ def _vehicle(case, geo, tr, ref, conf, timing):
             mp = Measured(geo, tp, _pitch_extract(pair[0], pair[1], ia, ib), list(pair), cp, conf, fp_, "curves.pitch")
             th0 = float(mp.fit(np.array([t[0]]))[0])
             curves["pitch"] = mp.curve_doc("deg", np.degrees(1.0), th0)
-            curves["pitch"]["definition"] = ("rotation about +Y (nose-down positive) relative to the first frame, from the "
-                                             "pitch pair " + "-".join(pair) + f"; the body pitches about {ref}")
+            curves["pitch"]["definition"] = ("rotation about +Y (nose-down positive) relative to the first frame, from "
+                                             "the pitch pair " + "-".join(pair) + f"; the body pitches about {ref}")
     # impact
     if case.impact_frame is not None:
         t_imp = timing.time_of_frame(case.impact_frame)
@@ -270,7 +275,8 @@ def _vehicle(case, geo, tr, ref, conf, timing):
                          **{("speed_mps" if k == "value" else k): v_ for k, v_ in series.items()}},
         "curves": curves,
         "vehicle_reference": {"point": ref, "pitch_about": ref,
-                              "note": "x_m, z_m are the world X, Z of the reference point; the body rotates about it by pitch"},
+                              "note": "x_m, z_m are the world X, Z of the reference point; the body rotates about it "
+                                      "by pitch"},
     }
     checks = _check_points(case, geo, tr, ref, mx, mz, mp, t[0])
     if checks:
@@ -290,7 +296,8 @@ def _check_points(case, geo, tr, ref, mx, mz, mp, t0):
     out = {}
     for q in case.vehicle.get("check_points", []):
         if q not in tr or len(tr[q]["frame"]) < 3:
-            out[q] = {"status": "not tracked (or fewer than 3 frames)", "frames": int(len(tr.get(q, {}).get("frame", [])))}
+            out[q] = {"status": "not tracked (or fewer than 3 frames)",
+                      "frames": int(len(tr.get(q, {}).get("frame", [])))}
             continue
         tq = tr[q]["t"]
         W = geo.nominal()[q]
@@ -303,11 +310,16 @@ def _check_points(case, geo, tr, ref, mx, mz, mp, t0):
         L = loc.mean(0)
         pred = p0 + np.column_stack([c * L[0] + s * L[1], -s * L[0] + c * L[1]])
         e = 1000.0 * (W[:, [0, 2]] - pred)
-        out[q] = {"frames": int(len(tq)), "offset_from_reference_m": L.tolist(),
-                  "rms_mm": {"x": float(np.sqrt(np.mean(e[:, 0] ** 2))), "z": float(np.sqrt(np.mean(e[:, 1] ** 2)))},
-                  "max_mm": {"x": float(np.abs(e[:, 0]).max()), "z": float(np.abs(e[:, 1]).max())},
-                  "rms_without_pitch_mm": {"z": float(np.sqrt(np.mean((1000 * (W[:, 2] - p0[:, 1] - (W[:, 2] - p0[:, 1]).mean())) ** 2)))},
-                  "note": f"predicted = fitted {ref} X, Z + pitch rotation of a rigid offset (least squares over the clip)"}
+        out[q] = {
+            "frames": int(len(tq)),
+            "offset_from_reference_m": L.tolist(),
+            "rms_mm": {"x": float(np.sqrt(np.mean(e[:, 0] ** 2))), "z": float(np.sqrt(np.mean(e[:, 1] ** 2)))},
+            "max_mm": {"x": float(np.abs(e[:, 0]).max()), "z": float(np.abs(e[:, 1]).max())},
+            "rms_without_pitch_mm": {
+                "z": float(np.sqrt(np.mean((1000 * (W[:, 2] - p0[:, 1] - (W[:, 2] - p0[:, 1]).mean())) ** 2)))
+            },
+            "note": f"predicted = fitted {ref} X, Z + pitch rotation of a rigid offset (least squares over the clip)",
+        }
     return out
 
 
@@ -351,7 +363,8 @@ def _gravity(geo, n, d, conf, timing):
 
     g0 = float(conf["g_mps2"])
     try:
-        m = Measured(geo, d["t"], lambda W: W[n][:, 2], [n], [Candidate("free_flight", g=None)], conf, None, f"gravity check {n}")
+        m = Measured(geo, d["t"], lambda W: W[n][:, 2], [n], [Candidate("free_flight", g=None)], conf, None,
+                     f"gravity check {n}")
     except VidreconError as e:
         return {"status": str(e)}
     f = m.fit
@@ -375,10 +388,10 @@ def _gravity(geo, n, d, conf, timing):
         res["implied_fps_if_scale_right"] = fps / np.sqrt(ratio)
         res["implied_scale_factor_if_fps_right"] = 1.0 / ratio
     if flagged:
-        msg = (f"gravity check failed for '{n}': g_measured = {g:.4g} m/s^2 = {ratio:.4g} x {g0:g} (95% [{lo:.4g}, {hi:.4g}]). "
-               f"Time base or scale is wrong: with the scale right the true frame rate is {fps / np.sqrt(ratio):.4g} fps "
-               f"(timestamps used: {fps:.4g} fps) -- set \"fps\" in the case; with the fps right the plane depth/scale is off "
-               f"by a factor {1 / ratio:.4g}.")
+        msg = (f"gravity check failed for '{n}': g_measured = {g:.4g} m/s^2 = {ratio:.4g} x {g0:g} (95% [{lo:.4g}, "
+               f"{hi:.4g}]). Time base or scale is wrong: with the scale right the true frame rate is "
+               f"{fps / np.sqrt(ratio):.4g} fps (timestamps used: {fps:.4g} fps) -- set \"fps\" in the case; with the "
+               f"fps right the plane depth/scale is off by a factor {1 / ratio:.4g}.")
         res["message"] = msg
     else:
         res["message"] = f"gravity check passed for '{n}': g_measured/g = {ratio:.4f} (95% [{lo:.4f}, {hi:.4f}])"
@@ -392,13 +405,18 @@ def register(sub):
     def describe(path, args):
         d = RunDir(Path(path).parent).read_motion()
         lo, hi = d["speed_ci95_mps"]
-        lines = [f"speed {d['speed_at_impact_mps']:.3f} m/s ({d['speed_at_impact_kmh']:.2f} km/h), 95% [{lo:.3f}, {hi:.3f}] m/s -> {path}"]
+        lines = [f"speed {d['speed_at_impact_mps']:.3f} m/s ({d['speed_at_impact_kmh']:.2f} km/h), 95% [{lo:.3f}, "
+                 f"{hi:.3f}] m/s -> {path}"]
         for k, c in d.get("curves", {}).items():
             sel = c.get("selection")
             if sel:
-                lines.append(f"  {k}: {sel['winner']}" + (f" (next best CV RMS x{sel['margin']:.3f})" if sel.get("margin") else ""))
+                lines.append(
+                    f"  {k}: {sel['winner']}"
+                    + (f" (next best CV RMS x{sel['margin']:.3f})" if sel.get("margin") else "")
+                )
         lines += ["  " + g["message"] for g in d.get("gravity_check", {}).values() if "message" in g]
         return "\n".join(lines)
 
-    stage_command(sub, "motion", "fit X/Z/pitch with model selection, speed at impact with 95%% interval -> motion.json",
+    stage_command(sub, "motion",
+                  "fit X/Z/pitch with model selection, speed at impact with 95%% interval -> motion.json",
                   main, describe)

@@ -62,9 +62,10 @@ def summary(out_dir) -> str:
     cal = rd.read_calibration()
     mo = rd.read_motion()
     lo, hi = mo["speed_ci95_mps"]
-    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points",
-             f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
-             f"({mo['speed_definition']})"]
+    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference "
+             "points",
+             f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, "
+             f"{hi:.3f}] m/s ({mo['speed_definition']})"]
     for w in cal["warnings"]:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
@@ -88,9 +89,12 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         v_true = truth.get("speed_at_impact_mps", truth.get("speed_mps"))
         v = mo["speed_at_impact_mps"]
         print(summary(out))
-        print(f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} %"
-              f"{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}")
-        print(f"outputs: {out}/calibration.json tracks.csv motion.json run.mcap (open in Foxglove) overlay.mp4 motion.png")
+        print(
+            f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} "
+            f"%{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}"
+        )
+        print(f"outputs: {out}/calibration.json tracks.csv motion.json run.mcap (open in Foxglove) overlay.mp4 "
+              "motion.png")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
             sim = RunDir(registry.run_stage("simulate", load_case(case), out).parent).read_sim()

@@ -34,7 +34,8 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None):
     fit_px = None
     if ref and case.vehicle and "x" in fits and "z" in fits:
         d = tracks[ref]
-        W = np.column_stack([fits["x"](video.times_s), np.full(len(video), np.median(d["y"])), fits["z"](video.times_s)])
+        W = np.column_stack([fits["x"](video.times_s), np.full(len(video), np.median(d["y"])),
+                             fits["z"](video.times_s)])
         fit_px = cam.project(W)
     by_frame = {}
     for n, d in tracks.items():
@@ -56,7 +57,8 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None):
                     (255, 255, 255), 1, cv2.LINE_AA)
         frames.append(im)
     with atomic_path(path) as tmp:
-        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20, metadata={"comment": comment} if comment else None)
+        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20,
+                    metadata={"comment": comment} if comment else None)
     return path
 
 
@@ -87,7 +89,8 @@ def motion_plot(case, tracks, motion, path, comment=None):
         f = fits[k]
         ax, axr = axes[0, j], axes[1, j]
         ax.plot(tt, y, ".", ms=3, color="0.35", label="measured")
-        ax.plot(tt, f(tt), "-", color="m", lw=1.2, label=f"fit ({motion['curves'][k].get('label', motion['curves'][k]['model'])})")
+        ax.plot(tt, f(tt), "-", color="m", lw=1.2,
+                label=f"fit ({motion['curves'][k].get('label', motion['curves'][k]['model'])})")
         ax.set_ylabel(label)
         ax.legend(fontsize=8)
         axr.plot(tt, (y - f(tt)) * scale, ".", ms=2, color="0.35")
@@ -101,7 +104,8 @@ def motion_plot(case, tracks, motion, path, comment=None):
                  f"({motion['speed_at_impact_kmh']:.1f} km/h), 95% [{lo:.3f}, {hi:.3f}]", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None, **({"Comment": comment} if comment else {})})
+        fig.savefig(tmp, format="png", dpi=110,
+                    metadata={"Software": None, **({"Comment": comment} if comment else {})})
     plt.close(fig)
     return path
 
@@ -117,7 +121,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     tracks = rd.read_tracks()
     motion = rd.read_motion() if rd.motion.exists() else None
     # provenance and the settings used, as a PNG text chunk / MP4 comment tag
-    comment = json.dumps({"provenance": provenance({"case": case.path, "video": case.video, "calibration": rd.calibration,
+    comment = json.dumps({"provenance": provenance({"case": case.path, "video": case.video,
+                                                    "calibration": rd.calibration,
                                                     "tracks": rd.tracks, **({"motion": rd.motion} if motion else {})}),
                           "settings": conf}, sort_keys=True)
     if motion and conf["plot"]:
@@ -132,5 +137,6 @@ def register(sub):
     from vidrecon.commands import stage_command
     from vidrecon.rundir import RunDir
 
-    stage_command(sub, "report", "overlay.mp4 (tracked + fitted points on the video) and motion.png (fits, residuals)", main,
+    stage_command(sub, "report", "overlay.mp4 (tracked + fitted points on the video) and motion.png (fits, residuals)",
+                  main,
                   lambda path, args: f"wrote {path} and {RunDir(args.out).motion_png}")

@@ -44,7 +44,8 @@ def pair_speed(geo, ref, timing, res, a, b):
         if f in timing.duplicates:
             raise VidreconError(f"--frames: frame {f} is a duplicate of frame {f - 1}: pick another frame")
         if f not in fr:
-            raise VidreconError(f"--frames: {ref} is not tracked in frame {f} (tracked {fr[0]}..{fr[-1]}, lost frames excluded)")
+            raise VidreconError(f"--frames: {ref} is not tracked in frame {f} (tracked {fr[0]}..{fr[-1]}, lost frames "
+                                "excluded)")
     if a == b:
         raise VidreconError("--frames: A and B must differ")
     ia, ib = fr.index(a), fr.index(b)
@@ -60,7 +61,9 @@ def pair_speed(geo, ref, timing, res, a, b):
     for src in ("calibration", "pick", "plane"):
         ds = geo.draws(src)
         f = geo.calibration_t_factor if src == "calibration" else 1.0
-        comp[src] = f * float(np.std([np.linalg.norm(x[ref][ib] - x[ref][ia]) for x in ds]) / abs(dt)) if len(ds) > 1 else 0.0
+        comp[src] = (
+            f * float(np.std([np.linalg.norm(x[ref][ib] - x[ref][ia]) for x in ds]) / abs(dt)) if len(ds) > 1 else 0.0
+        )
     jk = geo.draws("jackknife")
     if len(jk) > 2:
         q = np.array([np.linalg.norm(x[ref][ib] - x[ref][ia]) for x in jk]) / abs(dt)
@@ -71,8 +74,8 @@ def pair_speed(geo, ref, timing, res, a, b):
             "frame_intervals": round(dt * timing.fps_used, 3), "speed_mps": v, "speed_kmh": v * 3.6,
             "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "std_mps": tot,
             "uncertainty_std_mps": {k: float(c) for k, c in comp.items()},
-            "definition": f"straight-line distance between the tracked positions of {ref} in frames {a} and {b} over the "
-                          "re-timed time between them"}
+            "definition": f"straight-line distance between the tracked positions of {ref} in frames {a} and {b} over "
+                          "the re-timed time between them"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -89,7 +92,8 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
     need = [stages.producer(a).name for a in ("calibration", "tracks") if not rd.is_fresh(a, {"case": case.path})]
     if need:
         if not quiet:
-            print(f"speed: running {', '.join(need)} first (outputs missing or made from another case file)", file=sys.stderr)
+            print(f"speed: running {', '.join(need)} first (outputs missing or made from another case file)",
+                  file=sys.stderr)
         for name in (("calibrate", "track") if "calibrate" in need else ("track",)):
             stages.run_stage(name, case, out_dir, video=video)
     tr = rd.read_tracks()
@@ -104,7 +108,8 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
     doc = {"provenance": provenance({"case": case.path, "video": case.video, "calibration": rd.calibration,
                                      "tracks": rd.tracks}),
            "settings": conf, "point": ref, "timing": timing.report,
-           "along_track": {"speed_mps": res["speed_mps"], "speed_kmh": res["speed_mps"] * 3.6, "ci95_mps": res["ci95_mps"],
+           "along_track": {"speed_mps": res["speed_mps"], "speed_kmh": res["speed_mps"] * 3.6,
+                           "ci95_mps": res["ci95_mps"],
                            "t_s": res["t_eval"], "definition": res["definition"], "model": m.fit.label,
                            "frames": res["frames"], "uncertainty": res["uncertainty"],
                            "curve": m.curve_doc("m")},
@@ -125,9 +130,11 @@ def register(sub):
     sp = sub.add_parser("speed", help="speed of a tracked point (CCTV): between two frames and along the track, "
                                       "with duplicated/dropped frames re-timed -> speed.json")
     add_case_args(sp)
-    sp.add_argument("--frames", nargs=2, type=int, metavar=("A", "B"), help="also the speed between frames A and B (seed 001 style)")
+    sp.add_argument("--frames", nargs=2, type=int, metavar=("A", "B"),
+                    help="also the speed between frames A and B (seed 001 style)")
     sp.add_argument("--point", help="track point to measure (default: the first vehicle point)")
-    sp.add_argument("--at", type=int, action="append", metavar="FRAME", help="print the speed at this frame (repeatable)")
+    sp.add_argument("--at", type=int, action="append", metavar="FRAME",
+                    help="print the speed at this frame (repeatable)")
 
     def run(args):
         case = load_case(args.case)
@@ -135,14 +142,18 @@ def register(sub):
         path = main(conf, args.case, args.out, args.frames, args.point)
         d = RunDir(Path(path).parent).read_speed()
         tm = d["timing"]
-        print(f"timing: {tm.get('summary', 'not re-timed')}" + (f"; {d['point']} re-tracked ({tm['retracked']['reason']})" if tm.get("retracked") else ""))
+        print(
+            f"timing: {tm.get('summary', 'not re-timed')}"
+            + (f"; {d['point']} re-tracked ({tm['retracked']['reason']})" if tm.get("retracked") else "")
+        )
         a = d["along_track"]
         print(f"speed along the track of {d['point']} ({a['model']}, frames {a['frames'][0]}-{a['frames'][1]}): "
               + _fmt(a["speed_mps"], *a["ci95_mps"]))
         if "between_frames" in d:
             b = d["between_frames"]
-            print(f"speed between frames {b['frames'][0]} and {b['frames'][1]}: {b['distance_m']:.3f} m in {b['time_s']:.4f} s "
-                  f"({b['frame_intervals']:g} frame intervals): " + _fmt(b["speed_mps"], *b["ci95_mps"]))
+            print(f"speed between frames {b['frames'][0]} and {b['frames'][1]}: {b['distance_m']:.3f} m in "
+                  f"{b['time_s']:.4f} s ({b['frame_intervals']:g} frame intervals): " + _fmt(b["speed_mps"],
+                                                                                             *b["ci95_mps"]))
         for f in args.at or []:
             s = d["speed_series"]
             if f not in s["frame"]:

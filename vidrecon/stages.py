@@ -106,7 +106,8 @@ def stage_settings(stage: Stage, case_config: dict | None, override: dict | None
     n = stage.config_name
     keys = load_defaults(n)
     conf = {}
-    for where, layer in ((f"config.{n}", (case_config or {}).get(n, {})), (f"--config [{n}]", (override or {}).get(n, {}))):
+    for where, layer in ((f"config.{n}", (case_config or {}).get(n, {})),
+                         (f"--config [{n}]", (override or {}).get(n, {}))):
         deep_merge(keys, layer, where)  # validates the keys
         conf.update(layer)
     return conf
@@ -143,6 +144,7 @@ register(Stage("log", "vidrecon.log:main", reads=("calibration", "tracks"), opti
                writes=("run_mcap",), help="everything of the run in one MCAP file for Foxglove -> run.mcap"))
 register(Stage("report", "vidrecon.report:main", reads=("calibration", "tracks"), optional_reads=("motion",),
                writes=("overlay", "motion_png"), help="overlay.mp4 (tracked + fitted points) and motion.png (fits)"))
-register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motion",), optional_reads=("tracks", "motion"),
+register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motion",),
+               optional_reads=("tracks", "motion"),
                writes=("sim", "sim_mcap"), kwargs=(), full_config=False,
                help="MuJoCo reconstruction driven by the motion table -> sim.json, sim.mcap"))

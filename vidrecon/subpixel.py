@@ -70,7 +70,8 @@ def corner_refine(img, p, win: int = 5, max_shift: float = 2.0):
     if not (win + 2 <= p[0] < w - win - 2 and win + 2 <= p[1] < h - win - 2):
         return None, 0.0
     c = np.array([[p]], np.float32)
-    r = cv2.cornerSubPix(img32, c, (win, win), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-4))[0, 0]
+    r = cv2.cornerSubPix(img32, c, (win, win), (-1, -1),
+                         (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-4))[0, 0]
     if np.hypot(*(r - p)) > max_shift:
         return None, 0.0
     x0, y0 = int(round(r[0])), int(round(r[1]))

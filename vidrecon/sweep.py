@@ -52,7 +52,8 @@ import numpy as np
 
 from vidrecon.errors import VidreconError
 
-DISTS = {"uniform": ("low", "high"), "normal": ("mean", "sd"), "lognormal": ("log_mean", "log_sd"), "choice": ("values",)}
+DISTS = {"uniform": ("low", "high"), "normal": ("mean", "sd"), "lognormal": ("log_mean", "log_sd"),
+         "choice": ("values",)}
 
 
 # --- sweep specification ------------------------------------------------------------------------------
@@ -90,7 +91,8 @@ def check_spec(spec: dict, where: str = "sweep") -> None:
     names = [*spec.get("fixed", {}), *spec.get("grid", {}), *spec.get("distributions", {})]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
-        raise VidreconError(f"{where}: parameter(s) {sorted(dup)} given in more than one of [fixed], [grid], [distributions]")
+        raise VidreconError(f"{where}: parameter(s) {sorted(dup)} given in more than one of [fixed], [grid], "
+                            "[distributions]")
     samples = spec.get("samples", 1)
     if not isinstance(samples, int) or samples < 1:
         raise VidreconError(f"{where}: samples: must be a positive integer, got {samples!r}")
@@ -335,7 +337,8 @@ def _write_parquet(path: Path, header, rows) -> bool:
     return True
 
 
-def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | None = None, ray_address: str | None = None,
+def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | None = None,
+              ray_address: str | None = None,
               progress: bool = True, spec_path=None) -> dict:
     """Run every run of `spec`, write DIR/results.csv (+ .parquet) and DIR/sweep.json; return the summary."""
     from vidrecon import __version__
@@ -419,7 +422,8 @@ def register(subparsers) -> None:
     sp.add_argument("--out", required=True, help="output folder")
     sp.add_argument("--workers", type=int, help="parallel workers (default: all cores; 1 = serial, in-process)")
     sp.add_argument("--ray-address", metavar="ADDR",
-                    help="run on Ray: 'auto' (running cluster), 'local' (start one here), or host:port / ray://host:port")
+                    help="run on Ray: 'auto' (running cluster), 'local' (start one here), or host:port / "
+                         "ray://host:port")
     sp.add_argument("--runner", metavar="MODULE:FN", help="runner callable (overrides the sweep file's runner)")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cli)

@@ -224,7 +224,8 @@ def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
                 break
             dups = sorted(set(dups) | set(more))
     report["duplicate_test"] = (f"mean |I_k - I_k-1| around {ref} below {conf['dup_ratio']} x its local median "
-                                f"(near-identical image amid motion), frames {int(d_ref['frame'][0])}-{int(d_ref['frame'][-1])}")
+                                "(near-identical image amid motion), frames "
+                                f"{int(d_ref['frame'][0])}-{int(d_ref['frame'][-1])}")
     report["drops"] = []
     times = stamps.copy()
     # re-time from the displacement of the reference point; a gap without motion is a duplicate too
@@ -239,7 +240,8 @@ def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
         s, _ = principal_s(P)
         px_step = float(np.median(np.linalg.norm(np.diff(uv, axis=0), axis=1)))
         if px_step < conf["min_step_px"]:
-            report["drop_test"] = f"skipped: {ref} moves {px_step:.2f} px per frame (< min_step_px {conf['min_step_px']})"
+            report["drop_test"] = (f"skipped: {ref} moves {px_step:.2f} px per frame (< min_step_px "
+                                   f"{conf['min_step_px']})")
             break
         t_new, slots, mult, events = retime_samples(s, stamps[fr], dt_n, conf["drop_tolerance"])
         still = [int(fr[e["gap"] + 1]) for e in events if e["slots"] == 0]
@@ -283,6 +285,7 @@ def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
     for d in tr.values():
         d["t"] = times[d["frame"]]
     n_drop = sum(x.get("missing_frames", 0) for x in report["drops"])
-    report["summary"] = f"{len(dups)} duplicated frame(s) {sorted(dups)}, {n_drop} dropped frame(s) in {len(report['drops'])} gap(s)"
+    report["summary"] = (f"{len(dups)} duplicated frame(s) {sorted(dups)}, {n_drop} dropped frame(s) in "
+                         f"{len(report['drops'])} gap(s)")
     report["retimed"] = bool(dups or report["drops"])
     return Timing(tr, report, warnings, np.arange(len(times)), times, sorted(dups), 1.0 / dt_n)

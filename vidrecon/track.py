@@ -173,7 +173,11 @@ def classify_target(img, p, conf):
     A quadrant target is a strong saddle that is also point-symmetric about it; real-world
     features (a head, a wheel, a kerb) often have a saddle-like spot but are not symmetric."""
     q, s = locate_saddle(img, p, conf)
-    if q is not None and s >= conf["saddle_min_strength"] and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]:
+    if (
+        q is not None
+        and s >= conf["saddle_min_strength"]
+        and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]
+    ):
         return "quadrant", q
     return "texture", np.asarray(p, float)
 
@@ -199,7 +203,8 @@ class _Run:
     lin: np.ndarray = field(default_factory=lambda: np.eye(2, dtype=np.float32))
     gap: int = 0  # consecutive lost frames
     seg: int = 0  # index of the current run of consecutive found frames
-    reacquired: dict = field(default_factory=dict)  # segment -> px from the extrapolated position where it was re-acquired
+    # segment -> px from the extrapolated position where it was re-acquired
+    reacquired: dict = field(default_factory=dict)
     seg_of: dict = field(default_factory=dict)  # frame -> segment
     steps: int = 0  # successful steps since the start
     done: bool = False
@@ -312,7 +317,8 @@ def _measure(run, img, pred, search, wide, lk_pred, conf):
         sym = point_symmetry(img, q, conf["symmetry_radius_px"])
         need = min(conf["min_symmetry"], run.sym_ref - conf["symmetry_drop"])
         if wide:
-            need = min(conf["min_symmetry"] + 0.5 * (1 - conf["min_symmetry"]), run.sym_ref - 0.5 * conf["symmetry_drop"])
+            need = min(conf["min_symmetry"] + 0.5 * (1 - conf["min_symmetry"]),
+                       run.sym_ref - 0.5 * conf["symmetry_drop"])
         if sym < need or (np.isfinite(lk_pred[0]) and np.hypot(*(q - lk_pred)) > conf["lk_agree_px"]):
             return None
         return q, score, max(0.0, sym)
@@ -342,13 +348,23 @@ def _step(run, img, k, lk_pred, conf, others):
     wide = False
     if m is None:
         pred = run.pos + run.vel * (run.gap + 1)
-        search = conf["search_velocity_px"] + float(np.abs(run.vel).max()) * (0.5 + run.gap) + conf["reacquire_grow_px"] * run.gap
+        search = (
+            conf["search_velocity_px"]
+            + float(np.abs(run.vel).max()) * (0.5 + run.gap)
+            + conf["reacquire_grow_px"] * run.gap
+        )
         wide = lost or run.steps < 2
         if run.steps < 2 and not lost:  # no velocity yet: the point may move far in one frame (CCTV)
             search = max(search, conf["search_first_px"])
         search = int(math.ceil(min(search, conf["search_max_px"])))
         m = _measure(run, img, pred, search, wide, np.full(2, np.nan), conf)
-        if m is not None and wide and others is not None and len(others) and np.min(np.hypot(*(others - m[0]).T)) < conf["min_separation_px"]:
+        if (
+            m is not None
+            and wide
+            and others is not None
+            and len(others)
+            and np.min(np.hypot(*(others - m[0]).T)) < conf["min_separation_px"]
+        ):
             m = None  # that is another tracked point, not this one (coming back)
     timing = False
     if m is None and not lost and run.steps >= 2 and np.abs(run.vel).max() > conf["search_px"]:
@@ -410,7 +426,8 @@ def track_points(frames, points, conf, repeats=None, progress=None):
                 continue
             img, prev = frames[k], frames[k - d]
             tracking = [r for r in act if r.gap == 0]
-            lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2), np.nan)
+            lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2),
+                                                                                                  np.nan)
             lk_of = {id(r): lk[i] for i, r in enumerate(tracking)}
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
@@ -423,7 +440,8 @@ def track_points(frames, points, conf, repeats=None, progress=None):
                 if progress and r.run == 0:
                     progress()
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
-    return {pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf), kinds[pt["name"]]) for pt in points}
+    return {pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf),
+                         kinds[pt["name"]]) for pt in points}
 
 
 def _drop_mistaken_reacquisitions(runs, sep_px):
@@ -478,7 +496,8 @@ def _merge(runs, n_rep, conf):
 
 def track_point(frames, start_frame, start_px, conf, target="auto", radius=None, progress=None, repeats=1):
     """Track one point from (start_frame, start_px); returns (samples sorted by frame, target kind)."""
-    res = track_points(frames, [{"name": "p", "frame": start_frame, "px": start_px, "target": target, "radius": radius}],
+    res = track_points(frames,
+                       [{"name": "p", "frame": start_frame, "px": start_px, "target": target, "radius": radius}],
                        conf, repeats, progress)
     return res["p"]
 
@@ -507,9 +526,11 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             raise VidreconError(f"track.{t.name}.frame: {t.frame} is past the last frame ({len(video) - 1})")
     from tqdm import tqdm
 
-    bar = tqdm(total=len(todo) * (len(video) - 1), desc="tracking", unit="pt-frame", file=sys.stderr, disable=not conf["progress"])
+    bar = tqdm(total=len(todo) * (len(video) - 1), desc="tracking", unit="pt-frame", file=sys.stderr,
+               disable=not conf["progress"])
     res = track_points(video.frames, [{"name": t.name, "frame": t.frame, "px": t.px, "target": t.target,
-                                       "radius": t.template_radius_px} for t in todo], conf, progress=lambda: bar.update(1))
+                                       "radius": t.template_radius_px} for t in todo], conf,
+                       progress=lambda: bar.update(1))
     bar.close()
     rows, kinds = [], {}
     for t in todo:
@@ -529,7 +550,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                         "u": "px, OpenCV convention (origin at the centre of the top-left pixel), mean over runs",
                         "v": "px, as u", "x": "m, world, on the point's declared plane", "y": "m, as x", "z": "m, as x",
                         "quality": "0..1 = NCC peak x anchor score, mean over runs",
-                        "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)", "v_std": "px, as u_std",
+                        "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)",
+                        "v_std": "px, as u_std",
                         "n_runs": "runs averaged in this frame", "target": "target kind tracked: quadrant | texture"}}
     return rd.write_tracks(rows, meta, HEADER)
 

@@ -62,9 +62,11 @@ def jackknife_cameras(calib):
         return []
     cam = Camera.from_dict(calib["camera"])
     intr_free = {"f", "fx", "fy"} & set(free)
-    known = None if intr_free else Camera(cam.fx, cam.fy, cam.cx, cam.cy, dist=cam.dist, width=cam.width, height=cam.height)
+    known = None if intr_free else Camera(cam.fx, cam.fy, cam.cx, cam.cy, dist=cam.dist, width=cam.width,
+                                          height=cam.height)
     dist_free = [k for k in ("k1", "k2", "p1", "p2", "k3") if k in free]
-    distortion = {(): "none", ("k1",): "k1", ("k1", "k2"): "k1k2", ("k1", "k2", "k3"): "k1k2k3"}.get(tuple(dist_free), "full")
+    distortion = {(): "none", ("k1",): "k1", ("k1", "k2"): "k1k2", ("k1", "k2", "k3"): "k1k2k3"}.get(tuple(dist_free),
+                                                                                                     "full")
     W = np.array([r["world"] for r in refs], float)
     P = np.array([r["px_used"] for r in refs], float)
     size = tuple(calib.get("image_size_px") or (cam.width, cam.height))
@@ -223,7 +225,8 @@ class Measured:
             for J in geo.pixel_jacobians(extract, names):
                 self.noise.add_slow(np.outer(J, J) * K * sb**2)
             self.noise_info["slow_tracking_error"] = {"sigma_px": sb, "correlation_frames": tau,
-                                                      "model": "exponential (Ornstein-Uhlenbeck) per point and image axis"}
+                                                      "model": "exponential (Ornstein-Uhlenbeck) per point and image "
+                                                               "axis"}
 
     def std_components(self, t_eval, order):
         """Value of the derivative at t_eval and the std of each uncertainty source (arrays)."""
@@ -267,8 +270,8 @@ def uncertainty_doc(comp, total, note):
     return d
 
 
-UNC_NOTE = ("quadrature sum: tracking+fit (model influence G Sigma G^T, Sigma from repeated tracking or residuals "
-            "with serial correlation, t-expanded, plus a slow tracking error track_bias_px), calibration (the larger of "
-            "a Monte Carlo over the calibration covariance, t-expanded, and a leave-one-reference-point-out jackknife), "
+UNC_NOTE = ("quadrature sum: tracking+fit (model influence G Sigma G^T, Sigma from repeated tracking or residuals with "
+            "serial correlation, t-expanded, plus a slow tracking error track_bias_px), calibration (the larger of a "
+            "Monte Carlo over the calibration covariance, t-expanded, and a leave-one-reference-point-out jackknife), "
             "pick (texture targets: the tracked point is off the intended one by the pick error), plane (declared "
             "plane position known to plane_sigma_m), model_selection (CV-weighted spread of the candidate models)")

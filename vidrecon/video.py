@@ -76,7 +76,9 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
         frames, pts = [], []
         for frame in container.decode(stream):
             frames.append(frame.to_ndarray(format="gray"))
-            pts.append(frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan))
+            pts.append(
+                frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan)
+            )
             if progress:
                 progress(len(frames))
             if max_frames and len(frames) >= max_frames:
@@ -246,7 +248,9 @@ class FrameReader:
             raise ValueError(f"fmt must be 'gray' or 'bgr24', not {fmt!r}")
         k = int(k)
         if not 0 <= k < self._n:
-            raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {self._n} frames, 0..{self._n - 1})")
+            raise VidreconError(
+                f"{self.path}: frame {k} out of range (the clip has {self._n} frames, 0..{self._n - 1})"
+            )
         key = (k, fmt)
         if key in self._cache:
             self._cache.move_to_end(key)

@@ -39,7 +39,8 @@ def residual_pattern(cam, px, res, names, conf, used=None):
             if abs(corr) > 0.7 and out["radial_rms_px"] > conf["distortion_hint_px"]:
                 radial_flag = True
                 warns.append(f"residuals grow radially (correlation {corr:+.2f} with r^2): lens distortion is not "
-                             "modelled; set calibration.distortion = \"k1\" or \"k1k2\" (or \"auto\"), or give a lens profile")
+                             "modelled; set calibration.distortion = \"k1\" or \"k1k2\" (or \"auto\"), or give a lens "
+                             "profile")
     if outl:
         out["verdict"] = "one large residual: outlier " + outl[0][0] if len(outl) == 1 else \
             "several large residuals: " + ", ".join(n for n, _ in outl)
@@ -66,8 +67,10 @@ def geometry_warnings(cam, world, px, names, info, conf):
             gr = cam.plane_grazing_deg(np.append(n, n @ c0), c0)
             info["reference_plane_grazing_deg"] = gr
             if gr < conf["grazing_min_deg"]:
-                warns.append(f"the reference points' plane is seen nearly edge-on ({gr:.1f} deg): focal length and pose "
-                             "from it are poorly determined; add points off the plane or nearer the camera")
+                warns.append(
+                    f"the reference points' plane is seen nearly edge-on ({gr:.1f} deg): focal length and pose "
+                    "from it are poorly determined; add points off the plane or nearer the camera"
+                )
         elif info["method"] == "dlt" and rms < 0.05 * s[0] / np.sqrt(len(world)):
             warns.append(f"reference points are nearly coplanar (rms {1000 * rms:.0f} mm off their best plane): "
                          "DLT is ill-conditioned; give the intrinsics or add points off the plane")
@@ -109,9 +112,12 @@ def check_plane_visible(cam, name, px, plane, min_deg, scene_m):
     where = f"track.{name}.plane: {np.round(plane, 4).tolist()}"
     h = float(n @ o - d0)
     if abs(h) < np.sin(np.radians(min_deg)) * scene_m:
-        raise VidreconError(f"{where} passes {1000 * abs(h):.0f} mm from the camera, {scene_m:.1f} m from the scene, so "
-                            f"it is parallel to the line of sight (seen edge-on, within {min_deg:g} deg: all of it images "
-                            "onto one line): a point moving in it cannot be located; check the plane (a*x + b*y + c*z = d)")
+        raise VidreconError(
+            f"{where} passes {1000 * abs(h):.0f} mm from the camera, {scene_m:.1f} m from the scene, so "
+            f"it is parallel to the line of sight (seen edge-on, within {min_deg:g} deg: all of it "
+            "images onto one line): a point moving in it cannot be located; check the plane (a*x + b*y "
+            "+ c*z = d)"
+        )
     ang = float(np.degrees(np.arcsin(min(1.0, abs(d[0] @ n)))))
     if ang < min_deg:
         raise VidreconError(f"{where} is parallel to the line of sight (the ray through the pick meets it at "
@@ -153,10 +159,13 @@ def plane_report(cam, cov, free, case, conf, scene_m):
 def format_report(doc) -> str:
     """The calibration report as text (printed by `vidrecon calibrate`)."""
     cam = doc["camera"]
-    L = [f"calibration: {doc['method']}" + (f", refined with {doc['notes']['refined_with']}" if doc["notes"].get("refined_with") else "")
-         + f"; f = {cam['fx']:.1f} px"
-         + (f" (+/- {doc['parameter_std']['f']:.1f})" if "f" in doc["parameter_std"] else "")
-         + f", distortion {np.round(cam['dist'], 5).tolist()}"]
+    L = [
+        f"calibration: {doc['method']}"
+        + (f", refined with {doc['notes']['refined_with']}" if doc["notes"].get("refined_with") else "")
+        + f"; f = {cam['fx']:.1f} px"
+        + (f" (+/- {doc['parameter_std']['f']:.1f})" if "f" in doc["parameter_std"] else "")
+        + f", distortion {np.round(cam['dist'], 5).tolist()}"
+    ]
     sel = doc["notes"].get("distortion_selection")
     if sel:
         L.append(f"  lens model chosen by {sel['criterion']}" + (f" (alpha {sel['alpha']})" if sel.get("alpha") else "")
@@ -166,16 +175,18 @@ def format_report(doc) -> str:
                 L.append(f"    {r['model']:6s} skipped: {r['skipped']}")
             else:
                 extra = f", F-test vs {r['f_test_vs']}: p = {r['p_value']:.3g}" if "p_value" in r else ""
-                L.append(f"    {r['model']:6s} RMS {r['rms_px']:.3f} px, BIC {r['bic']:.1f}{extra}{'  <- chosen' if r['chosen'] else ''}")
+                L.append(f"    {r['model']:6s} RMS {r['rms_px']:.3f} px, BIC "
+                         f"{r['bic']:.1f}{extra}{'  <- chosen' if r['chosen'] else ''}")
     if doc["notes"].get("assumption"):
         L.append("  assumption: " + doc["notes"]["assumption"])
-    L.append(f"  reprojection RMS {doc['rms_px']:.3f} px, max {doc['max_px']:.3f} px over {len(doc['reference_points'])} points; "
-             f"pattern: {doc['residual_pattern']['verdict']}")
+    L.append(f"  reprojection RMS {doc['rms_px']:.3f} px, max {doc['max_px']:.3f} px over "
+             f"{len(doc['reference_points'])} points; pattern: {doc['residual_pattern']['verdict']}")
     for p in doc["reference_points"]:
         L.append(f"    {p['name']:8s} {'used ' if p['used'] else 'check'} residual {p['residual_norm_px']:6.3f} px "
                  f"({p['residual_px'][0]:+.3f}, {p['residual_px'][1]:+.3f}) [{p['refined_by']}]")
     for pl in doc["planes"]:
-        s = f"  track {pl['track']}: plane {np.round(pl['plane'], 4).tolist()}, depth {pl['depth_m']:.2f} m, {pl['mm_per_px']:.2f} mm/px"
+        s = (f"  track {pl['track']}: plane {np.round(pl['plane'], 4).tolist()}, depth {pl['depth_m']:.2f} m, "
+             f"{pl['mm_per_px']:.2f} mm/px")
         if "calibration_mm" in pl:
             s += (f", calibration alone {pl['calibration_mm']:.1f} mm (scale {pl['scale_std_pct']:.2f} %), "
                   f"expected {pl['expected_error_mm']:.1f} mm at {doc['track_sigma_px']} px tracking")

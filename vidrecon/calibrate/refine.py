@@ -22,7 +22,8 @@ POSE = ["rx", "ry", "rz", "tx", "ty", "tz"]
 def pack_camera(cam: Camera):
     return {"f": (cam.fx + cam.fy) / 2, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
             "k1": cam.dist[0], "k2": cam.dist[1], "p1": cam.dist[2], "p2": cam.dist[3], "k3": cam.dist[4],
-            "rx": cam.rvec[0], "ry": cam.rvec[1], "rz": cam.rvec[2], "tx": cam.tvec[0], "ty": cam.tvec[1], "tz": cam.tvec[2]}
+            "rx": cam.rvec[0], "ry": cam.rvec[1], "rz": cam.rvec[2], "tx": cam.tvec[0], "ty": cam.tvec[1],
+            "tz": cam.tvec[2]}
 
 
 def unpack_camera(vals: dict, base: Camera) -> Camera:

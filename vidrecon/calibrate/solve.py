@@ -31,9 +31,9 @@ AUTO_MIN_POINTS = {"none": 0, "k1": 6, "k1k2": 8}
 
 
 FRONTAL_ASSUMPTION = ("fronto-parallel: the plane {plane} is assumed perpendicular to the optical axis, so image and "
-                      "plane differ by a similarity (one scale). A plane tilted by t degrees shortens lengths along the "
-                      "tilt by 1 - cos t (0.4 % at 5 deg, 1.5 % at 10 deg), and the scale changes across the plane with "
-                      "the depth (a point 10 % nearer is 10 % too large). Neither is in the stated uncertainty.")
+                      "plane differ by a similarity (one scale). A plane tilted by t degrees shortens lengths along "
+                      "the tilt by 1 - cos t (0.4 % at 5 deg, 1.5 % at 10 deg), and the scale changes across the plane "
+                      "with the depth (a point 10 % nearer is 10 % too large). Neither is in the stated uncertainty.")
 
 
 def plane_fit(world):
@@ -172,7 +172,8 @@ def _radial_reach(cam, px):
     return float(r.max() / (0.5 * np.hypot(cam.width, cam.height)))
 
 
-def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", alpha=0.01, min_reach=0.4, bic_margin=2.0):
+def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", alpha=0.01, min_reach=0.4,
+                      bic_margin=2.0):
     """Fit each candidate lens model (none, k1, k1k2) and choose one by sequential F-tests at
     level `alpha` (default) or by BIC (a richer model must lower it by more than `bic_margin`).
     Returns (chosen, fits {model: refine tuple}, table)."""
@@ -269,7 +270,8 @@ def solve(world, px, size, known: Camera | None, method="auto", distortion="none
         info["distortion_model"] = distortion
         cam, res, cov, free, sigma = refiner(cam0, world, px, free)
     if cam.depth(world).min() <= 0:
-        raise VidreconError("reference_points: solution puts reference points behind the camera; check world coordinates")
+        raise VidreconError("reference_points: solution puts reference points behind the camera; check world "
+                            "coordinates")
     info.update({"free_parameters": free, "covariance": cov, "sigma_px": sigma})
     return cam, res, info
 

@@ -26,7 +26,15 @@ from pathlib import Path
 import numpy as np
 
 from vidrecon.calibrate.diagnostics import format_report, geometry_warnings, plane_report, residual_pattern
-from vidrecon.calibrate.solve import METHODS, MIN_POINTS, check_geometry, is_coplanar, resolve_method, solve, solve_frontal
+from vidrecon.calibrate.solve import (
+    METHODS,
+    MIN_POINTS,
+    check_geometry,
+    is_coplanar,
+    resolve_method,
+    solve,
+    solve_frontal,
+)
 from vidrecon.camera import Camera
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
@@ -58,9 +66,11 @@ def _frontal_points(case, method, names):
             return list(cal["points"])
         if len(names) == 2:
             return list(names)
-        raise VidreconError(f"calibration.points: scale_bar needs the two reference points of the bar, e.g. "
-                            f"\"points\": [\"{names[0] if names else 's1'}\", \"{names[1] if len(names) > 1 else 's2'}\"] "
-                            f"(the case has {len(names)} picked points)")
+        raise VidreconError(
+            'calibration.points: scale_bar needs the two reference points of the bar, e.g. "points": '
+            f'["{names[0] if names else "s1"}", "{names[1] if len(names) > 1 else "s2"}"] (the case '
+            f"has {len(names)} picked points)"
+        )
     if "pairs" in cal:
         return [cal["pairs"][0][0], cal["pairs"][0][1], cal["pairs"][1][0], cal["pairs"][1][1]]
     default = ["a1", "a2", "a3", "a4"]
@@ -85,7 +95,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     picked = [r for r in case.reference_points if r.px is not None]
     missing = [r.name for r in case.reference_points if r.px is None]
     if missing and conf["require_all_picks"]:
-        raise VidreconError(f"reference_points: {', '.join(missing)} have no px yet: pick them with `vidrecon pick {case.path.name}`")
+        raise VidreconError(f"reference_points: {', '.join(missing)} have no px yet: pick them with `vidrecon pick "
+                            f"{case.path.name}`")
     video = video or open_video(case.video, case.fps)
     w, h = video.size
     names, world, px_raw, px, how = [], [], [], [], []
@@ -104,7 +115,11 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         else:
             q, m = r.px, "pick"
         names.append(r.name), world.append(r.world), px_raw.append(r.px), px.append(q), how.append(m)
-    world, px, px_raw = np.asarray(world, float).reshape(-1, 3), np.asarray(px, float).reshape(-1, 2), np.asarray(px_raw).reshape(-1, 2)
+    world, px, px_raw = (
+        np.asarray(world, float).reshape(-1, 3),
+        np.asarray(px, float).reshape(-1, 2),
+        np.asarray(px_raw).reshape(-1, 2),
+    )
     known = _intrinsics_from_case(case, w, h)
     method = case.calibration.get("method", conf["method"])
     distortion = case.calibration.get("distortion", conf["distortion"])
@@ -139,7 +154,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         info["sigma_px"] = sigma
     else:
         resolved = resolve_method(method, known, len(world) >= 3 and is_coplanar(world))
-        why = {"pnp": "known intrinsics", "homography": "coplanar points", "dlt": "unknown intrinsics, non-coplanar points"}
+        why = {"pnp": "known intrinsics", "homography": "coplanar points",
+               "dlt": "unknown intrinsics, non-coplanar points"}
         check_geometry(world, names, MIN_POINTS[resolved], f"calibration ({resolved}: {why.get(resolved, '')})"
                        if method == "auto" else f"calibration ({method})")
         cam, res, info = solve(world, px, (w, h), known, method, distortion, conf["fix_principal_point"], refine_with,
@@ -150,8 +166,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     free = info["free_parameters"]
     pattern, warns = residual_pattern(cam, px, res, names, conf)
     if info["method"] in ("scale_bar", "two_pair"):
-        pattern["note"] = ("residuals of every reference point through the fronto-parallel camera: they measure how far "
-                           "the scene is from the assumption, not pick errors")
+        pattern["note"] = ("residuals of every reference point through the fronto-parallel camera: they measure how "
+                           "far the scene is from the assumption, not pick errors")
         pattern["verdict"] = (f"model check (not pick errors): the reference points depart from the fronto-parallel "
                               f"camera by {pattern.get('rms_px', 0.0):.2f} px RMS")
         warns = []
@@ -160,19 +176,20 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                 basis = ("a nominal focal length and are not calibrated" if info["focal_nominal"] else
                          "the focal length from the two pairs" if known is None else "the case's focal length")
                 warns.append(f"track {t.name}: its plane {np.round(t.plane, 4).tolist()} is not the plane the "
-                             f"{info['method']} scale applies in ({np.round(info['plane'], 4).tolist()}): its metres rest on "
-                             f"{basis} and on the camera facing that plane squarely")
+                             f"{info['method']} scale applies in ({np.round(info['plane'], 4).tolist()}): its metres "
+                             f"rest on {basis} and on the camera facing that plane squarely")
         if info["method"] == "two_pair" and abs(info["scale_difference_pct"]) > conf["two_pair_interp_warn_pct"]:
             other = "projective" if info["interpolation"] == "linear" else "linear"
-            warns.append(f"two_pair: carrying the scale from the pairs to the plane {info['plane_offset_m']:+.2f} m away "
-                         f"differs by {info['scale_difference_pct']:+.2f} % between the {info['interpolation']} and the "
-                         f"{other} construction: the scale there is uncertain by about that much, which is not in "
-                         "the stated uncertainty (pnp/homography with these points avoids it)")
+            warns.append(f"two_pair: carrying the scale from the pairs to the plane {info['plane_offset_m']:+.2f} m "
+                         f"away differs by {info['scale_difference_pct']:+.2f} % between the {info['interpolation']} "
+                         f"and the {other} construction: the scale there is uncertain by about that much, which is not "
+                         "in the stated uncertainty (pnp/homography with these points avoids it)")
         on = [i for i in range(len(world)) if not used[i]
               and abs(np.asarray(info["plane"][:3]) @ world[i] - info["plane"][3]) < 0.005]
         if on:
             back = cam.backproject_to_plane(px[on], info["plane"])
-            info["check_points_on_plane_mm"] = {names[i]: 1000 * float(np.linalg.norm(b - world[i])) for i, b in zip(on, back)}
+            info["check_points_on_plane_mm"] = {names[i]: 1000 * float(np.linalg.norm(b - world[i])) for i,
+                                                b in zip(on, back)}
     else:
         warns += geometry_warnings(cam, world, px, names, info, conf)
     if "f" in free and np.isfinite(cov).all():
@@ -180,7 +197,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         if 100 * f_std / cam.fx > conf["focal_std_warn_pct"]:
             warns.append(f"the focal length is poorly determined: {cam.fx:.0f} +/- {f_std:.0f} px "
                          f"({100 * f_std / cam.fx:.1f} %); add reference points spread in depth or give the intrinsics")
-    pw, planes = plane_report(cam, cov, free, case, conf, float(np.median(np.linalg.norm(world - cam.position, axis=1))))
+    pw, planes = plane_report(cam, cov, free, case, conf,
+                              float(np.median(np.linalg.norm(world - cam.position, axis=1))))
     warns += pw
     norms = np.linalg.norm(res, axis=1)
     doc = {

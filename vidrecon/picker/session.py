@@ -154,7 +154,8 @@ class PickSession:
                 "status": "saved",
                 "path": str(written["path"]),
                 "backup": str(written["backup"]),
-                "saved": [{"name": p.name, "px": [round(c, PX_DECIMALS) for c in p.px], "frame": p.frame} for p in picks],
+                "saved": [{"name": p.name, "px": [round(c, PX_DECIMALS) for c in p.px],
+                           "frame": p.frame} for p in picks],
                 "missing": [n for n in self.todo if n not in picked],
             }
             return self.result
@@ -202,7 +203,9 @@ def write_picks(case_path, picks) -> dict:
     try:
         raw = json.loads(old)
     except json.JSONDecodeError as e:
-        raise VidreconError(f"{case_path}: became invalid JSON while picking (line {e.lineno}): nothing saved") from None
+        raise VidreconError(
+            f"{case_path}: became invalid JSON while picking (line {e.lineno}): nothing saved"
+        ) from None
     by_name = {p.name: p for p in picks}
     seen = set()
     for key, kind in (("reference_points", "reference"), ("track", "track")):

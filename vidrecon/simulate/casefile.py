@@ -50,7 +50,8 @@ def read_tracks(path) -> dict:
     res = {}
     for n, v in out.items():
         a = np.array(sorted(v))
-        res[n] = {"frame": a[:, 0].astype(int), "t": a[:, 1], "x": a[:, 2], "y": a[:, 3], "z": a[:, 4], "quality": a[:, 5]}
+        res[n] = {"frame": a[:, 0].astype(int), "t": a[:, 1], "x": a[:, 2], "y": a[:, 3], "z": a[:, 4],
+                  "quality": a[:, 5]}
     return res
 
 
@@ -106,7 +107,8 @@ def check_point_report(world, table: prescribed.MotionTable, tracks: dict, names
         err = np.asarray(err)
         out[n] = {"n": int(len(err)), "rms_m": float(np.sqrt(np.mean(err ** 2))) if len(err) else None,
                   "max_m": float(err.max()) if len(err) else None,
-                  "sim_xz_first_m": sim[0] if sim else None, "tracked_xz_first_m": [float(q["x"][inside][0]), float(q["z"][inside][0])] if len(err) else None}
+                  "sim_xz_first_m": sim[0] if sim else None,
+                  "tracked_xz_first_m": [float(q["x"][inside][0]), float(q["z"][inside][0])] if len(err) else None}
     return out
 
 
@@ -126,13 +128,16 @@ def case_scenario(case, out_dir: Path) -> dict:
     veh = raw.get("vehicle") or {}
     for k in ("profile", "reference_in_profile_m"):
         if k not in veh:
-            raise CaseError(case.path, f"vehicle.{k}", "needed by simulate: the vehicle profile and where P0 sits on it "
+            raise CaseError(case.path, f"vehicle.{k}",
+                            "needed by simulate: the vehicle profile and where P0 sits on it "
                             "([distance rearward from the front-most point, height above ground], m)")
     ref = veh["reference_in_profile_m"]
     if not (isinstance(ref, list) and len(ref) == 2 and all(isinstance(x, (int, float)) for x in ref)):
         raise CaseError(case.path, "vehicle.reference_in_profile_m", "must be [x_from_front_m, z_from_ground_m]")
     scn.setdefault("vehicle", {})
-    scn["vehicle"]["profile"] = str((case.folder / veh["profile"]).resolve()) if (case.folder / veh["profile"]).exists() else veh["profile"]
+    scn["vehicle"]["profile"] = (
+        str((case.folder / veh["profile"]).resolve()) if (case.folder / veh["profile"]).exists() else veh["profile"]
+    )
     scn["vehicle"]["reference_in_profile_m"] = [float(ref[0]), float(ref[1])]
     scn["vehicle"].setdefault("motion", {})["table"] = str(RunDir(out_dir).vehicle_motion.resolve())
     pedd = raw.get("pedestrian") or {}
@@ -191,15 +196,22 @@ def run_case(case_path, out_dir, conf_over=None, overrides=None) -> dict:
              "t_impact_s_motion_json": (motion_json or {}).get("t_impact_s"),
              "speed_at_impact_mps_motion_json": (motion_json or {}).get("speed_at_impact_mps")}
     extra = {"check_points": {"offsets_body_m": {k: list(v) for k, v in offsets.items()}, "comparison": report,
-                              "definition": "vehicle driven by P0 x/z/pitch from vehicle_motion.csv; check-point offsets from "
-                                            "tracks.csv at their first frame; distance in the X-Z plane"},
+                              "definition": "vehicle driven by P0 x/z/pitch from vehicle_motion.csv; check-point "
+                                            "offsets from tracks.csv at their first frame; distance in the X-Z plane"},
              "vehicle_ground_offset_m": ground_offset,
-             "pedestrian_placement": {"forehead_track": heads[0] if heads else None, "forehead_x_m": fx, "pelvis_x_m": x_m,
+             "pedestrian_placement": {"forehead_track": heads[0] if heads else None, "forehead_x_m": fx,
+                                      "pelvis_x_m": x_m,
                                       "forehead_y_tracked_m": fy, "pelvis_y_m": res["pedestrian"]["y_m"],
                                       "note": "X from the tracked forehead at its first frame; Y from pedestrian.y_m "
                                               "(vehicle centreline at vehicle.y_offset_m)"}}
     doc, result = run.simulate_doc(res, conf, w, table, minfo, inputs, extra, progress=conf["progress"])
-    if motion_json and doc["events"].get("first_vehicle_contact_table_s") is not None and motion_json.get("t_impact_s") is not None:
-        doc["events"]["first_contact_minus_motion_t_impact_s"] = round(doc["events"]["first_vehicle_contact_table_s"] - motion_json["t_impact_s"], 6)
+    if (
+        motion_json
+        and doc["events"].get("first_vehicle_contact_table_s") is not None
+        and motion_json.get("t_impact_s") is not None
+    ):
+        doc["events"]["first_contact_minus_motion_t_impact_s"] = round(
+            doc["events"]["first_vehicle_contact_table_s"] - motion_json["t_impact_s"], 6
+        )
     run.write_outputs(out_dir, doc, result, w, conf)
     return doc

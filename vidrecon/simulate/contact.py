@@ -51,13 +51,14 @@ class Characteristic:
         x = np.asarray(self.deflection_m, float)
         f = np.asarray(self.force_N, float)
         if x.ndim != 1 or x.shape != f.shape or len(x) < 1:
-            raise VidreconError(f"contact characteristic '{self.name}': deflection_m and force_N must be lists of the same length")
+            raise VidreconError(f"contact characteristic '{self.name}': deflection_m and force_N must be lists of the "
+                                "same length")
         if x[0] != 0.0:
             x = np.concatenate([[0.0], x])
             f = np.concatenate([[0.0], f])
         if np.any(np.diff(x) <= 0) or np.any(np.diff(f) < 0) or f[0] != 0.0:
-            raise VidreconError(f"contact characteristic '{self.name}': loading curve must start at (0, 0) with increasing "
-                                "deflection and non-decreasing force")
+            raise VidreconError(f"contact characteristic '{self.name}': loading curve must start at (0, 0) with "
+                                "increasing deflection and non-decreasing force")
         if not 0.0 <= self.unloading_fraction <= 1.0:
             raise VidreconError(f"contact characteristic '{self.name}': unloading_fraction must be in [0, 1]")
         if self.hysteresis_slope_Npm <= 0:
@@ -89,7 +90,8 @@ class Characteristic:
 
     def scaled(self, stiffness=1.0, hysteresis=1.0, damping=1.0, damping_add=0.0):
         return Characteristic(self.name, self.deflection_m.copy(), self.force_N * stiffness, self.unloading_fraction,
-                              self.hysteresis_slope_Npm * hysteresis, self.damping_Nspm * damping + damping_add, self.source)
+                              self.hysteresis_slope_Npm * hysteresis, self.damping_Nspm * damping + damping_add,
+                              self.source)
 
     def load(self, delta):
         """Loading force f_L(delta) (N), delta in m (extrapolated with the last slope)."""
@@ -425,7 +427,8 @@ class ContactModel:
         hi, ge, mode, post, ant = self._hg
         t = self.table
         _kernel(n, con.geom, con.dist, con.pos, con.frame, self.pidx, self.eidx, self.egroup, self.pbody, self.pmass,
-                self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F, t.slope_end, t.unload,
+                self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F, t.slope_end,
+                t.unload,
                 t.S, t.c, self.static_cid, self.mu, self.c_cap, st.active, st.delta_prev, st.f_prev, st.delta_max,
                 st.cid, self._best, hi, ge, mode, post, ant, self.dt, self.v_eps, self.alpha, d.xfrc_applied, r)
         if record_impulse:

@@ -71,4 +71,5 @@ def drop_test(char: ct.Characteristic, speed_mps: float, mass_kg=TABLE1_MASS_KG,
             "time_to_peak_s": dT,
             "k_acc_dv_Npm": ct.quarter_wave_stiffness(mass_kg, a_pk, v_imp) if v_imp > 1e-6 else None,
             "k_dt_Npm": ct.quarter_wave_stiffness(mass_kg, dt_s=dT) if dT > 0 else None, "rebound_speed_mps": v_reb,
-            "restitution": (v_reb / v_imp) if v_reb is not None and v_imp > 1e-6 else None, "t": t, "acc": acc, "z": z, "vx": vx, "vz": vz}
+            "restitution": (v_reb / v_imp) if v_reb is not None and v_imp > 1e-6 else None, "t": t, "acc": acc, "z": z,
+            "vx": vx, "vz": vz}

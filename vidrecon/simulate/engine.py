@@ -270,7 +270,8 @@ def events(run: Run, world: World, conf: dict) -> dict:
     if run.k0 is None:
         return {"first_vehicle_contact_table_s": None, "head_vehicle_contact_s": None, "separation_s": None,
                 "head_ground_contact_s": None, "first_ground_contact_s": None, "ground_contact_mechanism": None,
-                "ground_contact_sequence": [], "first_vehicle_contact_segment": None, "vehicle_contact_after_landing_s": None}
+                "ground_contact_sequence": [], "first_vehicle_contact_segment": None,
+                "vehicle_contact_after_landing_s": None}
     k0, dt = run.k0, run.dt
     tt = lambda k: None if k is None else round(float((k - k0) * dt), 6)  # noqa: E731
     names = world.ped_names
@@ -318,7 +319,9 @@ def events(run: Run, world: World, conf: dict) -> dict:
         "first_vehicle_contact_table_s": round(float(run.t[k0]), 6),
         "first_vehicle_contact_segment": first_seg,
         "head_vehicle_contact_s": tt(k_hv),
-        "head_vehicle_region": (world.env_region[int(run.head_env[k_hv])] if k_hv is not None and run.head_env[k_hv] >= 0 else None),
+        "head_vehicle_region": (
+            world.env_region[int(run.head_env[k_hv])] if k_hv is not None and run.head_env[k_hv] >= 0 else None
+        ),
         "separation_s": tt(k_sep),
         "head_ground_contact_s": tt(k_hg),
         "first_ground_contact_s": tt(k_land),
@@ -372,13 +375,14 @@ def injury_criteria(run: Run, ev: dict, conf: dict) -> dict:
     out["ground_contact"] = crit(kland, len(ares)) if kland is not None else None
     out["definition"] = {
         "acceleration": "head-CG specific force |a - g| (what an accelerometer at the CG reads) in g = 9.80665 m/s^2, "
-                        "from the simulated head-CG velocity, one sample per step"
-                        + (f", SAE J211 CFC {conf['hic_filter_cfc']} filtered" if conf["hic_filter_cfc"] else ", unfiltered"),
+        "from the simulated head-CG velocity, one sample per step"
+        + (f", SAE J211 CFC {conf['hic_filter_cfc']} filtered" if conf["hic_filter_cfc"] else ", unfiltered"),
         "hic": "max over windows t2 - t1 <= 15 / 36 ms of (t2 - t1) * mean(a)^2.5",
         "bric": "Takhounts et al. 2013: sqrt(sum (max|w_i| / w_iC)^2), w in the head frame (x anterior, y left, z up), "
-                "w_C = 66.25, 56.45, 42.87 rad/s",
-        "phases": "whole: from the first vehicle contact; vehicle_contact: first vehicle contact .. separation (whole if "
-                  "the pedestrian never separates); ground_contact: first landing .. end (the flight in between is in neither)",
+        "w_C = 66.25, 56.45, 42.87 rad/s",
+        "phases": "whole: from the first vehicle contact; vehicle_contact: first vehicle contact .. separation (whole "
+        "if the pedestrian never separates); ground_contact: first landing .. end (the flight in between is "
+        "in neither)",
     }
     return out
 

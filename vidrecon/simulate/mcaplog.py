@@ -18,7 +18,8 @@ import mujoco
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
 from foxglove.messages import (
-    Color, CubePrimitive, CylinderPrimitive, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    Color, CubePrimitive, CylinderPrimitive, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp,
+    Vector3,
 )
 
 from vidrecon.outputs import atomic_path
@@ -79,7 +80,8 @@ def write_mcap(path, run: engine.Run, world, doc: dict):
         m = world.model
         # static ground
         ground = SceneEntity(timestamp=_ts(0), frame_id="world", id="ground", frame_locked=False,
-                             cubes=[CubePrimitive(pose=_pose([20, 0, -0.005], [1, 0, 0, 0]), size=Vector3(x=60, y=8, z=0.01),
+                             cubes=[CubePrimitive(pose=_pose([20, 0, -0.005], [1, 0, 0, 0]),
+                                                  size=Vector3(x=60, y=8, z=0.01),
                                                   color=Color(r=0.55, g=0.55, b=0.5, a=1))])
         scene_ch.log(SceneUpdate(entities=[ground]), log_time=0)
         ped_geoms = run.info["ped_geoms"]
@@ -93,18 +95,22 @@ def write_mcap(path, run: engine.Run, world, doc: dict):
                 col = _rgba(REGION_RGBA.get(g["region"], "0.6 0.6 0.6 1"))
                 if g["type"] == "box":
                     s = g["size"]
-                    cubes.append(CubePrimitive(pose=_pose(gp, gq), size=Vector3(x=2 * s[0], y=2 * s[1], z=2 * s[2]), color=col))
+                    cubes.append(CubePrimitive(pose=_pose(gp, gq), size=Vector3(x=2 * s[0], y=2 * s[1], z=2 * s[2]),
+                                               color=col))
                 else:
                     r, h = g["size"][0], 2 * g["size"][1]
                     if g["type"] == "capsule":
                         h += 2 * r
-                    cyls.append(CylinderPrimitive(pose=_pose(gp, gq), size=Vector3(x=2 * r, y=2 * r, z=h), bottom_scale=1.0,
+                    cyls.append(CylinderPrimitive(pose=_pose(gp, gq), size=Vector3(x=2 * r, y=2 * r, z=h),
+                                                  bottom_scale=1.0,
                                                   top_scale=1.0, color=col))
             for i, gid in enumerate(ped_geoms):
                 a = m.geom_size[gid]
                 q = _quat_from_mat(run.scene["ped_xmat"][j][i])
-                col = Color(r=0.95, g=0.8, b=0.6, a=1) if world.ped_names[i] == "head" else Color(r=0.3, g=0.5, b=0.8, a=1)
-                sph.append(SpherePrimitive(pose=_pose(run.scene["ped_xpos"][j][i], q), size=Vector3(x=2 * a[0], y=2 * a[1], z=2 * a[2]),
+                col = Color(r=0.95, g=0.8, b=0.6, a=1) if world.ped_names[i] == "head" else Color(r=0.3, g=0.5, b=0.8,
+                                                                                                  a=1)
+                sph.append(SpherePrimitive(pose=_pose(run.scene["ped_xpos"][j][i], q),
+                                           size=Vector3(x=2 * a[0], y=2 * a[1], z=2 * a[2]),
                                            color=col))
             ents = [SceneEntity(timestamp=_ts(t), frame_id="world", id="vehicle", cubes=cubes, cylinders=cyls),
                     SceneEntity(timestamp=_ts(t), frame_id="world", id="pedestrian", spheres=sph)]
@@ -137,8 +143,10 @@ def write_mcap(path, run: engine.Run, world, doc: dict):
         if run.k0 is not None:
             for name in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s", "first_ground_contact_s"):
                 if ev.get(name) is not None:
-                    ev_ch.log(json.dumps({"event": name, "t_s": ev[name]}), log_time=ns(k0) + int(round(ev[name] * 1e9)))
-            ev_ch.log(json.dumps({"event": "first_vehicle_contact", "t_s": 0.0, "segment": ev.get("first_vehicle_contact_segment")}),
+                    ev_ch.log(json.dumps({"event": name, "t_s": ev[name]}),
+                              log_time=ns(k0) + int(round(ev[name] * 1e9)))
+            ev_ch.log(json.dumps({"event": "first_vehicle_contact", "t_s": 0.0,
+                                  "segment": ev.get("first_vehicle_contact_segment")}),
                       log_time=ns(k0))
         summary = {k: doc.get(k) for k in ("scenario", "events", "injury", "throw", "ground_contact", "vehicle")}
         sum_ch.log(json.dumps(summary), log_time=ns(max(run.n_steps - 1, 0)))

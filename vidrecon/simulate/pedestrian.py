@@ -4,8 +4,8 @@ Segments: head, neck, upper_torso, lower_torso, pelvis, upper_arm_l/r, forearm_l
 thigh_l/r, shank_l/r, foot_l/r.
 
 Anthropometric source: de Leva P. (1996) "Adjustments to Zatsiorsky-Seluyanov's segment inertia
-parameters", J. Biomech. 29(9):1223-1230, Table 4 (male / female): segment mass fractions (normalised to sum to 1), segment
-lengths (as fractions of the reference stature 1741 mm male / 1735 mm female), centre-of-mass
+parameters", J. Biomech. 29(9):1223-1230, Table 4 (male / female): segment mass fractions (normalised to sum to 1),
+segment lengths (as fractions of the reference stature 1741 mm male / 1735 mm female), centre-of-mass
 positions (fraction of length from the first-named endpoint) and radii of gyration (fraction of
 length: sagittal axis = anterior-posterior, transverse = medio-lateral, longitudinal). The
 trunk uses de Leva's three sub-segments (UPT CERV-XYPH, MPT XYPH-OMPH, LPT OMPH-MIDH).
@@ -182,7 +182,8 @@ def build(height_m: float, mass_kg: float, sex: str = "male") -> dict:
         raise VidreconError(f"pedestrian.mass_kg: {mass_kg} kg outside 15-200 kg")
     T = DE_LEVA[sex]
     H, M = float(height_m), float(mass_kg)
-    S = {k: _seg(T, k, H, M) for k in ("head", "upt", "mpt", "lpt", "upper_arm", "forearm", "hand", "thigh", "shank", "foot")}
+    S = {k: _seg(T, k, H, M) for k in ("head", "upt", "mpt", "lpt", "upper_arm", "forearm", "hand", "thigh", "shank",
+                                       "foot")}
     chain = S["head"]["L"] + S["upt"]["L"] + S["mpt"]["L"] + S["lpt"]["L"] + S["thigh"]["L"] + S["shank"]["L"]
     z_a = H - chain
     if z_a < ANKLE_MIN_FRACTION * H:
@@ -211,7 +212,8 @@ def build(height_m: float, mass_kg: float, sex: str = "male") -> dict:
 
     def put(name, parent, pos, m, com, I, geom_pos, semi):
         seg[name] = {"parent": parent, "pos": np.array(pos, float), "mass": m, "com": np.array(com, float),
-                     "inertia": np.array(I, float), "geom_pos": np.array(geom_pos, float), "semi": np.array(semi, float)}
+                     "inertia": np.array(I, float), "geom_pos": np.array(geom_pos, float),
+                     "semi": np.array(semi, float)}
 
     def inertia(s, L=None):
         L = s["L"] if L is None else L
@@ -236,7 +238,8 @@ def build(height_m: float, mass_kg: float, sex: str = "male") -> dict:
     m_head = hd["m"] - m_neck
     bx, by = br("neck")
     I_neck = [m_neck * (3 * bx ** 2 + L_neck ** 2) / 12] * 2 + [m_neck * bx ** 2 / 2]
-    put("neck", "upper_torso", [0, 0, upt["L"]], m_neck, [0, 0, L_neck / 2], I_neck, [0, 0, L_neck / 2], [bx, by, 0.55 * L_neck])
+    put("neck", "upper_torso", [0, 0, upt["L"]], m_neck, [0, 0, L_neck / 2], I_neck, [0, 0, L_neck / 2],
+        [bx, by, 0.55 * L_neck])
     sH = H / HEAD_TABLE1["stature_m"]
     I_head = [i * (m_head / HEAD_TABLE1["mass_kg"]) * sH ** 2 for i in HEAD_TABLE1["inertia_kgm2"]]
     hx, hy, hz = (f * H for f in BREADTH["head"])
@@ -255,7 +258,8 @@ def build(height_m: float, mass_kg: float, sex: str = "male") -> dict:
     L_fh = fa["L"] + 1.3 * hn["L"]
     for side, s in (("l", 1), ("r", -1)):
         bx, by = br("upper_arm")
-        put(f"upper_arm_{side}", "upper_torso", [0, s * sh_y, z_sjc - z_xyph], ua["m"], [0, 0, -ua["com"] * ua["L"]], inertia(ua),
+        put(f"upper_arm_{side}", "upper_torso", [0, s * sh_y, z_sjc - z_xyph], ua["m"], [0, 0, -ua["com"] * ua["L"]],
+            inertia(ua),
             [0, 0, -ua["L"] / 2], [bx, by, 0.5 * ua["L"] + 0.5 * bx])
         bx, by = br("forearm")
         put(f"forearm_{side}", f"upper_arm_{side}", [0, 0, -ua["L"]], m_fh, [0, 0, -c_fh], I_fh,
@@ -273,7 +277,8 @@ def build(height_m: float, mass_kg: float, sex: str = "male") -> dict:
         semi_z = 0.5 * z_a
         heel = -0.2 * Lf
         put(f"foot_{side}", f"shank_{side}", [0, 0, -sk["L"]], ft["m"], [heel + ft["com"] * Lf, 0, semi_z - z_a],
-            [ft["m"] * (ft["r"][2] * Lf) ** 2 + ft["m"] * (0.3 * z_a) ** 2, ft["m"] * (ft["r"][1] * Lf) ** 2, ft["m"] * (ft["r"][0] * Lf) ** 2],
+            [ft["m"] * (ft["r"][2] * Lf) ** 2 + ft["m"] * (0.3 * z_a) ** 2, ft["m"] * (ft["r"][1] * Lf) ** 2,
+             ft["m"] * (ft["r"][0] * Lf) ** 2],
             [heel + 0.5 * Lf, 0, semi_z - z_a], [0.5 * Lf, by, semi_z])
     total = sum(v["mass"] for v in seg.values())
     forehead = np.array([head_c[0] + 0.96 * hx, 0.0, head_c[2] + 0.30 * hz])
@@ -335,8 +340,8 @@ def pedestrian_xml(model: dict, root_pos, facing_deg: float, damping_scale=1.0, 
                 out.append(f'{pad}  <joint name="{jn}" type="hinge" axis="{_f(axis)}" range="{rng[0]} {rng[1]}" '
                            f'damping="{damp * dscale:.6g}" frictionloss="{fric * fscale:.6g}" limited="true"/>')
         out.append(f'{pad}  <inertial pos="{_f(s["com"])}" mass="{s["mass"]:.6g}" diaginertia="{_f(s["inertia"])}"/>')
-        out.append(f'{pad}  <geom name="g_{name}" class="ped" type="ellipsoid" pos="{_f(s["geom_pos"])}" size="{_f(s["semi"])}" '
-                   f'rgba="{rgba.get(name, "0.3 0.5 0.8 1")}"/>')
+        out.append(f'{pad}  <geom name="g_{name}" class="ped" type="ellipsoid" pos="{_f(s["geom_pos"])}" '
+                   f'size="{_f(s["semi"])}" rgba="{rgba.get(name, "0.3 0.5 0.8 1")}"/>')
         if name == "head":
             out.append(f'{pad}  <site name="forehead" pos="{_f(model["forehead_in_head"])}" size="0.008"/>')
         for c in children.get(name, []):

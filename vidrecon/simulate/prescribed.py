@@ -89,7 +89,8 @@ def parse_motion_table(text: str, source: str = "vehicle_motion.csv") -> MotionT
             header = cells
             missing = [h for h in HEADER if h not in header]
             if missing:
-                raise VidreconError(f"{source}: header must have {','.join(HEADER)} (missing {', '.join(missing)}; got {s})")
+                raise VidreconError(f"{source}: header must have {','.join(HEADER)} (missing {', '.join(missing)}; got "
+                                    f"{s})")
             idx = [header.index(h) for h in HEADER]
             continue
         try:
@@ -133,9 +134,16 @@ def synthetic_table_text(x0_m: float, z0_m: float, speed_mps: float, duration_s:
     buf = io.StringIO()
     buf.write(f"# vidrecon {__version__} synthetic prescribed vehicle motion of P0 (world X along travel, Z up); "
               "pitch about +Y, nose-down positive, relative to the first row\n")
-    buf.write(f"# synthetic: speed {speed_mps:.6g} m/s"
-              + (f", braking {brake_decel_mps2:.6g} m/s^2 from t_s = {brake_start_s:.6g} s" if brake_start_s is not None and brake_decel_mps2 > 0 else ", constant")
-              + (f"; {note}" if note else "") + "\n")
+    buf.write(
+        f"# synthetic: speed {speed_mps:.6g} m/s"
+        + (
+            f", braking {brake_decel_mps2:.6g} m/s^2 from t_s = {brake_start_s:.6g} s"
+            if brake_start_s is not None and brake_decel_mps2 > 0
+            else ", constant"
+        )
+        + (f"; {note}" if note else "")
+        + "\n"
+    )
     buf.write(",".join(HEADER) + "\n")
     for a, b in zip(t, x):
         buf.write(f"{a:.6f},{b:.6f},{z0_m:.6f},{0.0:.8f}\n")

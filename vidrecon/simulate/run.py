@@ -92,25 +92,37 @@ def simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, prog
     k0 = run.k0
     ser = run.series
     sk = run.series_k
-    doc = {"provenance": provenance(prov_inputs), "tool": f"vidrecon {__version__}",
-           "scenario": {k: res["scenario"][k] for k in ("name", "description", "source")} | {"path": Path(res["_path"]).name if res.get("_path") else None}}
+    doc = {
+        "provenance": provenance(prov_inputs),
+        "tool": f"vidrecon {__version__}",
+        "scenario": {k: res["scenario"][k] for k in ("name", "description", "source")}
+        | {"path": Path(res["_path"]).name if res.get("_path") else None},
+    }
     V, P = res["vehicle"], res["pedestrian"]
     pm = w.ped_model
     doc["inputs"] = {
         "vehicle": {"profile": V["profile"], "profile_path": Path(V["profile_data"]["_path"]).name,
                     "bleh_m": V["bleh_m"], "bleh_source": V["bleh_source"], "hip_height_m": _r(V["hip_height_m"]),
                     "reference_in_profile_m": V["reference_in_profile_m"], "y_offset_m": V["y_offset_m"],
-                    "outline": {k: _r(v) if isinstance(v, float) else [_r(x) for x in v] for k, v in w.vehicle_outline.items() if k != "lower_bumper"}},
+                    "outline": {k: _r(v) if isinstance(v, float) else [_r(x) for x in v] for k,
+                                v in w.vehicle_outline.items() if k != "lower_bumper"}},
         "motion": motion_info,
         "pedestrian": {"height_m": P["height_m"], "mass_kg": P["mass_kg"], "sex": P["sex"], "posture": P["posture"],
-                       "joint_angles_deg": {k: v for k, v in ped.posture_angles(P["posture"], P["joint_angles_deg"], P["joint_offsets_deg"]).items() if v},
-                       "joint_offsets_deg": P["joint_offsets_deg"], "velocity_mps": P["velocity_mps"], "facing_deg": P["facing_deg"],
+                       "joint_angles_deg": {k: v for k,
+                                            v in ped.posture_angles(P["posture"], P["joint_angles_deg"],
+                                                                    P["joint_offsets_deg"]).items() if v},
+                       "joint_offsets_deg": P["joint_offsets_deg"], "velocity_mps": P["velocity_mps"],
+                       "facing_deg": P["facing_deg"],
                        "x_m": _r(w.qpos_init[w.ped_qadr.start]), "release": P["release"],
-                       "joint_damping_scale": P["joint_damping_scale"], "joint_friction_scale": P["joint_friction_scale"],
+                       "joint_damping_scale": P["joint_damping_scale"],
+                       "joint_friction_scale": P["joint_friction_scale"],
                        "segment_mass_kg": {n: _r(s["mass"], 4) for n, s in pm["segments"].items()},
-                       "hip_joint_centre_height_m": _r(pm["hip_joint_height_m"]), "ankle_height_m": _r(pm["ankle_height_m"]),
-                       "anthropometry": "de Leva 1996 Table 4 (scaled by height and mass); head inertia from seed 000 Table 1"},
-        "contact": {k: res["contact"][k] for k in ("characteristics", "head_ground", "stiffness_scale", "ground_stiffness_scale",
+                       "hip_joint_centre_height_m": _r(pm["hip_joint_height_m"]),
+                       "ankle_height_m": _r(pm["ankle_height_m"]),
+                       "anthropometry": "de Leva 1996 Table 4 (scaled by height and mass); head inertia from seed 000 "
+                                        "Table 1"},
+        "contact": {k: res["contact"][k] for k in ("characteristics", "head_ground", "stiffness_scale",
+                                                   "ground_stiffness_scale",
                                                    "hysteresis_slope_scale", "damping_scale", "damping_add_Nspm")}
                    | {"characteristics_used": {c.name: c.to_dict() for c in run.contact.table.chars}},
         "friction": res["friction"],
@@ -120,7 +132,9 @@ def simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, prog
     evs = {k: v for k, v in ev.items() if not k.startswith("_")}
     doc["events"] = {"t0": "first vehicle-pedestrian contact (seconds below are from it)",
                      **{k: evs[k] for k in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")},
-                     **{k: v for k, v in evs.items() if k not in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")}}
+                     **{k: v for k,
+                        v in evs.items() if k not in ("head_vehicle_contact_s", "separation_s",
+                                                      "head_ground_contact_s")}}
     doc["injury"] = inj
     if k0 is not None:
         t_rel = (run.t_start + sk * run.dt) - run.t[k0]
@@ -138,15 +152,19 @@ def simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, prog
                         "com_at_first_contact_m": [_r(x, 4) for x in com0],
                         "at_rest": run.at_rest, "t_rest_s": _r(run.t_rest),
                         "max_segment_speed_at_end_mps": _r(ser["speed_max"][-1], 4)}
-        doc["ground_contact"] = {"mechanism": ev["ground_contact_mechanism"], "first_segment": ev["ground_contact_first_segment"],
+        doc["ground_contact"] = {"mechanism": ev["ground_contact_mechanism"],
+                                 "first_segment": ev["ground_contact_first_segment"],
                                  "body_rotation_at_landing_deg": _r(rot_land, 2), "head_ground_side": hg_side,
                                  "head_ground_stiffness_Npm": (None if hg_side is None else
                                                                run.contact.table.chars[run.contact.char_index[f"ground.head_{hg_side}"]].secant(0.01)),
-                                 "mechanism_naming": "first segment group to land after being airborne >= landing_min_airborne_s "
-                                                     "(head, shoulder = upper torso/upper arm, hand/arm = forearm, hip = lower torso/pelvis/thigh, "
-                                                     "feet = shank/foot); seed 000 classifies after Crocetta et al. 2015, names not given in the seed"}
+                                 "mechanism_naming": "first segment group to land after being airborne >= "
+                                                     "landing_min_airborne_s (head, shoulder = upper torso/upper arm, "
+                                                     "hand/arm = forearm, hip = lower torso/pelvis/thigh, feet = "
+                                                     "shank/foot); seed 000 classifies after Crocetta et al. 2015, "
+                                                     "names not given in the seed"}
         veh_speed = float(ser["veh"][min(i0, len(sk) - 1)][3])
-        doc["vehicle"] = {"speed_at_first_contact_mps": _r(veh_speed, 4), "speed_at_first_contact_kph": _r(veh_speed * 3.6, 3),
+        doc["vehicle"] = {"speed_at_first_contact_mps": _r(veh_speed, 4),
+                          "speed_at_first_contact_kph": _r(veh_speed * 3.6, 3),
                           "max_penetration_into_vehicle_m": _r(run.max_vehicle_penetration_m, 4)}
         sel = t_rel >= -1e-12
         doc["series"] = {"t_s": [_r(x, 4) for x in t_rel[sel]],
@@ -190,7 +208,8 @@ def run_scenario(scenario: dict, out_dir=None, overrides: dict | None = None, co
         table = prescribed.load_motion_table(tpath)
         table.decel_after_mps2 = M["after_table_decel_mps2"]
         inputs["motion_table"] = tpath
-        minfo = {"kind": "table", "table": tpath.name, "step_s": table.step_s, "after_table_decel_mps2": M["after_table_decel_mps2"]}
+        minfo = {"kind": "table", "table": tpath.name, "step_s": table.step_s,
+                 "after_table_decel_mps2": M["after_table_decel_mps2"]}
     else:
         if out_dir is None:
             tmp = tempfile.TemporaryDirectory()
@@ -230,9 +249,12 @@ def summary_scalars(doc: dict) -> dict:
         "hic15": g("whole", "hic15"), "hic36": g("whole", "hic36"), "bric": g("whole", "bric"),
         "hic15_vehicle": g("vehicle_contact", "hic15"), "hic15_ground": g("ground_contact", "hic15"),
         "bric_vehicle": g("vehicle_contact", "bric"), "bric_ground": g("ground_contact", "bric"),
-        "head_vehicle_contact_s": ev.get("head_vehicle_contact_s"), "head_vehicle_region": ev.get("head_vehicle_region"),
+        "head_vehicle_contact_s": ev.get("head_vehicle_contact_s"),
+        "head_vehicle_region": ev.get("head_vehicle_region"),
         "separation_s": ev.get("separation_s"),
-        "head_ground_contact_s": ev.get("head_ground_contact_s"), "first_ground_contact_s": ev.get("first_ground_contact_s"),
-        "ground_contact_mechanism": gc.get("mechanism"), "body_rotation_at_landing_deg": gc.get("body_rotation_at_landing_deg"),
+        "head_ground_contact_s": ev.get("head_ground_contact_s"),
+        "first_ground_contact_s": ev.get("first_ground_contact_s"),
+        "ground_contact_mechanism": gc.get("mechanism"),
+        "body_rotation_at_landing_deg": gc.get("body_rotation_at_landing_deg"),
         "at_rest": th.get("at_rest"),
     }

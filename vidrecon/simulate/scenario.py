@@ -91,7 +91,8 @@ def merge(base: dict, over: dict, where: str = "scenario", path=()) -> dict:
                 out[k] = copy.deepcopy(v)
             continue
         if k not in out:
-            raise VidreconError(f"{where}.{k}: unknown key (known: {', '.join(sorted(x for x in out if not x.startswith('_')))})")
+            raise VidreconError(f"{where}.{k}: unknown key (known: "
+                                f"{', '.join(sorted(x for x in out if not x.startswith('_')))})")
         _typecheck(out[k], v, f"{where}.{k}")
         if isinstance(out[k], dict):
             out[k] = merge(out[k], v, f"{where}.{k}", path + (k,))
@@ -235,7 +236,9 @@ def resolve(scn: dict) -> dict:
     hip = ped.hip_height_m(P["height_m"], P["hip_height_fraction"])
     if V["nbleh"] > 0:
         V["bleh_m"] = round(V["nbleh"] * hip, 6)
-        V["bleh_source"] = f"nbleh {V['nbleh']} x hip height {hip:.4f} m ({P['hip_height_fraction']} x {P['height_m']} m)"
+        V["bleh_source"] = (
+            f"nbleh {V['nbleh']} x hip height {hip:.4f} m ({P['hip_height_fraction']} x {P['height_m']} m)"
+        )
     elif V["bleh_m"] > 0:
         V["bleh_source"] = "scenario vehicle.bleh_m"
     else:
@@ -248,7 +251,8 @@ def resolve(scn: dict) -> dict:
         for region, d in regs.items():
             grp = "ground" if region in ("body", "head_posterior", "head_anterior") else "vehicle"
             if grp == "vehicle" and region not in veh.REGIONS:
-                raise VidreconError(f"{src}.{region}: unknown region (known: {', '.join(veh.REGIONS)}, body, head_posterior, head_anterior)")
+                raise VidreconError(f"{src}.{region}: unknown region (known: {', '.join(veh.REGIONS)}, body, "
+                                    "head_posterior, head_anterior)")
             if not isinstance(d, dict):
                 raise VidreconError(f"{src}.{region}: must be a table")
             merged_d = dict(chars[grp].get(region, {}))
@@ -288,6 +292,7 @@ def load_characteristics(ref: str, base: Path | None) -> dict:
         for r in need:
             if r not in d[grp]:
                 raise VidreconError(f"{path}: [{grp}.{r}] missing")
-    out = {"vehicle": {r: dict(d["vehicle"][r]) for r in REGIONS}, "ground": {r: dict(d["ground"][r]) for r in ("body", "head_posterior", "head_anterior")},
+    out = {"vehicle": {r: dict(d["vehicle"][r]) for r in REGIONS},
+           "ground": {r: dict(d["ground"][r]) for r in ("body", "head_posterior", "head_anterior")},
            "_path": str(path), "_meta": {k: v for k, v in d.items() if k not in ("vehicle", "ground")}}
     return out

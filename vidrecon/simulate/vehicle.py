@@ -112,14 +112,16 @@ def _check(d, spec, where):
 def profile_outline(prof: dict, bleh_m: float | None = None) -> dict:
     """Key profile points (s, z) after applying an optional BLEH override. Returns a dict of named
     points and the derived lengths (windscreen length follows from roof height)."""
-    lb, bu, ble, bo, ws, rf = (prof[k] for k in ("lower_bumper", "bumper", "bonnet_leading_edge", "bonnet", "windscreen", "roof"))
+    lb, bu, ble, bo, ws, rf = (prof[k] for k in ("lower_bumper", "bumper", "bonnet_leading_edge", "bonnet",
+                                                 "windscreen", "roof"))
     h_ble = float(bleh_m) if bleh_m else float(ble["height_m"])
     r = float(ble["radius_m"])
     b_top = bu["height_m"] + bu["vertical_extent_m"] / 2
     b_bot = bu["height_m"] - bu["vertical_extent_m"] / 2
     if not (lb["z_bottom_m"] < lb["z_top_m"] <= b_bot + 1e-9 < b_top < h_ble - r):
-        raise VidreconError(f"{prof.get('_path', 'profile')}: heights must increase: lower bumper {lb['z_bottom_m']}-{lb['z_top_m']} m, "
-                            f"bumper {b_bot:.3f}-{b_top:.3f} m, bonnet leading edge {h_ble:.3f} m (radius {r})")
+        raise VidreconError(f"{prof.get('_path', 'profile')}: heights must increase: lower bumper "
+                            f"{lb['z_bottom_m']}-{lb['z_top_m']} m, bumper {b_bot:.3f}-{b_top:.3f} m, bonnet leading "
+                            f"edge {h_ble:.3f} m (radius {r})")
     s_ble = float(ble["x_setback_m"])
     a = math.radians(bo["angle_deg"])
     p_ble_top = (s_ble + r, h_ble)
@@ -127,8 +129,9 @@ def profile_outline(prof: dict, bleh_m: float | None = None) -> dict:
     b = math.radians(ws["angle_deg"])
     rise = rf["height_m"] - p_bonnet_end[1]
     if rise <= 0.05:
-        raise VidreconError(f"{prof.get('_path', 'profile')}: roof.height_m {rf['height_m']} m is not above the bonnet's rear end "
-                            f"({p_bonnet_end[1]:.3f} m) — BLEH {h_ble:.3f} m too high for this profile?")
+        raise VidreconError(f"{prof.get('_path', 'profile')}: roof.height_m {rf['height_m']} m is not above the "
+                            f"bonnet's rear end ({p_bonnet_end[1]:.3f} m) — BLEH {h_ble:.3f} m too high for this "
+                            "profile?")
     ws_len = rise / math.sin(b)
     p_ws_top = (p_bonnet_end[0] + rise / math.tan(b), rf["height_m"])
     p_roof_end = (p_ws_top[0] + rf["length_m"], rf["height_m"])
@@ -206,14 +209,16 @@ REGION_RGBA = {
 }
 
 
-def vehicle_body_xml(geoms, p0_world_xz, check_sites: dict | None = None, mass_kg: float = 1300.0, y_m: float = 0.0) -> str:
+def vehicle_body_xml(geoms, p0_world_xz, check_sites: dict | None = None, mass_kg: float = 1300.0,
+                     y_m: float = 0.0) -> str:
     """The prescribed vehicle body: joints at P0, geoms in the body frame, sites for check points."""
     x0, z0 = p0_world_xz
     parts = [f'<body name="vehicle" pos="{x0:.9g} {y_m:.9g} {z0:.9g}">',
              '<joint name="veh_x" type="slide" axis="1 0 0" damping="0" armature="0"/>',
              '<joint name="veh_z" type="slide" axis="0 0 1" damping="0" armature="0"/>',
              '<joint name="veh_pitch" type="hinge" axis="0 1 0" damping="0" armature="0"/>',
-             f'<inertial pos="0 0 0" mass="{mass_kg:g}" diaginertia="{mass_kg * 0.5:g} {mass_kg * 1.5:g} {mass_kg * 1.5:g}"/>']
+             f'<inertial pos="0 0 0" mass="{mass_kg:g}" diaginertia="{mass_kg * 0.5:g} {mass_kg * 1.5:g} '
+             f'{mass_kg * 1.5:g}"/>']
     for g in geoms:
         parts.append(geom_xml(g, "env", REGION_RGBA.get(g["region"], "0.6 0.6 0.6 1")))
     for name, (xl, zl) in (check_sites or {}).items():

@@ -112,7 +112,8 @@ def build_world(scn: dict, conf: dict, p0_world_xz, check_sites_local: dict | No
               forehead_site=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "forehead"),
               veh_qadr=veh_q, veh_dadr=veh_d, ped_qadr=slice(rq, m.nq), ped_dadr=slice(rd, m.nv),
               p0_initial=tuple(p0_world_xz), vehicle_outline=outline, vehicle_geoms=geoms,
-              check_sites={n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, f"chk_{n}") for n in (check_sites_local or {})})
+              check_sites={n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE,
+                                                f"chk_{n}") for n in (check_sites_local or {})})
     if rq != 3 or rd != 3:
         raise VidreconError("internal: vehicle joints must come first in the model")
     return w

@@ -38,12 +38,14 @@ def register(subparsers) -> None:
     g.add_argument("--trajectory", choices=["wrap", "forward"], help="trajectory class, if known")
     g.add_argument("--braking", choices=["yes", "no"], help="vehicle braking at impact, if known")
     g.add_argument("--bonnet-height", type=float, help="Wood SSM: bonnet leading-edge height (m)")
-    g.add_argument("--bonnet-angle-deg", nargs=2, type=float, metavar=("LO", "HI"), help="Wood SSM: bonnet angle range (deg)")
+    g.add_argument("--bonnet-angle-deg", nargs=2, type=float, metavar=("LO", "HI"),
+                   help="Wood SSM: bonnet angle range (deg)")
     g.add_argument("--braking-g", type=float, help="Wood SSM: vehicle deceleration during impact (g)")
     g.add_argument("--config", help="TOML file with a [throw] table overriding the defaults")
     m = sp.add_argument_group("Monte Carlo")
     m.add_argument("--model", choices=["wrap", "forward"], help="montecarlo: seed 004 model")
-    m.add_argument("--n", type=int, help="montecarlo: number of samples (default 100000); throw: samples for the projection models")
+    m.add_argument("--n", type=int,
+                   help="montecarlo: number of samples (default 100000); throw: samples for the projection models")
     m.add_argument("--seed", type=int, help="random seed (default 0)")
     m.add_argument("--population", choices=["adult", "child"], help="seed 004 Appendix 2 population")
     m.add_argument("--plot", metavar="PNG", help="montecarlo: write the scatter plot with the regressions here")
@@ -88,7 +90,8 @@ def build_config(args) -> tuple[dict, dict]:
     fix_names += [key for flag, key in FIXABLE_FLAGS.items() if getattr(args, flag) is not None]
     bad = [k for k in fix_names if k not in FIXABLE_FLAGS.values()]
     if bad:
-        raise VidreconError(f"throw.projection.fix: unknown input(s) {bad}; choose from {sorted(FIXABLE_FLAGS.values())}")
+        raise VidreconError(f"throw.projection.fix: unknown input(s) {bad}; choose from "
+                            f"{sorted(FIXABLE_FLAGS.values())}")
     fixed = {k: float(conf[k]) for k in sorted(set(fix_names))}
     return conf, fixed
 

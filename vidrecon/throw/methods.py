@@ -58,8 +58,10 @@ def _na(reason: str, method: str, equation: str, assumptions: dict | None = None
 def fall_and_slide(lo, hi, conf):
     eq = EQUATIONS["fall_and_slide"]
     a = {"mu": conf["mu"], "h2_m": conf["h2_m"], "pe": conf["pe"], "g_mps2": hc.G_MPS2, "Dt_equals_D2_plus_D3": True}
-    v = [hc.impact_speed_from_projection_mps(hc.fall_and_slide_vp_mps(d, conf["mu"], conf["h2_m"]), conf["pe"]) for d in (lo, hi)]
-    return {"v_kmh": [_kmh(v[0]), _kmh(v[1])], "equation": eq, "applies_to": APPLIES_TO["fall_and_slide"], "assumptions": a}
+    v = [hc.impact_speed_from_projection_mps(hc.fall_and_slide_vp_mps(d, conf["mu"], conf["h2_m"]),
+                                             conf["pe"]) for d in (lo, hi)]
+    return {"v_kmh": [_kmh(v[0]), _kmh(v[1])], "equation": eq, "applies_to": APPLIES_TO["fall_and_slide"],
+            "assumptions": a}
 
 
 def searle(lo, hi, conf):
@@ -67,7 +69,8 @@ def searle(lo, hi, conf):
     mu, h2, pe = conf["mu"], conf["h2_m"], conf["pe"]
     a = {"mu": mu, "h2_m": h2, "pe": pe, "g_mps2": hc.G_MPS2, "Dt_equals_D2_plus_D3": True}
     if lo <= mu * h2:
-        return _na(f"Searle needs D2+D3 > mu*H2 = {mu * h2:g} m; the distance range starts at {lo:g} m", "searle", eq, a)
+        return _na(f"Searle needs D2+D3 > mu*H2 = {mu * h2:g} m; the distance range starts at {lo:g} m", "searle", eq,
+                   a)
     vmin = [hc.impact_speed_from_projection_mps(hc.searle_min_vp_mps(d, mu, h2), pe) for d in (lo, hi)]
     vmax = [hc.impact_speed_from_projection_mps(hc.searle_max_vp_mps(d, mu, h2), pe) for d in (lo, hi)]
     return {
@@ -138,7 +141,8 @@ def wood(lo, hi, conf):
     a = {
         "vehicle_mass_kg": base.vehicle_mass_kg, "ped_mass_kg": base.ped_mass_kg, "ped_height_m": base.ped_height_m,
         "cg_height_m": round(base.cg_height_m, 4), "gyration_m": round(base.gyration_m, 4),
-        "bonnet_edge_height_m": base.bonnet_edge_height_m, "bonnet_angle_deg": [round(math.degrees(x), 3) for x in alphas],
+        "bonnet_edge_height_m": base.bonnet_edge_height_m,
+        "bonnet_angle_deg": [round(math.degrees(x), 3) for x in alphas],
         "half_width_m": base.half_width_m, "mu_p": base.mu_p, "braking_g": base.mu_v, "g_mps2": base.g,
         "impacts": "plastic at the bonnet edge (primary) and sticking at the head (secondary); no gravity during wrap",
     }
@@ -190,7 +194,8 @@ def projection_entry(model, lo, hi, conf, fixed, mc_cache=None):
     }
     flo, fhi = res["fit_range_m"]
     if lo < flo or hi > fhi:
-        out["warning"] = f"distance range [{lo:g}, {hi:g}] m extends outside the fitted range [{flo:g}, {fhi:g}] m: extrapolated"
+        out["warning"] = (f"distance range [{lo:g}, {hi:g}] m extends outside the fitted range [{flo:g}, {fhi:g}] m: "
+                          "extrapolated")
     return out
 
 
@@ -212,7 +217,8 @@ def compute(lo: float, hi: float, conf: dict, fixed: dict | None = None, mc_cach
     funcs = {
         "fall_and_slide": fall_and_slide, "searle": searle, "rau": rau, "toor_araszewski": toor_araszewski,
         "simms": simms, "wood_ssm": wood,
-        "forward_projection": lambda a, b, c: projection_entry("forward", a, b, c, {k: v for k, v in fixed.items() if k != "braking"}, mc_cache),
+        "forward_projection": lambda a, b,
+        c: projection_entry("forward", a, b, c, {k: v for k, v in fixed.items() if k != "braking"}, mc_cache),
         "wrap_projection": lambda a, b, c: projection_entry("wrap", a, b, c, fixed, mc_cache),
     }
     for name in METHOD_NAMES:

@@ -141,7 +141,8 @@ def predict(model: str, coeffs: dict, s_m):
     return coeffs["C"] * (s_m - coeffs["S0"]) ** coeffs["D"]
 
 
-EQUATION = {"forward": "seed004 eq.29 (V_col = A sqrt(S) + B) over eqs.1-13", "wrap": "seed004 eq.31 (V_col = C (S - S0)^D) over eqs.14-28"}
+EQUATION = {"forward": "seed004 eq.29 (V_col = A sqrt(S) + B) over eqs.1-13",
+            "wrap": "seed004 eq.31 (V_col = C (S - S0)^D) over eqs.14-28"}
 
 
 def run(model: str, n: int, seed: int, conf: dict, fixed=None, population: str | None = None):
@@ -154,7 +155,8 @@ def run(model: str, n: int, seed: int, conf: dict, fixed=None, population: str |
     population = population or conf["population"]
     s, v, phases = simulate(model, n, seed, mc["v_range_mps"], population, fixed, conf["forward_dt_s"])
     f = fit(model, s, v, mc["fit_range_m"], conf["n_bins"], mc["v_range_mps"], conf["s0_min_m"])
-    diagnostics = {"n_in_fit_range": f["n_in_fit_range"], "truncated_bins": sum(b.get("truncated", False) for b in f["bins"])}
+    diagnostics = {"n_in_fit_range": f["n_in_fit_range"],
+                   "truncated_bins": sum(b.get("truncated", False) for b in f["bins"])}
     if model == "forward":
         diagnostics["feet_reversal_fraction"] = float(np.mean(phases["min_feet_speed_mps"] < 0))
         diagnostics["feet_lift_fraction"] = float(np.mean(phases["min_ground_reaction_over_mass"] < 0))

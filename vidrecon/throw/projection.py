@@ -80,7 +80,8 @@ def sample_inputs(n: int, seed: int, population: str = "adult", fixed: dict | No
     r = streams(seed)
     a2 = APPENDIX2
     out = {}
-    out["vehicle_mass_kg"] = np.exp(_truncnorm(r["vehicle_mass_kg"], n, a2["vehicle_mass_log_mean"], a2["vehicle_mass_log_sd"]))
+    out["vehicle_mass_kg"] = np.exp(_truncnorm(r["vehicle_mass_kg"], n, a2["vehicle_mass_log_mean"],
+                                               a2["vehicle_mass_log_sd"]))
     out["ped_mass_kg"] = _truncnorm(r["ped_mass_kg"], n, *a2["ped_mass_kg"][population])
     lo, hi = a2["ped_height_m"][population]
     out["ped_height_m"] = lo + (hi - lo) * r["ped_height_m"].random(n)
@@ -133,7 +134,8 @@ def fall_over(v_proj, s_impact, h, k, mu, g: float = G_MPS2, dt: float = 5e-3):
     min_feet_speed_mps (< 0 means the feet would slide backwards: friction reversal the model
     ignores).
     """
-    v_proj, s_impact, h, k, mu = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (v_proj, s_impact, h, k, mu)))
+    v_proj, s_impact, h, k, mu = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (v_proj, s_impact, h, k,
+                                                                                            mu)))
     n = v_proj.size
     x, xd = s_impact.astype(float).ravel().copy(), v_proj.astype(float).ravel().copy()
     phi, phid = np.zeros(n), np.zeros(n)

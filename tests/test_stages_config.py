@@ -164,3 +164,14 @@ def test_pipeline_file_may_run_simulate(staged_run, tmp_path):
     written = run(case, out, over, stages, quiet=True)
     assert written["simulate"] == RunDir(out).sim
     assert RunDir(out).read_sim()["run"]["timestep_s"] == 0.0002
+
+
+def test_registered_stages_write_what_they_declare(staged_run):
+    """After `vidrecon run` every artifact the default pipeline's stages declare is in the run folder."""
+    from vidrecon import stages
+    from vidrecon.rundir import RunDir
+
+    rd = RunDir(staged_run)
+    for name in stages.DEFAULT_PIPELINE:
+        for a in stages.get(name).writes:
+            assert rd.path(a).exists(), (name, a)

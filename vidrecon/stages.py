@@ -136,7 +136,8 @@ register(Stage("calibrate", "vidrecon.calibrate.stage:main", reads=(), writes=("
                help="camera pose/intrinsics from reference points -> calibration.json"))
 register(Stage("track", "vidrecon.track:main", reads=("calibration",), writes=("tracks", "tracks_meta"),
                help="track picked points through the video -> tracks.csv"))
-register(Stage("motion", "vidrecon.motion:main", reads=("calibration", "tracks"), writes=("motion", "vehicle_motion"),
+register(Stage("motion", "vidrecon.motion:main", reads=("calibration", "tracks"),
+               writes=("motion", "vehicle_motion", "vehicle_motion_meta"),
                help="fit X/Z/pitch with model selection, speed at impact with 95% interval -> motion.json"))
 register(Stage("speed", "vidrecon.speed:main", reads=("calibration", "tracks"), writes=("speed",), config="motion",
                help="speed of a tracked point (CCTV) between two frames and along the track -> speed.json"))

@@ -175,3 +175,23 @@ def test_registered_stages_write_what_they_declare(staged_run):
     for name in stages.DEFAULT_PIPELINE:
         for a in stages.get(name).writes:
             assert rd.path(a).exists(), (name, a)
+
+
+def test_pictures_and_mcap_record_provenance_and_settings(staged_run):
+    """motion.png (PNG text chunk), overlay.mp4 (comment tag) and run.mcap (metadata) carry the settings."""
+    import av
+    from mcap.reader import make_reader
+    from PIL import Image
+
+    from vidrecon.config import stage_config
+    from vidrecon.outputs import sha256_file
+
+    case_sha = sha256_file(ROOT / "samples/staged/case.json")
+    png = json.loads(Image.open(staged_run / "motion.png").text["Comment"])
+    assert png["settings"] == stage_config("report", {}) and png["provenance"]["inputs"]["case"]["sha256"] == case_sha
+    with av.open(str(staged_run / "overlay.mp4")) as c:
+        mp4 = json.loads(c.metadata["comment"])
+    assert mp4 == png
+    with open(staged_run / "run.mcap", "rb") as fh:
+        meta = {m.name: m.metadata for m in make_reader(fh).iter_metadata()}
+    assert json.loads(meta["vidrecon"]["settings"]) == stage_config("log", {})

@@ -93,8 +93,8 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
             f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} "
             f"%{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}"
         )
-        print(f"outputs: {out}/calibration.json tracks.csv motion.json run.mcap (open in Foxglove) overlay.mp4 "
-              "motion.png")
+        names = [rd.path(a).name for n in STAGES for a in registry.get(n).writes if rd.path(a).exists()]
+        print(f"outputs: {out}/ " + " ".join(names) + f" ({rd.run_mcap.name}: open in Foxglove)")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
             sim = RunDir(registry.run_stage("simulate", load_case(case), out).parent).read_sim()
@@ -104,7 +104,7 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
                   + ", ".join(f"{q} RMS {1000 * c['rms_m']:.1f} mm" for q, c in cps.items())
                   + "; after first contact: head-vehicle " + _s(ev.get("head_vehicle_contact_s"))
                   + ", head-ground " + _s(ev.get("head_ground_contact_s"))
-                  + f" -> {out}/sim.json, sim.mcap")
+                  + f" -> {rd.sim}, {rd.sim_mcap.name}")
     return 0
 
 

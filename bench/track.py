@@ -51,7 +51,12 @@ from vidrecon.video import open_video  # noqa: E402
 GROUPS = {"static": "static", "vehicle": "vehicle", "pedestrian_head": "head", "free": "vehicle"}
 
 
-ENCODINGS = {"crf16": {"crf": 16}, "crf28": {"crf": 28}, "grain": {"crf": 16, "tune": "grain"}, "mp4v": {"codec": "mp4v"}}
+ENCODINGS = {
+    "crf16": {"crf": 16},
+    "crf28": {"crf": 28},
+    "grain": {"crf": 16, "tune": "grain"},
+    "mp4v": {"codec": "mp4v"},
+}
 
 
 def render(work: Path, encoding: str, frames: int, occluder: bool) -> Path:
@@ -75,7 +80,9 @@ def render(work: Path, encoding: str, frames: int, occluder: bool) -> Path:
         render_staged(spec, src, progress=False, on_frames=lambda fr: np.savez_compressed(raw, frames=np.array(fr)))
     out.mkdir(parents=True, exist_ok=True)
     enc = ENCODINGS[encoding]
-    _write_video(out / "video.mp4", list(np.load(raw)["frames"]), spec.fps, enc.get("crf", 16), enc.get("tune"), enc.get("codec"))
+    _write_video(
+        out / "video.mp4", list(np.load(raw)["frames"]), spec.fps, enc.get("crf", 16), enc.get("tune"), enc.get("codec")
+    )
     for f in ("case.json", "truth.json"):
         shutil.copy(src / f, out / f)
     return out
@@ -140,7 +147,9 @@ def track_lk_subpix_each(frames, picks, win=4, zero=-1, lk_win=21, fb_px=1.0):
     lk_crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
 
     def sub(img, pts):
-        return cv2.cornerSubPix(img, np.asarray(pts, np.float32).reshape(-1, 1, 2).copy(), (win, win), (zero, zero), crit)
+        return cv2.cornerSubPix(
+            img, np.asarray(pts, np.float32).reshape(-1, 1, 2).copy(), (win, win), (zero, zero), crit
+        )
 
     res = {}
     start = {n: (f, sub(frames[f], [p])[0, 0].astype(float)) for n, (f, p) in picks.items()}
@@ -153,13 +162,20 @@ def track_lk_subpix_each(frames, picks, win=4, zero=-1, lk_win=21, fb_px=1.0):
             if not act:
                 continue
             p0 = np.array([state[n][1] for n in act], np.float32).reshape(-1, 1, 2)
-            p1, st, _ = cv2.calcOpticalFlowPyrLK(frames[k - d], frames[k], p0, None, winSize=(lk_win, lk_win), maxLevel=3,
-                                                 criteria=lk_crit)
-            pb, st2, _ = cv2.calcOpticalFlowPyrLK(frames[k], frames[k - d], p1, None, winSize=(lk_win, lk_win), maxLevel=3,
-                                                  criteria=lk_crit)
+            p1, st, _ = cv2.calcOpticalFlowPyrLK(
+                frames[k - d], frames[k], p0, None, winSize=(lk_win, lk_win), maxLevel=3, criteria=lk_crit
+            )
+            pb, st2, _ = cv2.calcOpticalFlowPyrLK(
+                frames[k], frames[k - d], p1, None, winSize=(lk_win, lk_win), maxLevel=3, criteria=lk_crit
+            )
             ok = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm((pb - p0).reshape(-1, 2), axis=1) <= fb_px)
             h, w = frames[k].shape
-            inside = (p1[:, 0, 0] > win + 2) & (p1[:, 0, 0] < w - win - 3) & (p1[:, 0, 1] > win + 2) & (p1[:, 0, 1] < h - win - 3)
+            inside = (
+                (p1[:, 0, 0] > win + 2)
+                & (p1[:, 0, 0] < w - win - 3)
+                & (p1[:, 0, 1] > win + 2)
+                & (p1[:, 0, 1] < h - win - 3)
+            )
             ok &= inside
             ref = sub(frames[k], p1[ok]) if ok.any() else p1[ok]
             j = 0
@@ -290,7 +306,8 @@ def bench_clip(d: Path, n_timing: int, no_mil: bool = False):
     bodies = {t["name"]: t["body"] for t in case["track"]}
     starts = {
         "pick": {t["name"]: (t["frame"], np.asarray(t["px"], float)) for t in case["track"]},
-        "truth": {t["name"]: (t["frame"], np.asarray(truth["points"][t["name"]]["px"][t["frame"]])) for t in case["track"]},
+        "truth": {t["name"]: (t["frame"],
+                              np.asarray(truth["points"][t["name"]]["px"][t["frame"]])) for t in case["track"]},
     }
     conf = stage_config("track", {})
     conf["progress"] = False
@@ -328,7 +345,8 @@ def main(argv=None):
     ap.add_argument("--no-mil", action="store_true", help="skip cv2.TrackerMIL (slow, far behind)")
     ap.add_argument("--work", default=str(ROOT / "bench/out/track"))
     ap.add_argument("--timing", type=int, default=3, help="timing runs per tracker (best is kept)")
-    ap.add_argument("--occluder", action="store_true", help="add the occluding post (OpenCV trackers do not report loss)")
+    ap.add_argument("--occluder", action="store_true",
+                    help="add the occluding post (OpenCV trackers do not report loss)")
     a = ap.parse_args(argv)
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -338,8 +356,11 @@ def main(argv=None):
         d = render(work, enc, a.frames, a.occluder)
         rows, n, (w, h), tuned = bench_clip(d, a.timing, a.no_mil)
         print(f"\n== {d.name}: {n} frames {w}x{h}, sigma 2 noise, {enc} ({ENCODINGS[enc]}) ==")
-        hdr = (f"{'start':6s} {'tracker':32s} {'static':>8s} {'st.clear':>8s} {'vehicle':>8s} {'head':>8s} {'all':>8s} {'ratio':>6s} "
-               f"{'<1px':>6s} {'cover':>6s} {'pt-fr/s':>8s}")
+        hdr = (
+            f"{'start':6s} {'tracker':32s} {'static':>8s} {'st.clear':>8s} {'vehicle':>8s} {'head':>8s} {'all':>8s} "
+            f"{'ratio':>6s} "
+            f"{'<1px':>6s} {'cover':>6s} {'pt-fr/s':>8s}"
+        )
         print(hdr + "\n" + "-" * len(hdr))
         for start in ("pick", "truth"):
             ref = rows[(start, "vidrecon")][0]["all"]
@@ -363,13 +384,22 @@ def main(argv=None):
                   f"(window {2 * w_ + 1}, zero zone {z_}) -> {v_cv / v_vr:.2f}x")
         pfs = rows[("pick", "vidrecon")][1]
         rep = next(k for (_, k) in rows if k.startswith("vidrecon x"))
-        print(f"vidrecon throughput: {pfs:.0f} point-frames/s single run, {rows[('pick', rep)][1]:.0f} with {rep[-2:]} repeats "
-              f"(target >= 1000 at {w}x{h})")
+        print(
+            f"vidrecon throughput: {pfs:.0f} point-frames/s single run, {rows[('pick', rep)][1]:.0f} with {rep[-2:]} "
+            "repeats "
+            f"(target >= 1000 at {w}x{h})"
+        )
     print("\nvehicle markers (target: vidrecon <= 0.08 px on mp4v and >= 1.5x better than LK + cornerSubPix/frame):")
     for enc, start, v_vr, v_cv, (w_, z_) in vehicle:
-        print(f"  {enc:6s} {start:5s} start: vidrecon {v_vr:.4f} px (default, repeated runs)  LK + cornerSubPix/frame {v_cv:.4f} px"
-              f"  ratio {v_cv / v_vr:5.2f}x")
-    print("\nbest OpenCV tracker RMS / vidrecon RMS (target >= 3), same picks; per group the best OpenCV tracker of that group:")
+        print(
+            f"  {enc:6s} {start:5s} start: vidrecon {v_vr:.4f} px (default, repeated runs)  "
+            f"LK + cornerSubPix/frame {v_cv:.4f} px"
+            f"  ratio {v_cv / v_vr:5.2f}x"
+        )
+    print(
+        "\nbest OpenCV tracker RMS / vidrecon RMS (target >= 3), same picks; per group the best OpenCV tracker of "
+        "that group:"
+    )
     for name, start, ratio, per in summary:
         if start == "pick":
             print(f"  {name:20s} all {ratio:6.1f}x   " + "  ".join(f"{g} {x:5.1f}x" for g, x in per.items()))

@@ -57,8 +57,10 @@ def clip(tmp_path_factory):
 
 
 def _points(case):
-    return [{"name": t["name"], "frame": t["frame"], "px": t["px"], "target": t.get("target", "auto"), "body": t["body"]}
-            for t in case["track"]]
+    return [
+        {"name": t["name"], "frame": t["frame"], "px": t["px"], "target": t.get("target", "auto"), "body": t["body"]}
+        for t in case["track"]
+    ]
 
 
 @pytest.fixture(scope="session")
@@ -160,7 +162,8 @@ def test_repeated_runs_spread(clip, tracked):
     sd = np.array([[x.u_std, x.v_std] for x in s])
     assert (n == 3).mean() > 0.9 and n.min() >= 2
     assert np.all(np.isfinite(sd)) and 0 < np.median(sd) < 0.05
-    one = track_points(clip["frames"], [p for p in _points(clip["case"]) if p["name"] == "P1"], stage_config("track", {}), repeats=1)
+    one = track_points(clip["frames"], [p for p in _points(clip["case"]) if p["name"] == "P1"],
+                       stage_config("track", {}), repeats=1)
     assert all(x.n_runs == 1 and np.isnan(x.u_std) for x in one["P1"][0])
 
 
@@ -169,7 +172,8 @@ def test_pick_error_is_absorbed(clip):
     conf = stage_config("track", {})
     true0 = np.array(clip["truth"]["points"]["Q1"]["px"][0])
     for off in ([1.5, 0.0], [-1.0, 1.0]):
-        res = track_points(clip["frames"][:10], [{"name": "Q1", "frame": 0, "px": (true0 + off).tolist()}], conf, repeats=1)
+        res = track_points(clip["frames"][:10], [{"name": "Q1", "frame": 0, "px": (true0 + off).tolist()}], conf,
+                           repeats=1)
         s, kind = res["Q1"]
         assert kind == "quadrant" and np.hypot(s[0].u - true0[0], s[0].v - true0[1]) < 0.1
 
@@ -196,13 +200,15 @@ def test_symmetry_check_catches_occlusion_before_it_biases():
     X, Y = np.meshgrid(g, g)
     for ang in (0.0, 0.3, 0.6, 1.2):
         c, s = np.cos(ang), np.sin(ang)
-        fine = np.where(((X - c0[0]) * c + (Y - c0[1]) * s) * (-(X - c0[0]) * s + (Y - c0[1]) * c) > 0, 230, 20).astype(np.float32)
+        fine = np.where(((X - c0[0]) * c + (Y - c0[1]) * s) * (-(X - c0[0]) * s + (Y - c0[1]) * c) > 0, 230,
+                        20).astype(np.float32)
         base = None
         for edge in np.arange(8.0, 0.4, -0.5):
             f2 = fine.copy()
             f2[X > c0[0] + edge] = 60.0
             img = cv2.resize(f2, (41, 41), interpolation=cv2.INTER_AREA)
-            q, _ = saddle_refine(cv2.GaussianBlur(img, (0, 0), conf["saddle_sigma_px"]), c0, radius=conf["saddle_radius_px"])
+            q, _ = saddle_refine(cv2.GaussianBlur(img, (0, 0), conf["saddle_sigma_px"]), c0,
+                                 radius=conf["saddle_radius_px"])
             sym = point_symmetry(img, c0 if q is None else q, conf["symmetry_radius_px"])
             if base is None:
                 base = q
@@ -305,11 +311,17 @@ def test_lookalike_not_taken(clip, tracked):
     vis = np.array(clip["truth"]["points"]["P1"]["visible"])
     assert set(np.flatnonzero(_fully_hidden(clip, "P1"))) <= set(s.lost)
     assert "identity_gate" in s.lost.values()
-    print(f"P1: lost {sorted(s.lost)}: {sorted(set(s.lost.values()))}; rows after the post: {[f for f in fr if f > np.flatnonzero(~vis)[-1]]}")
+    print(
+        f"P1: lost {sorted(s.lost)}: {sorted(set(s.lost.values()))}; "
+        f"rows after the post: {[f for f in fr if f > np.flatnonzero(~vis)[-1]]}"
+    )
 
 
-@pytest.mark.parametrize("over", [{"lookalike_ncc": 1.01}, {"gate_sigma": 1e9}, {"lookalike_ncc": 1.01, "gate_sigma": 1e9}],
-                         ids=["gate+stop", "lookalike+stop", "stop-only"])
+@pytest.mark.parametrize(
+    "over",
+    [{"lookalike_ncc": 1.01}, {"gate_sigma": 1e9}, {"lookalike_ncc": 1.01, "gate_sigma": 1e9}],
+    ids=["gate+stop", "lookalike+stop", "stop-only"],
+)
 def test_lookalike_each_identity_check(clip, over):
     """With the look-alike check or the motion gate switched off, the remaining checks still keep
     P1 off the look-alike; with both off, the 'stopped dead while the prediction moves' check
@@ -325,7 +337,9 @@ def test_lookalike_declared_static(clip):
     """The look-alike tracked as a static point: both tracks stay on their own targets."""
     conf = stage_config("track", {})
     la = clip["truth"]["points"]["lookalike"]["px"][0]
-    pts = [p for p in _points(clip["case"]) if p["name"] == "P1"] + [{"name": "la", "frame": 0, "px": la, "body": "static"}]
+    pts = [p for p in _points(clip["case"]) if p["name"] == "P1"] + [
+        {"name": "la", "frame": 0, "px": la, "body": "static"}
+    ]
     res = track_points(clip["frames"], pts, conf, repeats=1)
     assert not _on_lookalike(clip, res["P1"][0])
     assert len(res["la"][0]) == FRAMES and all(np.hypot(x.u - la[0], x.v - la[1]) < 0.3 for x in res["la"][0])
@@ -356,7 +370,9 @@ def test_short_track_still_writes_report_and_mcap(tmp_path, capsys):
     src = ROOT / "samples/cctv"
     (tmp_path / "video.mp4").symlink_to(src / "video.mp4")
     shutil.copy(src / "case.json", tmp_path / "case.json")
-    edit_case(tmp_path / "case.json", lambda d: d["track"][0].update(target="texture"))  # as a texture feature on real footage
+    edit_case(
+        tmp_path / "case.json", lambda d: d["track"][0].update(target="texture")
+    )  # as a texture feature on real footage
     out = tmp_path / "out"
     with pytest.raises(VidreconError, match="hub_front.*occluded"):
         run(tmp_path / "case.json", out, {"track": {"drift_ref_ncc": 0.998, "progress": False}}, quiet=True)
@@ -393,8 +409,16 @@ def cctv_hubs(request, tmp_path_factory):
         px = np.array(truth["points"][n]["px"])
         inside = [k for k, p in enumerate(px) if 40 < p[0] < spec.width - 40]
         f0 = inside[len(inside) // 2]
-        pts.append({"name": n, "frame": f0, "px": (px[f0] + rng.normal(0, 0.5, 2)).tolist(), "body": "vehicle", "radius": 12})
-    return {"codec": codec, "truth": truth, "frames": open_video(out / "video.mp4", 25.0).frames, "points": pts, "spec": spec}
+        pts.append(
+            {"name": n, "frame": f0, "px": (px[f0] + rng.normal(0, 0.5, 2)).tolist(), "body": "vehicle", "radius": 12}
+        )
+    return {
+        "codec": codec,
+        "truth": truth,
+        "frames": open_video(out / "video.mp4", 25.0).frames,
+        "points": pts,
+        "spec": spec,
+    }
 
 
 def _hub_errors(h, res, n):
@@ -418,7 +442,10 @@ def test_rendered_cctv_hubs_centre_model(cctv_hubs):
         kind, e, cover = _hub_errors(cctv_hubs, auto, n)
         _, et, _ = _hub_errors(cctv_hubs, tex, n)
         rms, rms_t = float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(et**2)))
-        print(f"{cctv_hubs['codec']} {n}: circle {rms:.3f} px RMS (max {e.max():.3f}), coverage {cover:.0%}; texture {rms_t:.3f} px")
+        print(
+            f"{cctv_hubs['codec']} {n}: circle {rms:.3f} px RMS (max {e.max():.3f}), coverage {cover:.0%}; "
+            f"texture {rms_t:.3f} px"
+        )
         assert kind == "circle" and rms <= 0.3 and cover >= 0.9
         assert set(auto[n][0].lost.values()) <= {"outside_image"}
 
@@ -465,7 +492,9 @@ def test_real_cctv_dublin_car_followed():
     v = open_video(Path(__file__).parent / "data/safecross-dublin/example.mp4")
     conf = load_defaults("track")
     conf["progress"] = False
-    s, kind = track_points(v.frames, [{"name": "car", "frame": 0, "px": (183, 154), "body": "vehicle", "radius": 10}], conf)["car"]
+    s, kind = track_points(
+        v.frames, [{"name": "car", "frame": 0, "px": (183, 154), "body": "vehicle", "radius": 10}], conf
+    )["car"]
     fr = np.array([x.frame for x in s])
     uv = np.array([[x.u, x.v] for x in s])
     assert len(v) == 217 and len(s) >= 0.9 * len(v)

@@ -33,6 +33,10 @@ def load_pipeline(path) -> tuple[tuple, dict]:
         registry.get(s, f"{path}: stages")
     doc.pop("description", None)
     registry.check_config_tables(doc, f"{path}: table")
+    from vidrecon.config import deep_merge, load_defaults
+
+    for name, table in doc.items():  # a misspelled setting is an error here, naming the file
+        deep_merge(load_defaults(name), table, f"{path}: [{name}]")
     return stages, doc
 
 
@@ -88,14 +92,19 @@ def summary(out_dir) -> str:
 
     rd = RunDir(out_dir)
     cal = rd.read_calibration()
-    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points"]
+    lines = [
+        f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points"
+    ]
     if rd.tracks.exists():
         lines.append(tracking_summary(out_dir))
     if rd.motion.exists():
         mo = rd.read_motion()
         lo, hi = mo["speed_ci95_mps"]
-        lines.append(f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
-                     f"({mo['speed_definition']})")
+        lines.append(
+            f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, "
+            f"95% [{lo:.3f}, {hi:.3f}] m/s "
+            f"({mo['speed_definition']})"
+        )
     for w in cal["warnings"]:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
@@ -119,9 +128,12 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         v_true = truth.get("speed_at_impact_mps", truth.get("speed_mps"))
         v = mo["speed_at_impact_mps"]
         print(summary(out))
-        print(f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} %"
-              f"{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}")
-        print(f"outputs: {out}/calibration.json tracks.csv motion.json run.mcap (open in Foxglove) overlay.mp4 motion.png")
+        print(
+            f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} "
+            f"%{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}"
+        )
+        names = [rd.path(a).name for n in STAGES for a in registry.get(n).writes if rd.path(a).exists()]
+        print(f"outputs: {out}/ " + " ".join(names) + f" ({rd.run_mcap.name}: open in Foxglove)")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
             sim = RunDir(registry.run_stage("simulate", load_case(case), out).parent).read_sim()
@@ -131,7 +143,7 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
                   + ", ".join(f"{q} RMS {1000 * c['rms_m']:.1f} mm" for q, c in cps.items())
                   + "; after first contact: head-vehicle " + _s(ev.get("head_vehicle_contact_s"))
                   + ", head-ground " + _s(ev.get("head_ground_contact_s"))
-                  + f" -> {out}/sim.json, sim.mcap")
+                  + f" -> {rd.sim}, {rd.sim_mcap.name}")
     return 0
 
 

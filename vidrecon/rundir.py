@@ -50,7 +50,22 @@ SIDECARS = {"tracks": "tracks_meta", "vehicle_motion": "vehicle_motion_meta"}
 
 # tracks.csv columns, in order (u_std, v_std, n_runs from repeated tracking; target quadrant|circle|blob|texture;
 # segment: index of the run of consecutive frames)
-TRACK_COLUMNS = ["name", "frame", "t", "u", "v", "x", "y", "z", "quality", "u_std", "v_std", "n_runs", "target", "segment"]
+TRACK_COLUMNS = [
+    "name",
+    "frame",
+    "t",
+    "u",
+    "v",
+    "x",
+    "y",
+    "z",
+    "quality",
+    "u_std",
+    "v_std",
+    "n_runs",
+    "target",
+    "segment",
+]
 # tracks_lost.csv: one row per frame without a row in tracks.csv, with the reason (vidrecon.track.LOST_REASONS);
 # documented in tracks.meta.json ("lost_frames")
 LOST_COLUMNS = ["name", "frame", "t", "reason"]

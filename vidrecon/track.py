@@ -63,19 +63,36 @@ LOST_HEADER = LOST_COLUMNS
 
 # why a frame has no row (tracks_lost.csv); with the settings that may help when it happens often
 LOST_REASONS = {
-    "outside_image": ("the predicted position is outside the image (or too near its edge for the template)",
-                      "pick the point in a frame where it is well inside the image"),
-    "low_ncc": ("no template match reached min_ncc (reacquire_ncc while searching for a lost point)",
-                "min_ncc, reacquire_ncc (lower), template_radius_px (other size), search_first_px (larger for fast motion)"),
-    "occluded": ("matched, but the centre check failed: point symmetry (quadrant), ECC with the first template (texture)",
-                 "texture: drift_ref_ncc (lower) or drift_correction = false; quadrant: min_symmetry, symmetry_drop"),
-    "forward_backward": ("Lucas-Kanade failed its forward-backward check (or disagreed with the saddle) and no match "
-                         "was found around the velocity prediction", "fb_max_px, lk_agree_px (larger), predictor = \"velocity\""),
-    "identity_gate": ("a match was rejected as another target: outside the motion model's gate, on another tracked or "
-                      "reference point, or where a static look-alike stands", "gate_sigma, model_accel_px (larger)"),
-    "stopped_dead": ("re-acquired on something that stood still while the point (declared moving) was predicted to move",
-                     "stop_ratio, stop_min_px; or the body is not moving (body static)"),
-    "runs_disagree": ("the repeated runs found it in different places, or too few runs found it", "outlier_px, min_runs, repeats"),
+    "outside_image": (
+        "the predicted position is outside the image (or too near its edge for the template)",
+        "pick the point in a frame where it is well inside the image",
+    ),
+    "low_ncc": (
+        "no template match reached min_ncc (reacquire_ncc while searching for a lost point)",
+        "min_ncc, reacquire_ncc (lower), template_radius_px (other size), search_first_px (larger for fast motion)",
+    ),
+    "occluded": (
+        "matched, but the centre check failed: point symmetry (quadrant), ECC with the first template (texture)",
+        "texture: drift_ref_ncc (lower) or drift_correction = false; quadrant: min_symmetry, symmetry_drop",
+    ),
+    "forward_backward": (
+        "Lucas-Kanade failed its forward-backward check (or disagreed with the saddle) and no match "
+        "was found around the velocity prediction",
+        'fb_max_px, lk_agree_px (larger), predictor = "velocity"',
+    ),
+    "identity_gate": (
+        "a match was rejected as another target: outside the motion model's gate, on another tracked or "
+        "reference point, or where a static look-alike stands",
+        "gate_sigma, model_accel_px (larger)",
+    ),
+    "stopped_dead": (
+        "re-acquired on something that stood still while the point (declared moving) was predicted to move",
+        "stop_ratio, stop_min_px; or the body is not moving (body static)",
+    ),
+    "runs_disagree": (
+        "the repeated runs found it in different places, or too few runs found it",
+        "outlier_px, min_runs, repeats",
+    ),
     "gave_up": ("lost for more than max_lost_frames before: not searched any more", "max_lost_frames (larger)"),
 }
 
@@ -233,7 +250,11 @@ def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None)
     symmetry `circle_min_symmetry` (a hub in the CCTV sample: 0.95 and 0.99). Blobs (an unmarked
     head) are not chosen automatically: set target = "blob" (real heads are rarely round enough)."""
     q, s = locate_saddle(img, p, conf, sigma, radius)
-    if q is not None and s >= conf["saddle_min_strength"] and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]:
+    if (
+        q is not None
+        and s >= conf["saddle_min_strength"]
+        and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]
+    ):
         return "quadrant", q
     r = int(template_radius or conf["template_radius_px"])
     q, sc = radial_center(img, p, r, 0.0, max_shift=conf["circle_pick_search_px"])
@@ -263,12 +284,14 @@ class _Run:
     lin: np.ndarray = field(default_factory=lambda: np.eye(2, dtype=np.float32))
     gap: int = 0  # consecutive lost frames
     seg: int = 0  # index of the current run of consecutive found frames
-    reacquired: dict = field(default_factory=dict)  # segment -> px from the extrapolated position where it was re-acquired
+    # segment -> px from the extrapolated position where it was re-acquired
+    reacquired: dict = field(default_factory=dict)
     seg_of: dict = field(default_factory=dict)  # frame -> segment
     steps: int = 0  # successful steps since the start
     done: bool = False
     out: dict = field(default_factory=dict)  # frame -> (u, v, quality)
-    moving: bool = False  # declared moving (body vehicle, pedestrian_head, free): a dead stop after re-acquisition is cut
+    # declared moving (body vehicle, pedestrian_head, free): a dead stop after re-acquisition is cut
+    moving: bool = False
     hist: list = field(default_factory=list)  # (frame, u, v) of found frames, in tracking order (motion model)
     lost: dict = field(default_factory=dict)  # frame -> reason the point has no position there
     last_img: object = None  # image of the last found frame (static look-alike check)
@@ -425,7 +448,8 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
 
 
 def _anchor(run, img, p, score, wide, lk_pred, conf):
-    """Centre model at the NCC match p and its checks: ((q, score, anchor, affine part or None), None) or (None, reason)."""
+    """Centre model at the NCC match p and its checks: ((q, score, anchor, affine part or None),
+    None) or (None, reason)."""
     if run.kind == "quadrant":
         q, s = _saddle_at(img, p, run.saddle_sigma, run.saddle_radius, conf["saddle_max_shift_px"])
         if q is None or s < conf["saddle_min_strength"]:
@@ -433,7 +457,9 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
         sym = point_symmetry(img, q, conf["symmetry_radius_px"])
         need = min(conf["min_symmetry"], run.sym_ref - conf["symmetry_drop"])
         if wide:
-            need = min(conf["min_symmetry"] + 0.5 * (1 - conf["min_symmetry"]), run.sym_ref - 0.5 * conf["symmetry_drop"])
+            need = min(
+                conf["min_symmetry"] + 0.5 * (1 - conf["min_symmetry"]), run.sym_ref - 0.5 * conf["symmetry_drop"]
+            )
         if sym < need:
             return None, "occluded"
         if np.isfinite(lk_pred[0]) and np.hypot(*(q - lk_pred)) > conf["lk_agree_px"]:
@@ -447,7 +473,10 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
             sym = point_symmetry(img, q, run.r)
             need = min(conf["circle_min_symmetry"], run.sym_ref - conf["symmetry_drop"])
             if wide:
-                need = min(conf["circle_min_symmetry"] + 0.5 * (1 - conf["circle_min_symmetry"]), run.sym_ref - 0.5 * conf["symmetry_drop"])
+                need = min(
+                    conf["circle_min_symmetry"] + 0.5 * (1 - conf["circle_min_symmetry"]),
+                    run.sym_ref - 0.5 * conf["symmetry_drop"],
+                )
             if sc < conf["circle_min_radial"] or sym < need:
                 return None, "occluded"
             return (q, score, max(0.0, sym), None), None
@@ -536,7 +565,11 @@ def _step(run, img, k, lk_pred, conf, others):
         sigma = None
         if lost and len(run.hist) >= 2:
             pred, sigma = _model(run.hist, k, conf)
-        search = conf["search_velocity_px"] + float(np.abs(run.vel).max()) * (0.5 + run.gap) + conf["reacquire_grow_px"] * run.gap
+        search = (
+            conf["search_velocity_px"]
+            + float(np.abs(run.vel).max()) * (0.5 + run.gap)
+            + conf["reacquire_grow_px"] * run.gap
+        )
         wide = lost or run.steps < 2
         if run.steps < 2 and not lost:  # no velocity yet: the point may move far in one frame (CCTV)
             search = max(search, conf["search_first_px"])
@@ -546,7 +579,9 @@ def _step(run, img, k, lk_pred, conf, others):
     if m is None and not lost and run.steps >= 2 and np.abs(run.vel).max() > conf["search_px"]:
         # CCTV drops and repeats frames: try "the point moved twice as far" and "it did not move"
         for mult in (2.0, 0.0):
-            m2, _ = _measure(run, img, run.pos + run.vel * mult, conf["search_px"], False, np.full(2, np.nan), conf, (others, None))
+            m2, _ = _measure(
+                run, img, run.pos + run.vel * mult, conf["search_px"], False, np.full(2, np.nan), conf, (others, None)
+            )
             if m2 is not None:
                 m, timing = m2, True
                 break
@@ -661,7 +696,8 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                 continue
             img, prev = frames[k], frames[k - d]
             tracking = [r for r in act if r.gap == 0]
-            lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2), np.nan)
+            lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2),
+                                                                                                  np.nan)
             lk_of = {id(r): lk[i] for i, r in enumerate(tracking)}
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
@@ -672,7 +708,10 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                 if progress and r.run == 0:
                     progress()
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
-    return {pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf, n), kinds[pt["name"]]) for pt in points}
+    return {
+        pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf, n), kinds[pt["name"]])
+        for pt in points
+    }
 
 
 def _drop_mistaken_reacquisitions(runs, sep_px):
@@ -750,7 +789,8 @@ def _merge(runs, n_rep, conf, n_frames):
 
 def track_point(frames, start_frame, start_px, conf, target="auto", radius=None, progress=None, repeats=1):
     """Track one point from (start_frame, start_px); returns (samples sorted by frame, target kind)."""
-    res = track_points(frames, [{"name": "p", "frame": start_frame, "px": start_px, "target": target, "radius": radius}],
+    res = track_points(frames,
+                       [{"name": "p", "frame": start_frame, "px": start_px, "target": target, "radius": radius}],
                        conf, repeats, progress)
     return res["p"]
 
@@ -779,11 +819,31 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             raise VidreconError(f"track.{t.name}.frame: {t.frame} is past the last frame ({len(video) - 1})")
     from tqdm import tqdm
 
-    bar = tqdm(total=len(todo) * (len(video) - 1), desc="tracking", unit="pt-frame", file=sys.stderr, disable=not conf["progress"])
+    bar = tqdm(
+        total=len(todo) * (len(video) - 1),
+        desc="tracking",
+        unit="pt-frame",
+        file=sys.stderr,
+        disable=not conf["progress"],
+    )
     keep_clear = [r.px for r in case.reference_points if r.px is not None]
-    res = track_points(video.frames, [{"name": t.name, "frame": t.frame, "px": t.px, "target": t.target, "body": t.body,
-                                       "radius": t.template_radius_px} for t in todo], conf, progress=lambda: bar.update(1),
-                       keep_clear=keep_clear)
+    res = track_points(
+        video.frames,
+        [
+            {
+                "name": t.name,
+                "frame": t.frame,
+                "px": t.px,
+                "target": t.target,
+                "body": t.body,
+                "radius": t.template_radius_px,
+            }
+            for t in todo
+        ],
+        conf,
+        progress=lambda: bar.update(1),
+        keep_clear=keep_clear,
+    )
     bar.close()
     rows, lost_rows, kinds, warnings = [], [], {}, []
     for t in todo:
@@ -804,21 +864,35 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                          _f(s.u_std, ".4f"), _f(s.v_std, ".4f"), s.n_runs, kinds[t.name], s.segment])
     prov = provenance({"case": case.path, "video": case.video, "calibration": rd.calibration})
     counts = {n: lost_counts(res[n][0].lost) for n in res}
-    meta = {"provenance": prov, "targets": dict(kinds), "repeats": conf["repeats"],
-            "columns": {"name": "track point name (case track[].name)", "frame": "frame index from 0",
-                        "t": "s from the first frame (container timestamps or case fps)",
-                        "u": "px, OpenCV convention (origin at the centre of the top-left pixel), mean over runs",
-                        "v": "px, as u", "x": "m, world, on the point's declared plane", "y": "m, as x", "z": "m, as x",
-                        "quality": "0..1 = NCC peak x anchor score, mean over runs",
-                        "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)", "v_std": "px, as u_std",
-                        "n_runs": "runs averaged in this frame",
-                        "target": "target kind tracked: quadrant | circle | blob | texture",
-                        "segment": "index (0, 1, ...) of the run of consecutive frames; a new segment follows lost frames"},
-            "lost_frames": {"file": rd.tracks_lost.name, "columns": {"name": "track point", "frame": "frame index",
-                                                                     "t": "s", "reason": "why there is no row"},
-                            "reasons": {k: {"meaning": v[0], "settings_to_try": v[1]} for k, v in LOST_REASONS.items()},
-                            "counts": counts},
-            "warnings": warnings}
+    meta = {
+        "provenance": prov,
+        "settings": conf,
+        "targets": dict(kinds),
+        "repeats": conf["repeats"],
+        "columns": {
+            "name": "track point name (case track[].name)",
+            "frame": "frame index from 0",
+            "t": "s from the first frame (container timestamps or case fps)",
+            "u": "px, OpenCV convention (origin at the centre of the top-left pixel), mean over runs",
+            "v": "px, as u",
+            "x": "m, world, on the point's declared plane",
+            "y": "m, as x",
+            "z": "m, as x",
+            "quality": "0..1 = NCC peak x anchor score, mean over runs",
+            "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)",
+            "v_std": "px, as u_std",
+            "n_runs": "runs averaged in this frame",
+            "target": "target kind tracked: quadrant | circle | blob | texture",
+            "segment": "index (0, 1, ...) of the run of consecutive frames; a new segment follows lost frames",
+        },
+        "lost_frames": {
+            "file": rd.tracks_lost.name,
+            "columns": {"name": "track point", "frame": "frame index", "t": "s", "reason": "why there is no row"},
+            "reasons": {k: {"meaning": v[0], "settings_to_try": v[1]} for k, v in LOST_REASONS.items()},
+            "counts": counts,
+        },
+        "warnings": warnings,
+    }
     rd.write_tracks_lost(lost_rows)
     return rd.write_tracks(rows, meta, HEADER)
 
@@ -838,9 +912,12 @@ def short_track_warning(name, body, samples, n_frames, conf) -> str | None:
         return None
     c = lost_counts(samples.lost)
     tips = "; ".join(f"{k}: {LOST_REASONS[k][1]}" for k in list(c)[:3] if k in LOST_REASONS)
-    return (f"track: {name} has rows in only {len(samples)} of {n_frames} frames (lost: "
-            + ", ".join(f"{v} {k}" for k, v in c.items()) + f"). Settings to try ([track] in a --config TOML or the "
-            f"case's \"config\"): {tips}. The other stages still run; see overlay.mp4 / run.mcap for where it was lost.")
+    return (
+        f"track: {name} has rows in only {len(samples)} of {n_frames} frames (lost: "
+        + ", ".join(f"{v} {k}" for k, v in c.items())
+        + f"). Settings to try ([track] in a --config TOML or the "
+        f'case\'s "config"): {tips}. The other stages still run; see overlay.mp4 / run.mcap for where it was lost.'
+    )
 
 
 def load_lost(out_dir) -> dict:
@@ -875,7 +952,9 @@ def tracking_summary(out_dir) -> str:
     for n in list(tr) + [n for n in lost if n not in tr]:
         k = len(tr[n]["frame"]) if n in tr else 0
         c = lost_counts(lost.get(n, {}))
-        lines.append(f"tracked {n}: {k} frames" + (" (lost " + ", ".join(f"{v} {r}" for r, v in c.items()) + ")" if c else ""))
+        lines.append(
+            f"tracked {n}: {k} frames" + (" (lost " + ", ".join(f"{v} {r}" for r, v in c.items()) + ")" if c else "")
+        )
     return "\n".join(lines)
 
 

@@ -26,9 +26,10 @@ def test_cli_speed_on_bundled_cctv(cctv_run, capsys):
         assert abs(r["speed_mps"] / vt - 1) <= 0.01 and lo <= vt <= hi
     assert b["time_s"] == pytest.approx(9 / 25, abs=1e-9) and b["frame_intervals"] == 9
     assert d["timing"]["duplicate_frames"] == [] and d["timing"]["drops"] == []
-    # the hub is tracked as a circle target (radial-symmetry centre): the pick error does not enter
-    # (for a texture target it does: test_speed_texture_pick_counted); the interval still covers the truth
-    assert a["uncertainty"]["pick_std_mps"] == 0
+    # the hub is tracked as a circle target (radial-symmetry centre): the pick error does not enter, the centre
+    # model's offset (centre_sigma_px) does; for a texture target the pick error does
+    # (test_speed_texture_pick_counted); the interval still covers the truth
+    assert 0 < a["uncertainty"]["pick_std_mps"] and a["uncertainty"]["centre_sigma_px"] > 0
 
 
 @pytest.fixture(scope="module")

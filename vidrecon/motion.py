@@ -106,7 +106,7 @@ def along_track(case, geo, ref, conf, timing):
                           f"({m.fit.label}, {len(t)} frames) {where}",
             "uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                             "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
-                            "texture_target": geo.is_texture(ref)},
+                            "centre_sigma_px": conf["centre_sigma_px"], "texture_target": geo.is_texture(ref)},
             "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
 
 
@@ -270,6 +270,7 @@ def _vehicle(case, geo, tr, ref, conf, timing):
         "speed_definition": definition,
         "speed_uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                               "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
+                              "centre_sigma_px": conf["centre_sigma_px"],
                               "texture_targets": [n for n in [ref] if geo.is_texture(n)]},
         "speed_series": {"definition": f"dX/dt of {ref} ({mx.fit.label}) at each tracked frame, m/s, 95 % interval",
                          **{("speed_mps" if k == "value" else k): v_ for k, v_ in series.items()}},

@@ -134,16 +134,17 @@ def producer(artifact: str) -> Stage:
 # --------------------------------------------------------------------------------------------
 register(Stage("calibrate", "vidrecon.calibrate.stage:main", reads=(), writes=("calibration",),
                help="camera pose/intrinsics from reference points -> calibration.json"))
-register(Stage("track", "vidrecon.track:main", reads=("calibration",), writes=("tracks", "tracks_meta"),
+register(Stage("track", "vidrecon.track:main", reads=("calibration",), writes=("tracks", "tracks_meta", "tracks_lost"),
                help="track picked points through the video -> tracks.csv"))
 register(Stage("motion", "vidrecon.motion:main", reads=("calibration", "tracks"),
                writes=("motion", "vehicle_motion", "vehicle_motion_meta"),
                help="fit X/Z/pitch with model selection, speed at impact with 95% interval -> motion.json"))
 register(Stage("speed", "vidrecon.speed:main", reads=("calibration", "tracks"), writes=("speed",), config="motion",
                help="speed of a tracked point (CCTV) between two frames and along the track -> speed.json"))
-register(Stage("log", "vidrecon.log:main", reads=("calibration", "tracks"), optional_reads=("motion",),
+register(Stage("log", "vidrecon.log:main", reads=("calibration", "tracks"), optional_reads=("motion", "tracks_lost"),
                writes=("run_mcap",), help="everything of the run in one MCAP file for Foxglove -> run.mcap"))
-register(Stage("report", "vidrecon.report:main", reads=("calibration", "tracks"), optional_reads=("motion",),
+register(Stage("report", "vidrecon.report:main", reads=("calibration", "tracks"),
+               optional_reads=("motion", "tracks_lost"),
                writes=("overlay", "motion_png"), help="overlay.mp4 (tracked + fitted points) and motion.png (fits)"))
 register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motion",),
                optional_reads=("tracks", "motion"),

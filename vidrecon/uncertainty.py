@@ -130,9 +130,13 @@ class Geometry:
             for c in jackknife_cameras(self.calib):
                 out.append({n: self.world(n, cam=c) for n in names})
         elif source == "pick":
-            sig = float(self.conf["pick_sigma_px"])
-            tex = [n for n in names if self.is_texture(n)]
-            if sig > 0 and tex:
+            # texture targets carry the pick error; circle and blob targets the offset of their centre model
+            # from the intended point (an ellipse's centre is not the image of the circle's centre; rims, blur)
+            sigs = {n: float(self.conf["pick_sigma_px"]) if self.is_texture(n)
+                    else float(self.conf.get("centre_sigma_px", 0.0)) if self.kinds.get(n) in ("circle", "blob")
+                    else 0.0 for n in names}
+            tex = [n for n in names if sigs[n] > 0]
+            if tex:
                 rng = np.random.default_rng(self.seed + 1)
                 R = self.cam.R
                 f = 0.5 * (self.cam.fx + self.cam.fy)
@@ -144,7 +148,7 @@ class Geometry:
                         fr = self.tr[n]["frame"]
                         i = int(np.argmin(np.abs(fr - tp.frame)))
                         depth = float(self.cam.depth(W[i][None])[0])
-                        du, dv = rng.normal(0.0, sig, 2)
+                        du, dv = rng.normal(0.0, sigs[n], 2)
                         off = depth / f * (du * R[0] + dv * R[1])  # world offset of the picked point
                         uv = self.cam.project(W + off)
                         d[n] = self.world(n, uv=uv)

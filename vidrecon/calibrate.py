@@ -819,6 +819,12 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         if 100 * f_std / cam.fx > conf["focal_std_warn_pct"]:
             warns.append(f"the focal length is poorly determined: {cam.fx:.0f} +/- {f_std:.0f} px "
                          f"({100 * f_std / cam.fx:.1f} %); add reference points spread in depth or give the intrinsics")
+    from vidrecon import worldcheck
+
+    world_frame = {"checked": False, "why": "scale-only method: no pose to check"}
+    if info["method"] not in ("scale_bar", "two_pair"):
+        ww, world_frame = worldcheck.check(cam, world[used], px[used], case, conf)
+        warns += ww
     pw, planes = plane_report(cam, cov, free, case, conf, float(np.median(np.linalg.norm(world - cam.position, axis=1))))
     warns += pw
     norms = np.linalg.norm(res, axis=1)
@@ -842,6 +848,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         "planes": planes,
         "track_sigma_px": conf["track_sigma_px"],
         "warnings": warns,
+        "world_frame": world_frame,
         "notes": {k: v for k, v in info.items() if k not in ("free_parameters", "sigma_px", "method")},
         "conventions": "pose: X_cam = R X_world + t (OpenCV); pixels: origin at the centre of the top-left pixel; "
                        "dist: OpenCV [k1, k2, p1, p2, k3]",

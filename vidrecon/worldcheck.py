@@ -1,0 +1,154 @@
+"""World-frame sanity checks on a solved camera: is the reference set's frame the README's
+convention (X along travel, Z up, Y lateral, right-handed, metres), and does the scene make sense?
+
+Called by the calibrate stage after the pose is solved and before the tracked planes are used.
+
+  left-handed set, non-coplanar points  the 3x3 part M = K R of a DLT projection matrix (sign
+                                        fixed so that the points lie in front of the camera) has
+                                        det M = fx fy det R: negative means the reference frame is
+                                        a mirror image of a right-handed one -> error
+  left-handed set, coplanar ground      a mirror image of a ground survey is fitted exactly by a
+                                        camera reflected through the ground: the camera ends up
+                                        below the ground -> error (flip an axis)
+  camera below the ground               non-coplanar set: error when world Z also points down in
+                                        the image (Z axis flipped), else a warning (a camera in a
+                                        cutting below the surveyed points is possible)
+  tracked plane beyond the ground       the pick's ray meets the ground before the tracked plane,
+                                        i.e. the tracked point would be underground (the sign of
+                                        d in [a, b, c, d] is the usual slip) -> error when the
+                                        reference points define the ground (coplanar), else warning
+  tracked plane behind the camera       raised by calibrate.check_plane_visible
+  world Z down in the image             warning (a camera mounted upside down is rare)
+
+"ground": the plane of the reference points when they are (nearly) coplanar and not steep (normal
+within `ground_max_tilt_deg` of Z), else the horizontal level shared by the most reference points
+(>= 3 within 2 cm: floor targets, road markings), else the lowest one.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from vidrecon.errors import VidreconError
+
+CONVENTION = "the README's convention: X along travel, Z up, Y lateral, right-handed, metres"
+FLIP_Y = ("flip the Y axis: negate y of every reference point (and b of each track plane [a, b, c, d]) -- "
+          + CONVENTION)
+
+
+def _plane(world):
+    c = world.mean(0)
+    _, s, vt = np.linalg.svd(world - c)
+    n = vt[-1]
+    rms = float(s[-1] / np.sqrt(len(world)))
+    return (n if n[2] >= 0 else -n), c, rms, s
+
+
+def dlt_handedness(world, px):
+    """sign(det M) of the DLT projection matrix with the points in front of the camera (+1 right-
+    handed, -1 mirrored), and the DLT's RMS reprojection error (px); (0, inf) when undetermined."""
+    world, px = np.asarray(world, float), np.asarray(px, float)
+    if len(world) < 6:
+        return 0, float("inf")
+    # Hartley normalisation for conditioning (both similarities have positive determinant)
+    cw, sw = world.mean(0), np.sqrt(np.mean(np.sum((world - world.mean(0)) ** 2, 1))) / np.sqrt(3)
+    cp, sp = px.mean(0), np.sqrt(np.mean(np.sum((px - px.mean(0)) ** 2, 1))) / np.sqrt(2)
+    if sw <= 0 or sp <= 0:
+        return 0, float("inf")
+    Wn, Pn = (world - cw) / sw, (px - cp) / sp
+    X = np.column_stack([Wn, np.ones(len(Wn))])
+    rows = []
+    for Xi, (u, v) in zip(X, Pn):
+        rows.append(np.concatenate([Xi, np.zeros(4), -u * Xi]))
+        rows.append(np.concatenate([np.zeros(4), Xi, -v * Xi]))
+    _, sv, vt = np.linalg.svd(np.asarray(rows))
+    P = vt[-1].reshape(3, 4)
+    w = X @ P[2]
+    if np.median(w) < 0:
+        P, w = -P, -w
+    if np.any(np.abs(w) < 1e-12):
+        return 0, float("inf")
+    proj = (X @ P[:2].T) / w[:, None]
+    rms = float(np.sqrt(np.mean(np.sum((proj - Pn) ** 2, 1)))) * sp
+    d = np.linalg.det(P[:, :3])
+    return (1 if d > 0 else -1), rms
+
+
+def check(cam, world, px, case, conf) -> tuple[list, dict]:
+    """Raise VidreconError for a frame that cannot be right; return (warnings, info) otherwise.
+    cam: the solved Camera; world (N,3) m, px (N,2) px of the reference points used."""
+    world, px = np.asarray(world, float).reshape(-1, 3), np.asarray(px, float).reshape(-1, 2)
+    warns, info = [], {"checked": True, "convention": CONVENTION}
+    if len(world) < 3:
+        return warns, info
+    tilt_max = float(conf.get("ground_max_tilt_deg", 20.0))
+    tol = float(conf.get("ground_tolerance_m", 0.1))
+    n, c, rms, s = _plane(world)
+    flat = rms < 0.01 or s[2] < 0.03 * s[0]  # a ground survey with camber / kerbs is still flat
+    tilt = float(np.degrees(np.arccos(min(1.0, abs(n[2])))))
+    ground_defined = flat and s[1] > 0.1 * s[0] and tilt <= tilt_max
+    if ground_defined:
+        g_n, g_d, src = n, float(n @ c), f"the plane of the reference points, tilted {tilt:.1f} deg"
+    else:
+        z = world[:, 2]
+        counts = np.array([np.sum(np.abs(z - zi) < 0.02) for zi in z])
+        if counts.max() >= 3:  # the level most reference points share (floor targets, road markings)
+            level = float(np.median(z[np.abs(z - z[np.argmax(counts)]) < 0.02]))
+            g_n, g_d, src = np.array([0.0, 0.0, 1.0]), level, f"z = {level:.3f} m, the level of {counts.max()} reference points"
+        else:
+            level = float(z.min())
+            g_n, g_d, src = np.array([0.0, 0.0, 1.0]), level, f"z = {level:.3f} m, the lowest reference point"
+    pos = cam.position
+    h = float(g_n @ pos - g_d)
+    info.update({"ground": {"normal": g_n.tolist(), "d_m": g_d, "from": src}, "camera_height_m": h})
+    up_img = float(cam.R[1] @ np.array([0.0, 0.0, 1.0]))  # camera y (image down) . world Z
+    info["world_z_in_image"] = "up" if up_img < 0 else "down"
+    hand, dlt_rms = (0, float("inf")) if flat else dlt_handedness(world, px)
+    if hand:
+        info["handedness_test"] = {"det_sign": hand, "dlt_rms_px": dlt_rms}
+    trust = hand != 0 and dlt_rms < max(3.0, 0.01 * max(cam.width or 0, cam.height or 0))
+    if trust and hand < 0:
+        raise VidreconError(
+            "reference_points: the reference set is left-handed (a mirror image of a right-handed frame: the DLT "
+            f"projection matrix has det < 0, fitting to {dlt_rms:.2f} px); survey exports often have Y pointing the "
+            "other way. Fix: " + FLIP_Y + " (or flip X, whichever points the wrong way)")
+    if h < -tol:
+        where = (f"the calibrated camera is {-h:.2f} m below the ground ({src}), which it sees from beneath")
+        if ground_defined:
+            raise VidreconError(
+                f"reference_points: {where}: a coplanar ground survey in a left-handed frame (e.g. Y pointing away "
+                "from the camera with X along travel and Z up) is fitted exactly by a camera mirrored through the "
+                "ground. Fix: " + FLIP_Y)
+        if up_img > 0:
+            raise VidreconError(
+                f"reference_points: {where}, and world Z points down in the image: the survey's Z axis points "
+                "down. Fix: negate z (and y, to stay right-handed) of every reference point and track plane -- "
+                + CONVENTION)
+        warns.append(f"{where}: check the survey's Z axis ({CONVENTION}); ignore if the camera really is below "
+                     "the surveyed points")
+    elif up_img > 0.5:
+        warns.append("world Z points down in the image (the camera would be upside down): check the survey's Z axis "
+                     f"({CONVENTION})")
+    # tracked planes: where does the pick's ray meet them, relative to the ground?
+    for t in case.track:
+        if t.px is None:
+            continue
+        o, d = cam.rays(np.asarray(t.px, float)[None])
+        d = d[0]
+        pn, pd = np.asarray(t.plane[:3], float), float(t.plane[3])
+        den = float(d @ pn)
+        if abs(den) < 1e-12:
+            continue  # edge-on: check_plane_visible reports it
+        s_pl = (pd - float(pn @ o)) / den
+        if s_pl <= 0:
+            continue  # behind the camera: check_plane_visible reports it
+        p = o + s_pl * d
+        below = float(g_n @ p - g_d)
+        if h > 0 and below < -max(tol, 0.02 * s_pl):
+            msg = (f"track.{t.name}.plane: {np.round(t.plane, 4).tolist()} is met by the pick's line of sight "
+                   f"{-below:.2f} m beyond the ground ({src}): the point would be underground. Check the sign of d "
+                   "(a*x + b*y + c*z = d; a wheel hub at 0.33 m is [0, 0, 1, 0.33]) and that the plane's axes are "
+                   + CONVENTION)
+            if ground_defined:
+                raise VidreconError(msg)
+            warns.append(msg)
+    return warns, info

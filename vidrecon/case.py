@@ -33,101 +33,216 @@ import numpy as np
 from vidrecon.errors import CaseError
 
 BODIES = ("vehicle", "pedestrian_head", "static", "free")
+STAGES = ("calibrate", "track", "motion", "log", "report", "lens", "simulate", "throw")
+
+
+def _num(desc, **kw):
+    return {"type": "number", "description": desc, **kw}
+
+
+def _arr(desc, items, n=None, **kw):
+    d = {"type": "array", "items": items, "description": desc, **kw}
+    if n is not None:
+        d.update(minItems=n, maxItems=n)
+    return d
+
 
 _NUM = {"type": "number"}
-_PX = {"type": "array", "items": _NUM, "minItems": 2, "maxItems": 2}
-_NAME = {"type": "string", "minLength": 1, "pattern": r"^[A-Za-z0-9_.\-]+$"}
+_NAME_PATTERN = r"^[A-Za-z0-9_.\-]+$"
+_NAME = {"type": "string", "minLength": 1, "pattern": _NAME_PATTERN}
 
-SCHEMA = {
-    "type": "object",
-    "required": ["video", "reference_points", "track"],
-    "properties": {
-        "video": {"type": "string", "minLength": 1},
-        "fps": {"type": "number", "exclusiveMinimum": 0},
-        "camera": {
-            "oneOf": [
-                {"type": "string", "minLength": 1},
-                {
-                    "type": "object",
-                    "required": ["fx", "fy", "cx", "cy"],
-                    "properties": {
-                        "fx": {"type": "number", "exclusiveMinimum": 0},
-                        "fy": {"type": "number", "exclusiveMinimum": 0},
-                        "cx": _NUM,
-                        "cy": _NUM,
-                        "dist": {"type": "array", "items": _NUM, "minItems": 0, "maxItems": 8},
-                        "width": {"type": "integer", "minimum": 1},
-                        "height": {"type": "integer", "minimum": 1},
-                        "name": {"type": "string"},
-                    },
-                },
-            ]
-        },
-        "reference_points": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "required": ["name", "world"],
-                "properties": {
-                    "name": _NAME,
-                    "world": {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3},
-                    "frame": {"type": "integer", "minimum": 0},
-                    "px": _PX,
-                    "refine": {"type": "boolean"},
-                },
-            },
-        },
-        "track": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "required": ["name", "plane", "body"],
-                "properties": {
-                    "name": _NAME,
-                    "frame": {"type": "integer", "minimum": 0},
-                    "px": _PX,
-                    "plane": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4},
-                    "body": {"enum": list(BODIES)},
-                    "target": {"enum": ["auto", "quadrant", "texture"]},
-                    "template_radius_px": {"type": "integer", "minimum": 3, "maximum": 64},
-                },
-            },
-        },
-        "vehicle": {
-            "type": "object",
-            "required": ["reference"],
-            "properties": {
-                "reference": _NAME,
-                "pitch_pair": {"type": "array", "items": _NAME, "minItems": 2, "maxItems": 2},
-                "check_points": {"type": "array", "items": _NAME},
-            },
-        },
-        "impact_frame": {"type": "integer", "minimum": 0},
-        "pedestrian": {
-            "type": "object",
-            "properties": {
-                "height_m": {"type": "number", "exclusiveMinimum": 0.3, "maximum": 2.5},
-                "mass_kg": {"type": "number", "exclusiveMinimum": 5, "maximum": 250},
-            },
-        },
-        "calibration": {
-            "type": "object",
-            "additionalProperties": False,
-            "properties": {
-                "method": {"enum": ["auto", "scale_bar", "two_pair", "homography", "pnp", "dlt"]},
-                "distortion": {"enum": ["auto", "none", "k1", "k1k2", "k1k2k3", "full"]},
-                "refine": {"enum": ["scipy", "pycolmap"]},
-                "points": {"type": "array", "items": _NAME, "minItems": 2, "maxItems": 2},
-                "pairs": {"type": "array", "items": {"type": "array", "items": _NAME, "minItems": 2, "maxItems": 2},
-                          "minItems": 2, "maxItems": 2},
-                "plane": {"type": "array", "items": _NUM, "minItems": 4, "maxItems": 4},
-                "interpolation": {"enum": ["linear", "projective"]},
-            },
-        },
-        "config": {"type": "object"},
-        "notes": {"type": "string"},
+
+def _name(desc):
+    return {**_NAME, "description": desc}
+
+
+def _obj(desc, props, required=(), closed=True):
+    d = {"type": "object", "description": desc, "properties": props}
+    if required:
+        d["required"] = list(required)
+    if closed:
+        d["additionalProperties"] = False
+    return d
+
+
+_PX = _arr("pixel position [u, v] (px), OpenCV convention: origin at the centre of the top-left pixel, u right, "
+           "v down; optional until picked (`vidrecon pick`)", _NUM, 2)
+_PLANE = _arr("[a, b, c, d] with a*x + b*y + c*z = d (world metres; the normal [a, b, c] need not be unit)", _NUM, 4)
+
+SCHEMA = _obj("One video and what the user knows about it. World frame: X along vehicle travel, Z up, Y lateral, "
+              "right-handed, metres; times in seconds.", {
+    "video": {"type": "string", "minLength": 1,
+              "description": "video file or folder of numbered images, relative to the case file"},
+    "fps": _num("frame rate (frames/s); without it the container's timestamps are used (give it for high-speed "
+                "footage in a nominal 25/30 fps container, and for a folder of images)", exclusiveMinimum=0),
+    "camera": {
+        "description": "known intrinsics (inline), or the path of a camera profile JSON (`calib/NAME.json`, relative "
+                       "to the case file or the project); without it the focal length is estimated",
+        "oneOf": [
+            {"type": "string", "minLength": 1, "description": "path of a camera profile JSON"},
+            _obj("inline intrinsics (OpenCV pinhole model)", {
+                "fx": _num("focal length along u (px)", exclusiveMinimum=0),
+                "fy": _num("focal length along v (px)", exclusiveMinimum=0),
+                "cx": _num("principal point u (px)"),
+                "cy": _num("principal point v (px)"),
+                "dist": _arr("OpenCV distortion [k1, k2, p1, p2, k3] (or 8 with k4..k6); missing entries are 0",
+                             _NUM, minItems=0, maxItems=8),
+                "width": {"type": "integer", "minimum": 1, "description": "image width the intrinsics belong to (px)"},
+                "height": {"type": "integer", "minimum": 1, "description": "image height the intrinsics belong to (px)"},
+                "name": {"type": "string", "description": "free label of the camera"},
+            }, required=("fx", "fy", "cx", "cy")),
+        ],
     },
-}
+    "reference_points": _arr("surveyed points with known world coordinates, picked in the video (calibration)", _obj(
+        "one reference point", {
+            "name": _name("unique name (letters, digits, _ . -)"),
+            "world": _arr("world position [x, y, z] (m)", _NUM, 3),
+            "frame": {"type": "integer", "minimum": 0, "description": "frame the point is picked in (default 0)"},
+            "px": _PX,
+            "refine": {"type": "boolean", "description": "refine the pick to the target's sub-pixel centre (default: "
+                                                         "automatic; false keeps the pick as given)"},
+        }, required=("name", "world"))),
+    "track": _arr("points to follow through the video", _obj("one tracked point", {
+        "name": _name("unique name (letters, digits, _ . -)"),
+        "frame": {"type": "integer", "minimum": 0, "description": "frame the point is picked in; tracking starts there "
+                                                                  "(default 0)"},
+        "px": _PX,
+        "plane": {**_PLANE, "description": "the plane the point moves in, " + _PLANE["description"]
+                  + "; vehicle side at y = -0.85: [0, 1, 0, -0.85]; wheel hub at 0.33 m: [0, 0, 1, 0.33]"},
+        "body": {"enum": list(BODIES), "description": "what the point is on: vehicle, pedestrian_head, static (camera "
+                                                      "stability), free (a loose part in free flight: gravity check)"},
+        "target": {"enum": ["auto", "quadrant", "texture"],
+                   "description": "target kind: quadrant (black/white crash-test marker, saddle-point centre), texture "
+                                  "(any patch: NCC + affine ECC), auto (decided from the first frame; default)"},
+        "template_radius_px": {"type": "integer", "minimum": 3, "maximum": 64,
+                               "description": "template half-size (px) for this point; default config.track."
+                                              "template_radius_px"},
+    }, required=("name", "plane", "body"))),
+    "vehicle": _obj("staged test: which tracked points describe the vehicle (without this block the speed is "
+                    "measured along the track of one point)", {
+        "reference": _name("tracked point whose X(t), Z(t) are fitted (track[].name)"),
+        "pitch_pair": _arr("two tracked points on the vehicle whose line gives the pitch", _NAME, 2),
+        "check_points": _arr("tracked points predicted from the fitted motion and compared with their tracks", _NAME),
+        "profile": {"type": "string", "minLength": 1,
+                    "description": "simulate: vehicle profile (calib/vehicles/NAME.json or a name there)"},
+        "reference_in_profile_m": _arr("simulate: where the reference point sits on the profile [x_from_front_m, "
+                                       "z_from_ground_m] (m)", _NUM, 2),
+    }, required=("reference",)),
+    "impact_frame": {"type": "integer", "minimum": 0,
+                     "description": "frame of first contact; the speed is reported there (else at a stated time)"},
+    "pedestrian": _obj("the pedestrian (simulate)", {
+        "height_m": _num("standing height (m)", exclusiveMinimum=0.3, maximum=2.5),
+        "mass_kg": _num("mass (kg)", exclusiveMinimum=5, maximum=250),
+        "sex": {"enum": ["male", "female"], "description": "segment proportions (de Leva 1996); default male"},
+    }),
+    "calibration": _obj("how to calibrate (docs/calibration.md)", {
+        "method": {"enum": ["auto", "scale_bar", "two_pair", "homography", "pnp", "dlt"],
+                   "description": "auto picks pnp (intrinsics known), homography (coplanar points) or dlt"},
+        "distortion": {"enum": ["auto", "none", "k1", "k1k2", "k1k2k3", "full"],
+                       "description": "lens model fitted (auto: chosen by an F-test)"},
+        "refine": {"enum": ["scipy", "pycolmap"], "description": "refinement back-end"},
+        "points": _arr("scale_bar: the two reference points of the bar", _NAME, 2),
+        "pairs": _arr("two_pair: [[a1, a2], [a3, a4]]", _arr("one pair of reference points", _NAME, 2), 2),
+        "plane": {**_PLANE, "description": "scale_bar/two_pair: the plane the scale applies in (default the vehicle "
+                                           "reference's plane), " + _PLANE["description"]},
+        "interpolation": {"enum": ["linear", "projective"], "description": "two_pair: how the scale is carried to "
+                                                                           "the plane"},
+    }),
+    "config": {"type": "object", "description": "per-stage setting overrides {stage: {setting: value}} for the stages "
+                                                + ", ".join(STAGES) + "; vidrecon/defaults/STAGE.toml documents every "
+                                                "setting (e.g. {\"track\": {\"search_px\": 5}})",
+               "propertyNames": {"enum": list(STAGES)}},
+    "simulation": {"type": "object", "description": "simulate: scenario tables, and \"base\": \"pipelines/x.toml\" "
+                                                    "to start from (docs/simulate.md)"},
+    "notes": {"type": "string", "description": "free text"},
+}, required=("video", "reference_points", "track"))
+
+
+class _NonFinite:
+    """A NaN/Infinity token in the JSON text (Python's json accepts them; a case must not)."""
+
+    def __init__(self, token):
+        self.token = token
+
+
+def _non_finite(obj, path=""):
+    """JSON paths of NaN/Infinity/overflowing numbers in a parsed document."""
+    out = []
+    if isinstance(obj, _NonFinite):
+        out.append((path or "(top level)", f"{obj.token} is not allowed"))
+    elif isinstance(obj, float) and not np.isfinite(obj):
+        out.append((path or "(top level)", "the number overflows to infinity"))
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            out += _non_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            out += _non_finite(v, f"{path}[{i}]")
+    return out
+
+
+def parse_json_strict(path, text=None, what="case"):
+    """json.loads refusing NaN/Infinity (and numbers that overflow to inf) with the field named."""
+    path = Path(path)
+    if text is None:
+        try:
+            text = path.read_text()
+        except UnicodeDecodeError:
+            raise CaseError(path, "", f"not a text (UTF-8) JSON {what} file") from None
+        except OSError as e:
+            raise CaseError(path, "", f"cannot read: {e.strerror}") from None
+    try:
+        doc = json.loads(text, parse_constant=_NonFinite)
+    except json.JSONDecodeError as e:
+        raise CaseError(path, "", f"not valid JSON: line {e.lineno} column {e.colno}: {e.msg}") from None
+    except RecursionError:
+        raise CaseError(path, "", "not valid JSON: nested too deeply") from None
+    bad = _non_finite(doc)
+    if bad:
+        raise CaseError(path, bad[0][0], f"{bad[0][1]} (a finite number is needed)"
+                        + (f" (and {len(bad) - 1} more: {', '.join(b[0] for b in bad[1:4])})" if len(bad) > 1 else ""))
+    return doc
+
+
+def _subschema(err):
+    return err.schema if isinstance(err.schema, dict) else {}
+
+
+def _message(err) -> str:
+    """One schema error as 'field: what is wrong', naming unknown keys with the nearest valid one."""
+    import difflib
+
+    where = _field_path(err)
+    if err.validator == "additionalProperties":
+        props = list(_subschema(err).get("properties", {}))
+        extra = [k for k in err.instance if k not in props]
+        parts = []
+        for k in extra:
+            near = difflib.get_close_matches(str(k), props, n=1, cutoff=0.6)
+            key = f"{where}.{k}" if where != "(top level)" else str(k)
+            parts.append(f"{key}: unknown key" + (f" (did you mean {near[0]}?)" if near else
+                                                   f" (known: {', '.join(props)})"))
+        return "; ".join(parts)
+    if err.validator == "propertyNames":
+        allowed = list(_subschema(err).get("propertyNames", {}).get("enum", []))
+        bad = err.instance
+        near = difflib.get_close_matches(str(bad), allowed, n=1, cutoff=0.6)
+        return (f"{where}.{bad}: unknown stage" + (f" (did you mean {near[0]}?)" if near else "")
+                + f" (stages: {', '.join(allowed)})")
+    if err.validator == "enum" and isinstance(err.instance, str):
+        near = difflib.get_close_matches(err.instance, [str(x) for x in err.validator_value], n=1, cutoff=0.6)
+        return (f"{where}: '{err.instance}' is not one of {', '.join(map(str, err.validator_value))}"
+                + (f" (did you mean {near[0]}?)" if near else ""))
+    if err.validator == "oneOf" and err.context:
+        # camera: a string or an object -- report the branch matching the given type
+        best = [e for e in err.context if e.validator != "type"]
+        if not best:
+            return f"{where}: must be a profile path (string) or an object {{fx, fy, cx, cy, dist, ...}}"
+        return _message(best[0])
+    msg = err.message
+    if len(msg) > 160:
+        msg = msg[:157] + "..."
+    return f"{where}: {msg}"
 
 
 def _field_path(err) -> str:
@@ -135,6 +250,31 @@ def _field_path(err) -> str:
     for p in err.absolute_path:
         out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
     return out or "(top level)"
+
+
+def schema_errors(raw) -> list[str]:
+    """Every schema problem of a parsed case, one 'field: what' string each (unknown keys first)."""
+    validator = jsonschema.Draft202012Validator(SCHEMA)
+    errs = sorted(validator.iter_errors(raw), key=lambda e: (e.validator != "additionalProperties",
+                                                             list(map(str, e.absolute_path))))
+    msgs, suggested = [], set()
+    for e in errs:
+        if e.validator == "required":
+            missing = e.message.split("'")[1] if "'" in e.message else ""
+            if (_field_path(e), missing) in suggested:
+                continue  # already named as the likely typo of an unknown key
+        if e.validator == "additionalProperties":
+            import difflib
+
+            props = list(_subschema(e).get("properties", {}))
+            for k in e.instance:
+                if k not in props:
+                    for near in difflib.get_close_matches(str(k), props, n=1, cutoff=0.6):
+                        suggested.add((_field_path(e), near))
+        m = _message(e)
+        if m not in msgs:
+            msgs.append(m)
+    return msgs
 
 
 @dataclass
@@ -188,16 +328,24 @@ def _resolve_camera(case_path: Path, cam):
     if cam is None or isinstance(cam, dict):
         return cam
     for base in (case_path.parent, project_root()):
-        p = (base / cam).resolve()
-        if p.exists():
-            try:
-                prof = json.loads(p.read_text())
-            except json.JSONDecodeError as e:
-                raise CaseError(p, "", f"camera profile is not valid JSON: {e.msg} (line {e.lineno})") from None
-            intr = prof.get("camera", prof)
+        try:
+            p = (base / cam).resolve()
+            found = p.is_file()
+        except (OSError, ValueError):
+            raise CaseError(case_path, "camera", f"'{cam}' is not a usable path") from None
+        if found:
+            prof = parse_json_strict(p, what="camera profile")
+            intr = prof.get("camera", prof) if isinstance(prof, dict) else None
+            if not isinstance(intr, dict):
+                raise CaseError(p, "camera", "camera profile must be an object with fx, fy, cx, cy")
             missing = [k for k in ("fx", "fy", "cx", "cy") if k not in intr]
             if missing:
                 raise CaseError(p, "camera", f"camera profile lacks {', '.join(missing)}")
+            intr_schema = SCHEMA["properties"]["camera"]["oneOf"][1]
+            errs = [_message(e) for e in jsonschema.Draft202012Validator(
+                {**intr_schema, "additionalProperties": True}).iter_errors(intr)]
+            if errs:
+                raise CaseError(p, "", "camera profile: " + "; ".join(errs))
             intr = dict(intr)
             intr["profile"] = str(p)
             return intr
@@ -209,19 +357,20 @@ def load_case(path) -> Case:
     path = Path(path).resolve()
     if not path.exists():
         raise CaseError(path, "", "case file not found")
-    try:
-        raw = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise CaseError(path, "", f"not valid JSON: line {e.lineno} column {e.colno}: {e.msg}") from None
-    validator = jsonschema.Draft202012Validator(SCHEMA)
-    errs = sorted(validator.iter_errors(raw), key=lambda e: list(map(str, e.absolute_path)))
-    if errs:
-        msgs = [f"{_field_path(e)}: {e.message}" for e in errs]
-        raise CaseError(path, "", "invalid case:\n  " + "\n  ".join(msgs))
+    if path.is_dir():
+        raise CaseError(path, "", "is a folder, not a case file")
+    raw = parse_json_strict(path)
+    msgs = schema_errors(raw)
+    if msgs:
+        raise CaseError(path, "", "invalid case: " + "; ".join(msgs))
 
     problems = []
-    video = (path.parent / raw["video"]).resolve()
-    if not video.exists():
+    try:
+        video = (path.parent / raw["video"]).resolve()
+        video_found = video.exists()
+    except (OSError, ValueError):
+        raise CaseError(path, "video", f"'{raw['video']}' is not a usable path") from None
+    if not video_found:
         problems.append(f"video: '{raw['video']}' not found (resolved to {video})")
 
     names = {}
@@ -266,7 +415,15 @@ def load_case(path) -> Case:
     if "plane" in cal and np.linalg.norm(cal["plane"][:3]) < 1e-9:
         problems.append("calibration.plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
     if problems:
-        raise CaseError(path, "", "invalid case:\n  " + "\n  ".join(problems))
+        raise CaseError(path, "", "invalid case: " + "; ".join(problems))
+    from vidrecon.config import stage_config
+    from vidrecon.errors import VidreconError
+
+    for stage in raw.get("config", {}):
+        try:
+            stage_config(stage, raw["config"])
+        except VidreconError as e:
+            raise CaseError(path, "", str(e)) from None
     camera = _resolve_camera(path, raw.get("camera"))
     return Case(path=path, raw=raw, video=video, fps=raw.get("fps"), camera=camera, reference_points=refs,
                 track=tracks, vehicle=veh, impact_frame=raw.get("impact_frame"), pedestrian=raw.get("pedestrian"),

@@ -13,15 +13,43 @@ DEFAULTS_DIR = Path(__file__).parent / "defaults"
 
 def deep_merge(base: dict, override: dict, where: str = "config") -> dict:
     """Merge override into a copy of base; unknown keys are an error naming the key."""
+    import difflib
+
     out = copy.deepcopy(base)
+    if not isinstance(override, dict):
+        raise VidreconError(f"{where}: must be a table/object of settings, not {type(override).__name__}")
     for k, v in (override or {}).items():
         if k not in out:
-            raise VidreconError(f"{where}.{k}: unknown setting (known: {', '.join(sorted(out))})")
-        if isinstance(out[k], dict) and isinstance(v, dict):
+            near = difflib.get_close_matches(str(k), list(out), n=1, cutoff=0.6)
+            raise VidreconError(f"{where}.{k}: unknown setting" + (f" (did you mean {near[0]}?)" if near else "")
+                                + f" (known: {', '.join(sorted(out))})")
+        if isinstance(out[k], dict):
             out[k] = deep_merge(out[k], v, f"{where}.{k}")
         else:
-            out[k] = v
+            out[k] = _checked(out[k], v, f"{where}.{k}")
     return out
+
+
+def _checked(default, v, where):
+    """v if it has the default's kind (boolean, number, string, list), else an error naming the setting."""
+    import math
+
+    def kind(x):
+        if isinstance(x, bool):
+            return "boolean"
+        if isinstance(x, (int, float)):
+            return "number"
+        if isinstance(x, str):
+            return "string"
+        if isinstance(x, list):
+            return "list"
+        return type(x).__name__
+
+    if kind(default) != kind(v):
+        raise VidreconError(f"{where}: {v!r:.60} is a {kind(v)}, the setting is a {kind(default)} (default {default!r:.60})")
+    if isinstance(v, float) and not math.isfinite(v):
+        raise VidreconError(f"{where}: {v} is not a finite number")
+    return v
 
 
 def load_defaults(stage: str) -> dict:

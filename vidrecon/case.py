@@ -387,10 +387,12 @@ def load_case(path) -> Case:
             problems.append(f"track[{i}].name: '{t['name']}' used twice")
         names[t["name"]] = "track"
         plane = np.asarray(t["plane"], float)
-        n = np.linalg.norm(plane[:3])
-        if n < 1e-9:
+        big = float(np.abs(plane[:3]).max())
+        if big < 1e-9:
             problems.append(f"track[{i}].plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
-            n = 1.0
+            big = 1.0
+        plane = plane / big  # scaled first: |n| of [1e308, ...] would overflow
+        n = np.linalg.norm(plane[:3])
         tracks.append(TrackPoint(t["name"], int(t.get("frame", 0)), None if "px" not in t else np.asarray(t["px"], float),
                                  plane / n, t["body"], t.get("target", "auto"), t.get("template_radius_px")))
     veh = raw.get("vehicle")
@@ -412,7 +414,7 @@ def load_case(path) -> Case:
         for k, nme in enumerate(pair):
             if nme not in rnames:
                 problems.append(f"calibration.pairs[{j}][{k}]: '{nme}' is not a reference point (reference_points[].name)")
-    if "plane" in cal and np.linalg.norm(cal["plane"][:3]) < 1e-9:
+    if "plane" in cal and float(np.abs(np.asarray(cal["plane"][:3], float)).max()) < 1e-9:
         problems.append("calibration.plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
     if problems:
         raise CaseError(path, "", "invalid case: " + "; ".join(problems))

@@ -46,20 +46,41 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+def ensure_dir(folder) -> Path:
+    """Create the output folder (and parents); an unusable one is a VidreconError naming it."""
+    from vidrecon.errors import VidreconError
+
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise VidreconError(f"{folder}: output folder is a file (or a broken link): give another --out") from None
+    except OSError as e:
+        raise VidreconError(f"{folder}: cannot create the output folder: {e.strerror}") from None
+    return folder
+
+
 @contextlib.contextmanager
 def atomic_path(path):
     """Yield a temp path next to `path`; rename it onto `path` only if the block succeeds."""
+    from vidrecon.errors import VidreconError
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    ensure_dir(path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    except OSError as e:
+        raise VidreconError(f"{path.parent}: output folder is not writable: {e.strerror}") from None
     os.close(fd)
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(e, OSError) and not isinstance(e, FileNotFoundError):
+            raise VidreconError(f"{path}: could not be written: {e.strerror or e}") from None
         raise
 
 

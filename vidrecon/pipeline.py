@@ -40,8 +40,9 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
     import importlib
 
     case = load_case(case_path)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    from vidrecon.outputs import ensure_dir
+
+    out_dir = ensure_dir(out_dir)
     video = open_video(case.video, case.fps)
     written = {}
     for name in stages:

@@ -74,13 +74,16 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
         rate = stream.average_rate or stream.guessed_rate
         container_fps = float(rate) if rate else None
         frames, pts = [], []
-        for frame in container.decode(stream):
-            frames.append(frame.to_ndarray(format="gray"))
-            pts.append(frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan))
-            if progress:
-                progress(len(frames))
-            if max_frames and len(frames) >= max_frames:
-                break
+        try:
+            for frame in container.decode(stream):
+                frames.append(frame.to_ndarray(format="gray"))
+                pts.append(frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan))
+                if progress:
+                    progress(len(frames))
+                if max_frames and len(frames) >= max_frames:
+                    break
+        except av.error.FFmpegError as e:  # corrupt stream: one error naming the file and where
+            raise VidreconError(f"{path}: corrupt video: decoding failed after {len(frames)} frame(s) ({e})") from None
     if not frames:
         raise VidreconError(f"{path}: no frames could be decoded")
     t = np.asarray(pts, float)

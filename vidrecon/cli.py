@@ -25,8 +25,23 @@ COMMANDS = [
 ]
 
 
+class _OneLineFormatter(argparse.HelpFormatter):
+    """Help listing each command on one line (name, then its one-line help), whatever the terminal width."""
+
+    def add_argument(self, action):
+        super().add_argument(action)
+        self._action_max_length = max(self._action_max_length, 16)  # room for the longest command name
+
+
+def _one_line_formatter(prog):
+    return _OneLineFormatter(prog, max_help_position=24, width=10_000)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vidrecon", description="Video reconstruction of vehicle-pedestrian collisions.")
+    p = argparse.ArgumentParser(prog="vidrecon", description="Video reconstruction of vehicle-pedestrian collisions.",
+                                epilog="`vidrecon COMMAND --help` describes a command's options; README.md and docs/ "
+                                       "the methods; docs/case-reference.md every case-file key.",
+                                formatter_class=_one_line_formatter)
     p.add_argument("--version", action="version", version=f"vidrecon {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:

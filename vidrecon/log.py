@@ -1,7 +1,7 @@
 """Stage `log`: everything of a run in one MCAP file for Foxglove (written with foxglove-sdk).
 
 Topics (log time = video time, ns from the first frame, so the file is deterministic):
-  /camera/image            foxglove.CompressedImage (JPEG) per frame
+  /camera/image            foxglove.CompressedImage (JPEG) per frame, in colour when the source is
   /camera/calibration      foxglove.CameraCalibration (intrinsics, distortion)
   /camera/annotations      foxglove.ImageAnnotations: tracked points (green), the fitted
                            reference-point motion reprojected into the image (magenta), names
@@ -107,7 +107,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                              P=np.column_stack([K, np.zeros(3)]).ravel().tolist())
             refs_world = [(r["name"], r["world"]) for r in calib["reference_points"]]
             quality = int(conf["jpeg_quality"])
-            for i, img in enumerate(video.frames):
+            from vidrecon.colour import display_frames
+
+            for i, img in display_frames(video):
                 t = float(video.times_s[i])
                 ns = int(round(t * 1e9))
                 stamp = _ts(t)
@@ -155,8 +157,13 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                     ch_fit.log(rec, log_time=ns)
             meta = {"provenance": json.dumps(prov, sort_keys=True)}
             if motion:
-                meta.update({"speed_at_impact_mps": f"{motion['speed_at_impact_mps']:.6f}",
-                             "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]), "t_impact_s": f"{motion['t_impact_s']:.6f}"})
+                from vidrecon.speed import speed_label
+
+                meta.update({"speed_mps": f"{motion['speed_mps']:.6f}", "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]),
+                             "speed_t_s": f"{motion['speed_t_s']:.6f}", "speed_at": speed_label(motion)})
+                if motion.get("speed_at") == "impact":
+                    meta.update({"speed_at_impact_mps": f"{motion['speed_at_impact_mps']:.6f}",
+                                 "t_impact_s": f"{motion['t_impact_s']:.6f}"})
             writer.write_metadata("vidrecon", meta)
     return out
 

@@ -10,10 +10,14 @@ written either way. Pitch is the rotation about +Y (nose-down positive) relative
 frame; X, Z are the reference point's, and the vehicle pitches about it (the table drives the
 simulator's body through that point). The check points are predicted from the fitted reference
 motion and pitch (a rigid offset fitted over the clip) and compared with their own tracks (seed
-000 Fig. B3). The speed at impact is dX/dt of the X model at the impact frame; `speed_series`
-gives it at every tracked frame.
+000 Fig. B3). The speed (`speed_mps`) is dX/dt of the X model at the impact frame (`speed_at` =
+"impact"; also `speed_at_impact_mps`, `t_impact_s`), or at the first tracked frame when the case
+gives no impact frame (`speed_at` = "t", time `speed_t_s`); `speed_series` gives it at every
+tracked frame.
 
-Case without a `vehicle` block (CCTV): the speed along the track of one point (vidrecon.speed).
+Case without a `vehicle` block (CCTV): the speed along the fitted path of one point
+(vidrecon.speed), at the impact frame or at the middle of the track; `path` holds the measured
+distance along the path per frame (what the `x` curve fits).
 
 Uncertainty (95 %, normal): the quadrature sum of
   tracking+fit   G Sigma G^T: G the model's linear influence on the speed, Sigma the noise of the
@@ -466,6 +470,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     else:
         res = spd.along_track(case, geo, ref, conf, timing)
         doc.update(spd.motion_doc(res))
+        warnings += res["warnings"]
     doc["timing"] = timing.report
     free = _free_bodies(case, geo, tr, conf, timing)
     if free:
@@ -519,16 +524,19 @@ def _vehicle(case, geo, tr, ref, conf, timing):
         definition = f"dX/dt of {ref} at the impact frame {case.impact_frame} ({mx.fit.label})"
     else:
         t_imp = float(t[0])
-        definition = f"dX/dt of {ref} at the first tracked frame ({mx.fit.label})"
+        definition = f"dX/dt of {ref} at t = {t_imp:.4f} s, the first tracked frame (no impact frame given; {mx.fit.label})"
     v, tot, comp = mx.std_components([t_imp], 1)
     v, tot = float(v[0]), float(tot[0])
     # per-candidate speed at impact, for the score table
     for row in curves["x"]["selection"]["scores"]:
-        row["speed_at_impact_mps"] = float(mx.sel.fits[row["label"]](np.array([t_imp]), 1)[0])
+        row["speed_mps"] = float(mx.sel.fits[row["label"]](np.array([t_imp]), 1)[0])
+        if case.impact_frame is not None:
+            row["speed_at_impact_mps"] = row["speed_mps"]
     series = _series(mx, d["frame"], t)
+    from vidrecon.speed import speed_keys
+
     doc = {
-        "reference_point": ref, "t_impact_s": t_imp, "impact_frame": case.impact_frame,
-        "speed_at_impact_mps": v, "speed_ci95_mps": [v - Z95 * tot, v + Z95 * tot], "speed_at_impact_kmh": v * 3.6,
+        "reference_point": ref, **speed_keys(v, [v - Z95 * tot, v + Z95 * tot], t_imp, case.impact_frame),
         "speed_definition": definition,
         "speed_uncertainty": {**_uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                               "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
@@ -657,9 +665,11 @@ def register(sub):
     from vidrecon.cli import stage_command
 
     def describe(path, args):
+        from vidrecon.speed import speed_label
+
         d = read_json(path)
         lo, hi = d["speed_ci95_mps"]
-        lines = [f"speed {d['speed_at_impact_mps']:.3f} m/s ({d['speed_at_impact_kmh']:.2f} km/h), 95% [{lo:.3f}, {hi:.3f}] m/s -> {path}"]
+        lines = [f"{speed_label(d)}: {d['speed_mps']:.3f} m/s ({d['speed_kmh']:.2f} km/h), 95% [{lo:.3f}, {hi:.3f}] m/s -> {path}"]
         for k, c in d.get("curves", {}).items():
             sel = c.get("selection")
             if sel:
@@ -667,5 +677,5 @@ def register(sub):
         lines += ["  " + g["message"] for g in d.get("gravity_check", {}).values() if "message" in g]
         return "\n".join(lines)
 
-    stage_command(sub, "motion", "fit X/Z/pitch with model selection, speed at impact with 95%% interval -> motion.json",
+    stage_command(sub, "motion", "fit X/Z/pitch (or the distance along the path) with model selection, speed at impact or at t with 95%% interval -> motion.json",
                   main, describe)

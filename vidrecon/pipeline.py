@@ -1,7 +1,8 @@
 """Pipelines chain stages; they hold no measurement logic of their own.
 
   vidrecon run CASE --out DIR [--pipeline pipelines/NAME.toml]
-                                  calibrate -> track -> motion -> log -> report, or the stages a
+                                  calibrate -> track -> motion [-> speed] -> log -> report (speed
+                                  when the case has no vehicle block), or the stages a
                                   pipeline file lists (`stages = [...]`), with its per-stage
                                   tables ([track], [motion], ...) overriding the defaults
   vidrecon demo [--out DIR]       `run` on the bundled samples, compared with their truth.json
@@ -19,6 +20,8 @@ from vidrecon.outputs import read_json
 from vidrecon.video import open_video
 
 STAGES = ("calibrate", "track", "motion", "log", "report")
+OPTIONAL_STAGES = ("speed",)  # run adds speed after motion for cases without a vehicle block
+CONFIG_OF = {"speed": "motion"}  # stage -> the defaults/*.toml its settings live in
 
 
 def load_pipeline(path) -> tuple[tuple, dict]:
@@ -28,9 +31,10 @@ def load_pipeline(path) -> tuple[tuple, dict]:
 
     doc = load_toml(path)
     stages = tuple(doc.pop("stages", STAGES))
-    unknown = [s for s in stages if s not in STAGES]
+    unknown = [s for s in stages if s not in STAGES + OPTIONAL_STAGES]
     if unknown:
-        raise VidreconError(f"{path}: stages: unknown stage(s) {', '.join(unknown)} (known: {', '.join(STAGES)})")
+        raise VidreconError(f"{path}: stages: unknown stage(s) {', '.join(unknown)} "
+                            f"(known: {', '.join(STAGES + OPTIONAL_STAGES)})")
     doc.pop("description", None)
     return stages, doc
 
@@ -45,9 +49,14 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
     out_dir = ensure_dir(out_dir)
     video = open_video(case.video, case.fps)
     written = {}
+    stages = tuple(stages)
+    if "motion" in stages and "speed" not in stages and not case.vehicle:
+        # no vehicle block: motion measures a point's speed along its path -> speed.json as well
+        i = stages.index("motion") + 1
+        stages = stages[:i] + ("speed",) + stages[i:]
     for name in stages:
         mod = importlib.import_module(f"vidrecon.{name}")
-        conf = stage_config(name, case.config, override)
+        conf = stage_config(CONFIG_OF.get(name, name), case.config, override)
         t0 = time.perf_counter()
         kwargs = {"video": video} if "video" in mod.main.__code__.co_varnames else {}
         written[name] = mod.main(conf, case.path, out_dir, **kwargs)
@@ -60,11 +69,13 @@ def summary(out_dir) -> str:
     out_dir = Path(out_dir)
     cal = read_json(out_dir / "calibration.json")
     mo = read_json(out_dir / "motion.json")
+    from vidrecon.speed import speed_label
+
     lo, hi = mo["speed_ci95_mps"]
     lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points",
-             f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
+             f"{speed_label(mo)}: {mo['speed_mps']:.3f} m/s = {mo['speed_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
              f"({mo['speed_definition']})"]
-    for w in cal["warnings"]:
+    for w in cal["warnings"] + mo.get("warnings", []):
         lines.append(f"warning: {w}")
     return "\n".join(lines)
 
@@ -84,11 +95,12 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         mo = read_json(out / "motion.json")
         truth = json.loads((root / name / "truth.json").read_text())
         v_true = truth.get("speed_at_impact_mps", truth.get("speed_mps"))
-        v = mo["speed_at_impact_mps"]
+        v = mo["speed_mps"]
         print(summary(out))
         print(f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} %"
               f"{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}")
-        print(f"outputs: {out}/calibration.json tracks.csv motion.json run.mcap (open in Foxglove) overlay.mp4 motion.png")
+        extra = " speed.json" if (out / "speed.json").exists() else ""
+        print(f"outputs: {out}/calibration.json tracks.csv motion.json{extra} run.mcap (open in Foxglove) overlay.mp4 motion.png")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
             from vidrecon.simulate.stage import main as simulate
@@ -107,7 +119,7 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
 def register(sub):
     from vidrecon.cli import add_case_args, load_override
 
-    sp = sub.add_parser("run", help="calibrate, track, motion, log, report in one go")
+    sp = sub.add_parser("run", help="calibrate, track, motion (+ speed.json when a speed is measured), log, report in one go")
     add_case_args(sp)
     sp.add_argument("--pipeline", help="pipeline file (pipelines/*.toml): stages to run and their settings")
 

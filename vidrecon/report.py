@@ -1,9 +1,11 @@
 """Stage `report`: pictures of a run for people who would rather look than read.
 
-  overlay.mp4  the video with tracked points (green crosses, names), the fitted reference-point
-               motion reprojected (magenta circle) and the frame time; H.264 via PyAV
-  motion.png   measured vs fitted X, Z and pitch of the reference point, with residuals (mm,
-               deg) and the speed at impact with its 95 % interval
+  overlay.mp4  the video (in colour when the source has colour) with tracked points (green crosses,
+               names), the fitted reference-point motion reprojected (magenta circle) and the
+               frame time; H.264 via PyAV
+  motion.png   measured vs fitted X, Z and pitch of the reference point (a case with a vehicle
+               block) or the distance along the fitted path (without one), with residuals (mm,
+               deg) and the speed (at impact, or at the stated time) with its 95 % interval
 """
 from __future__ import annotations
 
@@ -39,10 +41,12 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
     for n, d in tracks.items():
         for j, f in enumerate(d["frame"]):
             by_frame.setdefault(int(f), []).append((n, d["u"][j], d["v"][j]))
+    from vidrecon.colour import display_frames
+
     frames = []
     s = 1 << SHIFT
-    for i, img in enumerate(video.frames):
-        im = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    for i, img in display_frames(video):
+        im = img.copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         for n, u, v in by_frame.get(i, []):
             c = (int(round(u * s)), int(round(v * s)))
             cv2.drawMarker(im, (int(round(u)), int(round(v))), (60, 230, 60), cv2.MARKER_CROSS, 14, 1)
@@ -59,45 +63,67 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
     return path
 
 
-def motion_plot(case, tracks, motion, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def plot_panels(case, tracks, motion) -> list[dict]:
+    """What motion.png draws: per panel the measured series, the fitted curve at the same times,
+    the residual scale and labels. A case with a vehicle block: world X, Z of the reference point
+    and the pitch; without one: the distance along the fitted path (what motion fitted)."""
     fits = _fits(motion)
     ref = motion["reference_point"]
+    panels = []
+
+    def panel(key, t, y, label, scale, unit):
+        t, y = np.asarray(t, float), np.asarray(y, float)
+        c = motion["curves"][key]
+        panels.append({"key": key, "t": t, "y": y, "fit": fits[key](t), "label": label, "scale": scale, "unit": unit,
+                       "model": c.get("label", c["model"])})
+
+    if "path" in motion:  # no vehicle block: the x curve fits the distance along the path
+        pth = motion["path"]
+        panel("x", pth["t_s"], pth["distance_m"], f"distance of {ref} along its path (m)", 1000.0, "mm")
+        return panels
     d = tracks[ref]
-    t = d["t"]
-    panels = [("x", d["x"], "X (m)", 1000.0, "mm")]
+    panel("x", d["t"], d["x"], f"X of {ref} (m)", 1000.0, "mm")
     if "z" in fits:
-        panels.append(("z", d["z"], "Z (m)", 1000.0, "mm"))
+        panel("z", d["t"], d["z"], f"Z of {ref} (m)", 1000.0, "mm")
     if "pitch" in fits and case.vehicle and case.vehicle.get("pitch_pair"):
         from vidrecon.motion import pitch_series
 
         tp, th, _ = pitch_series(tracks, case.vehicle["pitch_pair"])
         th_deg = np.degrees(th)
         th_deg = th_deg - (th_deg[0] - fits["pitch"](tp[0]))  # same zero as the fit
-        panels.append(("pitch", th_deg, "pitch (deg, nose down +)", 1.0, "deg"))
-    fig, axes = plt.subplots(2, len(panels), figsize=(4.2 * len(panels), 5.5), squeeze=False,
+        panel("pitch", tp, th_deg, "pitch (deg, nose down +)", 1.0, "deg")
+    return panels
+
+
+def motion_plot(case, tracks, motion, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vidrecon.speed import speed_label
+
+    panels = plot_panels(case, tracks, motion)
+    fig, axes = plt.subplots(2, len(panels), figsize=(max(6.0, 4.2 * len(panels)), 5.5), squeeze=False,
                              gridspec_kw={"height_ratios": [3, 1]})
-    for j, (k, y, label, scale, unit) in enumerate(panels):
-        tt = tp if k == "pitch" else t
-        f = fits[k]
+    t_speed = motion.get("speed_t_s", motion.get("t_impact_s"))
+    at_impact = motion.get("speed_at", "impact" if motion.get("impact_frame") is not None else "t") == "impact"
+    for j, p in enumerate(panels):
         ax, axr = axes[0, j], axes[1, j]
-        ax.plot(tt, y, ".", ms=3, color="0.35", label="measured")
-        ax.plot(tt, f(tt), "-", color="m", lw=1.2, label=f"fit ({motion['curves'][k].get('label', motion['curves'][k]['model'])})")
-        ax.set_ylabel(label)
-        ax.legend(fontsize=8)
-        axr.plot(tt, (y - f(tt)) * scale, ".", ms=2, color="0.35")
+        ax.plot(p["t"], p["y"], ".", ms=3, color="0.35", label="measured")
+        ax.plot(p["t"], p["fit"], "-", color="m", lw=1.2, label=f"fit ({p['model']})")
+        ax.set_ylabel(p["label"])
+        axr.plot(p["t"], (p["y"] - p["fit"]) * p["scale"], ".", ms=2, color="0.35")
         axr.axhline(0, color="m", lw=0.8)
-        axr.set_ylabel(f"residual ({unit})")
+        axr.set_ylabel(f"residual ({p['unit']})")
         axr.set_xlabel("t (s)")
-        if motion.get("t_impact_s") is not None and case.impact_frame is not None:
-            ax.axvline(motion["t_impact_s"], color="r", lw=0.8, ls="--")
+        if t_speed is not None:
+            ax.axvline(t_speed, color="r", lw=0.8, ls="--", label="impact" if at_impact else "speed at t")
+        ax.legend(fontsize=8)
     lo, hi = motion["speed_ci95_mps"]
-    fig.suptitle(f"{case.path.parent.name}: {ref} speed {motion['speed_at_impact_mps']:.3f} m/s "
-                 f"({motion['speed_at_impact_kmh']:.1f} km/h), 95% [{lo:.3f}, {hi:.3f}]", fontsize=10)
+    v = motion.get("speed_mps", motion.get("speed_at_impact_mps"))
+    fig.suptitle(f"{case.path.parent.name}: {motion['reference_point']} {speed_label(motion)}: {v:.3f} m/s "
+                 f"({3.6 * v:.1f} km/h), 95% [{lo:.3f}, {hi:.3f}]", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})

@@ -322,8 +322,69 @@ def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
 
 
 # --------------------------------------------------------------------------------------------
+class PathDistance:
+    """Distance along the fitted path of a point moving in a plane (m).
+
+    The path is fitted as the lateral offset w(p) against the coordinate p along the principal
+    direction u (w along the second principal direction v, both in the point's plane): a
+    polynomial of degree 1..3 chosen by BIC on the nominal track, then kept for every perturbed
+    track. Each sample's distance is the arc length s(p_i) = integral of sqrt(1 + w'(p)^2) dp from
+    the first sample, so sensor noise across the path does not lengthen it, and a straight path
+    gives s = p. Valid while the heading turns less than 90 deg (p monotonic)."""
+
+    def __init__(self, W0, max_degree=3):
+        from numpy.polynomial import Polynomial
+
+        W0 = np.asarray(W0, float)
+        c = W0.mean(0)
+        _, _, vt = np.linalg.svd(W0 - c)
+        u = vt[0] if vt[0] @ (W0[-1] - W0[0]) >= 0 else -vt[0]
+        self.u, self.v, self.origin = u, vt[1], W0[0]
+        p, w = (W0 - W0[0]) @ u, (W0 - W0[0]) @ self.v
+        n = len(p)
+        best = None
+        for deg in range(1, min(max_degree, max(1, n - 3)) + 1):
+            f = Polynomial.fit(p, w, deg)
+            rss = float(np.sum((f(p) - w) ** 2)) + 1e-30
+            bic = n * np.log(rss / n) + (deg + 1) * np.log(n)
+            if best is None or bic < best[0] - 2.0:  # a degree must earn its place
+                best = (bic, deg)
+        self.degree = best[1]
+        self.path = Polynomial.fit(p, w, self.degree)
+        self.heading_deg = self._headings(p)
+
+    def _fit(self, W):
+        from numpy.polynomial import Polynomial
+
+        p, w = (W - self.origin) @ self.u, (W - self.origin) @ self.v
+        return p, Polynomial.fit(p, w, self.degree)
+
+    def _headings(self, p):
+        dw = self.path.deriv()(np.array([p.min(), p.max()]))
+        return np.degrees(np.arctan(dw))
+
+    def __call__(self, W):
+        p, f = self._fit(np.asarray(W, float))
+        lo, hi = float(min(p.min(), 0.0)), float(max(p.max(), 0.0))
+        g = np.linspace(lo, hi, 513)
+        ds = np.sqrt(1.0 + f.deriv()(g) ** 2)
+        s = np.concatenate([[0.0], np.cumsum(0.5 * (ds[1:] + ds[:-1]) * np.diff(g))])
+        s_at = np.interp(p, g, s)
+        return s_at - np.interp(p[0], g, s)
+
+    @property
+    def heading_change_deg(self) -> float:
+        return float(abs(self.heading_deg[1] - self.heading_deg[0]))
+
+    def describe(self):
+        return {"principal_direction": np.round(self.u, 6).tolist(), "lateral_direction": np.round(self.v, 6).tolist(),
+                "lateral_degree": self.degree, "heading_change_deg": self.heading_change_deg,
+                "definition": "distance along the fitted path: arc length of the lateral offset w(p) (polynomial, "
+                              "degree by BIC) along the principal direction, from the first tracked sample"}
+
+
 def along_track(case, geo, ref, conf, timing):
-    """Speed of `ref` along its principal direction with model selection; dict of results."""
+    """Speed of `ref` along its fitted path with model selection; dict of results."""
     from vidrecon.motion import Measured, _series, _uncertainty_doc, UNC_NOTE
 
     d = geo.tr[ref]
@@ -331,10 +392,11 @@ def along_track(case, geo, ref, conf, timing):
     if len(t) < 5:
         raise VidreconError(f"speed: {ref} was tracked in only {len(t)} frames")
     W0 = geo.nominal()[ref]
-    _, u = _principal_s(W0)
+    path = PathDistance(W0)
+    u = path.u
 
     def extract(W):
-        return (W[ref] - W[ref][0]) @ u
+        return path(W[ref])
 
     cands = parse_candidates(conf["candidates_track"], conf["g_mps2"])
     m = Measured(geo, t, extract, [ref], cands, conf, None, "speed along the track")
@@ -343,30 +405,57 @@ def along_track(case, geo, ref, conf, timing):
         where = f"at the impact frame {case.impact_frame}"
     else:
         t_eval = float(0.5 * (t[0] + t[-1]))
-        where = f"at the middle of the track (t = {t_eval:.3f} s)"
+        where = f"at t = {t_eval:.3f} s (the middle of the track; no impact frame given)"
     v, tot, comp = m.std_components([t_eval], 1)
     v, tot = float(v[0]), float(tot[0])
     series = _series(m, d["frame"], t)
-    return {"point": ref, "measured": m, "direction": u, "t_eval": t_eval, "speed_mps": v, "std_mps": tot,
-            "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp,
-            "definition": f"d/dt of the displacement of {ref} along its principal direction {np.round(u, 4).tolist()} "
-                          f"({m.fit.label}, {len(t)} frames) {where}",
+    warnings = []
+    limit = float(conf["heading_warn_deg"])
+    if path.heading_change_deg > limit:
+        warnings.append(f"{ref}: the path turns {path.heading_change_deg:.1f} deg over the measured frames "
+                        f"(> heading_warn_deg {limit:g}): the speed is along the fitted curved path; a straight-line "
+                        "distance between two frames under-reads it")
+    return {"point": ref, "measured": m, "direction": u, "path": path, "t_eval": t_eval, "impact_frame": case.impact_frame, "speed_mps": v, "std_mps": tot,
+            "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp, "warnings": warnings,
+            "distance_m": m.y, "t_s": np.asarray(t, float), "frames_all": np.asarray(d["frame"], int),
+            "definition": f"d/dt of the distance of {ref} along its fitted path (heading change "
+                          f"{path.heading_change_deg:.1f} deg; {m.fit.label}, {len(t)} frames) {where}",
             "uncertainty": {**_uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                             "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
                             "texture_target": geo.is_texture(ref)},
             "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
 
 
+def speed_keys(v, lo_hi, t_s, impact_frame):
+    """The speed's keys in motion.json: speed_mps/_kmh, speed_t_s, speed_at ("impact" or "t");
+    with an impact frame also the legacy speed_at_impact_mps/_kmh and t_impact_s."""
+    d = {"speed_mps": v, "speed_kmh": v * 3.6, "speed_ci95_mps": lo_hi, "speed_t_s": t_s,
+         "speed_at": "impact" if impact_frame is not None else "t", "impact_frame": impact_frame}
+    if impact_frame is not None:
+        d.update({"t_impact_s": t_s, "speed_at_impact_mps": v, "speed_at_impact_kmh": v * 3.6})
+    return d
+
+
+def speed_label(doc) -> str:
+    """'speed at impact (frame N)' or 'speed at t = X s' for a motion.json."""
+    if doc.get("speed_at") == "impact" or ("speed_at" not in doc and doc.get("impact_frame") is not None):
+        return f"speed at impact (frame {doc.get('impact_frame')})"
+    return f"speed at t = {doc.get('speed_t_s', doc.get('t_impact_s', 0.0)):.3f} s"
+
+
 def motion_doc(res):
     """motion.json keys for a case without a vehicle block."""
     m = res["measured"]
     curve = m.curve_doc("m")
-    curve["definition"] = "displacement along the track's principal direction " + str(np.round(res["direction"], 4).tolist())
-    return {"reference_point": res["point"], "t_impact_s": res["t_eval"], "impact_frame": None,
-            "speed_at_impact_mps": res["speed_mps"], "speed_ci95_mps": res["ci95_mps"], "speed_at_impact_kmh": res["speed_mps"] * 3.6,
+    curve["definition"] = f"distance of {res['point']} along its fitted path (m)"
+    return {"reference_point": res["point"], **speed_keys(res["speed_mps"], res["ci95_mps"], res["t_eval"],
+                                                          res.get("impact_frame")),
             "speed_definition": res["definition"], "speed_uncertainty": res["uncertainty"],
-            "speed_series": {"definition": f"speed of {res['point']} along its track at each tracked frame, m/s, 95 % interval",
+            "speed_series": {"definition": f"speed of {res['point']} along its fitted path at each tracked frame, m/s, "
+                                           "95 % interval",
                              **{("speed_mps" if k == "value" else k): v for k, v in res["series"].items()}},
+            "path": {**res["path"].describe(), "frame": [int(f) for f in res["frames_all"]],
+                     "t_s": [float(x) for x in res["t_s"]], "distance_m": [float(x) for x in res["distance_m"]]},
             "curves": {"x": curve}}
 
 
@@ -456,11 +545,13 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
                                      "tracks": out_dir / "tracks.csv"}),
            "point": ref, "timing": timing.report,
            "along_track": {"speed_mps": res["speed_mps"], "speed_kmh": res["speed_mps"] * 3.6, "ci95_mps": res["ci95_mps"],
-                           "t_s": res["t_eval"], "definition": res["definition"], "model": m.fit.label,
+                           "t_s": res["t_eval"], "speed_at": "impact" if case.impact_frame is not None else "t",
+                           "definition": res["definition"], "model": m.fit.label,
                            "frames": res["frames"], "uncertainty": res["uncertainty"],
                            "curve": m.curve_doc("m")},
            "speed_series": {k if k != "value" else "speed_mps": v for k, v in res["series"].items()},
-           "warnings": timing.warnings}
+           "path": res["path"].describe(),
+           "warnings": timing.warnings + res["warnings"]}
     if frames:
         doc["between_frames"] = pair_speed(geo, ref, timing, res, int(frames[0]), int(frames[1]))
     return write_json_atomic(out_dir / "speed.json", doc)

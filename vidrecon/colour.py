@@ -1,0 +1,75 @@
+"""Frames for display (overlay.mp4, run.mcap images): in colour when the source has colour.
+
+The measuring stages work on grey frames (vidrecon.video); pictures made for people keep the
+source's colour. A source counts as colour when its first frame's channels differ by more than
+`COLOUR_LEVELS` grey levels somewhere (a grey render stored as YUV 4:2:0 stays grey, and its JPEGs
+one channel). Frames are decoded again here, in presentation order, so frame k is the k-th frame
+of vidrecon.video.open_video.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+COLOUR_LEVELS = 6
+
+
+def _is_colour(img) -> bool:
+    if img is None or img.ndim != 3:
+        return False
+    b, g, r = (img[..., i].astype(np.int16) for i in range(3))
+    return int(max(np.abs(b - g).max(), np.abs(g - r).max())) > COLOUR_LEVELS
+
+
+def _iter_bgr(path: Path):
+    if path.is_dir():
+        import cv2
+
+        from vidrecon.video import IMAGE_EXT, _natural_key
+
+        for f in sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXT), key=_natural_key):
+            yield cv2.imread(str(f), cv2.IMREAD_COLOR)
+        return
+    import av
+
+    with av.open(str(path)) as c:
+        stream = c.streams.video[0]
+        for frame in c.decode(stream):
+            yield frame.to_ndarray(format="bgr24")
+
+
+def display_frames(video):
+    """Yield (index, image) for every frame of `video` (a vidrecon.video.Video): BGR (H, W, 3)
+    when the source file has colour, else the grey frames as they are. Falls back to the grey
+    frames when the source cannot be decoded again or yields a different frame count."""
+    import av
+
+    errors = (OSError, ValueError, IndexError, av.error.FFmpegError)
+    n = len(video)
+    grey = video.frames
+    src = Path(getattr(video, "path", ""))
+    colour = None
+    try:
+        it = _iter_bgr(src)
+        first = next(it, None)
+        if _is_colour(first) and first.shape[:2] == grey[0].shape[:2]:
+            colour = it
+    except errors:  # display only: a source that cannot be decoded again gives grey pictures
+        colour = None
+    if colour is None:
+        for i in range(n):
+            yield i, grey[i]
+        return
+    yield 0, first
+    i = 1
+    try:
+        for img in colour:
+            if i >= n:
+                break
+            yield i, img
+            i += 1
+    except errors:
+        pass
+    for j in range(i, n):  # the colour pass ended early: the rest in grey, same frame numbers
+        yield j, grey[j]

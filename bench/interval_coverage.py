@@ -50,7 +50,7 @@ def one(kind, seed, frames, work: Path, override=None, reuse=False):
     m = json.loads((out / "out/motion.json").read_text())
     t = json.loads((out / "truth.json").read_text())
     v_true = t.get("speed_at_impact_mps", t.get("speed_mps"))
-    v = m["speed_at_impact_mps"]
+    v = m["speed_mps"]
     lo, hi = m["speed_ci95_mps"]
     # diagnosis: the same motion stage with the true camera separates calibration from tracking errors
     diag = out / "truecam"
@@ -68,7 +68,7 @@ def one(kind, seed, frames, work: Path, override=None, reuse=False):
     key = "candidates_x" if "vehicle" in json.loads((out / "case.json").read_text()) else "candidates_track"
     conf = stage_config("motion", {}, {"motion": {"plane_sigma_m": 0.0, key: [spec]}})
     mt = json.loads(motion(conf, out / "case.json", diag).read_text())
-    v_tc = mt["speed_at_impact_mps"]
+    v_tc = mt["speed_mps"]
     u = m["speed_uncertainty"]
     ut = mt["speed_uncertainty"]  # tracking, pick (texture targets) and model with the true camera and plane
     z_track = (v_tc - v_true) / max(1e-12, np.sqrt(ut["tracking_fit_std_mps"] ** 2 + ut["model_selection_std_mps"] ** 2

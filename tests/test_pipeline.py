@@ -48,8 +48,8 @@ def test_staged_pitch_follows_truth(staged_run):
 def test_cctv_speed(cctv_run):
     t = truth("cctv")
     m = json.loads((cctv_run / "motion.json").read_text())
-    rel = (m["speed_at_impact_mps"] - t["speed_mps"]) / t["speed_mps"]
-    print(f"CCTV speed {m['speed_at_impact_mps']:.3f} m/s vs truth {t['speed_mps']:.3f}: {100 * rel:+.2f} %")
+    rel = (m["speed_mps"] - t["speed_mps"]) / t["speed_mps"]
+    print(f"CCTV speed {m["speed_mps"]:.3f} m/s vs truth {t['speed_mps']:.3f}: {100 * rel:+.2f} %")
     assert abs(rel) <= 0.02
     cal = json.loads((cctv_run / "calibration.json").read_text())
     assert cal["method"] == "homography"
@@ -177,4 +177,4 @@ def test_speed_of_a_pedestrian_only_case(cctv_run, tmp_path):
     for f in ("calibration.json", "tracks.csv"):
         shutil.copy(cctv_run / f, tmp_path / f)
     m = json.loads(motion(None, tmp_path / "case.json", tmp_path).read_text())
-    assert abs(m["speed_at_impact_mps"] / truth("cctv")["speed_mps"] - 1) < 0.02
+    assert abs(m["speed_mps"] / truth("cctv")["speed_mps"] - 1) < 0.02

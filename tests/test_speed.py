@@ -61,7 +61,7 @@ def test_duplicates_and_drops_found_and_retimed(dupdrop):
         print(f"{r['speed_mps']:.4f} m/s vs {vt} ({100 * (r['speed_mps'] / vt - 1):+.3f} %), 95% [{lo:.4f}, {hi:.4f}]")
         assert abs(r["speed_mps"] / vt - 1) <= 0.01 and lo <= vt <= hi
     m = json.loads((dupdrop / "out/motion.json").read_text())  # `vidrecon motion` re-times the same way
-    assert abs(m["speed_at_impact_mps"] / vt - 1) <= 0.01 and m["timing"]["duplicate_frames"] == [8, 16]
+    assert abs(m["speed_mps"] / vt - 1) <= 0.01 and m["timing"]["duplicate_frames"] == [8, 16]
 
 
 def test_frames_option_rejects_duplicate_or_untracked(dupdrop):

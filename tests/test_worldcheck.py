@@ -67,7 +67,7 @@ def test_left_handed_cctv_survey_is_caught_and_the_named_fix_gives_the_speed(cct
     run(lh, out, stages=("calibrate", "track", "motion"), quiet=True)
     mo = json.loads((out / "motion.json").read_text())
     v_true = json.loads((cctv7 / "truth.json").read_text())["speed_mps"]
-    assert abs(mo["speed_at_impact_mps"] - v_true) / v_true < 0.01
+    assert abs(mo["speed_mps"] - v_true) / v_true < 0.01
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["world_frame"]["camera_height_m"] == pytest.approx(5.5, abs=0.1)
 

@@ -33,7 +33,8 @@ import numpy as np
 from vidrecon.errors import CaseError
 
 BODIES = ("vehicle", "pedestrian_head", "static", "free")
-STAGES = ("calibrate", "track", "motion", "log", "report", "lens", "simulate", "throw")
+# settings tables a case's "config" may hold: one per vidrecon/defaults/*.toml
+STAGES = tuple(sorted(p.stem for p in (Path(__file__).parent / "defaults").glob("*.toml")))
 
 
 def _num(desc, **kw):
@@ -391,6 +392,7 @@ def load_case(path) -> Case:
         if big < 1e-9:
             problems.append(f"track[{i}].plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
             big = 1.0
+            plane = np.array([0.0, 0.0, 1.0, 0.0])  # placeholder: the case is refused below
         plane = plane / big  # scaled first: |n| of [1e308, ...] would overflow
         n = np.linalg.norm(plane[:3])
         tracks.append(TrackPoint(t["name"], int(t.get("frame", 0)), None if "px" not in t else np.asarray(t["px"], float),

@@ -8,6 +8,7 @@ of vidrecon.video.open_video.
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +27,12 @@ def _iter_bgr(path: Path):
     if path.is_dir():
         import cv2
 
-        from vidrecon.video import IMAGE_EXT, _natural_key
+        from vidrecon.video import IMAGE_EXT
 
-        for f in sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXT), key=_natural_key):
+        def natural(p):  # as vidrecon.video orders a folder of numbered images
+            return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
+
+        for f in sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXT), key=natural):
             yield cv2.imread(str(f), cv2.IMREAD_COLOR)
         return
     import av

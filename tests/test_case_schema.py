@@ -46,10 +46,12 @@ def test_nan_deep_inside(staged_case_copy):
      "referencepoints: unknown key (did you mean reference_points?)"),
     (lambda d: d["track"][0].__setitem__("templat_radius_px", 9), "track[0].templat_radius_px: unknown key "
                                                                   "(did you mean template_radius_px?)"),
-    (lambda d: d["vehicle"].__setitem__("pitchpair", ["P1", "P2"]), "vehicle.pitchpair: unknown key (did you mean pitch_pair?)"),
+    (lambda d: d["vehicle"].__setitem__("pitchpair", ["P1", "P2"]),
+     "vehicle.pitchpair: unknown key (did you mean pitch_pair?)"),
     (lambda d: d["track"][0].__setitem__("body", "vehical"), "track[0].body: 'vehical' is not one of"),
     (lambda d: d.__setitem__("config", {"trak": {}}), "did you mean track?"),
-    (lambda d: d.__setitem__("config", {"track": {"serch_px": 4}}), "config.track.serch_px: unknown setting (did you mean search_px?)"),
+    (lambda d: d.__setitem__("config", {"track": {"serch_px": 4}}),
+     "config.track.serch_px: unknown setting (did you mean search_px?)"),
     (lambda d: d.__setitem__("config", {"track": {"search_px": "4"}}), "config.track.search_px: '4' is a string"),
     (lambda d: d.__setitem__("camera", 5), "camera: must be a profile path (string) or an object"),
 ])

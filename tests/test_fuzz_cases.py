@@ -70,7 +70,8 @@ def mutated_case(draw):
     for _ in range(draw(st.integers(1, 3))):
         paths = _paths(doc)
         path, value = paths[draw(st.integers(0, len(paths) - 1))]
-        op = draw(st.sampled_from(["replace", "replace", "replace", "delete", "unknown_key", "wrap", "unwrap", "empty"]))
+        op = draw(st.sampled_from(["replace", "replace", "replace", "delete", "unknown_key", "wrap", "unwrap",
+                                   "empty"]))
         if op == "replace":
             doc = _set(doc, path, draw(NASTY))
         elif op == "delete" and path:
@@ -106,7 +107,8 @@ def _check_error(e: VidreconError, path: Path):
     assert msg.startswith(str(path)) or msg.split(":")[0].strip().endswith((".json", ".mp4")) \
         or re.match(rf"^({FIELD}):", msg), msg
     rest = msg[len(str(path)) + 2:] if msg.startswith(str(path)) else msg
-    assert re.match(rf"^(not valid JSON|not a text|is a folder|invalid case: ({FIELD}):|({FIELD}):|camera profile)", rest) \
+    assert re.match(rf"^(not valid JSON|not a text|is a folder|invalid case: ({FIELD}):|({FIELD}):|camera profile)",
+                    rest) \
         or rest.startswith(("config.", "--config")), msg
 
 

@@ -49,7 +49,7 @@ def test_cctv_speed(cctv_run):
     t = truth("cctv")
     m = json.loads((cctv_run / "motion.json").read_text())
     rel = (m["speed_mps"] - t["speed_mps"]) / t["speed_mps"]
-    print(f"CCTV speed {m["speed_mps"]:.3f} m/s vs truth {t['speed_mps']:.3f}: {100 * rel:+.2f} %")
+    print(f"CCTV speed {m['speed_mps']:.3f} m/s vs truth {t['speed_mps']:.3f}: {100 * rel:+.2f} %")
     assert abs(rel) <= 0.02
     cal = json.loads((cctv_run / "calibration.json").read_text())
     assert cal["method"] == "homography"

@@ -1,7 +1,6 @@
 """World-frame checks (vidrecon/worldcheck.py) on rendered cases with known truth."""
 import json
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np

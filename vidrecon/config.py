@@ -46,7 +46,8 @@ def _checked(default, v, where):
         return type(x).__name__
 
     if kind(default) != kind(v):
-        raise VidreconError(f"{where}: {v!r:.60} is a {kind(v)}, the setting is a {kind(default)} (default {default!r:.60})")
+        raise VidreconError(f"{where}: {v!r:.60} is a {kind(v)}, the setting is a {kind(default)} "
+                            f"(default {default!r:.60})")
     if isinstance(v, float) and not math.isfinite(v):
         raise VidreconError(f"{where}: {v} is not a finite number")
     return v

@@ -161,7 +161,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             if motion:
                 from vidrecon.motion import speed_label
 
-                meta.update({"speed_mps": f"{motion['speed_mps']:.6f}", "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]),
+                meta.update({"speed_mps": f"{motion['speed_mps']:.6f}",
+                             "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]),
                              "speed_t_s": f"{motion['speed_t_s']:.6f}", "speed_at": speed_label(motion)})
                 if motion.get("speed_at") == "impact":
                     meta.update({"speed_at_impact_mps": f"{motion['speed_at_impact_mps']:.6f}",

@@ -44,8 +44,8 @@ from vidrecon.config import stage_config
 from vidrecon.curves import Z95, CurveFunction, curve_doc, evaluate_curve, parse_candidates
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance
-from vidrecon.rundir import RunDir
 from vidrecon.path import PathDistance
+from vidrecon.rundir import RunDir
 from vidrecon.timing import prepare_timing
 from vidrecon.uncertainty import UNC_NOTE, Geometry, Measured, derivative_series, uncertainty_doc
 
@@ -112,7 +112,8 @@ def along_track(case, geo, ref, conf, timing):
         warnings.append(f"{ref}: the path turns {path.heading_change_deg:.1f} deg over the measured frames "
                         f"(> heading_warn_deg {limit:g}): the speed is along the fitted curved path; a straight-line "
                         "distance between two frames under-reads it")
-    return {"point": ref, "measured": m, "direction": u, "path": path, "t_eval": t_eval, "impact_frame": case.impact_frame, "speed_mps": v, "std_mps": tot,
+    return {"point": ref, "measured": m, "direction": u, "path": path, "t_eval": t_eval, "impact_frame": case.impact_frame,
+            "speed_mps": v, "std_mps": tot,
             "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp, "warnings": warnings,
             "distance_m": m.y, "t_s": np.asarray(t, float), "frames_all": np.asarray(d["frame"], int),
             "definition": f"d/dt of the distance of {ref} along its fitted path (heading change "
@@ -121,23 +122,6 @@ def along_track(case, geo, ref, conf, timing):
                             "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
                             "texture_target": geo.is_texture(ref)},
             "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
-
-
-def speed_keys(v, lo_hi, t_s, impact_frame):
-    """The speed's keys in motion.json: speed_mps/_kmh, speed_t_s, speed_at ("impact" or "t");
-    with an impact frame also the legacy speed_at_impact_mps/_kmh and t_impact_s."""
-    d = {"speed_mps": v, "speed_kmh": v * 3.6, "speed_ci95_mps": lo_hi, "speed_t_s": t_s,
-         "speed_at": "impact" if impact_frame is not None else "t", "impact_frame": impact_frame}
-    if impact_frame is not None:
-        d.update({"t_impact_s": t_s, "speed_at_impact_mps": v, "speed_at_impact_kmh": v * 3.6})
-    return d
-
-
-def speed_label(doc) -> str:
-    """'speed at impact (frame N)' or 'speed at t = X s' for a motion.json."""
-    if doc.get("speed_at") == "impact" or ("speed_at" not in doc and doc.get("impact_frame") is not None):
-        return f"speed at impact (frame {doc.get('impact_frame')})"
-    return f"speed at t = {doc.get('speed_t_s', doc.get('t_impact_s', 0.0)):.3f} s"
 
 
 def speed_keys(v, lo_hi, t_s, impact_frame):
@@ -301,7 +285,8 @@ def _vehicle(case, geo, tr, ref, conf, timing):
         definition = f"dX/dt of {ref} at the impact frame {case.impact_frame} ({mx.fit.label})"
     else:
         t_imp = float(t[0])
-        definition = f"dX/dt of {ref} at t = {t_imp:.4f} s, the first tracked frame (no impact frame given; {mx.fit.label})"
+        definition = (f"dX/dt of {ref} at t = {t_imp:.4f} s, the first tracked frame (no impact frame given; "
+                      f"{mx.fit.label})")
     v, tot, comp = mx.std_components([t_imp], 1)
     v, tot = float(v[0]), float(tot[0])
     # per-candidate speed at impact, for the score table
@@ -442,8 +427,8 @@ def register(sub):
     def describe(path, args):
         d = RunDir(Path(path).parent).read_motion()
         lo, hi = d["speed_ci95_mps"]
-        lines = [f"{speed_label(d)}: {d['speed_mps']:.3f} m/s ({d['speed_kmh']:.2f} km/h), 95% [{lo:.3f}, {hi:.3f}] m/s "
-                 f"-> {path}"]
+        lines = [f"{speed_label(d)}: {d['speed_mps']:.3f} m/s ({d['speed_kmh']:.2f} km/h), "
+                 f"95% [{lo:.3f}, {hi:.3f}] m/s -> {path}"]
         for k, c in d.get("curves", {}).items():
             sel = c.get("selection")
             if sel:
@@ -451,6 +436,6 @@ def register(sub):
         lines += ["  " + g["message"] for g in d.get("gravity_check", {}).values() if "message" in g]
         return "\n".join(lines)
 
-    stage_command(sub, "motion", "fit X/Z/pitch (or the distance along the path) with model selection, speed at impact or at t with 95%% "
-                  "interval -> motion.json",
+    stage_command(sub, "motion", "fit X/Z/pitch (or the distance along the path) with model selection, speed at "
+                  "impact or at t with 95%% interval -> motion.json",
                   main, describe)

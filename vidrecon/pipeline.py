@@ -114,8 +114,8 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
 def register(sub):
     from vidrecon.commands import add_case_args, load_override
 
-    sp = sub.add_parser("run", help="calibrate, track, motion (+ speed without a vehicle block), log, report in one go (or a pipeline "
-                        "file's stages)")
+    sp = sub.add_parser("run", help="calibrate, track, motion (+ speed without a vehicle block), log, report in one "
+                                    "go (or a pipeline file's stages)")
     add_case_args(sp)
     sp.add_argument("--pipeline", help="pipeline file (pipelines/*.toml): stages to run and their settings")
 

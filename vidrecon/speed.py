@@ -34,7 +34,6 @@ from vidrecon.rundir import RunDir
 from vidrecon.timing import Timing, prepare_timing  # noqa: F401 (re-exported)
 from vidrecon.uncertainty import Geometry
 
-
 # --------------------------------------------------------------------------------------------
 
 

@@ -77,7 +77,8 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
         try:
             for frame in container.decode(stream):
                 frames.append(frame.to_ndarray(format="gray"))
-                pts.append(frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan))
+                t = frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan)
+                pts.append(t)
                 if progress:
                     progress(len(frames))
                 if max_frames and len(frames) >= max_frames:

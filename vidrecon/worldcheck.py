@@ -60,7 +60,7 @@ def dlt_handedness(world, px):
     for Xi, (u, v) in zip(X, Pn):
         rows.append(np.concatenate([Xi, np.zeros(4), -u * Xi]))
         rows.append(np.concatenate([np.zeros(4), Xi, -v * Xi]))
-    _, sv, vt = np.linalg.svd(np.asarray(rows))
+    _, _, vt = np.linalg.svd(np.asarray(rows))
     P = vt[-1].reshape(3, 4)
     w = X @ P[2]
     if np.median(w) < 0:
@@ -93,7 +93,8 @@ def check(cam, world, px, case, conf) -> tuple[list, dict]:
         counts = np.array([np.sum(np.abs(z - zi) < 0.02) for zi in z])
         if counts.max() >= 3:  # the level most reference points share (floor targets, road markings)
             level = float(np.median(z[np.abs(z - z[np.argmax(counts)]) < 0.02]))
-            g_n, g_d, src = np.array([0.0, 0.0, 1.0]), level, f"z = {level:.3f} m, the level of {counts.max()} reference points"
+            src = f"z = {level:.3f} m, the level of {counts.max()} reference points"
+            g_n, g_d = np.array([0.0, 0.0, 1.0]), level
         else:
             level = float(z.min())
             g_n, g_d, src = np.array([0.0, 0.0, 1.0]), level, f"z = {level:.3f} m, the lowest reference point"

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vidrecon import worldcheck
 from vidrecon.calibrate.diagnostics import format_report, geometry_warnings, plane_report, residual_pattern
 from vidrecon.calibrate.solve import METHODS, MIN_POINTS, check_geometry, is_coplanar, resolve_method, solve, solve_frontal
-from vidrecon import worldcheck
 from vidrecon.camera import Camera
 from vidrecon.case import load_case
 from vidrecon.config import stage_config

@@ -98,7 +98,7 @@ def test_cli_run_and_error(tmp_path, capsys):
     from vidrecon.cli import main
 
     assert main(["run", str(ROOT / "samples/cctv/case.json"), "--out", str(tmp_path)]) == 0
-    assert "speed:" in capsys.readouterr().out
+    assert "speed at t = " in capsys.readouterr().out  # no impact frame: no "impact" wording
     bad = tmp_path / "bad.json"
     bad.write_text('{"video": "x.mp4", "reference_points": [], "track": []}')
     assert main(["calibrate", str(bad), "--out", str(tmp_path / "o")]) == 2

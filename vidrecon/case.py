@@ -153,7 +153,7 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
     "config": {"type": "object", "description": "per-stage setting overrides {stage: {setting: value}} for the stages "
                                                 + ", ".join(STAGES) + "; vidrecon/defaults/STAGE.toml documents every "
                                                 "setting (e.g. {\"track\": {\"search_px\": 5}})",
-               "propertyNames": {"enum": list(STAGES)}},
+               "additionalProperties": {"type": "object"}},
     "simulation": {"type": "object", "description": "simulate: scenario tables, and \"base\": \"pipelines/x.toml\" "
                                                     "to start from (docs/simulate.md)"},
     "notes": {"type": "string", "description": "free text"},
@@ -354,6 +354,26 @@ def _resolve_camera(case_path: Path, cam):
     raise CaseError(case_path, "camera", f"camera profile '{cam}' not found next to the case or in the project")
 
 
+def _config_problems(config: dict) -> list[str]:
+    """A "config" table that names no stage's settings, or a key that is not a setting, is an error
+    naming it and the valid ones (`"moton"` -> did you mean 'motion')."""
+    from vidrecon.config import deep_merge, load_defaults
+    from vidrecon.errors import VidreconError, unknown_message
+    from vidrecon.stages import config_tables
+
+    out = []
+    valid = config_tables()
+    for name, table in config.items():
+        if name not in valid:
+            out.append(unknown_message("config", name, valid))
+            continue
+        try:
+            deep_merge(load_defaults(name), table if isinstance(table, dict) else {}, f"config.{name}")
+        except VidreconError as e:
+            out.append(str(e))
+    return out
+
+
 def load_case(path) -> Case:
     """Load and validate a case file; raise CaseError naming every wrong field."""
     path = Path(path).resolve()
@@ -396,7 +416,8 @@ def load_case(path) -> Case:
             plane = np.array([0.0, 0.0, 1.0, 0.0])  # placeholder: the case is refused below
         plane = plane / big  # scaled first: |n| of [1e308, ...] would overflow
         n = np.linalg.norm(plane[:3])
-        tracks.append(TrackPoint(t["name"], int(t.get("frame", 0)), None if "px" not in t else np.asarray(t["px"], float),
+        tracks.append(TrackPoint(t["name"], int(t.get("frame", 0)),
+                                 None if "px" not in t else np.asarray(t["px"], float),
                                  plane / n, t["body"], t.get("target", "auto"), t.get("template_radius_px")))
     veh = raw.get("vehicle")
     if veh:
@@ -416,19 +437,13 @@ def load_case(path) -> Case:
     for j, pair in enumerate(cal.get("pairs", [])):
         for k, nme in enumerate(pair):
             if nme not in rnames:
-                problems.append(f"calibration.pairs[{j}][{k}]: '{nme}' is not a reference point (reference_points[].name)")
+                problems.append(f"calibration.pairs[{j}][{k}]: '{nme}' is not a reference point "
+                                "(reference_points[].name)")
     if "plane" in cal and float(np.abs(np.asarray(cal["plane"][:3], float)).max()) < 1e-9:
         problems.append("calibration.plane: normal [a,b,c] is zero; plane is [a,b,c,d] with a*x+b*y+c*z=d")
+    problems += _config_problems(raw.get("config") or {})
     if problems:
         raise CaseError(path, "", "invalid case: " + "; ".join(problems))
-    from vidrecon.config import stage_config
-    from vidrecon.errors import VidreconError
-
-    for stage in raw.get("config", {}):
-        try:
-            stage_config(stage, raw["config"])
-        except VidreconError as e:
-            raise CaseError(path, "", str(e)) from None
     camera = _resolve_camera(path, raw.get("camera"))
     return Case(path=path, raw=raw, video=video, fps=raw.get("fps"), camera=camera, reference_points=refs,
                 track=tracks, vehicle=veh, impact_frame=raw.get("impact_frame"), pedestrian=raw.get("pedestrian"),

@@ -34,6 +34,10 @@ def load_pipeline(path) -> tuple[tuple, dict]:
         registry.get(s, f"{path}: stages")
     doc.pop("description", None)
     registry.check_config_tables(doc, f"{path}: table")
+    from vidrecon.config import deep_merge, load_defaults
+
+    for name, table in doc.items():  # a misspelled setting is an error here, naming the file
+        deep_merge(load_defaults(name), table, f"{path}: [{name}]")
     return stages, doc
 
 
@@ -67,7 +71,8 @@ def summary(out_dir) -> str:
     from vidrecon.motion import speed_label
 
     lo, hi = mo["speed_ci95_mps"]
-    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points",
+    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} "
+             "reference points",
              f"{speed_label(mo)}: {mo['speed_mps']:.3f} m/s = {mo['speed_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
              f"({mo['speed_definition']})"]
     for w in cal["warnings"] + mo.get("warnings", []):
@@ -93,8 +98,9 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         v_true = truth.get("speed_at_impact_mps", truth.get("speed_mps"))
         v = mo["speed_mps"]
         print(summary(out))
+        inside = mo["speed_ci95_mps"][0] <= v_true <= mo["speed_ci95_mps"][1]
         print(f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} %"
-              f"{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}")
+              f"{'' if inside else ' (outside the 95% interval)'}")
         extra = " speed.json" if rd.speed.exists() else ""
         print(f"outputs: {out}/calibration.json tracks.csv motion.json{extra} run.mcap (open in Foxglove) overlay.mp4 "
               "motion.png")

@@ -106,7 +106,8 @@ def stage_settings(stage: Stage, case_config: dict | None, override: dict | None
     n = stage.config_name
     keys = load_defaults(n)
     conf = {}
-    for where, layer in ((f"config.{n}", (case_config or {}).get(n, {})), (f"--config [{n}]", (override or {}).get(n, {}))):
+    for where, layer in ((f"config.{n}", (case_config or {}).get(n, {})),
+                         (f"--config [{n}]", (override or {}).get(n, {}))):
         deep_merge(keys, layer, where)  # validates the keys
         conf.update(layer)
     return conf
@@ -135,7 +136,8 @@ register(Stage("calibrate", "vidrecon.calibrate.stage:main", reads=(), writes=("
                help="camera pose/intrinsics from reference points -> calibration.json"))
 register(Stage("track", "vidrecon.track:main", reads=("calibration",), writes=("tracks", "tracks_meta"),
                help="track picked points through the video -> tracks.csv"))
-register(Stage("motion", "vidrecon.motion:main", reads=("calibration", "tracks"), writes=("motion", "vehicle_motion"),
+register(Stage("motion", "vidrecon.motion:main", reads=("calibration", "tracks"),
+               writes=("motion", "vehicle_motion", "vehicle_motion_meta"),
                help="fit X/Z/pitch with model selection, speed at impact with 95% interval -> motion.json"))
 register(Stage("speed", "vidrecon.speed:main", reads=("calibration", "tracks"), writes=("speed",), config="motion",
                help="speed of a tracked point (CCTV) between two frames and along the track -> speed.json"))
@@ -143,6 +145,7 @@ register(Stage("log", "vidrecon.log:main", reads=("calibration", "tracks"), opti
                writes=("run_mcap",), help="everything of the run in one MCAP file for Foxglove -> run.mcap"))
 register(Stage("report", "vidrecon.report:main", reads=("calibration", "tracks"), optional_reads=("motion",),
                writes=("overlay", "motion_png"), help="overlay.mp4 (tracked + fitted points) and motion.png (fits)"))
-register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motion",), optional_reads=("tracks", "motion"),
+register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motion",),
+               optional_reads=("tracks", "motion"),
                writes=("sim", "sim_mcap"), kwargs=(), full_config=False,
                help="MuJoCo reconstruction driven by the motion table -> sim.json, sim.mcap"))

@@ -20,9 +20,9 @@ def deep_merge(base: dict, override: dict, where: str = "config") -> dict:
         raise VidreconError(f"{where}: must be a table/object of settings, not {type(override).__name__}")
     for k, v in (override or {}).items():
         if k not in out:
-            near = difflib.get_close_matches(str(k), list(out), n=1, cutoff=0.6)
-            raise VidreconError(f"{where}.{k}: unknown setting" + (f" (did you mean {near[0]}?)" if near else "")
-                                + f" (known: {', '.join(sorted(out))})")
+            close = difflib.get_close_matches(str(k), list(out), n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise VidreconError(f"{where}.{k}: unknown setting ({hint}known: {', '.join(sorted(out))})")
         if isinstance(out[k], dict):
             out[k] = deep_merge(out[k], v, f"{where}.{k}")
         else:

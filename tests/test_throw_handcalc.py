@@ -90,12 +90,28 @@ def test_toor_araszewski_hand_worked():
 def test_simms_hand_worked():
     # eq. 8, Dt = 20, mv = 1178, mp = 68.37, C = 3.2, D = 0.47, S0 = 1.6:
     # (20 - 1.6)^0.47 = exp(0.47 * ln 18.4) = exp(0.47 * 2.9123507) = exp(1.3688048) = 3.930650
-    # mass ratio 1178 / 1246.37 = 0.9451447; V0 = 0.9451447 * 3.2 * 3.930650 = 11.88811 m/s
+    # Vp = 3.2 * 3.930650 = 12.57808 m/s; mass ratio (momentum) 1246.37 / 1178 = 1.0580390
+    # V0 = 1.0580390 * 12.57808 = 13.30810 m/s
     v = hc.simms_v0_mps(20.0, 1178.0, 68.37, C=3.2, D=0.47, S0=1.6)
-    assert v == pytest.approx(1178.0 / 1246.37 * 3.2 * 18.4**0.47, rel=1e-12)
-    assert v == pytest.approx(11.88811, abs=1e-4)
+    assert v == pytest.approx(1246.37 / 1178.0 * 3.2 * 18.4**0.47, rel=1e-12)
+    assert v == pytest.approx(13.30810, abs=1e-4)
     with pytest.raises(ValueError, match="S0"):
         hc.simms_v0_mps(1.5, 1178.0, 68.37, C=3.2, D=0.47, S0=1.6)
+
+
+@pytest.mark.parametrize("mp", [5.0, 30.0, 75.0, 120.0])
+@pytest.mark.parametrize("d", [3.0, 10.0, 25.0, 40.0])
+def test_simms_obeys_momentum(mp, d):
+    """Plastic wrap impact: m_v V0 = (m_v + m_p) Vp, so the car's impact speed is at least the
+    pedestrian's projection speed (the regression C (Dt - S0)^D), and the pedestrian's momentum
+    gain m_p Vp equals the car's loss m_v (V0 - Vp)."""
+    mv = 1200.0
+    vp = hc.simms_projection_speed_mps(d, 3.7, 0.47, 1.2)
+    v0 = hc.simms_v0_mps(d, mv, mp, 3.7, 0.47, 1.2)
+    assert v0 >= vp
+    assert mp * vp == pytest.approx(mv * (v0 - vp), rel=1e-12)
+    # a heavier pedestrian needs a faster car for the same projection speed
+    assert hc.simms_v0_mps(d, mv, mp + 10, 3.7, 0.47, 1.2) > v0
 
 
 @pytest.mark.parametrize(

@@ -123,12 +123,24 @@ def toor_araszewski_v0_kmh(distance_m: float) -> float:
 
 # --- seed 003 eq. 8: Simms et al. ----------------------------------------------------------------
 
-def simms_v0_mps(distance_m: float, vehicle_mass_kg: float, ped_mass_kg: float, C: float, D: float, S0: float) -> float:
-    """Seed 003 eq. 8: V0 = mv/(mv+mp) * C * (Dt - S0)^D (Dt in m, V0 in m/s).
-
-    C, D, S0 are regression parameters chosen by circumstance and certainty (Simms et al.)."""
-    _check_positive("vehicle_mass_kg", vehicle_mass_kg)
-    _check_positive("ped_mass_kg", ped_mass_kg)
+def simms_projection_speed_mps(distance_m: float, C: float, D: float, S0: float) -> float:
+    """Simms et al. regression (seed 003 eq. 8 without the mass factor): pedestrian projection
+    speed Vp = C (Dt - S0)^D (m/s), Dt in m."""
     if distance_m <= S0:
         raise ValueError(f"Simms et al. needs Dt > S0: {distance_m:g} m <= S0 = {S0:g} m")
-    return vehicle_mass_kg / (vehicle_mass_kg + ped_mass_kg) * C * (distance_m - S0) ** D
+    return C * (distance_m - S0) ** D
+
+
+def simms_v0_mps(distance_m: float, vehicle_mass_kg: float, ped_mass_kg: float, C: float, D: float, S0: float) -> float:
+    """Seed 003 eq. 8 read with momentum conservation: V0 = (mv + mp)/mv * C (Dt - S0)^D (m/s).
+
+    The regression C (Dt - S0)^D gives the pedestrian's projection speed Vp. In a wrap impact the
+    pedestrian leaves with (about) the vehicle's post-impact speed, so m_v V0 = (m_v + m_p) Vp and
+    V0 = (m_v + m_p)/m_v * Vp >= Vp. The extracted text of seed 003 prints the fraction as
+    mv/(mv + mp), which would make the car slower than the pedestrian it launched (a momentum
+    gain for m_p > 0): it is read inverted (docs/throw.md). C, D, S0 are regression parameters
+    chosen by circumstance and certainty (Simms et al.)."""
+    _check_positive("vehicle_mass_kg", vehicle_mass_kg)
+    _check_positive("ped_mass_kg", ped_mass_kg)
+    vp = simms_projection_speed_mps(distance_m, C, D, S0)
+    return (vehicle_mass_kg + ped_mass_kg) / vehicle_mass_kg * vp

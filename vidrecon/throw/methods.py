@@ -31,7 +31,7 @@ EQUATIONS = {
     "searle": "seed003 eq.3 (minimum), eq.4 (maximum) and eq.5 (V0 = Vp/PE)",
     "rau": "seed003 eq.6 (Dt = 0.0052 V0^2 + 0.0783 V0, V0 km/h)",
     "toor_araszewski": "seed003 eq.7 (V0 = 8.25 Dt^0.61, V0 km/h)",
-    "simms": "seed003 eq.8 (V0 = mv/(mv+mp) C (Dt - S0)^D, V0 m/s)",
+    "simms": "seed003 eq.8 (V0 = (mv+mp)/mv C (Dt - S0)^D, momentum; seed text prints mv/(mv+mp), V0 m/s)",
     "wood_ssm": "seed003 eq.9 (Dt = Vp^2 (cos th + mu sin th)^2/(2 mu g) + mu H2 + k^2 theta(tp-)/h) "
                 "with eq.10 solved for theta(tp-)",
     "forward_projection": montecarlo.EQUATION["forward"],

@@ -207,11 +207,14 @@ except ImportError:  # pragma: no cover
 @_jit
 def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, gveh, root, cvel, scom, xipos, xmat,
             X, F, slope_end, unload, S, C, static_cid, mu, c_cap, active, delta_prev, f_prev, delta_max, cid_state,
-            best, head_i, ground_g, mode, post_id, ant_id, dt, v_eps, alpha, xfrc, res):
-    """One step of contact forces. res (float64[16]) receives: 0 vehicle bitmask, 1 ground bitmask,
-    2 head vehicle env index (-1), 3 vehicle normal force sum, 4 ground normal force sum,
+            best, head_i, ground_g, mode, post_id, ant_id, dt, v_eps, alpha, f_thr, xfrc, res):
+    """One step of contact forces. res (float64[16]) receives: 0 vehicle bitmask, 1 ground bitmask
+    (segments whose normal force against the vehicle / the ground exceeds f_thr N), 2 head vehicle
+    env index (-1; head force > f_thr), 3 vehicle normal force sum, 4 ground normal force sum,
     5 max vehicle penetration, 6-8 impulse, 9-11 angular impulse about the origin, 12 head-ground
-    onset side (-1 none, 0 posterior, 1 anterior), 13 head-ground pair in contact (0/1).
+    onset side (-1 none, 0 posterior, 1 anterior), 13 head-ground pair in contact (0/1),
+    14 vehicle bitmask of geometric overlap (any penetration, force or not), 15 head-vehicle
+    normal force (N).
     Pairs are (pedestrian index p, environment group q): one contact (the deepest) per pedestrian
     segment and vehicle region / ground, so touching two geoms of one region is not counted twice."""
     P, G = active.shape
@@ -238,6 +241,7 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
             best[p, q] = i
     vmask = 0
     gmask = 0
+    omask = 0
     for p in range(P):
         for q in range(G):
             i = best[p, q]
@@ -345,17 +349,23 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
             delta_max[p, q] = dmax
             cid_state[p, q] = c_id
             if gveh[q]:
-                vmask |= 1 << p
+                omask |= 1 << p
+                if fn > f_thr:
+                    vmask |= 1 << p
+                    if p == head_i and res[2] < 0:
+                        res[2] = e
                 res[3] += fn
+                if p == head_i:
+                    res[15] += fn
                 if delta > res[5]:
                     res[5] = delta
-                if p == head_i and res[2] < 0:
-                    res[2] = e
             else:
-                gmask |= 1 << p
+                if fn > f_thr:
+                    gmask |= 1 << p
                 res[4] += fn
     res[0] = vmask
     res[1] = gmask
+    res[14] = omask
 
 
 class ContactModel:
@@ -372,7 +382,8 @@ class ContactModel:
     MODES = {"auto": 0, "posterior": 1, "anterior": 2}
 
     def __init__(self, model, ped_geom_index, env_geom_index, ped_body, ped_mass, env_body, group_is_vehicle,
-                 table: CharacteristicTable, static_cid, mu, head_ground=None, v_eps=0.05, alpha=0.3, env_group=None):
+                 table: CharacteristicTable, static_cid, mu, head_ground=None, v_eps=0.05, alpha=0.3, env_group=None,
+                 force_threshold_N=0.0):
         """Per group q (environment geoms sharing a characteristic: the ground, each vehicle region):
         group_is_vehicle[q], mu[q], static_cid[p, q]; env_group[e] = q (default: one group per geom)."""
         self.m = model
@@ -394,6 +405,9 @@ class ContactModel:
             self._hg = (int(hi), int(ge), self.MODES[mode], int(post), int(ant))
         self.v_eps = float(v_eps)
         self.alpha = float(alpha)
+        self.force_threshold_N = float(force_threshold_N)
+        self.last_overlap_mask = 0         # vehicle overlap bitmask of the last step (geometric)
+        self.last_head_vehicle_force_N = 0.0
         self.n_groups = len(self.gveh)
         self.state = PairState(len(self.pbody), self.n_groups)
         self.root = np.ascontiguousarray(model.body_rootid, np.int64)
@@ -413,12 +427,14 @@ class ContactModel:
 
     def apply(self, d, step: int = 0, record_impulse=True):
         """Add this step's contact forces to d.xfrc_applied. Returns (vehicle bitmask, ground
-        bitmask, head vehicle env index or -1, total normal force on the pedestrian from the vehicle
+        bitmask (segments carrying a normal force > force_threshold_N), head vehicle env index or -1, total normal force on the pedestrian from the vehicle
         and from the ground (N), max penetration into the vehicle (m))."""
         n = d.ncon
         st = self.state
         if n == 0:
             st.active[:] = False
+            self.last_overlap_mask = 0
+            self.last_head_vehicle_force_N = 0.0
             return 0, 0, -1, 0.0, 0.0, 0.0
         con = d.contact
         r = self._res
@@ -427,7 +443,10 @@ class ContactModel:
         _kernel(n, con.geom, con.dist, con.pos, con.frame, self.pidx, self.eidx, self.egroup, self.pbody, self.pmass,
                 self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F, t.slope_end, t.unload,
                 t.S, t.c, self.static_cid, self.mu, self.c_cap, st.active, st.delta_prev, st.f_prev, st.delta_max,
-                st.cid, self._best, hi, ge, mode, post, ant, self.dt, self.v_eps, self.alpha, d.xfrc_applied, r)
+                st.cid, self._best, hi, ge, mode, post, ant, self.dt, self.v_eps, self.alpha, self.force_threshold_N,
+                d.xfrc_applied, r)
+        self.last_overlap_mask = int(r[14])
+        self.last_head_vehicle_force_N = float(r[15])
         if record_impulse:
             self.impulse += r[6:9]
             self.ang_impulse += r[9:12]

@@ -22,6 +22,7 @@ import numpy as np
 from vidrecon.errors import VidreconError
 from vidrecon.simulate import contact as ct
 from vidrecon.simulate import injury
+from vidrecon.simulate import joints as jt
 from vidrecon.simulate.pedestrian import SEGMENT_GROUPS
 from vidrecon.simulate.world import GRAVITY, World
 
@@ -41,6 +42,8 @@ class Run:
     head_env: np.ndarray
     fn_vehicle: np.ndarray
     fn_ground: np.ndarray
+    veh_overlap_mask: np.ndarray       # vehicle bitmask of geometric overlap (force or not)
+    fn_head_vehicle: np.ndarray        # head-vehicle normal force (N)
     series_k: np.ndarray               # step indices of the decimated series
     series: dict
     scene_k: np.ndarray
@@ -93,7 +96,8 @@ def contact_model_for(world: World, scn: dict) -> ct.ContactModel:
     cm = ct.ContactModel(world.model, world.ped_geom_index, world.env_geom_index, world.ped_body_of_index,
                          world.ped_mass_of_index, world.env_body, [r != "ground" for r in groups], table, static, mu,
                          head_ground=(world.head_index, 0, mode, post, ant), v_eps=scn["_conf"]["friction_v_eps_mps"],
-                         alpha=scn["_conf"]["stability_alpha"], env_group=egroup)
+                         alpha=scn["_conf"]["stability_alpha"], env_group=egroup,
+                         force_threshold_N=scn["_conf"]["contact_force_threshold_N"])
     cm.groups = groups
     cm.char_index = index
     return cm
@@ -125,6 +129,8 @@ def simulate(world: World, motion, scn: dict, conf: dict, progress: bool = True)
     q_init, v_init = world.qpos_init.copy(), world.qvel_init.copy()
     root_v = v_init[pd.start:pd.start + 3].copy()
     cm = contact_model_for(world, scn)
+    P = scn["pedestrian"]
+    js = jt.build(world, scn["pedestrian"]["joints_data"], P["mass_kg"], P["height_m"], P["joint_stop_stiffness_scale"])
     release_at_start = scn["pedestrian"]["release"] == "start"
     held = not release_at_start
     k0 = 0 if release_at_start else None
@@ -146,6 +152,8 @@ def simulate(world: World, motion, scn: dict, conf: dict, progress: bool = True)
     henv = np.full(max_steps, -1, np.int16)
     fnv = np.zeros(max_steps)
     fng = np.zeros(max_steps)
+    omask = np.zeros(max_steps, np.int64)
+    fnh = np.zeros(max_steps)
     ser = {k: [] for k in ("forehead", "com", "pelvis", "veh", "ke", "speed_max")}
     ser_k = []
     scene = {"ped_xpos": [], "ped_xmat": [], "veh_xpos": [], "veh_xquat": [], "qpos": []}
@@ -191,7 +199,9 @@ def simulate(world: World, motion, scn: dict, conf: dict, progress: bool = True)
                 if k >= pre_max:
                     stop_reason = "no_vehicle_contact"
                     k_end = k + 1
+        jt.apply(js, d, record=not held)
         vmask[k], gmask[k], henv[k], fnv[k], fng[k] = vm, gm, he, fv, fg
+        omask[k], fnh[k] = cm.last_overlap_mask, cm.last_head_vehicle_force_N
         maxpen = max(maxpen, pen)
         # head kinematics at this step's state
         w_world = d.cvel[hb, :3]
@@ -249,9 +259,9 @@ def simulate(world: World, motion, scn: dict, conf: dict, progress: bool = True)
     scene = {k: np.asarray(v) for k, v in scene.items()}
     return Run(dt=dt, t_start=t_start, n_steps=n, k0=k0, t=ts[sl], head_pos=head_pos[sl], head_vel=head_vel[sl],
                head_w_local=head_wl[sl], veh_mask=vmask[sl], gnd_mask=gmask[sl], head_env=henv[sl], fn_vehicle=fnv[sl],
-               fn_ground=fng[sl], series_k=np.asarray(ser_k), series=series, scene_k=np.asarray(scene_k), scene=scene,
+               fn_ground=fng[sl], veh_overlap_mask=omask[sl], fn_head_vehicle=fnh[sl], series_k=np.asarray(ser_k), series=series, scene_k=np.asarray(scene_k), scene=scene,
                stop_reason=stop_reason, at_rest=at_rest, t_rest=t_rest, contact=cm, max_vehicle_penetration_m=maxpen,
-               info={"ped_geoms": ped_geoms})
+               info={"ped_geoms": ped_geoms, "joints": js.report()})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -265,12 +275,30 @@ def _onsets(mask_bit: np.ndarray):
     return np.nonzero(dd == 1)[0], np.nonzero(dd == -1)[0]
 
 
+EVENT_DEFINITIONS = {
+    "contact": "a pedestrian segment is in contact with the vehicle (a region) or the ground while the normal force of "
+               "that pair exceeds sim.contact_force_threshold_N; geometric overlap without force is not contact",
+    "first_vehicle_contact": "t = 0: first step with a vehicle force above the threshold (the pedestrian is released)",
+    "head_vehicle_contact_s": "first step with a head-vehicle force above the threshold",
+    "separation_s": "end of the last step with any vehicle-pedestrian force above the threshold, over the whole run "
+                    "(also after a landing); null if the vehicle still pushes at the end of the run",
+    "last_vehicle_contact_before_landing_s": "end of the last vehicle contact before the first landing",
+    "separation_geometric_s": "end of the last geometric overlap with the vehicle (diagnostic only: outlasts the force "
+                              "while a deformed region springs back slower than the body leaves)",
+    "first_ground_contact_s": "first ground contact of a segment that was off the ground >= landing_min_airborne_s",
+    "head_ground_contact_s": "first such landing of the head",
+    "vehicle_contact_after_landing_s": "first vehicle contact at or after the first landing",
+}
+
+
 def events(run: Run, world: World, conf: dict) -> dict:
-    """Key events in seconds from the first vehicle-pedestrian contact (t = 0), None if absent."""
+    """Key events in seconds from the first vehicle-pedestrian contact (t = 0), None if absent
+    (definitions: EVENT_DEFINITIONS)."""
     if run.k0 is None:
         return {"first_vehicle_contact_table_s": None, "head_vehicle_contact_s": None, "separation_s": None,
                 "head_ground_contact_s": None, "first_ground_contact_s": None, "ground_contact_mechanism": None,
-                "ground_contact_sequence": [], "first_vehicle_contact_segment": None, "vehicle_contact_after_landing_s": None}
+                "ground_contact_sequence": [], "first_vehicle_contact_segment": None, "vehicle_contact_after_landing_s": None,
+                "last_vehicle_contact_before_landing_s": None, "separation_geometric_s": None, "vehicle_contact_at_end": False}
     k0, dt = run.k0, run.dt
     tt = lambda k: None if k is None else round(float((k - k0) * dt), 6)  # noqa: E731
     names = world.ped_names
@@ -301,14 +329,18 @@ def events(run: Run, world: World, conf: dict) -> dict:
     k_hg = hg[0] if hg else None
     vk = np.nonzero(run.veh_mask != 0)[0]
     vk = vk[vk >= k0]
+    # separation: end of the last step with vehicle force above the threshold, over the whole run
+    # (None while the vehicle still pushes at the end of the run)
+    k_sep = int(vk[-1]) + 1 if len(vk) and vk[-1] < run.n_steps - 1 else None
+    before = vk[vk < k_land] if k_land is not None else vk
+    k_sep_first = int(before[-1]) + 1 if len(before) and (k_land is not None or before[-1] < run.n_steps - 1) else None
+    k_after = None
     if k_land is not None:
-        before = vk[vk < k_land]
-        k_sep = int(before[-1]) + 1 if len(before) else None
         later = vk[vk >= k_land]
         k_after = int(later[0]) if len(later) else None
-    else:
-        k_sep = int(vk[-1]) + 1 if len(vk) and vk[-1] < run.n_steps - 1 else None
-        k_after = None
+    ok = np.nonzero(run.veh_overlap_mask != 0)[0]
+    ok = ok[ok >= k0]
+    k_sep_geo = int(ok[-1]) + 1 if len(ok) and ok[-1] < run.n_steps - 1 else None
     mech = None
     if seg_land is not None:
         grp = SEGMENT_GROUPS[seg_land]
@@ -326,7 +358,10 @@ def events(run: Run, world: World, conf: dict) -> dict:
         "ground_contact_first_segment": seg_land,
         "ground_contact_sequence": [{"segment": nm, "t_s": tt(s)} for s, nm in landing],
         "vehicle_contact_after_landing_s": tt(k_after),
-        "_k": {"k0": k0, "k_hv": k_hv, "k_sep": k_sep, "k_hg": k_hg, "k_land": k_land},
+        "last_vehicle_contact_before_landing_s": tt(k_sep_first),
+        "separation_geometric_s": tt(k_sep_geo),
+        "vehicle_contact_at_end": bool(len(vk) and vk[-1] >= run.n_steps - 1),
+        "_k": {"k0": k0, "k_hv": k_hv, "k_sep": k_sep, "k_hg": k_hg, "k_land": k_land, "k_sep_first": k_sep_first},
     }
 
 
@@ -348,7 +383,7 @@ def injury_criteria(run: Run, ev: dict, conf: dict) -> dict:
     t, a = head_acceleration_g(run, conf)
     ares = np.sqrt((a ** 2).sum(1))
     k0 = run.k0
-    ksep = ev["_k"]["k_sep"]
+    ksep = ev["_k"]["k_sep_first"]
     tw = run.head_w_local
 
     def crit(lo, hi):
@@ -377,8 +412,8 @@ def injury_criteria(run: Run, ev: dict, conf: dict) -> dict:
         "hic": "max over windows t2 - t1 <= 15 / 36 ms of (t2 - t1) * mean(a)^2.5",
         "bric": "Takhounts et al. 2013: sqrt(sum (max|w_i| / w_iC)^2), w in the head frame (x anterior, y left, z up), "
                 "w_C = 66.25, 56.45, 42.87 rad/s",
-        "phases": "whole: from the first vehicle contact; vehicle_contact: first vehicle contact .. separation (whole if "
-                  "the pedestrian never separates); ground_contact: first landing .. end (the flight in between is in neither)",
+        "phases": "whole: from the first vehicle contact; vehicle_contact: first vehicle contact .. the last vehicle "
+                  "contact before the first landing (whole if the pedestrian never separates); ground_contact: first landing .. end (the flight in between is in neither)",
     }
     return out
 

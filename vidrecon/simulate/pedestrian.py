@@ -112,7 +112,7 @@ def _joint_table():
     add("neck_low_rot", "neck", (0, 0, 1), (-45, 45), 2.0, 2.0)
     add("neck_up_flex", "head", (0, 1, 0), (-30, 30), 1.0, 1.0)
     add("neck_up_lat", "head", (-1, 0, 0), (-15, 15), 1.0, 1.0)
-    add("neck_up_rot", "head", (0, 0, 1), (-40, 40), 1.0, 1.0)
+    add("neck_up_rot", "head", (0, 0, 1), (-45, 45), 1.0, 1.0)  # C0-C2 axial rotation 7 + 39 deg (Panjabi et al. 1988, Spine 13:726)
     for side, s in (("l", 1), ("r", -1)):
         add(f"shoulder_flex_{side}", f"upper_arm_{side}", (0, -1, 0), (-60, 180), 2.0, 2.0)
         add(f"shoulder_abd_{side}", f"upper_arm_{side}", (s, 0, 0), (-30, 180), 2.0, 2.0)
@@ -309,7 +309,8 @@ def _f(v):
 
 def pedestrian_xml(model: dict, root_pos, facing_deg: float, damping_scale=1.0, friction_scale=1.0) -> str:
     """MJCF body tree. Root (pelvis) free joint; bodies have explicit inertials; geoms are
-    massless ellipsoid contact surfaces of class 'ped'."""
+    massless ellipsoid contact surfaces of class 'ped'. Hinges are not limited in MuJoCo: their
+    ranges are enforced by the explicit end stops of vidrecon/simulate/joints.py."""
     seg = model["segments"]
     H, M = model["height_m"], model["mass_kg"]
     dscale = damping_scale * (M / 75.0) * (H / 1.75) ** 1.5
@@ -333,7 +334,7 @@ def pedestrian_xml(model: dict, root_pos, facing_deg: float, damping_scale=1.0, 
         for jn, (b, axis, rng, damp, fric) in JOINTS.items():
             if b == name:
                 out.append(f'{pad}  <joint name="{jn}" type="hinge" axis="{_f(axis)}" range="{rng[0]} {rng[1]}" '
-                           f'damping="{damp * dscale:.6g}" frictionloss="{fric * fscale:.6g}" limited="true"/>')
+                           f'damping="{damp * dscale:.6g}" frictionloss="{fric * fscale:.6g}" limited="false"/>')
         out.append(f'{pad}  <inertial pos="{_f(s["com"])}" mass="{s["mass"]:.6g}" diaginertia="{_f(s["inertia"])}"/>')
         out.append(f'{pad}  <geom name="g_{name}" class="ped" type="ellipsoid" pos="{_f(s["geom_pos"])}" size="{_f(s["semi"])}" '
                    f'rgba="{rgba.get(name, "0.3 0.5 0.8 1")}"/>')

@@ -260,6 +260,11 @@ def resolve(scn: dict) -> dict:
             merged_d.update(d)
             chars[grp][region] = merged_d
     C["characteristics_data"] = chars
+    from vidrecon.simulate import joints as jt
+
+    P["joints_data"] = jt.load_profile(P["joints"], base)
+    if P["joint_stop_stiffness_scale"] <= 0:
+        raise VidreconError("pedestrian.joint_stop_stiffness_scale: must be > 0")
     for a in ("joint_angles_deg", "joint_offsets_deg"):
         for j in P[a]:
             if j not in ped.JOINTS:

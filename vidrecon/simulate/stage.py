@@ -100,6 +100,7 @@ def _simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, pro
                        "joint_offsets_deg": P["joint_offsets_deg"], "velocity_mps": P["velocity_mps"], "facing_deg": P["facing_deg"],
                        "x_m": _r(w.qpos_init[w.ped_qadr.start]), "release": P["release"],
                        "joint_damping_scale": P["joint_damping_scale"], "joint_friction_scale": P["joint_friction_scale"],
+                       "joints": P["joints"], "joint_stop_stiffness_scale": P["joint_stop_stiffness_scale"],
                        "segment_mass_kg": {n: _r(s["mass"], 4) for n, s in pm["segments"].items()},
                        "hip_joint_centre_height_m": _r(pm["hip_joint_height_m"]), "ankle_height_m": _r(pm["ankle_height_m"]),
                        "anthropometry": "de Leva 1996 Table 4 (scaled by height and mass); head inertia from seed 000 Table 1"},
@@ -112,9 +113,11 @@ def _simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, pro
     doc["stability"] = engine.stability_report(w, run.contact, run.dt)
     evs = {k: v for k, v in ev.items() if not k.startswith("_")}
     doc["events"] = {"t0": "first vehicle-pedestrian contact (seconds below are from it)",
+                     "definitions": dict(engine.EVENT_DEFINITIONS, threshold_N=conf["contact_force_threshold_N"]),
                      **{k: evs[k] for k in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")},
                      **{k: v for k, v in evs.items() if k not in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")}}
     doc["injury"] = inj
+    doc["joints"] = run.info.get("joints")
     if k0 is not None:
         t_rel = (run.t_start + sk * run.dt) - run.t[k0]
         i0 = int(np.searchsorted(sk, k0))

@@ -12,9 +12,12 @@ and pedestrian-ground force itself, per contact pair and per step, from a force-
 characteristic (MADYMO-style):
 
   loading    F = f_L(delta) while delta reaches a new maximum (virgin loading)
-  unloading  from the last point (delta_prev, F_prev) along the hysteresis slope S:
+  unloading  from the last point (delta_prev, F_prev) along the hysteresis slope S (or the loading
+             curve's slope at the maximum deflection where that is steeper):
              F = clamp(F_prev + S * (delta - delta_prev), f_U(delta), f_L(delta)),
              f_U = unloading_fraction * f_L (seed 000 baseline 0 %: unloading curve 0)
+  rate       F *= (1 + r * d(delta)/dt) (Hunt-Crossley form, r in s/m: rate-dependent force proportional
+             to the elastic-plastic one, no force jump at contact onset; Anderson, Long and Serre 2009)
   damping    F += c * d(delta)/dt (c in N s/m), total clipped at F >= 0 (no adhesion)
   friction   Coulomb, F_t = -mu F_n v_t / max(|v_t|, v_eps); v_eps is raised where needed so that
              the linear (stick) branch stays stable for explicit integration: mu F_n dt / (v_eps m_seg) <= alpha
@@ -46,6 +49,7 @@ class Characteristic:
     hysteresis_slope_Npm: float = 9.0e6
     damping_Nspm: float = 0.0
     source: str = ""
+    rate_spm: float = 0.0
 
     def __post_init__(self):
         x = np.asarray(self.deflection_m, float)
@@ -62,6 +66,8 @@ class Characteristic:
             raise VidreconError(f"contact characteristic '{self.name}': unloading_fraction must be in [0, 1]")
         if self.hysteresis_slope_Npm <= 0:
             raise VidreconError(f"contact characteristic '{self.name}': hysteresis_slope_Npm must be > 0")
+        if self.rate_spm < 0:
+            raise VidreconError(f"contact characteristic '{self.name}': rate_spm must be >= 0")
         if self.damping_Nspm < 0:
             raise VidreconError(f"contact characteristic '{self.name}': damping_Nspm must be >= 0")
         self.deflection_m, self.force_N = x, f
@@ -74,11 +80,11 @@ class Characteristic:
     def from_dict(cls, name, d: dict, where: str = ""):
         where = where or name
         known = {"stiffness_Npm", "deflection_m", "force_N", "unloading_fraction", "hysteresis_slope_Npm",
-                 "damping_Nspm", "source"}
+                 "damping_Nspm", "source", "rate_spm", "note"}
         bad = set(d) - known
         if bad:
             raise VidreconError(f"{where}: unknown key(s) {sorted(bad)} (known: {sorted(known)})")
-        kw = {k: d[k] for k in ("unloading_fraction", "hysteresis_slope_Npm", "damping_Nspm", "source") if k in d}
+        kw = {k: d[k] for k in ("unloading_fraction", "hysteresis_slope_Npm", "damping_Nspm", "source", "rate_spm") if k in d}
         if "stiffness_Npm" in d:
             if "deflection_m" in d or "force_N" in d:
                 raise VidreconError(f"{where}: give either stiffness_Npm or deflection_m/force_N, not both")
@@ -87,9 +93,10 @@ class Characteristic:
             raise VidreconError(f"{where}: needs stiffness_Npm, or deflection_m and force_N")
         return cls(name, np.asarray(d["deflection_m"], float), np.asarray(d["force_N"], float), **kw)
 
-    def scaled(self, stiffness=1.0, hysteresis=1.0, damping=1.0, damping_add=0.0):
+    def scaled(self, stiffness=1.0, hysteresis=1.0, damping=1.0, damping_add=0.0, rate=1.0):
         return Characteristic(self.name, self.deflection_m.copy(), self.force_N * stiffness, self.unloading_fraction,
-                              self.hysteresis_slope_Npm * hysteresis, self.damping_Nspm * damping + damping_add, self.source)
+                              self.hysteresis_slope_Npm * hysteresis * stiffness, self.damping_Nspm * damping + damping_add,
+                              self.source, self.rate_spm * rate)
 
     def load(self, delta):
         """Loading force f_L(delta) (N), delta in m (extrapolated with the last slope)."""
@@ -106,7 +113,7 @@ class Characteristic:
     def to_dict(self) -> dict:
         return {"deflection_m": self.deflection_m.tolist(), "force_N": self.force_N.tolist(),
                 "unloading_fraction": self.unloading_fraction, "hysteresis_slope_Npm": self.hysteresis_slope_Npm,
-                "damping_Nspm": self.damping_Nspm, "source": self.source}
+                "damping_Nspm": self.damping_Nspm, "rate_spm": self.rate_spm, "source": self.source}
 
 
 def _pwl(x, f, q):
@@ -141,6 +148,7 @@ class CharacteristicTable:
         self.unload = np.array([c.unloading_fraction for c in chars])
         self.S = np.array([c.hysteresis_slope_Npm for c in chars])
         self.c = np.array([c.damping_Nspm for c in chars])
+        self.rate = np.array([c.rate_spm for c in chars])
         self.index = {c.name: i for i, c in enumerate(chars)}
 
 
@@ -206,7 +214,7 @@ except ImportError:  # pragma: no cover
 
 @_jit
 def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, gveh, root, cvel, scom, xipos, xmat,
-            X, F, slope_end, unload, S, C, static_cid, mu, c_cap, active, delta_prev, f_prev, delta_max, cid_state,
+            X, F, slope_end, unload, S, C, RATE, static_cid, mu, c_cap, active, delta_prev, f_prev, delta_max, cid_state,
             best, head_i, ground_g, mode, post_id, ant_id, dt, v_eps, alpha, f_thr, xfrc, res):
     """One step of contact forces. res (float64[16]) receives: 0 vehicle bitmask, 1 ground bitmask
     (segments whose normal force against the vehicle / the ground exceeds f_thr N), 2 head vehicle
@@ -306,7 +314,20 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
                 fh = fl
                 dmax = delta
             else:
-                fh = f_prev[p, q] + S[c_id] * (delta - delta_prev[p, q])
+                # unloading slope: the stated one, or the loading curve's slope at the maximum
+                # deflection if steeper (spring-back of a stiff part, e.g. bottoming on the engine)
+                dm = delta_max[p, q]
+                s_un = S[c_id]
+                if dm >= X[c_id, nk - 1]:
+                    s_loc = slope_end[c_id]
+                else:
+                    jj = 0
+                    while jj < nk - 2 and dm >= X[c_id, jj + 1]:
+                        jj += 1
+                    s_loc = (F[c_id, jj + 1] - F[c_id, jj]) / (X[c_id, jj + 1] - X[c_id, jj])
+                if s_loc > s_un:
+                    s_un = s_loc
+                fh = f_prev[p, q] + s_un * (delta - delta_prev[p, q])
                 if fh > fl:
                     fh = fl
                 if fh < fu:
@@ -315,7 +336,7 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
             c = C[c_id]
             if c > c_cap[p]:
                 c = c_cap[p]
-            fn = fh - c * vn
+            fn = fh * (1.0 - RATE[c_id] * vn) - c * vn
             if fn < 0.0:
                 fn = 0.0
             # friction (regularised Coulomb, stability-limited)
@@ -442,7 +463,7 @@ class ContactModel:
         t = self.table
         _kernel(n, con.geom, con.dist, con.pos, con.frame, self.pidx, self.eidx, self.egroup, self.pbody, self.pmass,
                 self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F, t.slope_end, t.unload,
-                t.S, t.c, self.static_cid, self.mu, self.c_cap, st.active, st.delta_prev, st.f_prev, st.delta_max,
+                t.S, t.c, t.rate, self.static_cid, self.mu, self.c_cap, st.active, st.delta_prev, st.f_prev, st.delta_max,
                 st.cid, self._best, hi, ge, mode, post, ant, self.dt, self.v_eps, self.alpha, self.force_threshold_N,
                 d.xfrc_applied, r)
         self.last_overlap_mask = int(r[14])

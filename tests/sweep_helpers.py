@@ -18,3 +18,13 @@ def recording_runner(params: dict, seed: int) -> dict:
             w.finish()
         out["mcap_path"] = path
     return out
+
+
+def ishigami(params: dict, seed: int) -> dict:
+    """Ishigami function (a = 7, b = 0.1) on [-pi, pi]^3: analytic Sobol indices (Ishigami and
+    Homma 1990; Saltelli et al. 2008): S1 = 0.3139, 0.4424, 0; ST = 0.5576, 0.4424, 0.2437."""
+    import math
+
+    x1, x2, x3 = params["x1"], params["x2"], params["x3"]
+    y = math.sin(x1) + 7.0 * math.sin(x2) ** 2 + 0.1 * x3 ** 4 * math.sin(x1)
+    return {"y": y, "y_if_x1_pos": y if x1 > 0 else None}

@@ -55,7 +55,7 @@ def test_overrides_and_their_errors():
     assert sc.stage_conf(o)["timestep_s"] == 0.0002
     res = sc.resolve(o)
     assert res["contact"]["characteristics_data"]["vehicle"]["bonnet"] == {"stiffness_Npm": 1.2e5, "hysteresis_slope_Npm": 9e6,
-                                                                         "unloading_fraction": 0.0}
+                                                                         "unloading_fraction": 0.0, "rate_spm": 0.0}
     with pytest.raises(VidreconError, match="pedestrian.weight"):
         sc.apply_overrides(base, {"pedestrian.weight": 3})
     with pytest.raises(VidreconError, match="must be a float"):

@@ -267,6 +267,19 @@ def _run_ray(runner_path, runs, address, workers, progress):
     return out
 
 
+def run_many(runner_path: str, runs: list[tuple[dict, int]], workers: int | None = None, ray_address: str | None = None,
+             progress: bool = True) -> tuple[list[tuple[dict, str]], str]:
+    """Run explicit (params, seed) pairs on the serial / pool / Ray engine (as run_sweep does).
+    Returns ([(results, error message or "")] in input order, engine description)."""
+    load_runner(runner_path)
+    workers = workers or os.cpu_count() or 1
+    if ray_address:
+        return _run_ray(runner_path, runs, ray_address, workers, progress), f"ray ({ray_address})"
+    if workers == 1 or len(runs) == 1:
+        return _run_serial(runner_path, runs, progress), "serial"
+    return _run_pool(runner_path, runs, workers, progress), f"process pool ({workers} workers)"
+
+
 # --- results --------------------------------------------------------------------------------------------
 
 def _cell(v) -> str:

@@ -53,6 +53,14 @@ def register(sub):
                          "contact.stiffness_scale=1.2, sim.timestep_s=0.0002, speed_kph=25); repeatable")
     sp.add_argument("--overrides", metavar="FILE", help="TOML/JSON file of overrides (same keys as --set)")
     sp.add_argument("--config", help="TOML file with a [simulate] table of numerical settings")
+    sp.add_argument("--sensitivity", action="store_true",
+                    help="sensitivity study of one scenario: one-at-a-time (tornado) and/or Sobol indices of every event "
+                         "time and injury value; writes sensitivity.json/.md and tornado.png into --out")
+    sp.add_argument("--sens-method", choices=("oat", "sobol", "both"), help="default: the config's method (oat)")
+    sp.add_argument("--sens-config", metavar="FILE", help="inputs, ranges, outputs (default vidrecon/defaults/sensitivity.toml)")
+    sp.add_argument("--sens-n", type=int, metavar="N", help="Saltelli base sample size (power of 2)")
+    sp.add_argument("--workers", type=int, help="process-pool workers for --sensitivity (default: all cores)")
+    sp.add_argument("--ray-address", help="run --sensitivity on Ray (auto, local or host:port)")
     sp.set_defaults(func=_run)
 
 
@@ -69,6 +77,16 @@ def _run(args) -> int:
     over.update(sc.parse_set_args(args.set))
     conf_over = load_override(args).get("simulate", {})
     inputs = [Path(p) for p in args.inputs]
+    if args.sensitivity:
+        from vidrecon.simulate import sensitivity
+
+        if len(inputs) != 1 or inputs[0].suffix.lower() != ".toml" or not args.out:
+            raise VidreconError("simulate --sensitivity: give one scenario .toml and --out DIR")
+        path = sensitivity.run_for_scenario(inputs[0], Path(args.out), over, args.sens_config, args.sens_method, args.sens_n,
+                                            args.workers, args.ray_address)
+        print((Path(args.out) / "sensitivity.md").read_text())
+        print(f"-> {path}", file=sys.stderr)
+        return 0
     cases = [p for p in inputs if p.suffix.lower() == ".json"]
     if cases and len(inputs) > 1:
         raise VidreconError("simulate: a case.json is run alone (one case per output folder)")

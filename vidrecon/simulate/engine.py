@@ -68,9 +68,9 @@ def contact_model_for(world: World, scn: dict) -> ct.ContactModel:
         chars.append(c)
 
     vs = dict(stiffness=C["stiffness_scale"], hysteresis=C["hysteresis_slope_scale"], damping=C["damping_scale"],
-              damping_add=C["damping_add_Nspm"])
+              damping_add=C["damping_add_Nspm"], rate=C["rate_scale"])
     gs = dict(stiffness=C["ground_stiffness_scale"], hysteresis=C["hysteresis_slope_scale"], damping=C["damping_scale"],
-              damping_add=C["damping_add_Nspm"])
+              damping_add=C["damping_add_Nspm"], rate=C["rate_scale"])
     for region, d in data["vehicle"].items():
         add(f"vehicle.{region}", d, **vs)
     for key in ("body", "head_posterior", "head_anterior"):

@@ -307,7 +307,8 @@ def _f(v):
     return " ".join(f"{x:.9g}" for x in v)
 
 
-def pedestrian_xml(model: dict, root_pos, facing_deg: float, damping_scale=1.0, friction_scale=1.0) -> str:
+def pedestrian_xml(model: dict, root_pos, facing_deg: float, damping_scale=1.0, friction_scale=1.0,
+                   armature: dict | None = None) -> str:
     """MJCF body tree. Root (pelvis) free joint; bodies have explicit inertials; geoms are
     massless ellipsoid contact surfaces of class 'ped'. Hinges are not limited in MuJoCo: their
     ranges are enforced by the explicit end stops of vidrecon/simulate/joints.py."""
@@ -334,7 +335,8 @@ def pedestrian_xml(model: dict, root_pos, facing_deg: float, damping_scale=1.0, 
         for jn, (b, axis, rng, damp, fric) in JOINTS.items():
             if b == name:
                 out.append(f'{pad}  <joint name="{jn}" type="hinge" axis="{_f(axis)}" range="{rng[0]} {rng[1]}" '
-                           f'damping="{damp * dscale:.6g}" frictionloss="{fric * fscale:.6g}" limited="false"/>')
+                           f'damping="{damp * dscale:.6g}" frictionloss="{fric * fscale:.6g}" limited="false"'
+                           + (f' armature="{float(armature[jn]):.6g}"' if armature and jn in armature else "") + "/>")
         out.append(f'{pad}  <inertial pos="{_f(s["com"])}" mass="{s["mass"]:.6g}" diaginertia="{_f(s["inertia"])}"/>')
         out.append(f'{pad}  <geom name="g_{name}" class="ped" type="ellipsoid" pos="{_f(s["geom_pos"])}" size="{_f(s["semi"])}" '
                    f'rgba="{rgba.get(name, "0.3 0.5 0.8 1")}"/>')

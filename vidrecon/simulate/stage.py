@@ -49,6 +49,50 @@ def _build(res: dict, conf: dict, check_sites_local=None, forehead_target_x=None
     return w, angles, x_m
 
 
+def _first_touch_time(w: wd.World, x0: float, z_ref: float, v: float, t_pred: float, step: float = 2.5e-4) -> float:
+    """Table time (s) at which the vehicle, moving at constant speed v from P0 x = x0, first touches
+    the pedestrian in its initial posture (surfaces meet; bisection to 1e-6 s). The pedestrian's
+    rear-most point and the vehicle's front-most point are usually at different heights, so this
+    comes later than t_pred = gap / v (10-20 ms on the Shang scenarios)."""
+    import mujoco
+
+    m = w.model
+    d = mujoco.MjData(m)
+    d.qpos[:] = w.qpos_init
+    pg = w.ped_geom_index
+    veh = np.array([k == "vehicle" for k in w.env_kind])
+    x_p0, z_p0 = w.p0_initial
+
+    def touching(t):
+        d.qpos[0:3] = (x0 + v * t - x_p0, z_ref - z_p0, 0.0)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.dist >= 0:
+                continue
+            g0, g1 = c.geom
+            e = w.env_geom_index[g1] if pg[g0] >= 0 else w.env_geom_index[g0]
+            if (pg[g0] >= 0 or pg[g1] >= 0) and e >= 0 and veh[e]:
+                return True
+        return False
+
+    t_hi = t_pred
+    if touching(t_hi):
+        return float(t_pred)
+    n = 0
+    while not touching(t_hi + step):
+        t_hi += step
+        n += 1
+        if n > 4000:  # 1 s of approach without touching: leave it to the simulation
+            return float(t_pred)
+    lo, hi = t_hi, t_hi + step
+    while hi - lo > 1e-6:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if touching(mid) else (mid, hi)
+    return float(hi)
+
+
 def _synthetic_motion(res: dict, w: wd.World, out_dir):
     V = res["vehicle"]
     M = V["motion"]
@@ -58,7 +102,8 @@ def _synthetic_motion(res: dict, w: wd.World, out_dir):
     x0 = rear - M["initial_gap_m"] - s_ref
     v = M["speed_mps_resolved"]
     t_pred = M["initial_gap_m"] / v
-    brake = t_pred + M["brake_delay_s"] if M["brake_decel_mps2"] > 0 else None
+    t_geo = _first_touch_time(w, x0, z_ref, v, t_pred)
+    brake = t_geo + M["brake_delay_s"] if M["brake_decel_mps2"] > 0 else None
     # long enough for the run (after its end the table is extrapolated with its last velocity)
     dur = t_pred + conf["duration_after_contact_s"] + 0.1
     if brake is not None:
@@ -73,7 +118,9 @@ def _synthetic_motion(res: dict, w: wd.World, out_dir):
     table = prescribed.parse_motion_table(text, src)
     table.decel_after_mps2 = M["after_table_decel_mps2"]
     info = {"kind": "synthetic", "speed_mps": v, "speed_kph": v * 3.6, "initial_gap_m": M["initial_gap_m"],
-            "predicted_first_contact_s": t_pred, "brake_start_s": brake, "brake_decel_mps2": M["brake_decel_mps2"],
+            "predicted_first_contact_s": t_pred, "first_touch_s": t_geo,
+            "brake_start_rule": "brake_delay_s after first_touch_s (the first vehicle-pedestrian surface contact at constant "
+                                "speed, found by sweeping the approach)", "brake_start_s": brake, "brake_decel_mps2": M["brake_decel_mps2"],
             "table": src, "step_s": M["step_s"]}
     return table, info, path
 
@@ -105,7 +152,7 @@ def _simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, pro
                        "hip_joint_centre_height_m": _r(pm["hip_joint_height_m"]), "ankle_height_m": _r(pm["ankle_height_m"]),
                        "anthropometry": "de Leva 1996 Table 4 (scaled by height and mass); head inertia from seed 000 Table 1"},
         "contact": {k: res["contact"][k] for k in ("characteristics", "head_ground", "stiffness_scale", "ground_stiffness_scale",
-                                                   "hysteresis_slope_scale", "damping_scale", "damping_add_Nspm")}
+                                                   "hysteresis_slope_scale", "damping_scale", "damping_add_Nspm", "rate_scale")}
                    | {"characteristics_used": {c.name: c.to_dict() for c in run.contact.table.chars}},
         "friction": res["friction"],
     }
@@ -158,6 +205,9 @@ def _simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, pro
         doc["ground_contact"] = None
         doc["vehicle"] = {"note": "no vehicle-pedestrian contact"}
         doc["series"] = None
+    from vidrecon.simulate import assumptions
+
+    doc["warnings"] = assumptions.collect(res, conf, ev, motion_info, table, run, doc.get("joints"))
     doc["run"] = {"stop_reason": run.stop_reason, "steps": run.n_steps, "timestep_s": run.dt,
                   "simulated_s": _r(run.n_steps * run.dt), "first_row_t_s": _r(run.t_start),
                   "impulse_on_pedestrian_Ns": [_r(x, 4) for x in run.contact.impulse]}
@@ -246,6 +296,8 @@ def summary_scalars(doc: dict) -> dict:
         "head_ground_contact_s": ev.get("head_ground_contact_s"), "first_ground_contact_s": ev.get("first_ground_contact_s"),
         "ground_contact_mechanism": gc.get("mechanism"), "body_rotation_at_landing_deg": gc.get("body_rotation_at_landing_deg"),
         "at_rest": th.get("at_rest"),
+        "max_joint_beyond_limit_deg": max((doc.get("joints") or {}).get("max_beyond_limit_deg", {}).values(), default=None),
+        "n_warnings": len(doc.get("warnings", [])),
     }
 
 

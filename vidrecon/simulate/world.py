@@ -76,7 +76,8 @@ def build_world(scn: dict, conf: dict, p0_world_xz, check_sites_local: dict | No
     geoms, outline = veh.vehicle_geoms(V["profile_data"], V["reference_in_profile_m"], V.get("bleh_m") or None)
     vxml = veh.vehicle_body_xml(geoms, p0_world_xz, check_sites_local, y_m=V.get("y_offset_m", 0.0))
     root0 = [0.0, 0.0, 1.0]
-    pxml = ped.pedestrian_xml(pm, root0, P["facing_deg"], P["joint_damping_scale"], P["joint_friction_scale"])
+    pxml = ped.pedestrian_xml(pm, root0, P["facing_deg"], P["joint_damping_scale"], P["joint_friction_scale"],
+                              (P.get("joints_data") or {}).get("armature"))
     xml = mjcf(vxml, pxml, conf["timestep_s"])
     try:
         m = mujoco.MjModel.from_xml_string(xml)

@@ -1,0 +1,78 @@
+"""The six Shang et al. 2020 scenarios, full length: event table regression and joint limits.
+
+The pinned values are this model's output (vidrecon 2026, issue 16), NOT the staged tests' measured
+timings (withheld): a change here means the physics or a default changed, and must be explained.
+"""
+from pathlib import Path
+
+import pytest
+
+from vidrecon.simulate import run_scenario
+from vidrecon.simulate import scenario as sc
+
+ROOT = Path(__file__).resolve().parents[1]
+# head-vehicle contact s, region, separation s, first landing s, head-ground s, mechanism, throw m
+EXPECTED = {
+    "01": (0.169, "windscreen", 1.085, 1.288, 1.525, "feet-first", 9.75),
+    "02": (0.169, "windscreen", 1.060, 1.276, 1.426, "feet-first", 9.42),
+    "03": (0.217, "windscreen", 0.774, 0.959, 1.927, "feet-first", 4.60),
+    "04": (0.209, "windscreen", 0.771, 0.973, 1.930, "feet-first", 4.86),
+    "05": (0.102, "bonnet", 0.496, 0.867, 0.867, "head-first", 10.53),
+    "06": (0.111, "bonnet", 0.480, 0.927, 0.927, "head-first", 10.80),
+}
+
+
+@pytest.fixture(scope="module")
+def six():
+    return {n: run_scenario(sc.load_scenario_file(ROOT / f"pipelines/shang2020_test{n}.toml"), None,
+                            {"sim.progress": False, "sim.write_mcap": False}) for n in EXPECTED}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", sorted(EXPECTED))
+def test_event_table(six, n):
+    hv, region, sep, land, hg, mech, throw = EXPECTED[n]
+    d = six[n]
+    ev = d["events"]
+    assert ev["head_vehicle_contact_s"] == pytest.approx(hv, abs=0.003)
+    assert ev["head_vehicle_region"] == region
+    assert ev["separation_s"] == pytest.approx(sep, abs=0.015)
+    assert ev["first_ground_contact_s"] == pytest.approx(land, abs=0.02)
+    assert ev["head_ground_contact_s"] == pytest.approx(hg, abs=0.03)
+    assert ev["ground_contact_mechanism"] == mech
+    assert d["throw"]["throw_distance_m"] == pytest.approx(throw, abs=0.3)
+    # separation from force: never after the geometric end of the overlap, and not before the last
+    # vehicle contact preceding the landing
+    assert ev["separation_s"] <= ev["separation_geometric_s"] + 1e-9
+    assert ev["separation_s"] >= ev["last_vehicle_contact_before_landing_s"] - 1e-9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", sorted(EXPECTED))
+def test_no_joint_beyond_its_limit_by_more_than_3_deg(six, n):
+    j = six[n]["joints"]
+    worst = max(j["max_beyond_limit_deg"].items(), key=lambda kv: kv[1])
+    assert worst[1] <= 3.0, worst
+    assert not j["stiffness_capped"]
+
+
+@pytest.mark.slow
+def test_warnings_name_the_assumptions(six):
+    w = six["01"]["warnings"]
+    assert all(isinstance(x, str) for x in w)
+    assert any(x.startswith("vehicle braking assumed: 6.9 m/s^2 from 0.2 s") for x in w)
+    assert any(x.startswith("pedestrian posture assumed: preset 'walking'") for x in w)
+    assert any("generic approximations" in x for x in w)
+
+
+@pytest.mark.slow
+def test_separation_is_not_cut_at_the_landing():
+    """Test 05 without braking: the van keeps pushing the pedestrian after the first landing; the
+    separation is the end of that later contact, not the last contact before the landing."""
+    d = run_scenario(sc.load_scenario_file(ROOT / "pipelines/shang2020_test05.toml"), None,
+                     {"sim.progress": False, "sim.write_mcap": False, "vehicle.motion.brake_decel_mps2": 0.0})
+    ev = d["events"]
+    assert ev["vehicle_contact_after_landing_s"] is not None
+    assert ev["separation_s"] > ev["first_ground_contact_s"] > ev["last_vehicle_contact_before_landing_s"]
+    assert ev["separation_s"] > ev["vehicle_contact_after_landing_s"]
+    assert any("constant after the impact" in x for x in d["warnings"])

@@ -15,6 +15,7 @@ real-accident regressions, which give an impact speed:
 Pass (issue 16): the true speed lies inside the Toor-Araszewski band and within +-5 km/h of Rau.
 Runs go through vidrecon.sweep (process pool or Ray).
 """
+
 import argparse
 import csv
 import json
@@ -69,7 +70,9 @@ def main():
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ray-address", default=None)
     ap.add_argument("--brake-delay-s", type=float, default=0.0)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="extra scenario override for every run")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="extra scenario override for every run"
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     from vidrecon.config import load_defaults
@@ -89,15 +92,22 @@ def main():
             p = tmp / f"{prof}.toml"
             p.write_text(SCENARIO.format(profile=prof, delay=args.brake_delay_s))
             runs_fixed.append(str(p))
-        spec = {"runner": "vidrecon.simulate:sweep_runner", "seed": 0, "samples": 1, "fixed": dict(extra),
-                "grid": {"scenario": runs_fixed, "speed_kph": [float(v) for v in args.speeds]}}
+        spec = {
+            "runner": "vidrecon.simulate:sweep_runner",
+            "seed": 0,
+            "samples": 1,
+            "fixed": dict(extra),
+            "grid": {"scenario": runs_fixed, "speed_kph": [float(v) for v in args.speeds]},
+        }
         run_sweep(spec, tmp / "sweep", workers=args.workers, ray_address=args.ray_address, progress=False)
         with open(tmp / "sweep" / "results.csv") as f:
             res = list(csv.DictReader(r for r in f if not r.startswith("#")))
     wall = time.time() - t0
     n_pass = 0
-    print(f"{'profile':18s} {'v':>4s} {'throw':>6s} {'Rau':>5s} {'Toor':>5s} {'Simms lo-hi':>11s} {'MC lo-mean-hi':>15s} "
-          f"{'sep_s':>6s} {'mech':>14s} pass")
+    print(
+        f"{'profile':18s} {'v':>4s} {'throw':>6s} {'Rau':>5s} {'Toor':>5s} {'Simms lo-hi':>11s} {'MC lo-mean-hi':>15s} "
+        f"{'sep_s':>6s} {'mech':>14s} pass"
+    )
     for r in res:
         if r.get("error"):
             print(r["scenario"], r["speed_kph"], "ERROR", r["error"], file=sys.stderr)
@@ -111,19 +121,38 @@ def main():
         ok = ok_rau and ok_toor
         n_pass += ok
         f = lambda x: "  -  " if x is None else f"{x:5.1f}"  # noqa: E731
-        print(f"{prof:18s} {v:4.0f} {d:6.2f} {g['rau_kph']:5.1f} {g['toor_kph']:5.1f} {f(g['simms_lo_kph'])}-{f(g['simms_hi_kph'])} "
-              f"{f(g['wrap_mc_lower_kph'])}-{f(g['wrap_mc_mean_kph'])}-{f(g['wrap_mc_upper_kph'])} "
-              f"{float(r['separation_s'] or 'nan'):6.3f} {r['ground_contact_mechanism'] or '-':>14s} "
-              f"{'yes' if ok else 'NO (' + ('Rau' if not ok_rau else '') + (' Toor' if not ok_toor else '') + ')'}")
-        rows.append({"profile": prof, "speed_kph": v, "throw_distance_m": d, **g, "pass_rau": ok_rau, "pass_toor": ok_toor,
-                     "separation_s": r["separation_s"], "mechanism": r["ground_contact_mechanism"], "at_rest": r["at_rest"]})
+        print(
+            f"{prof:18s} {v:4.0f} {d:6.2f} {g['rau_kph']:5.1f} {g['toor_kph']:5.1f} "
+            f"{f(g['simms_lo_kph'])}-{f(g['simms_hi_kph'])} "
+            f"{f(g['wrap_mc_lower_kph'])}-{f(g['wrap_mc_mean_kph'])}-{f(g['wrap_mc_upper_kph'])} "
+            f"{float(r['separation_s'] or 'nan'):6.3f} {r['ground_contact_mechanism'] or '-':>14s} "
+            f"{'yes' if ok else 'NO (' + ('Rau' if not ok_rau else '') + (' Toor' if not ok_toor else '') + ')'}"
+        )
+        rows.append(
+            {
+                "profile": prof,
+                "speed_kph": v,
+                "throw_distance_m": d,
+                **g,
+                "pass_rau": ok_rau,
+                "pass_toor": ok_toor,
+                "separation_s": r["separation_s"],
+                "mechanism": r["ground_contact_mechanism"],
+                "at_rest": r["at_rest"],
+            }
+        )
     errs = [abs(x["rau_kph"] - x["speed_kph"]) for x in rows]
-    print(f"\n{n_pass}/{len(rows)} runs pass (Toor band and Rau +-5 km/h); max |Rau - v| = {max(errs):.1f} km/h; "
-          f"mean (Rau - v) = {sum(x['rau_kph'] - x['speed_kph'] for x in rows) / max(len(rows), 1):+.1f} km/h; "
-          f"braking from {args.brake_delay_s} s after contact; {wall:.0f} s wall on {args.workers} workers")
+    print(
+        f"\n{n_pass}/{len(rows)} runs pass (Toor band and Rau +-5 km/h); max |Rau - v| = {max(errs):.1f} km/h; "
+        f"mean (Rau - v) = {sum(x['rau_kph'] - x['speed_kph'] for x in rows) / max(len(rows), 1):+.1f} km/h; "
+        f"braking from {args.brake_delay_s} s after contact; {wall:.0f} s wall on {args.workers} workers"
+    )
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "brake_delay_s": args.brake_delay_s, "wall_s": wall,
-                                               "overrides": extra}, indent=1))
+        Path(args.json).write_text(
+            json.dumps(
+                {"rows": rows, "brake_delay_s": args.brake_delay_s, "wall_s": wall, "overrides": extra}, indent=1
+            )
+        )
 
 
 if __name__ == "__main__":

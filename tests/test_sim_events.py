@@ -1,4 +1,5 @@
 """Events from contact force (engine.events): a scripted contact that ends at a known time."""
+
 import csv
 from pathlib import Path
 
@@ -28,8 +29,11 @@ def test_separation_is_when_the_vehicle_force_ends(tmp_path, v_out):
     is the force's end, the geometric end comes later."""
     raw = sc.load_scenario_file(ROOT / "pipelines/shang2020_test01.toml")
     # the synthetic table at 2 m/s gives the start position and the contact time
-    syn = run_scenario(raw, tmp_path / "syn", {"sim.progress": False, "sim.duration_after_contact_s": 0.001,
-                                              "speed_kph": 7.2, "sim.write_mcap": False})
+    syn = run_scenario(
+        raw,
+        tmp_path / "syn",
+        {"sim.progress": False, "sim.duration_after_contact_s": 0.001, "speed_kph": 7.2, "sim.write_mcap": False},
+    )
     with open(tmp_path / "syn" / "vehicle_motion_synthetic.csv") as f:
         first = next(r for r in csv.reader(f) if r and not r[0].startswith("#") and r[0] != "t_s")
     x0 = float(first[1])
@@ -37,8 +41,12 @@ def test_separation_is_when_the_vehicle_force_ends(tmp_path, v_out):
     t_rev = t_c + 0.030
     tab = tmp_path / "vehicle_motion.csv"
     _table(tab, x0, 2.0, t_rev, v_out, t_rev + 0.5)
-    over = {"vehicle.motion.table": str(tab), "sim.progress": False, "sim.duration_after_contact_s": 0.25,
-            "sim.write_mcap": False}
+    over = {
+        "vehicle.motion.table": str(tab),
+        "sim.progress": False,
+        "sim.duration_after_contact_s": 0.25,
+        "sim.write_mcap": False,
+    }
     doc = run_scenario(raw, None, over)
     ev = doc["events"]
     assert ev["first_vehicle_contact_table_s"] == pytest.approx(t_c, abs=1e-9)

@@ -1,4 +1,5 @@
 """Joint characteristics (vidrecon/simulate/joints.py): published passive curves, stiff end stops."""
+
 import math
 from pathlib import Path
 
@@ -25,8 +26,21 @@ def _pendulum(inertia, k_stop, zeta, omega0, dt=0.00025, lo_deg=-10.0, hi_deg=10
     ieff = float(M[0, 0])
     lo, hi = math.radians(lo_deg), math.radians(hi_deg)
     c = 2 * zeta * math.sqrt(k_stop * ieff)
-    js = jt.JointSet(["j"], np.array([0]), np.array([0]), np.array([lo]), np.array([hi]), np.zeros((1, 4)), np.zeros((1, 2)),
-                     np.zeros(1), np.array([k_stop]), np.array([k_stop]), np.array([c]), np.array([c]), np.array([ieff]))
+    js = jt.JointSet(
+        ["j"],
+        np.array([0]),
+        np.array([0]),
+        np.array([lo]),
+        np.array([hi]),
+        np.zeros((1, 4)),
+        np.zeros((1, 2)),
+        np.zeros(1),
+        np.array([k_stop]),
+        np.array([k_stop]),
+        np.array([c]),
+        np.array([c]),
+        np.array([ieff]),
+    )
     d.qpos[0] = hi - 0.01
     d.qvel[0] = omega0
     n = int(duration / dt)
@@ -49,13 +63,13 @@ def test_drop_against_stop_returns_the_profile_stiffness(joint, side):
     inertia, w0 = 0.05, 8.0
     ieff, hi, th, om, js = _pendulum(inertia, K, 0.0, w0)
     dmax = th.max() - hi
-    k_id = ieff * w0 ** 2 / dmax ** 2
+    k_id = ieff * w0**2 / dmax**2
     assert k_id == pytest.approx(K, rel=0.10)
-    assert js.max_beyond[0] == pytest.approx(dmax, rel=0.01)   # the run statistics see the same overshoot
+    assert js.max_beyond[0] == pytest.approx(dmax, rel=0.01)  # the run statistics see the same overshoot
     z = prof["zeta"]
     _, _, th, om, _ = _pendulum(inertia, K, z, w0)
     e = -om[-1] / w0
-    assert e == pytest.approx(clipped_kv_restitution(z), rel=0.10)   # explicit step: omega dt up to 0.26 here
+    assert e == pytest.approx(clipped_kv_restitution(z), rel=0.10)  # explicit step: omega dt up to 0.26 here
 
 
 def clipped_kv_restitution(z):
@@ -100,5 +114,6 @@ def test_profile_errors_name_the_joint(tmp_path):
     bad.write_text('name = "x"\nzeta = 0.4\nomega_dt_max = 1.0\n[stop]\nknee = [1.0, 1.0]\n')
     raw = sc.load_scenario_file(ROOT / "pipelines/shang2020_test01.toml")
     with pytest.raises(VidreconError, match=r"no entry for joint lumbar_flex"):
-        stage.run_scenario(raw, None, {"pedestrian.joints": str(bad), "sim.progress": False,
-                                       "sim.duration_after_contact_s": 0.01})
+        stage.run_scenario(
+            raw, None, {"pedestrian.joints": str(bad), "sim.progress": False, "sim.duration_after_contact_s": 0.01}
+        )

@@ -3,6 +3,7 @@
 The pinned values are this model's output (vidrecon 2026, issue 16), NOT the staged tests' measured
 timings (withheld): a change here means the physics or a default changed, and must be explained.
 """
+
 from pathlib import Path
 
 import pytest
@@ -24,8 +25,14 @@ EXPECTED = {
 
 @pytest.fixture(scope="module")
 def six():
-    return {n: run_scenario(sc.load_scenario_file(ROOT / f"pipelines/shang2020_test{n}.toml"), None,
-                            {"sim.progress": False, "sim.write_mcap": False}) for n in EXPECTED}
+    return {
+        n: run_scenario(
+            sc.load_scenario_file(ROOT / f"pipelines/shang2020_test{n}.toml"),
+            None,
+            {"sim.progress": False, "sim.write_mcap": False},
+        )
+        for n in EXPECTED
+    }
 
 
 @pytest.mark.slow
@@ -69,8 +76,11 @@ def test_warnings_name_the_assumptions(six):
 def test_separation_is_not_cut_at_the_landing():
     """Test 05 without braking: the van keeps pushing the pedestrian after the first landing; the
     separation is the end of that later contact, not the last contact before the landing."""
-    d = run_scenario(sc.load_scenario_file(ROOT / "pipelines/shang2020_test05.toml"), None,
-                     {"sim.progress": False, "sim.write_mcap": False, "vehicle.motion.brake_decel_mps2": 0.0})
+    d = run_scenario(
+        sc.load_scenario_file(ROOT / "pipelines/shang2020_test05.toml"),
+        None,
+        {"sim.progress": False, "sim.write_mcap": False, "vehicle.motion.brake_decel_mps2": 0.0},
+    )
     ev = d["events"]
     assert ev["vehicle_contact_after_landing_s"] is not None
     assert ev["separation_s"] > ev["first_ground_contact_s"] > ev["last_vehicle_contact_before_landing_s"]

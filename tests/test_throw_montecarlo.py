@@ -142,3 +142,18 @@ def test_cli_throw_errors(capsys):
     assert "--distance" in capsys.readouterr().err
     assert main(["throw", "montecarlo"]) == 2
     assert "--model" in capsys.readouterr().err
+
+
+def test_wrap_mean_lies_within_the_real_accident_regressions(runs):
+    """Seed 004's wrap Monte Carlo mean (eqs. 14-28 as read in docs/throw.md) against the seeds'
+    real-accident regressions at 5-40 m: inside Simms et al.'s "probable" bounds (seed 003 eq. 8
+    with momentum, m_v 1178 kg = the Appendix 2 median, m_p 68.37 kg) and inside Toor-Araszewski's
+    5th-95th percentile band (+-12.2 km/h). It sits below Rau et al. by 6-13 %, as seed 004 itself
+    reports a high-speed underprediction (section 4.2, Fig. 7)."""
+    for d in (5.0, 10.0, 20.0, 30.0, 40.0):
+        v = mc.predict("wrap", runs["wrap"][0]["fits"]["mean"], d) * 3.6
+        lo = hc.simms_v0_mps(d, 1178.0, 68.37, 3.2, 0.47, 1.6) * 3.6
+        hi = hc.simms_v0_mps(d, 1178.0, 68.37, 3.7, 0.47, 1.2) * 3.6
+        assert lo <= v <= hi, (d, lo, v, hi)
+        assert abs(v - hc.toor_araszewski_v0_kmh(d)) <= 12.2, d
+        assert -0.15 < v / hc.rau_v0_kmh(d) - 1 < 0.0, d

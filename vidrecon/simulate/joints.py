@@ -13,6 +13,7 @@ posture. Explicit integration of a spring is stable for omega dt < 2; K is cappe
 (omega_dt_max / dt)^2 I_eff, and every cap is reported. MuJoCo's joint damping and friction loss
 (pedestrian.py) stay as they are (damping is integrated implicitly by MuJoCo's Euler integrator).
 """
+
 from __future__ import annotations
 
 import math
@@ -31,21 +32,21 @@ class JointSet:
     names: list
     qadr: np.ndarray
     dadr: np.ndarray
-    lo: np.ndarray          # rad
+    lo: np.ndarray  # rad
     hi: np.ndarray
-    pk: np.ndarray          # [J, 4] passive k1..k4 (already scaled)
-    pth: np.ndarray         # [J, 2]
-    psign: np.ndarray       # [J] +-1, 0 = no passive curve
-    k_lo: np.ndarray        # N m/rad
+    pk: np.ndarray  # [J, 4] passive k1..k4 (already scaled)
+    pth: np.ndarray  # [J, 2]
+    psign: np.ndarray  # [J] +-1, 0 = no passive curve
+    k_lo: np.ndarray  # N m/rad
     k_hi: np.ndarray
-    c_lo: np.ndarray        # N m s/rad
+    c_lo: np.ndarray  # N m s/rad
     c_hi: np.ndarray
-    i_eff: np.ndarray       # kg m^2
+    i_eff: np.ndarray  # kg m^2
     source: dict = field(default_factory=dict)
     capped: dict = field(default_factory=dict)
     # running statistics
-    max_beyond: np.ndarray = None   # rad beyond the range (max over the run)
-    n_at_limit: np.ndarray = None   # steps beyond the range
+    max_beyond: np.ndarray = None  # rad beyond the range (max over the run)
+    n_at_limit: np.ndarray = None  # steps beyond the range
     n_steps: int = 0
 
     def __post_init__(self):
@@ -55,14 +56,20 @@ class JointSet:
     def report(self) -> dict:
         n = max(self.n_steps, 1)
         return {
-            "max_beyond_limit_deg": {nm: round(math.degrees(float(v)), 3) for nm, v in zip(self.names, self.max_beyond)},
-            "fraction_of_steps_beyond_limit": {nm: round(float(c) / n, 4) for nm, c in zip(self.names, self.n_at_limit)},
-            "stop_stiffness_Nmprad": {nm: [round(float(a), 2), round(float(b), 2)] for nm, a, b in zip(self.names, self.k_lo, self.k_hi)},
+            "max_beyond_limit_deg": {
+                nm: round(math.degrees(float(v)), 3) for nm, v in zip(self.names, self.max_beyond)
+            },
+            "fraction_of_steps_beyond_limit": {
+                nm: round(float(c) / n, 4) for nm, c in zip(self.names, self.n_at_limit)
+            },
+            "stop_stiffness_Nmprad": {
+                nm: [round(float(a), 2), round(float(b), 2)] for nm, a, b in zip(self.names, self.k_lo, self.k_hi)
+            },
             "effective_inertia_kgm2": {nm: float(f"{v:.5g}") for nm, v in zip(self.names, self.i_eff)},
             "stiffness_capped": self.capped,
             "source": self.source,
             "definition": "beyond limit = angle outside the joint's range [lo, hi] (pedestrian.py JOINTS); statistics "
-                          "from the first vehicle contact to the end",
+            "from the first vehicle contact to the end",
         }
 
 
@@ -133,10 +140,30 @@ def build(world, profile: dict, mass_kg: float, height_m: float, stiffness_scale
                 k = kmax
             arr[j] = k
     z = float(profile["zeta"])
-    js = JointSet(names, qadr, dadr, lo, hi, pk, pth, ps, klo, khi, 2 * z * np.sqrt(klo * ieff), 2 * z * np.sqrt(khi * ieff),
-                  ieff, source={"profile": profile.get("name"), "path": profile["_path"], "zeta": z,
-                                "omega_dt_max": profile["omega_dt_max"], "scale_mH": round(scale, 5),
-                                "stiffness_scale": stiffness_scale}, capped=capped)
+    js = JointSet(
+        names,
+        qadr,
+        dadr,
+        lo,
+        hi,
+        pk,
+        pth,
+        ps,
+        klo,
+        khi,
+        2 * z * np.sqrt(klo * ieff),
+        2 * z * np.sqrt(khi * ieff),
+        ieff,
+        source={
+            "profile": profile.get("name"),
+            "path": profile["_path"],
+            "zeta": z,
+            "omega_dt_max": profile["omega_dt_max"],
+            "scale_mH": round(scale, 5),
+            "stiffness_scale": stiffness_scale,
+        },
+        capped=capped,
+    )
     return js
 
 
@@ -179,7 +206,24 @@ def _kernel(qpos, qvel, qadr, dadr, lo, hi, pk, pth, ps, klo, khi, clo, chi, qfr
 
 def apply(js: JointSet, d, record: bool) -> None:
     """Write this step's joint torques into d.qfrc_applied (overwrites those dofs)."""
-    _kernel(d.qpos, d.qvel, js.qadr, js.dadr, js.lo, js.hi, js.pk, js.pth, js.psign, js.k_lo, js.k_hi, js.c_lo, js.c_hi,
-            d.qfrc_applied, js.max_beyond, js.n_at_limit, record)
+    _kernel(
+        d.qpos,
+        d.qvel,
+        js.qadr,
+        js.dadr,
+        js.lo,
+        js.hi,
+        js.pk,
+        js.pth,
+        js.psign,
+        js.k_lo,
+        js.k_hi,
+        js.c_lo,
+        js.c_hi,
+        d.qfrc_applied,
+        js.max_beyond,
+        js.n_at_limit,
+        record,
+    )
     if record:
         js.n_steps += 1

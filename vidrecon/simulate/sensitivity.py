@@ -12,6 +12,7 @@ Inputs and ranges: vidrecon/defaults/sensitivity.toml (replace with --sens-confi
 Runs execute through vidrecon.sweep.run_many (process pool or Ray). Writes DIR/sensitivity.json,
 DIR/sensitivity.md (tables) and DIR/tornado.png. Deterministic for a given seed.
 """
+
 from __future__ import annotations
 
 import copy
@@ -41,7 +42,9 @@ def load_config(path=None) -> dict:
     for name, spec in d["inputs"].items():
         forms = [f for f in ("low", "rel", "add") if f in spec]
         if "key" not in spec or len(forms) != 1 or (forms == ["low"] and "high" not in spec):
-            raise VidreconError(f"{p}: inputs.{name}: needs key and exactly one of low/high, rel = [lo, hi], add = [lo, hi]")
+            raise VidreconError(
+                f"{p}: inputs.{name}: needs key and exactly one of low/high, rel = [lo, hi], add = [lo, hi]"
+            )
     d["_path"] = str(p)
     return d
 
@@ -90,10 +93,17 @@ def oat(results_base: dict, results: dict, ranges: dict, outputs) -> dict:
         for name in ranges:
             lo, hi = _num(results[(name, "low")].get(o)), _num(results[(name, "high")].get(o))
             swing = abs(hi - lo) if lo is not None and hi is not None else None
-            rows.append({"input": name, "low": lo, "high": hi,
-                         "d_low": None if lo is None or y0 is None else lo - y0,
-                         "d_high": None if hi is None or y0 is None else hi - y0, "swing": swing,
-                         "absent": [s for s, v in (("low", lo), ("high", hi)) if v is None]})
+            rows.append(
+                {
+                    "input": name,
+                    "low": lo,
+                    "high": hi,
+                    "d_low": None if lo is None or y0 is None else lo - y0,
+                    "d_high": None if hi is None or y0 is None else hi - y0,
+                    "swing": swing,
+                    "absent": [s for s, v in (("low", lo), ("high", hi)) if v is None],
+                }
+            )
         rows.sort(key=lambda r: -(r["swing"] if r["swing"] is not None else math.inf if r["absent"] else 0.0))
         table[o] = {"baseline": y0, "ranking": rows}
     return table
@@ -110,12 +120,17 @@ def sobol_samples(ranges: dict, n: int, seed: int) -> tuple[dict, np.ndarray]:
 def sobol_indices(problem: dict, Y: np.ndarray, seed: int) -> dict:
     from SALib.analyze import sobol as sobol_analyze
 
-    r = sobol_analyze.analyze(problem, Y, calc_second_order=False, num_resamples=200, conf_level=0.95, seed=seed,
-                              print_to_console=False)
+    r = sobol_analyze.analyze(
+        problem, Y, calc_second_order=False, num_resamples=200, conf_level=0.95, seed=seed, print_to_console=False
+    )
     out = {}
     for i, nm in enumerate(problem["names"]):
-        out[nm] = {"S1": float(r["S1"][i]), "S1_conf": float(r["S1_conf"][i]), "ST": float(r["ST"][i]),
-                   "ST_conf": float(r["ST_conf"][i])}
+        out[nm] = {
+            "S1": float(r["S1"][i]),
+            "S1_conf": float(r["S1_conf"][i]),
+            "ST": float(r["ST"][i]),
+            "ST_conf": float(r["ST_conf"][i]),
+        }
     return dict(sorted(out.items(), key=lambda kv: -kv[1]["ST"]))
 
 
@@ -126,8 +141,18 @@ def _params(base_params: dict, ranges: dict, values: dict) -> dict:
     return p
 
 
-def analyse(runner: str, base_params: dict, ranges: dict, outputs, method: str = "oat", sobol_n: int = 16, seed: int = 0,
-            workers: int | None = None, ray_address: str | None = None, progress: bool = True) -> dict:
+def analyse(
+    runner: str,
+    base_params: dict,
+    ranges: dict,
+    outputs,
+    method: str = "oat",
+    sobol_n: int = 16,
+    seed: int = 0,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> dict:
     """Run the OAT and/or Sobol designs of `ranges` through `runner` (params -> scalars)."""
     from vidrecon.sweep import run_many
 
@@ -152,9 +177,16 @@ def analyse(runner: str, base_params: dict, ranges: dict, outputs, method: str =
             tags.append(("sobol", i))
     res, engine = run_many(runner, runs, workers, ray_address, progress)
     errors = [{"run": i, "tag": list(t), "error": e} for i, (t, (_, e)) in enumerate(zip(tags, res)) if e]
-    out = {"method": method, "engine": engine, "n_runs": len(runs), "errors": errors[:20], "n_errors": len(errors),
-           "inputs": {nm: {"key": r[0], "low": r[1], "high": r[2], "baseline": r[3]} for nm, r in ranges.items()},
-           "outputs": list(outputs), "baseline_values": base_vals}
+    out = {
+        "method": method,
+        "engine": engine,
+        "n_runs": len(runs),
+        "errors": errors[:20],
+        "n_errors": len(errors),
+        "inputs": {nm: {"key": r[0], "low": r[1], "high": r[2], "baseline": r[3]} for nm, r in ranges.items()},
+        "outputs": list(outputs),
+        "baseline_values": base_vals,
+    }
     if method in ("oat", "both"):
         base = next(r for (r, _), t in zip(res, tags) if t[0] == "base")
         by = {(t[1], t[2]): r for (r, _), t in zip(res, tags) if t[0] == "oat"}
@@ -171,9 +203,16 @@ def analyse(runner: str, base_params: dict, ranges: dict, outputs, method: str =
             elif np.ptp(y) == 0:
                 sob[o] = {"not_available": "output constant over the samples"}
             else:
-                sob[o] = {"variance": float(np.var(y)), "mean": float(np.mean(y)), "indices": sobol_indices(problem, y, seed)}
-        out["sobol"] = {"n": sobol_n, "sampling": "Saltelli (SALib sobol sampler, scrambled, first order + total)",
-                        "per_output": sob}
+                sob[o] = {
+                    "variance": float(np.var(y)),
+                    "mean": float(np.mean(y)),
+                    "indices": sobol_indices(problem, y, seed),
+                }
+        out["sobol"] = {
+            "n": sobol_n,
+            "sampling": "Saltelli (SALib sobol sampler, scrambled, first order + total)",
+            "per_output": sob,
+        }
     return out
 
 
@@ -189,8 +228,12 @@ def markdown(doc: dict, top: int = 5) -> str:
         lines.append("| output | baseline | " + " | ".join(f"#{i + 1}" for i in range(top)) + " |")
         lines.append("|---|---|" + "---|" * top)
         for o, t in doc["oat"].items():
-            cells = [f"{r['input']} ({f(r['swing'])})" if not r["absent"] else f"{r['input']} (absent at {'/'.join(r['absent'])})"
-                     for r in t["ranking"][:top]]
+            cells = [
+                f"{r['input']} ({f(r['swing'])})"
+                if not r["absent"]
+                else f"{r['input']} (absent at {'/'.join(r['absent'])})"
+                for r in t["ranking"][:top]
+            ]
             lines.append(f"| {o} | {f(t['baseline'])} | " + " | ".join(cells) + " |")
     if "sobol" in doc:
         lines += ["", f"## Sobol indices (n = {doc['sobol']['n']}): total ST (first order S1), largest first", ""]
@@ -200,7 +243,9 @@ def markdown(doc: dict, top: int = 5) -> str:
             if "indices" not in s:
                 lines.append(f"| {o} | {s['not_available']} |" + " |" * (top - 1))
                 continue
-            cells = [f"{nm} {v['ST']:.2f}±{v['ST_conf']:.2f} ({v['S1']:.2f})" for nm, v in list(s["indices"].items())[:top]]
+            cells = [
+                f"{nm} {v['ST']:.2f}±{v['ST_conf']:.2f} ({v['S1']:.2f})" for nm, v in list(s["indices"].items())[:top]
+            ]
             lines.append(f"| {o} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -214,7 +259,9 @@ def tornado_png(doc: dict, path) -> Path:
     outs = list(doc["oat"])
     ncol = 3
     nrow = math.ceil(len(outs) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 0.32 * len(doc["inputs"]) * nrow + 1.2 * nrow), squeeze=False)
+    fig, axes = plt.subplots(
+        nrow, ncol, figsize=(5.2 * ncol, 0.32 * len(doc["inputs"]) * nrow + 1.2 * nrow), squeeze=False
+    )
     for ax, o in zip(axes.flat, outs):
         t = doc["oat"][o]
         rows = t["ranking"][::-1]
@@ -225,9 +272,11 @@ def tornado_png(doc: dict, path) -> Path:
         ax.barh(y, hi, color="#ee6677", alpha=0.8, label="input at high")
         ax.set_yticks(y, [r["input"] + (" *" if r["absent"] else "") for r in rows], fontsize=7)
         ax.axvline(0, color="k", lw=0.6)
-        ax.set_title(f"{o} (baseline {t['baseline']:.4g})" if t["baseline"] is not None else f"{o} (baseline absent)", fontsize=8)
+        ax.set_title(
+            f"{o} (baseline {t['baseline']:.4g})" if t["baseline"] is not None else f"{o} (baseline absent)", fontsize=8
+        )
         ax.tick_params(axis="x", labelsize=7)
-    for ax in list(axes.flat)[len(outs):]:
+    for ax in list(axes.flat)[len(outs) :]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=6, loc="lower right")
     fig.suptitle("one-at-a-time change from the baseline (* = event absent at one end)", fontsize=9)
@@ -241,9 +290,17 @@ def tornado_png(doc: dict, path) -> Path:
     return path
 
 
-def run_for_scenario(scenario_path, out_dir, overrides: dict | None = None, config_path=None, method: str | None = None,
-                     sobol_n: int | None = None, workers: int | None = None, ray_address: str | None = None,
-                     progress: bool = True) -> Path:
+def run_for_scenario(
+    scenario_path,
+    out_dir,
+    overrides: dict | None = None,
+    config_path=None,
+    method: str | None = None,
+    sobol_n: int | None = None,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    progress: bool = True,
+) -> Path:
     """Sensitivity study of one scenario TOML. Writes out_dir/sensitivity.{json,md}, tornado.png."""
     from vidrecon.outputs import provenance, write_bytes_atomic, write_json_atomic
     from vidrecon.simulate import scenario as sc
@@ -255,13 +312,27 @@ def run_for_scenario(scenario_path, out_dir, overrides: dict | None = None, conf
     ranges = resolve_ranges(cfg, scn)
     base = {"scenario": str(Path(scenario_path).resolve()), "sim.write_mcap": False, "sim.progress": False}
     base.update(overrides or {})
-    doc = analyse(SIM_RUNNER, base, ranges, cfg["outputs"], method, sobol_n, int(cfg.get("seed", 0)), workers, ray_address,
-                  progress)
-    doc = {"provenance": provenance({"scenario": scenario_path, "sensitivity_config": cfg["_path"]}),
-           "scenario": str(Path(scenario_path).name), "overrides": overrides or {}, **doc,
-           "definition": "OAT: each input at its low / high value, the others at the scenario's value; swing = "
-                         "|y(high) - y(low)|. Sobol: inputs independent, uniform on [low, high]; S1 first-order, ST total "
-                         "index, 95 % bootstrap half-widths (SALib); a small n gives wide intervals"}
+    doc = analyse(
+        SIM_RUNNER,
+        base,
+        ranges,
+        cfg["outputs"],
+        method,
+        sobol_n,
+        int(cfg.get("seed", 0)),
+        workers,
+        ray_address,
+        progress,
+    )
+    doc = {
+        "provenance": provenance({"scenario": scenario_path, "sensitivity_config": cfg["_path"]}),
+        "scenario": str(Path(scenario_path).name),
+        "overrides": overrides or {},
+        **doc,
+        "definition": "OAT: each input at its low / high value, the others at the scenario's value; swing = "
+        "|y(high) - y(low)|. Sobol: inputs independent, uniform on [low, high]; S1 first-order, ST total "
+        "index, 95 % bootstrap half-widths (SALib); a small n gives wide intervals",
+    }
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if "oat" in doc:

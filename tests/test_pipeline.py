@@ -23,14 +23,19 @@ def test_staged_speed_at_impact(staged_run):
     t = truth("staged")
     m = json.loads((staged_run / "motion.json").read_text())
     rel = (m["speed_at_impact_mps"] - t["speed_at_impact_mps"]) / t["speed_at_impact_mps"]
-    print(f"staged speed {m['speed_at_impact_mps']:.4f} m/s vs truth {t['speed_at_impact_mps']:.4f}: {100 * rel:+.3f} %")
+    print(
+        f"staged speed {m['speed_at_impact_mps']:.4f} m/s vs truth {t['speed_at_impact_mps']:.4f}: {100 * rel:+.3f} %"
+    )
     assert abs(rel) <= 0.01
     lo, hi = m["speed_ci95_mps"]
     assert lo < m["speed_at_impact_mps"] < hi
     assert abs(m["t_impact_s"] - t["t_impact_s"]) < 1e-9
     for k, deg in (("x", 3), ("z", 9), ("pitch", 4)):  # the paper's degrees are scored among the candidates
         c = m["curves"][k]
-        assert any(r["label"] == f"polynomial({deg})" for r in c["selection"]["scores"]) and c["label"] == c["selection"]["winner"]
+        assert (
+            any(r["label"] == f"polynomial({deg})" for r in c["selection"]["scores"])
+            and c["label"] == c["selection"]["winner"]
+        )
 
 
 def test_staged_pitch_follows_truth(staged_run):
@@ -61,9 +66,11 @@ def test_outputs_carry_provenance(staged_run):
     for f in ("calibration.json", "motion.json"):
         prov = json.loads((staged_run / f).read_text())["provenance"]
         assert prov["inputs"]["case"]["sha256"] == case_sha and prov["version"]
+    # CSVs are plain (header first); their provenance is in the JSON sidecar
     head = (staged_run / "tracks.csv").read_text().splitlines()
-    assert head[0].startswith("# vidrecon") and case_sha in head[0]
-    assert any(h.startswith("name,frame,t,u,v,x,y,z,quality") for h in head)
+    assert head[0].startswith("name,frame,t,u,v,x,y,z,quality")
+    meta = json.loads((staged_run / "tracks.meta.json").read_text())
+    assert meta["provenance"]["inputs"]["case"]["sha256"] == case_sha and meta["provenance"]["version"]
     from mcap.reader import make_reader
 
     with open(staged_run / "run.mcap", "rb") as fh:
@@ -79,7 +86,8 @@ def test_same_inputs_same_bytes(staged_run, tmp_path):
     from vidrecon.pipeline import run
 
     run(ROOT / "samples/staged/case.json", tmp_path, quiet=True)
-    for f in ("calibration.json", "tracks.csv", "motion.json", "vehicle_motion.csv", "run.mcap", "motion.png", "overlay.mp4"):
+    for f in ("calibration.json", "tracks.csv", "motion.json", "vehicle_motion.csv", "run.mcap", "motion.png",
+              "overlay.mp4"):
         assert (tmp_path / f).read_bytes() == (staged_run / f).read_bytes(), f
 
 

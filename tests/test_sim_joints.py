@@ -107,7 +107,7 @@ def test_passive_curve_is_the_published_double_exponential():
 
 def test_profile_errors_name_the_joint(tmp_path):
     from vidrecon.errors import VidreconError
-    from vidrecon.simulate import stage
+    from vidrecon.simulate import run as stage
     from vidrecon.simulate import scenario as sc
 
     bad = tmp_path / "j.toml"

@@ -23,7 +23,7 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.outputs import atomic_path, provenance, read_json
+from vidrecon.outputs import atomic_path, provenance
 from vidrecon.video import open_video
 
 GREEN = (0.1, 0.9, 0.2, 1.0)
@@ -48,19 +48,21 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         CameraCalibration, Color, CompressedImage, ImageAnnotations, Point2, PointsAnnotation,
         PointsAnnotationType, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation, Vector3,
     )
-    from vidrecon.calibrate import load_calibration
-    from vidrecon.motion import CurveFunction
-    from vidrecon.track import load_tracks
+    from vidrecon.camera import Camera
+    from vidrecon.curves import CurveFunction
+    from vidrecon.rundir import RunDir
 
     case = load_case(case_path)
     conf = conf or stage_config("log", case.config)
     out_dir = Path(out_dir)
-    cam, calib = load_calibration(out_dir)
-    tracks = load_tracks(out_dir)
-    motion_path = out_dir / "motion.json"
-    motion = read_json(motion_path) if motion_path.exists() else None
+    rd = RunDir(out_dir)
+    calib = rd.read_calibration()
+    cam = Camera.from_dict(calib["camera"])
+    tracks = rd.read_tracks()
+    motion_path = rd.motion
+    motion = rd.read_motion() if motion_path.exists() else None
     video = video or open_video(case.video, case.fps)
-    inputs = {"case": case.path, "video": case.video, "calibration": out_dir / "calibration.json", "tracks": out_dir / "tracks.csv"}
+    inputs = {"case": case.path, "video": case.video, "calibration": rd.calibration, "tracks": rd.tracks}
     if motion:
         inputs["motion"] = motion_path
     prov = provenance(inputs)
@@ -83,11 +85,13 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         ts = video.times_s
         W = np.column_stack([fits["x"](ts), np.full(len(ts), y_plane), fits["z"](ts)])
         if abs(plane[1]) < 0.9:  # not a y = const plane: put the fit back on the plane along y
-            W[:, 1] = (plane[3] - plane[0] * W[:, 0] - plane[2] * W[:, 2]) / plane[1] if abs(plane[1]) > 1e-9 else y_plane
+            W[:, 1] = (
+                (plane[3] - plane[0] * W[:, 0] - plane[2] * W[:, 2]) / plane[1] if abs(plane[1]) > 1e-9 else y_plane
+            )
         fit_px = {i: p for i, p in enumerate(cam.project(W))}
 
     ctx = foxglove.Context()
-    out = out_dir / "run.mcap"
+    out = rd.run_mcap
     with atomic_path(out) as tmp:
         tmp.unlink()
         with foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx) as writer:
@@ -112,16 +116,19 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                 ns = int(round(t * 1e9))
                 stamp = _ts(t)
                 ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-                ch_img.log(CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(), format="jpeg"), log_time=ns)
+                ch_img.log(CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(), format="jpeg"),
+                           log_time=ns)
                 ch_cal.log(CameraCalibration(timestamp=stamp, **calib_msg), log_time=ns)
                 pts, texts, spheres = [], [], []
                 for n, j in rows_by_frame.get(i, []):
                     d = tracks[n]
                     u, v = d["u"][j] + 0.5, d["v"][j] + 0.5
                     pts.append(Point2(x=u, y=v))
-                    texts.append(TextAnnotation(timestamp=stamp, position=Point2(x=u + 8, y=v - 8), text=n, font_size=14.0,
+                    texts.append(TextAnnotation(timestamp=stamp, position=Point2(x=u + 8, y=v - 8), text=n,
+                                                font_size=14.0,
                                                 text_color=col(GREEN), background_color=Color(r=0, g=0, b=0, a=0.5)))
-                    ch_tr[n].log({"t_s": t, "frame": i, "u_px": d["u"][j], "v_px": d["v"][j], "x_m": d["x"][j], "y_m": d["y"][j],
+                    ch_tr[n].log({"t_s": t, "frame": i, "u_px": d["u"][j], "v_px": d["v"][j], "x_m": d["x"][j],
+                                  "y_m": d["y"][j],
                                   "z_m": d["z"][j], "quality": d["quality"][j]}, log_time=ns)
                     spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=d["x"][j], y=d["y"][j], z=d["z"][j]),
                                                              orientation=Quaternion(x=0, y=0, z=0, w=1)),
@@ -131,14 +138,16 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                 if i in fit_px:
                     p = fit_px[i]
                     points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.Points,
-                                                   points=[Point2(x=p[0] + 0.5, y=p[1] + 0.5)], outline_color=col(MAGENTA),
+                                                   points=[Point2(x=p[0] + 0.5, y=p[1] + 0.5)],
+                                                   outline_color=col(MAGENTA),
                                                    fill_color=col(MAGENTA), thickness=4.0))
                 ch_ann.log(ImageAnnotations(points=points, texts=texts), log_time=ns)
                 for n, w in refs_world:
                     spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=w[0], y=w[1], z=w[2]),
                                                              orientation=Quaternion(x=0, y=0, z=0, w=1)),
                                                    size=Vector3(x=0.05, y=0.05, z=0.05), color=col(YELLOW)))
-                ch_scene.log(SceneUpdate(entities=[SceneEntity(timestamp=stamp, frame_id="world", id="points", spheres=spheres)]),
+                ch_scene.log(SceneUpdate(entities=[SceneEntity(timestamp=stamp, frame_id="world", id="points",
+                                                               spheres=spheres)]),
                              log_time=ns)
                 if ch_fit is not None:
                     rec = {"t_s": t, "frame": i}
@@ -153,16 +162,17 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                     if "pitch" in fits:
                         rec["pitch_fit_deg"] = float(fits["pitch"](t))
                     ch_fit.log(rec, log_time=ns)
-            meta = {"provenance": json.dumps(prov, sort_keys=True)}
+            meta = {"provenance": json.dumps(prov, sort_keys=True), "settings": json.dumps(conf, sort_keys=True)}
             if motion:
                 meta.update({"speed_at_impact_mps": f"{motion['speed_at_impact_mps']:.6f}",
-                             "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]), "t_impact_s": f"{motion['t_impact_s']:.6f}"})
+                             "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]),
+                             "t_impact_s": f"{motion['t_impact_s']:.6f}"})
             writer.write_metadata("vidrecon", meta)
     return out
 
 
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
 
     stage_command(sub, "log", "write run.mcap (frames, tracks as image annotations, fits as series) for Foxglove", main,
                   lambda path, args: f"wrote {path}")

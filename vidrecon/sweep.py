@@ -4,7 +4,7 @@
 
 A runner is any importable callable `runner(params: dict, seed: int) -> dict` returning scalar
 results (numbers, strings, booleans); it is named by "dotted.module:function", e.g.
-`vidrecon.throw.projection:sweep_runner` (seed 004 models) or `vidrecon.simulate:sweep_runner`
+`vidrecon.throw.sweeps:sweep_runner` (seed 004 models) or `vidrecon.simulate:sweep_runner`
 (the MuJoCo reconstruction). Runs execute serially (--workers 1), on a local process pool
 (default), or on Ray (--ray-address). Per-run seeds come from numpy SeedSequence(sweep seed)
 spawned per run index, and parameter draws are made up front in the driver, so the same sweep
@@ -12,7 +12,7 @@ file and seed give the same results.csv bytes on every engine.
 
 Sweep file (TOML or JSON):
 
-    runner = "vidrecon.throw.projection:sweep_runner"   # optional; --runner overrides
+    runner = "vidrecon.throw.sweeps:sweep_runner"   # optional; --runner overrides
     seed = 0          # sweep seed
     samples = 1       # draws from [distributions] per grid point
     record = [0, 7]   # run indices asked to write an MCAP (runners that can: see below)
@@ -31,8 +31,9 @@ DIR/mcap/); a runner that can record writes an MCAP there and returns it as "mca
 results table then has an "mcap" column (path relative to DIR). Keys starting with "_" are not
 written to the results.
 
-Outputs in DIR: results.csv (provenance comment lines, then one row per run: run, seed, the
-parameters, the results, error), results.parquet when pyarrow is installed, sweep.json (summary).
+Outputs in DIR: results.csv (plain CSV, header then one row per run: run, seed, the parameters,
+the results, error), results.parquet when pyarrow is installed, sweep.json (provenance, runner,
+seeds, summary).
 A run that raises is recorded with its error message; the others still run.
 """
 from __future__ import annotations
@@ -51,7 +52,8 @@ import numpy as np
 
 from vidrecon.errors import VidreconError
 
-DISTS = {"uniform": ("low", "high"), "normal": ("mean", "sd"), "lognormal": ("log_mean", "log_sd"), "choice": ("values",)}
+DISTS = {"uniform": ("low", "high"), "normal": ("mean", "sd"), "lognormal": ("log_mean", "log_sd"),
+         "choice": ("values",)}
 
 
 # --- sweep specification ------------------------------------------------------------------------------
@@ -89,7 +91,8 @@ def check_spec(spec: dict, where: str = "sweep") -> None:
     names = [*spec.get("fixed", {}), *spec.get("grid", {}), *spec.get("distributions", {})]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
-        raise VidreconError(f"{where}: parameter(s) {sorted(dup)} given in more than one of [fixed], [grid], [distributions]")
+        raise VidreconError(f"{where}: parameter(s) {sorted(dup)} given in more than one of [fixed], [grid], "
+                            "[distributions]")
     samples = spec.get("samples", 1)
     if not isinstance(samples, int) or samples < 1:
         raise VidreconError(f"{where}: samples: must be a positive integer, got {samples!r}")
@@ -347,7 +350,8 @@ def _write_parquet(path: Path, header, rows) -> bool:
     return True
 
 
-def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | None = None, ray_address: str | None = None,
+def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | None = None,
+              ray_address: str | None = None,
               progress: bool = True, spec_path=None) -> dict:
     """Run every run of `spec`, write DIR/results.csv (+ .parquet) and DIR/sweep.json; return the summary."""
     from vidrecon import __version__
@@ -391,18 +395,9 @@ def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | Non
 
     header, rows = table(runs, results, record_rel, bool(record))
     prov = provenance({"sweep": spec_path} if spec_path else {})
-    comments = [
-        f"vidrecon {__version__} sweep results",
-        f"runner: {runner_path}",
-        f"sweep seed: {int(spec.get('seed', 0))}; per-run seeds: numpy SeedSequence(sweep seed).spawn(2)[1].spawn(n_runs)",
-    ]
-    if spec_path:
-        comments.append(f"sweep file: {Path(spec_path).name} sha256 {prov['inputs']['sweep']['sha256']}")
     buf = io.StringIO()
     import csv
 
-    for c in comments:
-        buf.write(f"# {c}\n")
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(header)
     w.writerows([[_cell(v) for v in r] for r in rows])
@@ -415,6 +410,8 @@ def run_sweep(spec: dict, out_dir, runner: str | None = None, workers: int | Non
         "provenance": prov,
         "runner": runner_path,
         "seed": int(spec.get("seed", 0)),
+        "per_run_seeds": "numpy SeedSequence(sweep seed).spawn(2)[1].spawn(n_runs)",
+        "tool": f"vidrecon {__version__}",
         "n_runs": len(runs),
         "n_failed": len(failed),
         "failed_runs": failed[:100],
@@ -438,7 +435,8 @@ def register(subparsers) -> None:
     sp.add_argument("--out", required=True, help="output folder")
     sp.add_argument("--workers", type=int, help="parallel workers (default: all cores; 1 = serial, in-process)")
     sp.add_argument("--ray-address", metavar="ADDR",
-                    help="run on Ray: 'auto' (running cluster), 'local' (start one here), or host:port / ray://host:port")
+                    help="run on Ray: 'auto' (running cluster), 'local' (start one here), or host:port / "
+                         "ray://host:port")
     sp.add_argument("--runner", metavar="MODULE:FN", help="runner callable (overrides the sweep file's runner)")
     sp.add_argument("--no-progress", action="store_true", help="no progress bar")
     sp.set_defaults(func=_cli)

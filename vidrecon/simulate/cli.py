@@ -54,10 +54,11 @@ def register(sub):
     sp.add_argument("--overrides", metavar="FILE", help="TOML/JSON file of overrides (same keys as --set)")
     sp.add_argument("--config", help="TOML file with a [simulate] table of numerical settings")
     sp.add_argument("--sensitivity", action="store_true",
-                    help="sensitivity study of one scenario: one-at-a-time (tornado) and/or Sobol indices of every event "
-                         "time and injury value; writes sensitivity.json/.md and tornado.png into --out")
+                    help="sensitivity study of one scenario: one-at-a-time (tornado) and/or Sobol indices of every "
+                         "event time and injury value; writes sensitivity.json/.md and tornado.png into --out")
     sp.add_argument("--sens-method", choices=("oat", "sobol", "both"), help="default: the config's method (oat)")
-    sp.add_argument("--sens-config", metavar="FILE", help="inputs, ranges, outputs (default vidrecon/defaults/sensitivity.toml)")
+    sp.add_argument("--sens-config", metavar="FILE",
+                    help="inputs, ranges, outputs (default vidrecon/defaults/sensitivity.toml)")
     sp.add_argument("--sens-n", type=int, metavar="N", help="Saltelli base sample size (power of 2)")
     sp.add_argument("--workers", type=int, help="process-pool workers for --sensitivity (default: all cores)")
     sp.add_argument("--ray-address", help="run --sensitivity on Ray (auto, local or host:port)")
@@ -65,9 +66,10 @@ def register(sub):
 
 
 def _run(args) -> int:
-    from vidrecon.cli import load_override
+    from vidrecon.commands import load_override
+    from vidrecon.rundir import RunDir
     from vidrecon.simulate import scenario as sc
-    from vidrecon.simulate import stage
+    from vidrecon.simulate import run as stage
 
     if not args.out and not args.table:
         raise VidreconError("simulate: give --out DIR (or --table to only print results)")
@@ -82,8 +84,8 @@ def _run(args) -> int:
 
         if len(inputs) != 1 or inputs[0].suffix.lower() != ".toml" or not args.out:
             raise VidreconError("simulate --sensitivity: give one scenario .toml and --out DIR")
-        path = sensitivity.run_for_scenario(inputs[0], Path(args.out), over, args.sens_config, args.sens_method, args.sens_n,
-                                            args.workers, args.ray_address)
+        path = sensitivity.run_for_scenario(inputs[0], Path(args.out), over, args.sens_config, args.sens_method,
+                                            args.sens_n, args.workers, args.ray_address)
         print((Path(args.out) / "sensitivity.md").read_text())
         print(f"-> {path}", file=sys.stderr)
         return 0
@@ -106,7 +108,7 @@ def _run(args) -> int:
         row["v_kph"] = (doc.get("vehicle") or {}).get("speed_at_first_contact_kph")
         rows.append(row)
         if out is not None:
-            print(f"{p.name}: -> {out / 'sim.json'}", file=sys.stderr)
+            print(f"{p.name}: -> {RunDir(out).sim}", file=sys.stderr)
     if args.table:
         print(event_table(rows))
     return 0

@@ -55,13 +55,14 @@ class Characteristic:
         x = np.asarray(self.deflection_m, float)
         f = np.asarray(self.force_N, float)
         if x.ndim != 1 or x.shape != f.shape or len(x) < 1:
-            raise VidreconError(f"contact characteristic '{self.name}': deflection_m and force_N must be lists of the same length")
+            raise VidreconError(f"contact characteristic '{self.name}': deflection_m and force_N must be lists of the "
+                                "same length")
         if x[0] != 0.0:
             x = np.concatenate([[0.0], x])
             f = np.concatenate([[0.0], f])
         if np.any(np.diff(x) <= 0) or np.any(np.diff(f) < 0) or f[0] != 0.0:
-            raise VidreconError(f"contact characteristic '{self.name}': loading curve must start at (0, 0) with increasing "
-                                "deflection and non-decreasing force")
+            raise VidreconError(f"contact characteristic '{self.name}': loading curve must start at (0, 0) with "
+                                "increasing deflection and non-decreasing force")
         if not 0.0 <= self.unloading_fraction <= 1.0:
             raise VidreconError(f"contact characteristic '{self.name}': unloading_fraction must be in [0, 1]")
         if self.hysteresis_slope_Npm <= 0:
@@ -84,7 +85,8 @@ class Characteristic:
         bad = set(d) - known
         if bad:
             raise VidreconError(f"{where}: unknown key(s) {sorted(bad)} (known: {sorted(known)})")
-        kw = {k: d[k] for k in ("unloading_fraction", "hysteresis_slope_Npm", "damping_Nspm", "source", "rate_spm") if k in d}
+        kw = {k: d[k] for k in ("unloading_fraction", "hysteresis_slope_Npm", "damping_Nspm", "source", "rate_spm")
+              if k in d}
         if "stiffness_Npm" in d:
             if "deflection_m" in d or "force_N" in d:
                 raise VidreconError(f"{where}: give either stiffness_Npm or deflection_m/force_N, not both")
@@ -95,8 +97,8 @@ class Characteristic:
 
     def scaled(self, stiffness=1.0, hysteresis=1.0, damping=1.0, damping_add=0.0, rate=1.0):
         return Characteristic(self.name, self.deflection_m.copy(), self.force_N * stiffness, self.unloading_fraction,
-                              self.hysteresis_slope_Npm * hysteresis * stiffness, self.damping_Nspm * damping + damping_add,
-                              self.source, self.rate_spm * rate)
+                              self.hysteresis_slope_Npm * hysteresis * stiffness,
+                              self.damping_Nspm * damping + damping_add, self.source, self.rate_spm * rate)
 
     def load(self, delta):
         """Loading force f_L(delta) (N), delta in m (extrapolated with the last slope)."""
@@ -214,7 +216,8 @@ except ImportError:  # pragma: no cover
 
 @_jit
 def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, gveh, root, cvel, scom, xipos, xmat,
-            X, F, slope_end, unload, S, C, RATE, static_cid, mu, c_cap, active, delta_prev, f_prev, delta_max, cid_state,
+            X, F, slope_end, unload, S, C, RATE, static_cid, mu, c_cap, active, delta_prev, f_prev, delta_max,
+            cid_state,
             best, head_i, ground_g, mode, post_id, ant_id, dt, v_eps, alpha, f_thr, xfrc, res):
     """One step of contact forces. res (float64[16]) receives: 0 vehicle bitmask, 1 ground bitmask
     (segments whose normal force against the vehicle / the ground exceeds f_thr N), 2 head vehicle
@@ -448,8 +451,9 @@ class ContactModel:
 
     def apply(self, d, step: int = 0, record_impulse=True):
         """Add this step's contact forces to d.xfrc_applied. Returns (vehicle bitmask, ground
-        bitmask (segments carrying a normal force > force_threshold_N), head vehicle env index or -1, total normal force on the pedestrian from the vehicle
-        and from the ground (N), max penetration into the vehicle (m))."""
+        bitmask (segments carrying a normal force > force_threshold_N), head vehicle env index or -1,
+        total normal force on the pedestrian from the vehicle and from the ground (N), max penetration
+        into the vehicle (m))."""
         n = d.ncon
         st = self.state
         if n == 0:
@@ -462,8 +466,9 @@ class ContactModel:
         hi, ge, mode, post, ant = self._hg
         t = self.table
         _kernel(n, con.geom, con.dist, con.pos, con.frame, self.pidx, self.eidx, self.egroup, self.pbody, self.pmass,
-                self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F, t.slope_end, t.unload,
-                t.S, t.c, t.rate, self.static_cid, self.mu, self.c_cap, st.active, st.delta_prev, st.f_prev, st.delta_max,
+                self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F,
+                t.slope_end, t.unload, t.S, t.c, t.rate, self.static_cid, self.mu, self.c_cap, st.active,
+                st.delta_prev, st.f_prev, st.delta_max,
                 st.cid, self._best, hi, ge, mode, post, ant, self.dt, self.v_eps, self.alpha, self.force_threshold_N,
                 d.xfrc_applied, r)
         self.last_overlap_mask = int(r[14])

@@ -259,7 +259,8 @@ def simulate(world: World, motion, scn: dict, conf: dict, progress: bool = True)
     scene = {k: np.asarray(v) for k, v in scene.items()}
     return Run(dt=dt, t_start=t_start, n_steps=n, k0=k0, t=ts[sl], head_pos=head_pos[sl], head_vel=head_vel[sl],
                head_w_local=head_wl[sl], veh_mask=vmask[sl], gnd_mask=gmask[sl], head_env=henv[sl], fn_vehicle=fnv[sl],
-               fn_ground=fng[sl], veh_overlap_mask=omask[sl], fn_head_vehicle=fnh[sl], series_k=np.asarray(ser_k), series=series, scene_k=np.asarray(scene_k), scene=scene,
+               fn_ground=fng[sl], veh_overlap_mask=omask[sl], fn_head_vehicle=fnh[sl], series_k=np.asarray(ser_k),
+               series=series, scene_k=np.asarray(scene_k), scene=scene,
                stop_reason=stop_reason, at_rest=at_rest, t_rest=t_rest, contact=cm, max_vehicle_penetration_m=maxpen,
                info={"ped_geoms": ped_geoms, "joints": js.report()})
 
@@ -297,8 +298,9 @@ def events(run: Run, world: World, conf: dict) -> dict:
     if run.k0 is None:
         return {"first_vehicle_contact_table_s": None, "head_vehicle_contact_s": None, "separation_s": None,
                 "head_ground_contact_s": None, "first_ground_contact_s": None, "ground_contact_mechanism": None,
-                "ground_contact_sequence": [], "first_vehicle_contact_segment": None, "vehicle_contact_after_landing_s": None,
-                "last_vehicle_contact_before_landing_s": None, "separation_geometric_s": None, "vehicle_contact_at_end": False}
+                "ground_contact_sequence": [], "first_vehicle_contact_segment": None,
+                "vehicle_contact_after_landing_s": None, "last_vehicle_contact_before_landing_s": None,
+                "separation_geometric_s": None, "vehicle_contact_at_end": False}
     k0, dt = run.k0, run.dt
     tt = lambda k: None if k is None else round(float((k - k0) * dt), 6)  # noqa: E731
     names = world.ped_names
@@ -350,7 +352,9 @@ def events(run: Run, world: World, conf: dict) -> dict:
         "first_vehicle_contact_table_s": round(float(run.t[k0]), 6),
         "first_vehicle_contact_segment": first_seg,
         "head_vehicle_contact_s": tt(k_hv),
-        "head_vehicle_region": (world.env_region[int(run.head_env[k_hv])] if k_hv is not None and run.head_env[k_hv] >= 0 else None),
+        "head_vehicle_region": (
+            world.env_region[int(run.head_env[k_hv])] if k_hv is not None and run.head_env[k_hv] >= 0 else None
+        ),
         "separation_s": tt(k_sep),
         "head_ground_contact_s": tt(k_hg),
         "first_ground_contact_s": tt(k_land),
@@ -407,13 +411,14 @@ def injury_criteria(run: Run, ev: dict, conf: dict) -> dict:
     out["ground_contact"] = crit(kland, len(ares)) if kland is not None else None
     out["definition"] = {
         "acceleration": "head-CG specific force |a - g| (what an accelerometer at the CG reads) in g = 9.80665 m/s^2, "
-                        "from the simulated head-CG velocity, one sample per step"
-                        + (f", SAE J211 CFC {conf['hic_filter_cfc']} filtered" if conf["hic_filter_cfc"] else ", unfiltered"),
+        "from the simulated head-CG velocity, one sample per step"
+        + (f", SAE J211 CFC {conf['hic_filter_cfc']} filtered" if conf["hic_filter_cfc"] else ", unfiltered"),
         "hic": "max over windows t2 - t1 <= 15 / 36 ms of (t2 - t1) * mean(a)^2.5",
         "bric": "Takhounts et al. 2013: sqrt(sum (max|w_i| / w_iC)^2), w in the head frame (x anterior, y left, z up), "
                 "w_C = 66.25, 56.45, 42.87 rad/s",
         "phases": "whole: from the first vehicle contact; vehicle_contact: first vehicle contact .. the last vehicle "
-                  "contact before the first landing (whole if the pedestrian never separates); ground_contact: first landing .. end (the flight in between is in neither)",
+                  "contact before the first landing (whole if the pedestrian never separates); ground_contact: "
+                  "first landing .. end (the flight in between is in neither)",
     }
     return out
 

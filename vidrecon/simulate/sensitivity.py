@@ -25,7 +25,7 @@ import numpy as np
 from vidrecon.errors import VidreconError
 
 DEFAULTS = Path(__file__).resolve().parents[1] / "defaults" / "sensitivity.toml"
-SIM_RUNNER = "vidrecon.simulate.stage:sweep_runner"
+SIM_RUNNER = "vidrecon.simulate.sweeps:sweep_runner"
 
 
 def load_config(path=None) -> dict:

@@ -24,7 +24,16 @@ import mujoco
 import numpy as np
 
 from vidrecon.errors import VidreconError
-from vidrecon.simulate.contact import _jit
+
+try:  # the per-step joint kernel is compiled with numba when available (same code runs as plain Python)
+    from numba import njit as _njit
+
+    def _jit(f):
+        return _njit(cache=True, nogil=True)(f)
+except ImportError:  # pragma: no cover
+
+    def _jit(f):
+        return f
 
 
 @dataclass

@@ -145,6 +145,7 @@ def test_fuzzed_case_files_validation(fuzz_dir):
             assert abs(sum(x * x for x in t.plane[:3]) - 1) < 1e-9
 
     one()
+    print(f"fuzzed case files: {n}")
     assert n["cases"] >= 2000
     assert n["refused"] > 1000 and n["loaded"] > 50, n  # the mutations reach both outcomes
 
@@ -214,4 +215,60 @@ def test_fuzzed_cases_through_calibrate(fuzz_dir, cctv_video, tmp_path_factory):
         assert cal["camera"]["fx"] > 0 and len(cal["reference_points"]) >= 2
 
     one()
+    print(f"fuzzed cases through calibrate: {n}")
     assert n["runs"] >= 30 and 3 <= n["written"] < n["runs"], n
+
+
+@st.composite
+def plausible_track_case(draw):
+    """Schema-valid CCTV cases whose tracked point is odd: moved or off-image pick, start frame
+    past the end, a plane at another height, another body or target kind, an impact frame."""
+    doc = copy.deepcopy(BASES["cctv"])
+    tp = doc["track"][0]
+    for _ in range(draw(st.integers(1, 2))):
+        op = draw(st.sampled_from(["px", "frame", "plane_d", "body", "target", "radius", "impact"]))
+        if op == "px":
+            tp["px"] = [draw(st.floats(-20, 1300)), draw(st.floats(-20, 740))]
+        elif op == "frame":
+            tp["frame"] = draw(st.integers(0, 200))
+        elif op == "plane_d":
+            tp["plane"][3] = draw(st.floats(-2, 3))
+        elif op == "body":
+            tp["body"] = draw(st.sampled_from(["static", "free", "pedestrian_head"]))
+        elif op == "target":
+            tp["target"] = draw(st.sampled_from(["auto", "quadrant"]))
+        elif op == "radius":
+            tp["template_radius_px"] = draw(st.integers(3, 64))
+        else:
+            doc["impact_frame"] = draw(st.integers(0, 100))
+    return doc
+
+
+def test_fuzzed_cases_through_the_whole_chain(fuzz_dir, cctv_video, tmp_path_factory):
+    """calibrate -> track -> motion (-> speed) on odd tracked points: a complete motion.json or one
+    VidreconError line and no motion.json."""
+    from vidrecon.pipeline import run
+
+    n = {"runs": 0, "complete": 0}
+
+    @settings(max_examples=8, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
+    @given(plausible_track_case())
+    def one(doc):
+        path = fuzz_dir / "chain.json"
+        path.write_text(json.dumps(doc))
+        out = tmp_path_factory.mktemp("chain")
+        n["runs"] += 1
+        try:
+            run(path, out, stages=("calibrate", "track", "motion"), quiet=True)
+        except VidreconError as e:
+            assert "\n" not in str(e), str(e)
+            assert not (out / "motion.json").exists()
+            assert not list(out.glob(".*.part"))
+            return
+        n["complete"] += 1
+        m = json.loads((out / "motion.json").read_text())
+        assert math.isfinite(m["speed_mps"]) and m["speed_ci95_mps"][0] <= m["speed_mps"] <= m["speed_ci95_mps"][1]
+
+    one()
+    print(f"fuzzed cases through calibrate, track, motion: {n}")
+    assert n["runs"] >= 8

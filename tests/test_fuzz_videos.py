@@ -89,6 +89,7 @@ def test_corrupt_videos(base, capsys, tmp_path):
         seen[_check(rc, err, out, name)] += 1
 
     one()
+    print(f"corrupt videos through vidrecon calibrate: {seen}")
     assert seen["refused"] >= 10 and sum(seen.values()) >= 50, seen
 
 

@@ -66,6 +66,8 @@ def test_left_handed_cctv_survey_is_caught_and_the_named_fix_gives_the_speed(cct
     run(lh, out, stages=("calibrate", "track", "motion"), quiet=True)
     mo = json.loads((out / "motion.json").read_text())
     v_true = json.loads((cctv7 / "truth.json").read_text())["speed_mps"]
+    print(f"left-handed survey: refused ({msg[:90]}...); after the named fix {mo['speed_mps']:.4f} m/s vs truth "
+          f"{v_true} m/s ({100 * (mo['speed_mps'] / v_true - 1):+.3f} %)")
     assert abs(mo["speed_mps"] - v_true) / v_true < 0.01
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["world_frame"]["camera_height_m"] == pytest.approx(5.5, abs=0.1)

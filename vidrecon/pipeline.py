@@ -1,7 +1,8 @@
 """Pipelines chain registered stages (vidrecon.stages); they hold no measurement logic of their own.
 
   vidrecon run CASE --out DIR [--pipeline pipelines/NAME.toml]
-                                  calibrate -> track -> motion -> log -> report, or the stages a
+                                  calibrate -> track -> motion [-> speed] -> log -> report (speed
+                                  when the case has no vehicle block: speed.json), or the stages a
                                   pipeline file lists (`stages = [...]`, any registered stage),
                                   with its per-stage tables ([track], [motion], ...) overriding
                                   the defaults; an unknown stage or table is an error naming it
@@ -41,23 +42,28 @@ def load_pipeline(path) -> tuple[tuple, dict]:
 
 
 # stages whose failure still lets the later ones run (they draw what there is), with the artifact they would write
-OPTIONAL = {"motion": "motion"}
+OPTIONAL = {"motion": "motion", "speed": "speed"}
 
 
 def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, keep_going=True) -> dict:
     """Run `stages` (registered names) in order on one case; returns {stage: path written}.
 
-    When `keep_going` and an OPTIONAL stage (motion) fails with a VidreconError (e.g. a point
+    When `keep_going` and an OPTIONAL stage (motion, speed) fails with a VidreconError (e.g. a point
     tracked in too few frames), its stale output is removed, the error is printed as a WARNING,
     the later stages (log, report) still run so run.mcap and overlay.mp4 show what happened, and
     the error is raised at the end, with the tracking summary (lost frames by reason)."""
     from vidrecon.errors import VidreconError
+    from vidrecon.outputs import ensure_dir
 
     case = load_case(case_path)
+    stages = tuple(stages)
     for name in stages:
         registry.get(name)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if "motion" in stages and "speed" not in stages and not case.vehicle:
+        # no vehicle block: motion measures a point's speed along its path -> speed.json as well
+        i = stages.index("motion") + 1
+        stages = stages[:i] + ("speed",) + stages[i:]
+    out_dir = ensure_dir(out_dir)
     video = open_video(case.video, case.fps) if any("video" in registry.get(n).kwargs for n in stages) else None
     written, failed = {}, None
     rd = RunDir(out_dir)
@@ -92,20 +98,20 @@ def summary(out_dir) -> str:
 
     rd = RunDir(out_dir)
     cal = rd.read_calibration()
-    lines = [
-        f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points"
-    ]
+    from vidrecon.motion import speed_label
+
+    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} "
+             "reference points"]
     if rd.tracks.exists():
         lines.append(tracking_summary(out_dir))
+    warnings = list(cal["warnings"])
     if rd.motion.exists():
         mo = rd.read_motion()
         lo, hi = mo["speed_ci95_mps"]
-        lines.append(
-            f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, "
-            f"95% [{lo:.3f}, {hi:.3f}] m/s "
-            f"({mo['speed_definition']})"
-        )
-    for w in cal["warnings"]:
+        lines.append(f"{speed_label(mo)}: {mo['speed_mps']:.3f} m/s = {mo['speed_kmh']:.2f} km/h, "
+                     f"95% [{lo:.3f}, {hi:.3f}] m/s ({mo['speed_definition']})")
+        warnings += mo.get("warnings", [])
+    for w in warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
 
@@ -126,13 +132,12 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         mo = rd.read_motion()
         truth = json.loads((root / name / "truth.json").read_text())
         v_true = truth.get("speed_at_impact_mps", truth.get("speed_mps"))
-        v = mo["speed_at_impact_mps"]
+        v = mo["speed_mps"]
         print(summary(out))
-        print(
-            f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} "
-            f"%{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}"
-        )
-        names = [rd.path(a).name for n in STAGES for a in registry.get(n).writes if rd.path(a).exists()]
+        inside = mo["speed_ci95_mps"][0] <= v_true <= mo["speed_ci95_mps"][1]
+        print(f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} %"
+              f"{'' if inside else ' (outside the 95% interval)'}")
+        names = [rd.path(a).name for n in (*STAGES, "speed") for a in registry.get(n).writes if rd.path(a).exists()]
         print(f"outputs: {out}/ " + " ".join(names) + f" ({rd.run_mcap.name}: open in Foxglove)")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
@@ -150,7 +155,8 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
 def register(sub):
     from vidrecon.commands import add_case_args, load_override
 
-    sp = sub.add_parser("run", help="calibrate, track, motion, log, report in one go (or a pipeline file's stages)")
+    sp = sub.add_parser("run", help="calibrate, track, motion (+ speed without a vehicle block), log, report in one "
+                                    "go (or a pipeline file's stages)")
     add_case_args(sp)
     sp.add_argument("--pipeline", help="pipeline file (pipelines/*.toml): stages to run and their settings")
 

@@ -484,7 +484,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                           + (f", pitch={doc['curves']['pitch']['label']}" if "pitch" in doc["curves"] else ""),
                           "inputs: " + ", ".join(f"{k} sha256:{v_['sha256']}" for k, v_ in prov["inputs"].items())])
         doc["motion_table"] = {"path": "vehicle_motion.csv", "step_s": conf["table_step_s"], "rows": len(table),
-                               "columns": "t_s from the first tracked frame; x_m, z_m of the reference point; pitch_rad"}
+                               "columns": "t_s video time (s from the first frame; rows from the first tracked frame); x_m, z_m of the "
+                                          "reference point; pitch_rad relative to the first tracked frame"}
     for w in warnings:
         print(f"motion: warning: {w}", file=sys.stderr)
     return write_json_atomic(out_dir / "motion.json", doc)
@@ -583,7 +584,9 @@ def _motion_table(mx, mz, mp, t, step):
     x = mx.fit(ts)
     z = mz.fit(ts)
     th = _pitch_rel(mp, ts, t[0])
-    return [[f"{a:.6f}", f"{b:.6f}", f"{c:.6f}", f"{d:.8f}"] for a, b, c, d in zip(ts - t[0], x, z, th)]
+    # t_s on the video clock (s from the first frame), as vehicle_motion.csv promises: the simulation and the
+    # check-point report compare it with tracks.csv times (a reference first tracked after frame 0 shifted it)
+    return [[f"{a:.6f}", f"{b:.6f}", f"{c:.6f}", f"{d:.8f}"] for a, b, c, d in zip(ts, x, z, th)]
 
 
 # --------------------------------------------------------------------------------------------

@@ -157,7 +157,7 @@ def run_case(case_path, out_dir, conf_over=None, overrides=None) -> dict:
     scn = case_scenario(case, out_dir)
     res, conf = stage._prepare(scn, overrides, conf_over)
     table = prescribed.load_motion_table(out_dir / "vehicle_motion.csv")
-    table.decel_after_mps2 = res["vehicle"]["motion"]["after_table_decel_mps2"]
+    stage.after_table_motion(table, res["vehicle"]["motion"])
     veh = case.vehicle or {}
     names = list(veh.get("check_points", []))
     offsets = {}
@@ -183,6 +183,7 @@ def run_case(case_path, out_dir, conf_over=None, overrides=None) -> dict:
     if motion_json is not None:
         inputs["motion"] = mj
     minfo = {"kind": "table", "table": "vehicle_motion.csv", "step_s": table.step_s,
+             **stage.after_table_info(res["vehicle"]["motion"]),
              "t_impact_s_motion_json": (motion_json or {}).get("t_impact_s"),
              "speed_at_impact_mps_motion_json": (motion_json or {}).get("speed_at_impact_mps")}
     extra = {"check_points": {"offsets_body_m": {k: list(v) for k, v in offsets.items()}, "comparison": report,

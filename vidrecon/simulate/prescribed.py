@@ -9,8 +9,9 @@ the first frame.
 
 Between rows the position is interpolated linearly and the velocity is the slope of that
 segment (so position and velocity are consistent). After the last row the vehicle continues with
-the last row's velocity, reduced by `decel_after_mps2` until it stops (0 = constant velocity);
-z and pitch are held. Before the first row nothing is simulated.
+the last row's velocity; from `brake_onset_after_s` after the last row it is reduced by
+`decel_after_mps2` until it stops (0 = constant velocity); z and pitch are held. Before the first
+row nothing is simulated.
 """
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ class MotionTable:
     source: str
     comments: list
     decel_after_mps2: float = 0.0
+    brake_onset_after_s: float = 0.0  # braking starts this long after the last row (s)
 
     @property
     def step_s(self) -> float:
@@ -59,10 +61,11 @@ class MotionTable:
             tau = ts[after] - t[-1]
             a = abs(self.decel_after_mps2) * np.sign(v_end)
             if a != 0.0:
+                t_on = max(float(self.brake_onset_after_s), 0.0)
                 t_stop = v_end / a
-                tt = np.minimum(tau, t_stop)
-                x[after] = self.x[-1] + v_end * tt - 0.5 * a * tt ** 2
-                vx[after] = np.where(tau < t_stop, v_end - a * tau, 0.0)
+                tb = np.clip(tau - t_on, 0.0, t_stop)
+                x[after] = self.x[-1] + v_end * (np.minimum(tau, t_on) + tb) - 0.5 * a * tb ** 2
+                vx[after] = np.where(tau < t_on, v_end, np.where(tau - t_on < t_stop, v_end - a * (tau - t_on), 0.0))
             else:
                 x[after] = self.x[-1] + v_end * tau
                 vx[after] = v_end

@@ -49,6 +49,89 @@ def _build(res: dict, conf: dict, check_sites_local=None, forehead_target_x=None
     return w, angles, x_m
 
 
+def after_table_motion(table: prescribed.MotionTable, M: dict) -> None:
+    """Apply the scenario's vehicle.motion.after_table_* (what the vehicle does after the measured motion)."""
+    table.decel_after_mps2 = float(M["after_table_decel_mps2"])
+    table.brake_onset_after_s = float(M.get("after_table_brake_onset_s", 0.0))
+    if table.brake_onset_after_s < 0:
+        raise VidreconError(f"vehicle.motion.after_table_brake_onset_s: {table.brake_onset_after_s} s must be >= 0")
+
+
+def after_table_info(M: dict) -> dict:
+    return {"after_table_decel_mps2": float(M["after_table_decel_mps2"]),
+            "after_table_brake_onset_s": float(M.get("after_table_brake_onset_s", 0.0))}
+
+
+def extrapolation_report(run, table: prescribed.MotionTable) -> dict:
+    """How much of the simulated time (from the first vehicle contact, or the start) lies after the
+    motion table's last row, where the vehicle's motion is extrapolated, not measured."""
+    if run.n_steps == 0:
+        return {"table_end_s": float(table.t[-1]), "extrapolated_fraction": 0.0}
+    t_a = float(run.t[run.k0]) if run.k0 is not None else float(run.t[0])
+    t_b = float(run.t[-1])
+    t_end = float(table.t[-1])
+    out_s = max(0.0, t_b - max(t_end, t_a))
+    span = max(t_b - t_a, 1e-12)
+    return {"from_table_s": round(t_a, 6), "to_table_s": round(t_b, 6), "table_end_s": round(t_end, 6),
+            "extrapolated_s": round(out_s, 6), "extrapolated_fraction": round(out_s / span, 4),
+            "definition": "share of the simulated time after the first vehicle contact that lies after the last row of the "
+                          "vehicle motion table (the end of the measured motion)"}
+
+
+def bodies_block(run, w: wd.World, res: dict, t_max_s: float | None = None) -> dict | None:
+    """World poses of the simulated bodies at the scene samples (for projection into the camera by
+    `compare`): pedestrian ellipsoids (centre, quaternion w x y z, semi-axes), forehead, P0 and the
+    check-point sites, the vehicle pose and its side outline in the body frame. Samples after
+    t_max_s (table time) are left out."""
+    import mujoco
+
+    if not len(run.scene_k):
+        return None
+    m = w.model
+    d = mujoco.MjData(m)
+    ped_geoms = run.info["ped_geoms"]
+    vbody = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "vehicle")
+    t_tab, ped_pos, ped_quat, fh, p0, veh_q, sites = [], [], [], [], [], [], {n: [] for n in w.check_sites}
+    for j, k in enumerate(run.scene_k):
+        t = run.t_start + int(k) * run.dt
+        if t_max_s is not None and t > t_max_s + 1e-9:
+            break
+        d.qpos[:] = run.scene["qpos"][j]
+        mujoco.mj_kinematics(m, d)
+        t_tab.append(round(t, 6))
+        ped_pos.append([[_r(x, 5) for x in d.geom_xpos[g]] for g in ped_geoms])
+        qs = []
+        for g in ped_geoms:
+            q = np.zeros(4)
+            mujoco.mju_mat2Quat(q, d.geom_xmat[g])
+            qs.append([_r(x, 6) for x in q])
+        ped_quat.append(qs)
+        fh.append([_r(x, 5) for x in d.site_xpos[w.forehead_site]])
+        p0.append([_r(x, 6) for x in d.xpos[vbody]])
+        veh_q.append([_r(x, 7) for x in d.xquat[vbody]])
+        for n, sid in w.check_sites.items():
+            sites[n].append([_r(x, 6) for x in d.site_xpos[sid]])
+    names = [w.ped_names[int(w.ped_geom_index[g])] for g in ped_geoms]
+    return {"t_table_s": t_tab,
+            "pedestrian": {"segments": names, "semi_axes_m": [[_r(x, 5) for x in m.geom_size[g]] for g in ped_geoms],
+                           "centre_m": ped_pos, "quat_wxyz": ped_quat},
+            "forehead_m": fh, "vehicle_p0_m": p0, "vehicle_quat_wxyz": veh_q, "check_points_m": sites,
+            "vehicle_outline_body_m": _outline_body(w.vehicle_outline, res["vehicle"]),
+            "note": "table time (s, the video clock for a case run); world m, X along travel, Z up; vehicle body frame "
+                    "origin at P0, x forward, z up; outline at the vehicle's side (y in the body frame)"}
+
+
+def _outline_body(o: dict, V: dict) -> list:
+    """The front profile polyline (lower bumper to the roof's end) at the vehicle's near side (-y), body frame."""
+    s_ref, z_ref = V["reference_in_profile_m"]
+    half_w = 0.5 * float(V["profile_data"]["width_m"])
+    lb = o["lower_bumper"]
+    pts = [(lb[0], lb[1]), (lb[0], lb[2]), o["bumper_bottom"], o["bumper_top"], o["grille_top"], o["ble_top"],
+           o["bonnet_end"], o["windscreen_top"], o["roof_end"]]
+    # profile s is rearward from the front-most point; body x is forward from P0
+    return [[_r(s_ref - s, 5), _r(-half_w, 4), _r(z - z_ref, 5)] for s, z in pts]
+
+
 def _synthetic_motion(res: dict, w: wd.World, out_dir):
     V = res["vehicle"]
     M = V["motion"]
@@ -71,7 +154,7 @@ def _synthetic_motion(res: dict, w: wd.World, out_dir):
     if out_dir is not None:
         path = write_bytes_atomic(Path(out_dir) / src, text.encode())
     table = prescribed.parse_motion_table(text, src)
-    table.decel_after_mps2 = M["after_table_decel_mps2"]
+    after_table_motion(table, M)
     info = {"kind": "synthetic", "speed_mps": v, "speed_kph": v * 3.6, "initial_gap_m": M["initial_gap_m"],
             "predicted_first_contact_s": t_pred, "brake_start_s": brake, "brake_decel_mps2": M["brake_decel_mps2"],
             "table": src, "step_s": M["step_s"]}
@@ -145,6 +228,7 @@ def _simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, pro
         doc["series"] = {"t_s": [_r(x, 4) for x in t_rel[sel]],
                          "forehead_x_m": [_r(x, 5) for x in ser["forehead"][sel, 0]],
                          "forehead_z_m": [_r(x, 5) for x in ser["forehead"][sel, 2]],
+                         "forehead_y_m": [_r(x, 5) for x in ser["forehead"][sel, 1]],
                          "com_x_m": [_r(x, 5) for x in ser["com"][sel, 0]],
                          "com_z_m": [_r(x, 5) for x in ser["com"][sel, 2]],
                          "vehicle_p0_x_m": [_r(x, 5) for x in ser["veh"][sel, 0]],
@@ -158,6 +242,22 @@ def _simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, pro
     doc["run"] = {"stop_reason": run.stop_reason, "steps": run.n_steps, "timestep_s": run.dt,
                   "simulated_s": _r(run.n_steps * run.dt), "first_row_t_s": _r(run.t_start),
                   "impulse_on_pedestrian_Ns": [_r(x, 4) for x in run.contact.impulse]}
+    doc.setdefault("warnings", [])
+    if motion_info.get("kind") == "table":
+        ext = extrapolation_report(run, table)
+        doc["run"]["extrapolation"] = ext
+        if ext["extrapolated_fraction"] > 0.5:
+            after = (f"brakes at {motion_info.get('after_table_decel_mps2'):g} m/s^2 from "
+                     f"{motion_info.get('after_table_brake_onset_s', 0.0):g} s after it"
+                     if motion_info.get("after_table_decel_mps2") else "keeps the last measured velocity")
+            doc["warnings"].append(
+                f"{100 * ext['extrapolated_fraction']:.0f} % of the simulated time after first contact "
+                f"({ext['extrapolated_s']:.2f} of {ext['to_table_s'] - ext['from_table_s']:.2f} s) lies after the measured vehicle "
+                f"motion (table ends at {ext['table_end_s']:.3f} s); there the vehicle {after} "
+                "(set vehicle.motion.after_table_decel_mps2 / after_table_brake_onset_s when known): events after "
+                f"{ext['table_end_s']:.3f} s depend on that assumption")
+    bodies_until = table.t[-1] if motion_info.get("kind") == "table" else None
+    doc["bodies"] = bodies_block(run, w, res, bodies_until)
     if extra:
         doc.update(extra)
     return doc, run
@@ -181,9 +281,9 @@ def run_scenario(scenario: dict, out_dir=None, overrides: dict | None = None, co
         base = Path(res["_path"]).parent if res.get("_path") else Path.cwd()
         tpath = (base / M["table"]).resolve()
         table = prescribed.load_motion_table(tpath)
-        table.decel_after_mps2 = M["after_table_decel_mps2"]
+        after_table_motion(table, M)
         inputs["motion_table"] = tpath
-        minfo = {"kind": "table", "table": tpath.name, "step_s": table.step_s, "after_table_decel_mps2": M["after_table_decel_mps2"]}
+        minfo = {"kind": "table", "table": tpath.name, "step_s": table.step_s, **after_table_info(M)}
     else:
         if out_dir is None:
             tmp = tempfile.TemporaryDirectory()

@@ -157,10 +157,20 @@ class SimTrajectory:
     def check_point(self, name, t):
         return _interp(self.t, self.check[name], t)
 
+    def precompute(self, ts):
+        """Interpolate the segment poses at many table times at once (bodies_at then looks them up)."""
+        ts = np.asarray(ts, float)
+        C = np.stack([_interp(self.t, self.centres[:, s], ts) for s in range(len(self.segments))], axis=1)
+        Q = np.stack([_slerp(self.t, self.quats[:, s], ts) for s in range(len(self.segments))], axis=1)
+        self._cache = {round(float(t), 9): (C[i], Q[i]) for i, t in enumerate(ts)}
+
     def bodies_at(self, t: float):
         """Segment centres (S,3), quaternions (S,4) at one table time, or None outside the samples."""
         if not (self.t[0] - 1e-9 <= t <= self.t[-1] + 1e-9):
             return None
+        hit = getattr(self, "_cache", {}).get(round(float(t), 9))
+        if hit is not None:
+            return hit
         c = np.stack([_interp(self.t, self.centres[:, s], [t])[0] for s in range(len(self.segments))])
         q = np.stack([_slerp(self.t, self.quats[:, s], [t])[0] for s in range(len(self.segments))])
         return c, q
@@ -881,6 +891,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     returns the path of compare.json."""
     case, video, cmp, inputs, conf = build(conf, case_path, out_dir, video)
     out_dir = Path(out_dir)
+    cmp.traj.precompute(cmp.sim_t(video.times_s))
     prov = provenance(inputs)
     doc = cmp.document(prov)
     outputs = {}

@@ -9,6 +9,7 @@ Topics (log time = video time, ns from the first frame, so the file is determini
   /motion/fit              JSON per frame: measured and fitted x_m, z_m, pitch_deg and the
                            fitted speed, for a Foxglove Plot panel (measured vs fit)
   /world/points            foxglove.SceneUpdate: reference points and tracked points in 3-D
+JSON topics use named schemas (vidrecon.TrackSample, vidrecon.MotionFit).
 Metadata records "vidrecon" provenance (tool version, input hashes) and the motion summary.
 Foxglove image coordinates have their origin at the top-left corner of the top-left pixel,
 i.e. OpenCV px + 0.5; the conversion is done here.
@@ -21,6 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vidrecon import mcapio
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
 from vidrecon.outputs import atomic_path, provenance, read_json
@@ -95,8 +97,15 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             ch_cal = CameraCalibrationChannel("/camera/calibration", context=ctx)
             ch_ann = ImageAnnotationsChannel("/camera/annotations", context=ctx)
             ch_scene = SceneUpdateChannel("/world/points", context=ctx)
-            ch_tr = {n: foxglove.Channel(f"/tracks/{n}", context=ctx) for n in tracks}
-            ch_fit = foxglove.Channel("/motion/fit", context=ctx) if fits else None
+            N = mcapio.NUM
+            ch_tr = {n: mcapio.json_channel(f"/tracks/{n}", "TrackSample", {"t_s": N, "frame": mcapio.INT, "u_px": N, "v_px": N,
+                                                                            "x_m": N, "y_m": N, "z_m": N, "quality": N}, ctx,
+                                            "a tracked point: OpenCV px and world m on its plane")
+                     for n in tracks}
+            ch_fit = mcapio.json_channel("/motion/fit", "MotionFit", {"t_s": N, "frame": mcapio.INT, "x_m": N, "z_m": N,
+                                                                      "x_fit_m": N, "z_fit_m": N, "speed_fit_mps": N,
+                                                                      "pitch_fit_deg": N}, ctx,
+                                         "reference point measured vs fitted") if fits else None
             rows_by_frame = {}
             for n, d in tracks.items():
                 for j, f in enumerate(d["frame"]):
@@ -153,11 +162,11 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                     if "pitch" in fits:
                         rec["pitch_fit_deg"] = float(fits["pitch"](t))
                     ch_fit.log(rec, log_time=ns)
-            meta = {"provenance": json.dumps(prov, sort_keys=True)}
+            meta = {}
             if motion:
                 meta.update({"speed_at_impact_mps": f"{motion['speed_at_impact_mps']:.6f}",
                              "speed_ci95_mps": json.dumps(motion["speed_ci95_mps"]), "t_impact_s": f"{motion['t_impact_s']:.6f}"})
-            writer.write_metadata("vidrecon", meta)
+            mcapio.write_provenance(writer, prov, meta)
     return out
 
 

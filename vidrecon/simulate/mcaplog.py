@@ -8,6 +8,7 @@ Topics (log_time = simulation time from the first table row, in ns, so the file 
   /sim/contacts     JSON: segments in vehicle / ground contact, normal force sums (N)
   /sim/events       JSON: one message per key event, at its time
   /sim/summary      JSON: the sim.json summary (events, injury, throw), at the end
+JSON topics use named schemas (vidrecon.SimHead, ...); metadata "vidrecon" holds the provenance.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from foxglove.messages import (
     Color, CubePrimitive, CylinderPrimitive, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 )
 
+from vidrecon import mcapio
 from vidrecon.outputs import atomic_path
 from vidrecon.simulate import engine
 
@@ -67,11 +69,19 @@ def write_mcap(path, run: engine.Run, world, doc: dict):
     with atomic_path(path) as tmp:
         writer = foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx)
         scene_ch = SceneUpdateChannel("/scene", context=ctx)
-        head_ch = foxglove.Channel("/sim/head", context=ctx)
-        veh_ch = foxglove.Channel("/sim/vehicle", context=ctx)
-        con_ch = foxglove.Channel("/sim/contacts", context=ctx)
-        ev_ch = foxglove.Channel("/sim/events", context=ctx)
-        sum_ch = foxglove.Channel("/sim/summary", context=ctx)
+        N, S, A = mcapio.NUM, mcapio.STR, mcapio.NUMS
+        strs = {"type": "array", "items": S}
+        head_ch = mcapio.json_channel("/sim/head", "SimHead", {"t_s": N, "acc_g": N, "acc_xyz_g": A, "omega_head_radps": A,
+                                                               "head_cg_m": A, "forehead_m": A}, ctx,
+                                      "t_s from first contact; head-CG |a-g| (g) and vector, head-frame angular velocity")
+        veh_ch = mcapio.json_channel("/sim/vehicle", "SimVehicle", {"t_s": N, "x_m": N, "z_m": N, "pitch_rad": N, "vx_mps": N}, ctx)
+        con_ch = mcapio.json_channel("/sim/contacts", "SimContacts", {"t_s": N, "vehicle": strs, "ground": strs,
+                                                                      "fn_vehicle_N": N, "fn_ground_N": N}, ctx)
+        ev_ch = mcapio.json_channel("/sim/events", "SimEvent", {"event": S, "t_s": N, "segment": S}, ctx)
+        sum_ch = mcapio.json_channel("/sim/summary", "SimSummary", {"scenario": {"type": "object"}, "events": {"type": "object"},
+                                                                    "injury": {"type": "object"}, "throw": {"type": ["object", "null"]},
+                                                                    "ground_contact": {"type": ["object", "null"]},
+                                                                    "vehicle": {"type": "object"}}, ctx)
         dt = run.dt
         k0 = run.k0 if run.k0 is not None else 0
         t0 = run.t[k0] if run.n_steps else 0.0
@@ -142,5 +152,6 @@ def write_mcap(path, run: engine.Run, world, doc: dict):
                       log_time=ns(k0))
         summary = {k: doc.get(k) for k in ("scenario", "events", "injury", "throw", "ground_contact", "vehicle")}
         sum_ch.log(json.dumps(summary), log_time=ns(max(run.n_steps - 1, 0)))
+        mcapio.write_provenance(writer, doc.get("provenance") or {}, {"scenario": doc.get("scenario") or {}})
         writer.close()
     return path

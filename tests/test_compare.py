@@ -1,0 +1,310 @@
+"""compare: the simulation projected back onto the video, residuals and ISO/TS 18571 ratings,
+compare.mcap for Foxglove (and MCAP hygiene of every file the tool writes)."""
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from vidrecon.camera import Camera
+from vidrecon.compare import iso18571, project_world
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE = ROOT / "samples/staged/case.json"
+
+
+@pytest.fixture(scope="session")
+def staged_compare(staged_run, tmp_path_factory):
+    """simulate + compare on a copy of the staged run (the shared run folder is left as it is)."""
+    from vidrecon.compare import main as compare
+    from vidrecon.simulate.stage import main as simulate
+
+    out = tmp_path_factory.mktemp("staged_compare")
+    for f in staged_run.iterdir():
+        if f.is_file():
+            shutil.copy(f, out / f.name)
+    simulate({"progress": False}, CASE, out)
+    compare(None, CASE, out)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# projection
+
+
+def test_generator_truth_projects_onto_rendered_marker_centres(tmp_path):
+    """Truth world positions through a calibration.json (as the calibrate stage writes it) land on the
+    centres of the rendered targets, measured in the decoded frames, with a strong lens."""
+    from samples.generate import StagedSpec, render_staged
+    from vidrecon.calibrate import load_calibration
+    from vidrecon.subpixel import saddle_refine, smooth
+    from vidrecon.video import open_video
+
+    render_staged(StagedSpec(frames=3, seed=4, k1=-0.18, k2=0.05, noise_sigma=0.0, crf=0), tmp_path / "r", progress=False)
+    truth = json.loads((tmp_path / "r/truth.json").read_text())
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run/calibration.json").write_text(json.dumps({"camera": truth["camera"]}))
+    cam, _ = load_calibration(tmp_path / "run")
+    assert np.any(cam.dist)
+    video = open_video(tmp_path / "r/video.mp4", 250.0)
+    errs = []
+    for name, d in truth["points"].items():
+        if name[0] in "ag":  # floor targets seen at a grazing angle: too thin for the saddle locator
+            continue
+        W = np.asarray(d["world"], float)
+        px = project_world(cam, W)
+        for i, img in enumerate(video.frames):
+            if not d["visible"][i]:
+                continue
+            q, _ = saddle_refine(smooth(img.astype(np.float32)), px[i] + [0.4, -0.3])
+            assert q is not None, (name, i)
+            errs.append(np.hypot(*(q - px[i])))
+    errs = np.asarray(errs)
+    assert len(errs) >= 30  # 5 vehicle markers, head, 4 pole targets x 3 frames
+    assert errs.max() < 0.1, (errs.max(), np.sqrt(np.mean(errs ** 2)))
+
+
+def test_projection_equals_cv2_projectPoints(staged_compare):
+    """compare.json's simulated forehead pixels == cv2.projectPoints of sim.json's forehead (1e-6 px),
+    and project_world == cv2.projectPoints for a distorted camera."""
+    cal = json.loads((staged_compare / "calibration.json").read_text())["camera"]
+    sim = json.loads((staged_compare / "sim.json").read_text())
+    doc = json.loads((staged_compare / "compare.json").read_text())
+    assert doc["clock"]["offset_s"] == 0.0
+    K = np.array([[cal["fx"], 0, cal["cx"]], [0, cal["fy"], cal["cy"]], [0, 0, 1.0]])
+    rvec, tvec, dist = (np.array(cal["pose"]["rvec"]), np.array(cal["pose"]["tvec"]), np.array(cal["dist"]))
+    ser = sim["series"]
+    t_fc = sim["events"]["first_vehicle_contact_table_s"]
+    ts = np.asarray(ser["t_s"]) + t_fc
+    img = doc["image"]["head"]["series"]
+    tracks = {}
+    for line in (staged_compare / "tracks.csv").read_text().splitlines():
+        if line.startswith("#") or line.startswith("name"):
+            continue
+        c = line.split(",")
+        if c[0] == "head":
+            tracks[round(float(c[2]), 6)] = (float(c[3]), float(c[4]))
+    n = 0
+    for t, du, dv in zip(img["t_s"], img["du_px"], img["dv_px"]):
+        if t <= ts[0]:
+            continue
+        W = np.array([[np.interp(t, ts, ser[k]) for k in ("forehead_x_m", "forehead_y_m", "forehead_z_m")]])
+        ref, _ = cv2.projectPoints(W, rvec, tvec, K, dist)
+        u, v = tracks[round(t, 6)]
+        assert abs(u + du - ref[0, 0, 0]) < 1e-6 and abs(v + dv - ref[0, 0, 1]) < 1e-6
+        n += 1
+    assert n > 50
+    # a strong lens: the same function, an independent call
+    cam = Camera(1000, 1010, 640.2, 355.1, dist=[-0.25, 0.08, 0.001, -0.0015, -0.01], rvec=[1.6, 0.05, -0.02], tvec=[-2.0, 0.7, 9.1])
+    rng = np.random.default_rng(1)
+    W = rng.uniform([-1, -1, 0], [6, 1, 2], (200, 3))
+    ref, _ = cv2.projectPoints(W, cam.rvec, cam.tvec, cam.K, cam.dist)
+    assert np.abs(project_world(cam, W) - ref.reshape(-1, 2)).max() < 1e-6
+
+
+# ---------------------------------------------------------------------------------------------
+# ISO/TS 18571
+
+
+def _curve():
+    t = np.arange(0, 0.6, 0.004)
+    y = 0.8 / (1 + np.exp(-(t - 0.3) / 0.04)) + 0.15 * np.exp(-((t - 0.2) / 0.05) ** 2)
+    return t, y
+
+
+def test_iso18571_self_is_one_and_falls_with_offset_and_shift():
+    from objective_rating_metrics.rating import ISO18571
+
+    t, y = _curve()
+    assert iso18571(t, y, y)["overall"] == 1.0
+    offs = [0.0, 0.02, 0.05, 0.1, 0.2, 0.4]
+    r_off = [iso18571(t, y, y + a)["overall"] for a in offs]
+    shifts = [0.0, 0.004, 0.012, 0.024, 0.048, 0.096]
+    r_sh = [iso18571(t, y, np.interp(t - s, t, y))["overall"] for s in shifts]
+    for r in (r_off, r_sh):
+        assert all(b <= a + 1e-9 for a, b in zip(r, r[1:])), r
+        assert r[-1] < 0.8 * r[0], r
+    # our weighted sum is the package's overall rating
+    tb = np.arange(t[0], t[-1] + 1e-12, 0.001)
+    m = ISO18571(np.column_stack([tb, np.interp(tb, t, y)]), np.column_stack([tb, np.interp(tb, t, y + 0.05)]), dt=0.001)
+    assert abs(m.overall_rating(ndigits=-1) - iso18571(t, y, y + 0.05, 0.001)["overall"]) < 1e-4
+
+
+def test_iso18571_constant_curve_has_no_rating():
+    t = np.linspace(0, 0.5, 100)
+    assert iso18571(t, np.zeros_like(t), np.zeros_like(t))["overall"] is None
+
+
+# ---------------------------------------------------------------------------------------------
+# the staged sample
+
+
+def test_staged_compare_reports_forehead_residual(staged_compare):
+    doc = json.loads((staged_compare / "compare.json").read_text())
+    s = doc["summary"]
+    for k in ("forehead_rmse_m", "forehead_rmse_px", "forehead_x_iso18571", "forehead_z_iso18571"):
+        assert s[k] is not None and np.isfinite(s[k]), k
+    fx = doc["quantities"]["forehead_x"]
+    r = np.asarray(fx["series"]["residual"])
+    assert abs(np.sqrt(np.mean(r ** 2)) - fx["rmse"]) < 1e-12
+    t = np.asarray(fx["series"]["t_s"])
+    # before the simulated first contact the pedestrian is held where the tracked forehead started
+    pre = t < doc["events_video_s"]["sim_first_vehicle_contact"] - 1e-9
+    assert pre.sum() > 20 and np.abs(r[pre]).max() < 0.005
+    # the clock: the vehicle, driven by the fitted motion on the video clock, lands on its track (a one-frame
+    # clock error would be 34 mm at 8.4 m/s)
+    assert doc["quantities"]["vehicle_x"]["rmse"] < 0.002
+    assert doc["image"]["P0"]["rmse_px"] < 0.3
+    assert doc["quantities"]["vehicle_x"]["iso18571"]["overall"] > 0.95
+    # first contact in the simulation vs the case's impact frame, with its uncertainty
+    c = doc["clock"]
+    assert abs(c["first_contact_minus_impact_s"]) < 3 * c["first_contact_minus_impact_sigma_s"] + 0.004
+    assert doc["extrapolation"]["compared_extrapolated_fraction"] == 0.0
+    assert 0 < doc["extrapolation"]["simulation_extrapolated_fraction"] <= 1
+    assert (staged_compare / "compare.png").stat().st_size > 10000
+
+
+def test_sim_warns_when_most_time_is_extrapolated(staged_compare):
+    sim = json.loads((staged_compare / "sim.json").read_text())
+    ext = sim["run"]["extrapolation"]
+    assert ext["extrapolated_fraction"] > 0.5
+    assert any("after the measured vehicle motion" in w for w in sim["warnings"])
+
+
+def test_compare_video_is_h264_colour_frames(staged_compare):
+    import av
+
+    with av.open(str(staged_compare / "compare.mp4")) as c:
+        s = c.streams.video[0]
+        assert s.codec_context.name == "h264"
+        fr = next(c.decode(s)).to_ndarray(format="bgr24")
+    # annotations are drawn in colour (orange/green on a grey source)
+    diff = np.abs(fr[..., 2].astype(int) - fr[..., 0].astype(int))
+    assert (diff > 60).sum() > 50
+
+
+def test_colour_source_stays_colour(staged_compare, tmp_path):
+    """A colour source gives a colour compare.mp4 (the footage itself, not just the drawings)."""
+    from vidrecon.compare import main as compare
+    from vidrecon.video import open_video, write_video
+
+    src = open_video(ROOT / "samples/staged/video.mp4", 250.0, max_frames=None)
+    tinted = [cv2.merge([(g * 0.6).astype(np.uint8), g, np.clip(g * 1.2, 0, 255).astype(np.uint8)]) for g in src.frames]
+    write_video(tmp_path / "colour.mp4", tinted, 250.0, crf=18)
+    case = json.loads(CASE.read_text())
+    case["video"] = str(tmp_path / "colour.mp4")
+    (tmp_path / "case.json").write_text(json.dumps(case))
+    run = tmp_path / "run"
+    shutil.copytree(staged_compare, run)
+    compare({**_conf(), "mcap": False, "plot": False}, tmp_path / "case.json", run)
+    doc = json.loads((run / "compare.json").read_text())
+    assert doc["outputs"]["video_colour"] is True
+
+
+def _conf():
+    from vidrecon.config import stage_config
+
+    return stage_config("compare")
+
+
+# ---------------------------------------------------------------------------------------------
+# MCAP
+
+
+def _all_mcaps(d):
+    return [d / n for n in ("compare.mcap", "run.mcap", "sim.mcap")]
+
+
+def test_every_mcap_decodes_with_named_schemas_and_provenance(staged_compare):
+    from vidrecon.mcapio import channel_schemas, read_messages, read_metadata
+
+    for p in _all_mcaps(staged_compare):
+        n = sum(1 for _ in read_messages(p))
+        assert n > 100, p
+        for topic, (enc, name) in channel_schemas(p).items():
+            assert name and not name.startswith("schema-"), (p.name, topic, name)
+        meta = read_metadata(p)
+        prov = json.loads(meta["vidrecon"]["provenance"])
+        assert prov["tool"] == "vidrecon" and all(len(v["sha256"]) == 64 for v in prov["inputs"].values()), p.name
+
+
+def test_annotations_share_image_timestamps(staged_compare):
+    from vidrecon.mcapio import read_messages
+
+    p = staged_compare / "compare.mcap"
+    img = {lt: m.timestamp for tp, _, lt, m in read_messages(p, ["/camera/image"])}
+    for topic in ("/camera/annotations/measured", "/camera/annotations/simulated"):
+        got = {}
+        for _, _, lt, m in read_messages(p, [topic]):
+            stamps = {(a.timestamp.seconds, a.timestamp.nanos) for a in m.points}
+            assert len(stamps) <= 1
+            got[lt] = stamps
+        assert set(got) == set(img)
+        for lt, st in got.items():
+            assert not st or st == {(img[lt].seconds, img[lt].nanos)}
+    n_sim = sum(len(m.points) for _, _, _, m in read_messages(p, ["/camera/annotations/simulated"]))
+    assert n_sim > 160 * 10  # simulated points + 15 segment outlines + the vehicle profile per frame
+
+
+def test_world_to_camera_transform_reprojects_a_known_point(staged_compare):
+    """FrameTransform world->camera + CameraCalibration (as Foxglove uses them) put a reference point
+    on its pixel: the calibration's projection to 1e-6 px, the refined pick to the calibration's residual."""
+    from scipy.spatial.transform import Rotation
+
+    from vidrecon.calibrate import load_calibration
+    from vidrecon.mcapio import read_messages
+
+    p = staged_compare / "compare.mcap"
+    tf = next(m for _, _, _, m in read_messages(p, ["/tf"]))
+    cal = next(m for _, _, _, m in read_messages(p, ["/camera/calibration"]))
+    assert tf.parent_frame_id == "world" and tf.child_frame_id == "camera" == cal.frame_id
+    C = np.array([tf.translation.x, tf.translation.y, tf.translation.z])
+    R_wc = Rotation.from_quat([tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w]).as_matrix()
+    K = np.array(cal.K).reshape(3, 3)
+    D = np.array(cal.D)
+    cam, calib = load_calibration(staged_compare)
+    case = json.loads(CASE.read_text())
+    for r in case["reference_points"]:
+        Xc = R_wc.T @ (np.array(r["world"]) - C)
+        px, _ = cv2.projectPoints(Xc.reshape(1, 3), np.zeros(3), np.zeros(3), K, D)
+        px = px.ravel()
+        assert np.abs(px - cam.project(r["world"])[0]).max() < 1e-6
+        res = next(x for x in calib["reference_points"] if x["name"] == r["name"])
+        # the pixel the calibration used (the pick refined onto the target), within its own residual
+        assert abs(np.hypot(*(px - res["px_used"])) - res["residual_norm_px"]) < 1e-3, r["name"]
+        assert np.hypot(*(px - res["px_used"])) < max(0.5, 3 * calib["rms_px"]), r["name"]
+
+
+def test_layout_names_only_existing_topics(staged_compare):
+    from vidrecon.mcapio import channel_schemas
+
+    layout = json.loads((ROOT / "pipelines/foxglove_compare_layout.json").read_text())
+    topics = set()
+    for p in _all_mcaps(staged_compare)[:1]:
+        topics |= set(channel_schemas(p))
+    named = set()
+
+    def walk(o):
+        if isinstance(o, dict):
+            for k, v in o.items():
+                if (k.endswith("Topic") or k == "topicPath") and isinstance(v, str) and v:
+                    named.add(v.split(".")[0])
+                elif k == "value" and isinstance(v, str) and v.startswith("/"):
+                    named.add(v.split(".")[0])
+                elif k in ("topicsToShow", "enabledAnnotationTopics") and isinstance(v, list):
+                    named.update(v)
+                elif k == "topics" and isinstance(v, dict):
+                    named.update(v)
+                elif k == "imageMode" and isinstance(v, dict) and "annotations" in v:
+                    named.update(v["annotations"])
+                walk(v)
+        elif isinstance(o, list):
+            for v in o:
+                walk(v)
+
+    walk(layout["configById"])
+    assert named, "the layout names no topic"
+    assert named <= topics, named - topics
+    assert {"/camera/image", "/camera/annotations/simulated", "/compare/series", "/sim/scene"} <= named

@@ -860,55 +860,52 @@ def write_mcap(cmp: Comparison, video, path, doc: dict, prov: dict, conf):
 
 
 def build(conf, case_path, out_dir, video=None):
-    """Load the run's outputs and align the clocks: (case, video, Comparison, inputs for provenance)."""
-    from vidrecon.calibrate import load_calibration
+    """Load the run's outputs and align the clocks: (case, video, Comparison, inputs for provenance, conf)."""
     from vidrecon.outputs import sha256_file
-    from vidrecon.track import load_tracks
+    from vidrecon.rundir import RunDir
     from vidrecon.video import open_video
 
     case = load_case(case_path)
     conf = conf or stage_config("compare", case.config)
-    out_dir = Path(out_dir)
-    sim_path = out_dir / "sim.json"
-    sim = read_json(sim_path, "sim.json (run `vidrecon simulate CASE --out DIR` first)")
-    cam, calib = load_calibration(out_dir)
-    tracks = load_tracks(out_dir)
-    mp = out_dir / "motion.json"
-    motion = read_json(mp) if mp.exists() else None
+    rd = RunDir(out_dir)
+    if not rd.sim.exists():
+        raise VidreconError(f"{rd.sim}: not found (run `vidrecon simulate CASE --out {rd.root}` first)")
+    sim = rd.read_sim()
+    calib = rd.read_calibration()
+    cam = rd.camera()
+    tracks = rd.read_tracks()
+    motion = rd.read_motion() if rd.motion.exists() else None
     video = video or open_video(case.video, case.fps)
-    table = out_dir / "vehicle_motion.csv"
-    cmp = Comparison(case, cam, calib, tracks, motion, sim, sim_path, video.times_s, video.fps, conf,
-                     sha256_file(table) if table.exists() else None)
-    inputs = {"case": case.path, "video": case.video, "calibration": out_dir / "calibration.json",
-              "tracks": out_dir / "tracks.csv", "sim": sim_path}
+    cmp = Comparison(case, cam, calib, tracks, motion, sim, rd.sim, video.times_s, video.fps, conf,
+                     sha256_file(rd.vehicle_motion) if rd.vehicle_motion.exists() else None)
+    inputs = {"case": case.path, "video": case.video, "calibration": rd.calibration, "tracks": rd.tracks, "sim": rd.sim}
     if motion:
-        inputs["motion"] = mp
-    return case, video, cmp, inputs, conf
+        inputs["motion"] = rd.motion
+    return case, video, cmp, inputs, conf, rd
 
 
 def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     """Write compare.json (and compare.mp4, compare.png, compare.mcap as configured) into out_dir;
     returns the path of compare.json."""
-    case, video, cmp, inputs, conf = build(conf, case_path, out_dir, video)
-    out_dir = Path(out_dir)
+    case, video, cmp, inputs, conf, rd = build(conf, case_path, out_dir, video)
     cmp.traj.precompute(cmp.sim_t(video.times_s))
     prov = provenance(inputs)
     doc = cmp.document(prov)
     outputs = {}
     if conf["plot"]:
-        p = write_plot(doc, out_dir / "compare.png", f"{case.path.parent.name}: measured vs simulated "
+        p = write_plot(doc, rd.compare_png, f"{case.path.parent.name}: measured vs simulated "
                        f"(clock {cmp.clock['method']}, offset {1000 * cmp.offset:+.2f} ms)")
         if p:
-            outputs["plot"] = "compare.png"
+            outputs["plot"] = rd.compare_png.name
     if conf["video"]:
-        _, colour = write_video_overlay(cmp, video, out_dir / "compare.mp4", conf)
-        outputs["video"] = "compare.mp4"
+        _, colour = write_video_overlay(cmp, video, rd.compare_mp4, conf)
+        outputs["video"] = rd.compare_mp4.name
         outputs["video_colour"] = colour
     if conf["mcap"]:
-        write_mcap(cmp, video, out_dir / "compare.mcap", doc, prov, conf)
-        outputs["mcap"] = "compare.mcap"
+        write_mcap(cmp, video, rd.compare_mcap, doc, prov, conf)
+        outputs["mcap"] = rd.compare_mcap.name
     doc["outputs"] = outputs
-    return write_json_atomic(out_dir / "compare.json", doc)
+    return write_json_atomic(rd.compare, doc)
 
 
 def format_summary(doc: dict) -> str:
@@ -943,7 +940,7 @@ def _f(x):
 
 
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
 
     stage_command(sub, "compare", "the simulation back on the video: compare.json (residuals, ISO/TS 18571), compare.mp4, "
                   "compare.png, compare.mcap", main, lambda path, args: f"{format_summary(read_json(path))}\n-> {path}")

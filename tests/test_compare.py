@@ -308,3 +308,33 @@ def test_layout_names_only_existing_topics(staged_compare):
     assert named, "the layout names no topic"
     assert named <= topics, named - topics
     assert {"/camera/image", "/camera/annotations/simulated", "/compare/series", "/sim/scene"} <= named
+
+
+# ---------------------------------------------------------------------------------------------
+# the vehicle after the measured window; compare in `run`
+
+
+def test_after_table_braking_onset():
+    from vidrecon.simulate.prescribed import parse_motion_table
+
+    text = "t_s,x_m,z_m,pitch_rad\n" + "".join(f"{0.001 * k:.6f},{8.0 * 0.001 * k:.6f},0.5,0\n" for k in range(101))
+    tab = parse_motion_table(text)
+    tab.decel_after_mps2, tab.brake_onset_after_s = 5.0, 0.2
+    x_end = 0.8
+    x, _, _, vx, _, _ = tab.sample([0.1 + 0.1, 0.1 + 0.6, 0.1 + 0.2 + 8.0 / 5.0 + 1.0])
+    assert abs(x[0] - (x_end + 0.8)) < 1e-9 and abs(vx[0] - 8.0) < 1e-9
+    assert abs(x[1] - (x_end + 8 * 0.6 - 0.5 * 5 * 0.4 ** 2)) < 1e-9 and abs(vx[1] - 6.0) < 1e-9
+    assert abs(x[2] - (x_end + 8 * 0.2 + 8.0 ** 2 / (2 * 5.0))) < 1e-9 and vx[2] == 0.0
+
+
+def test_run_adds_compare_after_a_simulation(staged_case_copy):
+    from tests.conftest import edit_case
+    from vidrecon.case import load_case
+    from vidrecon.pipeline import STAGES, with_comparison
+
+    case = load_case(staged_case_copy)
+    assert with_comparison(STAGES, case) == tuple(STAGES)
+    assert with_comparison(("calibrate", "track", "motion", "simulate", "log"), case) == \
+        ("calibrate", "track", "motion", "simulate", "compare", "log")
+    edit_case(staged_case_copy, lambda d: d.update(simulation={"vehicle": {"motion": {"after_table_decel_mps2": 7.0}}}))
+    assert with_comparison(STAGES, load_case(staged_case_copy))[-2:] == ("simulate", "compare")

@@ -497,7 +497,7 @@ class Comparison:
             tp, th, _ = pitch_series(self.tracks, pair)
             ts = self.sim_t(tp)
             _, ps, _ = self.traj.vehicle(ts)
-            t_tab0 = float((self.motion or {}).get("t_start_s", tp[0])) if False else float(tp[0])
+            t_tab0 = float(tp[0])
             th_rel = th - th[0]  # relative to the first common frame, as the motion table's pitch
             add("vehicle_pitch", tp, np.degrees(th_rel), np.degrees(ps), "deg",
                 f"pitch of {pair[0]}->{pair[1]} vs simulated vehicle pitch (about +Y, nose-down +, from {t_tab0:.3f} s)")
@@ -607,7 +607,7 @@ def draw_frame(img_bgr, cmp: Comparison, i: int, t: float, fit_px, sim_px: dict,
         if np.all(np.isfinite(px[i])):
             p = _pt(px[i])
             cv2.rectangle(im, (p[0] - 5 * s, p[1] - 5 * s), (p[0] + 5 * s, p[1] + 5 * s), SIM_BGR, 1, cv2.LINE_AA, S)
-    h, w = im.shape[:2]
+    w = im.shape[1]
     cv2.putText(im, f"frame {i}  t = {t * 1000:.1f} ms  sim clock offset {cmp.offset * 1000:+.2f} ms ({cmp.clock['method']})",
                 (12, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
     legend = [("tracked", GREEN_BGR), ("fitted (motion)", MAGENTA_BGR), ("simulated point", SIM_BGR),

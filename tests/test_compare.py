@@ -34,6 +34,7 @@ def staged_compare(staged_run, tmp_path_factory):
 # projection
 
 
+@pytest.mark.slow
 def test_generator_truth_projects_onto_rendered_marker_centres(tmp_path):
     """Truth world positions through a calibration.json (as the calibrate stage writes it) land on the
     centres of the rendered targets, measured in the decoded frames, with a strong lens."""
@@ -185,6 +186,7 @@ def test_compare_video_is_h264_colour_frames(staged_compare):
     assert (diff > 60).sum() > 50
 
 
+@pytest.mark.slow
 def test_colour_source_stays_colour(staged_compare, tmp_path):
     """A colour source gives a colour compare.mp4 (the footage itself, not just the drawings)."""
     from vidrecon.compare import main as compare
@@ -338,3 +340,34 @@ def test_run_adds_compare_after_a_simulation(staged_case_copy):
         ("calibrate", "track", "motion", "simulate", "compare", "log")
     edit_case(staged_case_copy, lambda d: d.update(simulation={"vehicle": {"motion": {"after_table_decel_mps2": 7.0}}}))
     assert with_comparison(STAGES, load_case(staged_case_copy))[-2:] == ("simulate", "compare")
+
+
+def test_clock_first_contact_shifts_the_whole_simulation(staged_compare, tmp_path):
+    """clock = first_contact: video time = sim time + (t_impact - t_first_contact); the vehicle, driven on
+    the video clock, then lags by speed x offset — the sign and size of the shift are checked."""
+    from vidrecon.compare import main as compare
+
+    run = tmp_path / "run"
+    shutil.copytree(staged_compare, run)
+    compare({**_conf(), "clock": "first_contact", "video": False, "mcap": False, "plot": False}, CASE, run)
+    doc = json.loads((run / "compare.json").read_text())
+    c = doc["clock"]
+    assert c["method"] == "first_contact"
+    assert abs(c["offset_s"] - (c["impact_video_s"] - c["first_contact_sim_table_s"])) < 1e-9
+    assert abs(doc["events_video_s"]["sim_first_vehicle_contact"] - c["impact_video_s"]) < 1e-6
+    v = json.loads((run / "motion.json").read_text())["speed_at_impact_mps"]
+    assert abs(doc["quantities"]["vehicle_x"]["bias"] + v * c["offset_s"]) < 0.001
+
+
+def test_fit_offset_recovers_a_known_shift():
+    from vidrecon.compare import fit_offset
+
+    t, y = _curve()
+    rng = np.random.default_rng(0)
+    meas = np.interp(t - 0.007, t, y) + rng.normal(0, 0.002, len(t))  # video = model delayed by 7 ms
+
+    def model(ts):
+        return [np.interp(ts, t, y, left=np.nan, right=np.nan)]
+
+    tau, sigma, n = fit_offset(t, [meas], model, 0.03, 0.00025)
+    assert abs(tau - 0.007) < 3 * sigma + 2e-4 and sigma < 0.001 and n > 100

@@ -915,7 +915,10 @@ def format_summary(doc: dict) -> str:
              + (f" (sigma {1000 * c['sigma_s']:.2f} ms)" if c.get("sigma_s") else "")
              + (f"; first contact - impact frame {1000 * c['first_contact_minus_impact_s']:+.2f} "
                 f"+- {1000 * c['first_contact_minus_impact_sigma_s']:.2f} ms" if "first_contact_minus_impact_s" in c else "")
-             + (f"; best-fit forehead offset {1000 * c['fitted_offset_s']:+.1f} ms" if c.get("fitted_offset_s") is not None else "")]
+             + (f"; best-fit forehead offset {1000 * c['fitted_offset_s']:+.1f} ms"
+                + (" (edge of the search range: no clear minimum)" if c.get("fitted_note") else
+                   f" +- {1000 * c['fitted_offset_sigma_s']:.1f} ms" if c.get("fitted_offset_sigma_s") else "")
+                if c.get("fitted_offset_s") is not None else "")]
     if s:
         lines.append(f"forehead: RMSE {s['forehead_rmse_m']:.3f} m (X {s['forehead_x_rmse_m']:.3f}, Z {s['forehead_z_rmse_m']:.3f} m; "
                      f"X bias {s['forehead_x_bias_m']:+.3f} m), {s['forehead_rmse_px']:.1f} px RMSE in the image; "

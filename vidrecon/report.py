@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -14,7 +15,7 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.outputs import atomic_path
+from vidrecon.outputs import atomic_path, provenance
 from vidrecon.video import open_video, write_video
 
 SHIFT = 4  # cv2 drawing with 1/16 px precision
@@ -27,13 +28,14 @@ def _fits(motion):
     return {k: CurveFunction(c) for k, c in motion.get("curves", {}).items()}
 
 
-def overlay(case, video, cam, tracks, motion, path, fps_out=None):
+def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None):
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = None
     if ref and case.vehicle and "x" in fits and "z" in fits:
         d = tracks[ref]
-        W = np.column_stack([fits["x"](video.times_s), np.full(len(video), np.median(d["y"])), fits["z"](video.times_s)])
+        W = np.column_stack([fits["x"](video.times_s), np.full(len(video), np.median(d["y"])),
+                             fits["z"](video.times_s)])
         fit_px = cam.project(W)
     by_frame = {}
     for n, d in tracks.items():
@@ -55,11 +57,12 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
                     (255, 255, 255), 1, cv2.LINE_AA)
         frames.append(im)
     with atomic_path(path) as tmp:
-        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20)
+        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20,
+                    metadata={"comment": comment} if comment else None)
     return path
 
 
-def motion_plot(case, tracks, motion, path):
+def motion_plot(case, tracks, motion, path, comment=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -86,7 +89,8 @@ def motion_plot(case, tracks, motion, path):
         f = fits[k]
         ax, axr = axes[0, j], axes[1, j]
         ax.plot(tt, y, ".", ms=3, color="0.35", label="measured")
-        ax.plot(tt, f(tt), "-", color="m", lw=1.2, label=f"fit ({motion['curves'][k].get('label', motion['curves'][k]['model'])})")
+        ax.plot(tt, f(tt), "-", color="m", lw=1.2,
+                label=f"fit ({motion['curves'][k].get('label', motion['curves'][k]['model'])})")
         ax.set_ylabel(label)
         ax.legend(fontsize=8)
         axr.plot(tt, (y - f(tt)) * scale, ".", ms=2, color="0.35")
@@ -100,7 +104,8 @@ def motion_plot(case, tracks, motion, path):
                  f"({motion['speed_at_impact_kmh']:.1f} km/h), 95% [{lo:.3f}, {hi:.3f}]", fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, metadata={"Software": None})
+        fig.savefig(tmp, format="png", dpi=110,
+                    metadata={"Software": None, **({"Comment": comment} if comment else {})})
     plt.close(fig)
     return path
 
@@ -115,17 +120,23 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     cam = rd.camera()
     tracks = rd.read_tracks()
     motion = rd.read_motion() if rd.motion.exists() else None
+    # provenance and the settings used, as a PNG text chunk / MP4 comment tag
+    comment = json.dumps({"provenance": provenance({"case": case.path, "video": case.video,
+                                                    "calibration": rd.calibration,
+                                                    "tracks": rd.tracks, **({"motion": rd.motion} if motion else {})}),
+                          "settings": conf}, sort_keys=True)
     if motion and conf["plot"]:
-        motion_plot(case, tracks, motion, rd.motion_png)
+        motion_plot(case, tracks, motion, rd.motion_png, comment)
     if not conf["overlay"]:
         return rd.motion_png
     video = video or open_video(case.video, case.fps)
-    return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None)
+    return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None, comment)
 
 
 def register(sub):
     from vidrecon.commands import stage_command
     from vidrecon.rundir import RunDir
 
-    stage_command(sub, "report", "overlay.mp4 (tracked + fitted points on the video) and motion.png (fits, residuals)", main,
+    stage_command(sub, "report", "overlay.mp4 (tracked + fitted points on the video) and motion.png (fits, residuals)",
+                  main,
                   lambda path, args: f"wrote {path} and {RunDir(args.out).motion_png}")

@@ -76,7 +76,9 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
         frames, pts = [], []
         for frame in container.decode(stream):
             frames.append(frame.to_ndarray(format="gray"))
-            pts.append(frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan))
+            pts.append(
+                frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan)
+            )
             if progress:
                 progress(len(frames))
             if max_frames and len(frames) >= max_frames:
@@ -100,10 +102,12 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
     return Video(path, frames, t, eff_fps, container_fps)
 
 
-def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None):
+def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
+                metadata: dict | None = None):
     """Encode grey or BGR uint8 frames to H.264 (PyAV), deterministically (single thread).
 
-    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away)."""
+    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away);
+    `metadata` ({"comment": text, ...}) is written as container tags."""
     from fractions import Fraction
 
     import av
@@ -112,6 +116,8 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     h, w = frames[0].shape[:2]
     rate = Fraction(fps).limit_denominator(1001)
     with av.open(str(path), "w", format="mp4") as out:
+        if metadata:
+            out.metadata.update({str(k): str(v) for k, v in metadata.items()})
         s = out.add_stream(codec, rate=rate)
         s.width, s.height = w, h
         s.pix_fmt = "yuv420p"
@@ -242,7 +248,9 @@ class FrameReader:
             raise ValueError(f"fmt must be 'gray' or 'bgr24', not {fmt!r}")
         k = int(k)
         if not 0 <= k < self._n:
-            raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {self._n} frames, 0..{self._n - 1})")
+            raise VidreconError(
+                f"{self.path}: frame {k} out of range (the clip has {self._n} frames, 0..{self._n - 1})"
+            )
         key = (k, fmt)
         if key in self._cache:
             self._cache.move_to_end(key)

@@ -1,5 +1,6 @@
 """compare: the simulation projected back onto the video, residuals and ISO/TS 18571 ratings,
 compare.mcap for Foxglove (and MCAP hygiene of every file the tool writes)."""
+
 import json
 import shutil
 from pathlib import Path
@@ -43,7 +44,9 @@ def test_generator_truth_projects_onto_rendered_marker_centres(tmp_path):
     from vidrecon.subpixel import saddle_refine, smooth
     from vidrecon.video import open_video
 
-    render_staged(StagedSpec(frames=3, seed=4, k1=-0.18, k2=0.05, noise_sigma=0.0, crf=0), tmp_path / "r", progress=False)
+    render_staged(
+        StagedSpec(frames=3, seed=4, k1=-0.18, k2=0.05, noise_sigma=0.0, crf=0), tmp_path / "r", progress=False
+    )
     truth = json.loads((tmp_path / "r/truth.json").read_text())
     (tmp_path / "run").mkdir()
     (tmp_path / "run/calibration.json").write_text(json.dumps({"camera": truth["camera"]}))
@@ -64,7 +67,7 @@ def test_generator_truth_projects_onto_rendered_marker_centres(tmp_path):
             errs.append(np.hypot(*(q - px[i])))
     errs = np.asarray(errs)
     assert len(errs) >= 30  # 5 vehicle markers, head, 4 pole targets x 3 frames
-    assert errs.max() < 0.1, (errs.max(), np.sqrt(np.mean(errs ** 2)))
+    assert errs.max() < 0.1, (errs.max(), np.sqrt(np.mean(errs**2)))
 
 
 def test_projection_equals_cv2_projectPoints(staged_compare):
@@ -98,7 +101,15 @@ def test_projection_equals_cv2_projectPoints(staged_compare):
         n += 1
     assert n > 50
     # a strong lens: the same function, an independent call
-    cam = Camera(1000, 1010, 640.2, 355.1, dist=[-0.25, 0.08, 0.001, -0.0015, -0.01], rvec=[1.6, 0.05, -0.02], tvec=[-2.0, 0.7, 9.1])
+    cam = Camera(
+        1000,
+        1010,
+        640.2,
+        355.1,
+        dist=[-0.25, 0.08, 0.001, -0.0015, -0.01],
+        rvec=[1.6, 0.05, -0.02],
+        tvec=[-2.0, 0.7, 9.1],
+    )
     rng = np.random.default_rng(1)
     W = rng.uniform([-1, -1, 0], [6, 1, 2], (200, 3))
     ref, _ = cv2.projectPoints(W, cam.rvec, cam.tvec, cam.K, cam.dist)
@@ -111,7 +122,7 @@ def test_projection_equals_cv2_projectPoints(staged_compare):
 
 def _curve():
     t = np.arange(0, 0.6, 0.004)
-    y = 0.8 / (1 + np.exp(-(t - 0.3) / 0.04)) + 0.15 * np.exp(-((t - 0.2) / 0.05) ** 2)
+    y = 0.8 / (1 + np.exp(-(t - 0.3) / 0.04)) + 0.15 * np.exp(-(((t - 0.2) / 0.05) ** 2))
     return t, y
 
 
@@ -129,7 +140,9 @@ def test_iso18571_self_is_one_and_falls_with_offset_and_shift():
         assert r[-1] < 0.8 * r[0], r
     # our weighted sum is the package's overall rating
     tb = np.arange(t[0], t[-1] + 1e-12, 0.001)
-    m = ISO18571(np.column_stack([tb, np.interp(tb, t, y)]), np.column_stack([tb, np.interp(tb, t, y + 0.05)]), dt=0.001)
+    m = ISO18571(
+        np.column_stack([tb, np.interp(tb, t, y)]), np.column_stack([tb, np.interp(tb, t, y + 0.05)]), dt=0.001
+    )
     assert abs(m.overall_rating(ndigits=-1) - iso18571(t, y, y + 0.05, 0.001)["overall"]) < 1e-4
 
 
@@ -149,7 +162,7 @@ def test_staged_compare_reports_forehead_residual(staged_compare):
         assert s[k] is not None and np.isfinite(s[k]), k
     fx = doc["quantities"]["forehead_x"]
     r = np.asarray(fx["series"]["residual"])
-    assert abs(np.sqrt(np.mean(r ** 2)) - fx["rmse"]) < 1e-12
+    assert abs(np.sqrt(np.mean(r**2)) - fx["rmse"]) < 1e-12
     t = np.asarray(fx["series"]["t_s"])
     # before the simulated first contact the pedestrian is held where the tracked forehead started
     pre = t < doc["events_video_s"]["sim_first_vehicle_contact"] - 1e-9
@@ -325,8 +338,8 @@ def test_after_table_braking_onset():
     x_end = 0.8
     x, _, _, vx, _, _ = tab.sample([0.1 + 0.1, 0.1 + 0.6, 0.1 + 0.2 + 8.0 / 5.0 + 1.0])
     assert abs(x[0] - (x_end + 0.8)) < 1e-9 and abs(vx[0] - 8.0) < 1e-9
-    assert abs(x[1] - (x_end + 8 * 0.6 - 0.5 * 5 * 0.4 ** 2)) < 1e-9 and abs(vx[1] - 6.0) < 1e-9
-    assert abs(x[2] - (x_end + 8 * 0.2 + 8.0 ** 2 / (2 * 5.0))) < 1e-9 and vx[2] == 0.0
+    assert abs(x[1] - (x_end + 8 * 0.6 - 0.5 * 5 * 0.4**2)) < 1e-9 and abs(vx[1] - 6.0) < 1e-9
+    assert abs(x[2] - (x_end + 8 * 0.2 + 8.0**2 / (2 * 5.0))) < 1e-9 and vx[2] == 0.0
 
 
 def test_run_adds_compare_after_a_simulation(staged_case_copy):
@@ -336,8 +349,14 @@ def test_run_adds_compare_after_a_simulation(staged_case_copy):
 
     case = load_case(staged_case_copy)
     assert with_comparison(STAGES, case) == tuple(STAGES)
-    assert with_comparison(("calibrate", "track", "motion", "simulate", "log"), case) == \
-        ("calibrate", "track", "motion", "simulate", "compare", "log")
+    assert with_comparison(("calibrate", "track", "motion", "simulate", "log"), case) == (
+        "calibrate",
+        "track",
+        "motion",
+        "simulate",
+        "compare",
+        "log",
+    )
     edit_case(staged_case_copy, lambda d: d.update(simulation={"vehicle": {"motion": {"after_table_decel_mps2": 7.0}}}))
     assert with_comparison(STAGES, load_case(staged_case_copy))[-2:] == ("simulate", "compare")
 

@@ -21,6 +21,7 @@ the calibrated camera including its lens model (cv2.projectPoints, OpenCV pixel 
 at the centre of the top-left pixel). Simulated markers on the vehicle side are put on their
 tracked point's plane (the simulated vehicle's sites sit on its centreline, y = y_offset_m).
 """
+
 from __future__ import annotations
 
 import math
@@ -36,8 +37,8 @@ from vidrecon.outputs import atomic_path, provenance, read_json, write_json_atom
 
 GREEN_BGR = (60, 230, 60)
 MAGENTA_BGR = (230, 40, 230)
-SIM_BGR = (0, 150, 255)       # orange
-OUTLINE_BGR = (255, 200, 0)   # light blue: simulated pedestrian and vehicle outlines
+SIM_BGR = (0, 150, 255)  # orange
+OUTLINE_BGR = (255, 200, 0)  # light blue: simulated pedestrian and vehicle outlines
 
 
 # ----------------------------------------------------------------------------------------------
@@ -224,7 +225,7 @@ def fit_offset(t_v, meas: list, sim_fn, rng_s, step_s):
     sigma = None
     if 0 < i < len(taus) - 1 and np.isfinite(sse[i - 1]) and np.isfinite(sse[i + 1]):
         a, b, c = sse[i - 1], sse[i], sse[i + 1]
-        curv = (a - 2 * b + c) / step_s ** 2
+        curv = (a - 2 * b + c) / step_s**2
         denom = a - 2 * b + c
         if denom > 0:
             tau += 0.5 * step_s * (a - c) / denom
@@ -257,8 +258,12 @@ def iso18571(t, reference, comparison, dt: float = 1e-4) -> dict:
     m = ISO18571(np.column_stack([tb, r]), np.column_stack([tb, c]), dt=dt)
     out = {k: float(getattr(m, f"{k}_rating")(ndigits=-1)) for k in ("corridor", "phase", "magnitude", "slope")}
     # overall_rating() would recompute the four (the magnitude's DTW dominates): same weighted sum, ISO weights
-    out["overall"] = ISO_WEIGHTS["corridor"] * out["corridor"] + ISO_WEIGHTS["phase"] * out["phase"] + \
-        ISO_WEIGHTS["magnitude"] * out["magnitude"] + ISO_WEIGHTS["slope"] * out["slope"]
+    out["overall"] = (
+        ISO_WEIGHTS["corridor"] * out["corridor"]
+        + ISO_WEIGHTS["phase"] * out["phase"]
+        + ISO_WEIGHTS["magnitude"] * out["magnitude"]
+        + ISO_WEIGHTS["slope"] * out["slope"]
+    )
     out = {k: (None if not math.isfinite(v) else round(v, 4)) for k, v in out.items()}
     out["time_base"] = {"t0_s": round(float(tb[0]), 6), "t1_s": round(float(tb[-1]), 6), "dt_s": dt, "n": len(tb)}
     return out
@@ -274,9 +279,16 @@ def quantity_metrics(t, meas, sim, events: dict, iso_dt: float, unit: str, table
         return {"unit": unit, "n": 0, "note": "no common samples"}
     r = sim - meas
     k = int(np.argmax(np.abs(r)))
-    out = {"unit": unit, "n": int(len(t)), "t_range_s": [round(float(t[0]), 6), round(float(t[-1]), 6)],
-           "rmse": float(np.sqrt(np.mean(r ** 2))), "max_abs": float(abs(r[k])), "t_max_abs_s": round(float(t[k]), 6),
-           "bias": float(np.mean(r)), "std": float(np.std(r))}
+    out = {
+        "unit": unit,
+        "n": int(len(t)),
+        "t_range_s": [round(float(t[0]), 6), round(float(t[-1]), 6)],
+        "rmse": float(np.sqrt(np.mean(r**2))),
+        "max_abs": float(abs(r[k])),
+        "t_max_abs_s": round(float(t[k]), 6),
+        "bias": float(np.mean(r)),
+        "std": float(np.std(r)),
+    }
     at = {}
     for name, te in events.items():
         if te is None or not (t[0] - 1e-9 <= te <= t[-1] + 1e-9):
@@ -286,18 +298,27 @@ def quantity_metrics(t, meas, sim, events: dict, iso_dt: float, unit: str, table
     out["at_events"] = at
     em, es = meas - meas[0], sim - meas[0]
     im, is_ = int(np.argmax(np.abs(em))), int(np.argmax(np.abs(es)))
-    out["peak"] = {"measured": float(em[im]), "t_measured_s": round(float(t[im]), 6), "simulated": float(es[is_]),
-                   "t_simulated_s": round(float(t[is_]), 6), "value_error": float(es[is_] - em[im]),
-                   "timing_error_s": round(float(t[is_] - t[im]), 6),
-                   "at_window_edge": bool(im in (0, len(t) - 1) or is_ in (0, len(t) - 1)),
-                   "definition": "largest excursion from the measured value at the window start; timing error = "
-                                 "simulated minus measured time of it (not informative when at_window_edge)"}
+    out["peak"] = {
+        "measured": float(em[im]),
+        "t_measured_s": round(float(t[im]), 6),
+        "simulated": float(es[is_]),
+        "t_simulated_s": round(float(t[is_]), 6),
+        "value_error": float(es[is_] - em[im]),
+        "timing_error_s": round(float(t[is_] - t[im]), 6),
+        "at_window_edge": bool(im in (0, len(t) - 1) or is_ in (0, len(t) - 1)),
+        "definition": "largest excursion from the measured value at the window start; timing error = "
+        "simulated minus measured time of it (not informative when at_window_edge)",
+    }
     out["iso18571"] = iso18571(t, em, es, iso_dt)
     if table_end_s is not None:
         ext = (t - offset_s) > table_end_s + 1e-9
         out["extrapolated_fraction"] = round(float(ext.mean()), 4)
-    out["series"] = {"t_s": [round(float(x), 6) for x in t], "measured": [float(x) for x in meas],
-                     "simulated": [float(x) for x in sim], "residual": [float(x) for x in r]}
+    out["series"] = {
+        "t_s": [round(float(x), 6) for x in t],
+        "measured": [float(x) for x in meas],
+        "simulated": [float(x) for x in sim],
+        "residual": [float(x) for x in r],
+    }
     return out
 
 
@@ -309,14 +330,28 @@ def image_metrics(t, px_meas, px_sim, events: dict) -> dict:
         return {"n": 0, "note": "no common samples"}
     e = np.hypot(d[:, 0], d[:, 1])
     k = int(np.argmax(e))
-    at = {n: {"t_s": round(float(te), 6), "error_px": float(np.interp(te, t, e))}
-          for n, te in events.items() if te is not None and t[0] - 1e-9 <= te <= t[-1] + 1e-9}
-    return {"unit": "px", "n": int(len(t)), "rmse_px": float(np.sqrt(np.mean(e ** 2))), "max_px": float(e[k]),
-            "t_max_s": round(float(t[k]), 6), "u_rmse_px": float(np.sqrt(np.mean(d[:, 0] ** 2))),
-            "v_rmse_px": float(np.sqrt(np.mean(d[:, 1] ** 2))), "u_bias_px": float(d[:, 0].mean()),
-            "v_bias_px": float(d[:, 1].mean()), "at_events": at,
-            "series": {"t_s": [round(float(x), 6) for x in t], "du_px": [float(x) for x in d[:, 0]],
-                       "dv_px": [float(x) for x in d[:, 1]]}}
+    at = {
+        n: {"t_s": round(float(te), 6), "error_px": float(np.interp(te, t, e))}
+        for n, te in events.items()
+        if te is not None and t[0] - 1e-9 <= te <= t[-1] + 1e-9
+    }
+    return {
+        "unit": "px",
+        "n": int(len(t)),
+        "rmse_px": float(np.sqrt(np.mean(e**2))),
+        "max_px": float(e[k]),
+        "t_max_s": round(float(t[k]), 6),
+        "u_rmse_px": float(np.sqrt(np.mean(d[:, 0] ** 2))),
+        "v_rmse_px": float(np.sqrt(np.mean(d[:, 1] ** 2))),
+        "u_bias_px": float(d[:, 0].mean()),
+        "v_bias_px": float(d[:, 1].mean()),
+        "at_events": at,
+        "series": {
+            "t_s": [round(float(x), 6) for x in t],
+            "du_px": [float(x) for x in d[:, 0]],
+            "dv_px": [float(x) for x in d[:, 1]],
+        },
+    }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -338,9 +373,12 @@ class Comparison:
         self.checks = [q for q in veh.get("check_points", []) if q in tracks and q in self.traj.check]
         heads = [tp.name for tp in case.track if tp.body == "pedestrian_head" and tp.name in tracks]
         self.head = heads[0] if heads else None
-        minfo = ((sim.get("inputs") or {}).get("motion") or {})
-        self.table_driven = minfo.get("kind") == "table" and table_sha is not None and \
-            ((sim.get("provenance") or {}).get("inputs") or {}).get("motion_table", {}).get("sha256") == table_sha
+        minfo = (sim.get("inputs") or {}).get("motion") or {}
+        self.table_driven = (
+            minfo.get("kind") == "table"
+            and table_sha is not None
+            and ((sim.get("provenance") or {}).get("inputs") or {}).get("motion_table", {}).get("sha256") == table_sha
+        )
         self.table_end_s = ((sim.get("run") or {}).get("extrapolation") or {}).get("table_end_s")
         self.clock = self._align()
         self.offset = self.clock["offset_s"]
@@ -357,14 +395,23 @@ class Comparison:
             raise VidreconError(f"config.compare.clock: '{method}' (known: auto, table, first_contact, fit)")
         dt_sim = (self.sim.get("run") or {}).get("timestep_s")
         t_fc = self.traj.t_first_contact
-        t_imp = float(self.times[case.impact_frame]) if case.impact_frame is not None and case.impact_frame < len(self.times) else None
+        t_imp = (
+            float(self.times[case.impact_frame])
+            if case.impact_frame is not None and case.impact_frame < len(self.times)
+            else None
+        )
         out = {"definition": "video time = simulation (vehicle motion table) time + offset_s"}
         if t_fc is not None and t_imp is not None:
             sig = _first_contact_sigma(self.fps, dt_sim)
-            out.update({"impact_frame": case.impact_frame, "impact_video_s": round(t_imp, 6),
-                        "first_contact_sim_table_s": round(t_fc, 6),
-                        "first_contact_minus_impact_s": round(t_fc - t_imp, 6),
-                        "first_contact_minus_impact_sigma_s": round(sig, 6)})
+            out.update(
+                {
+                    "impact_frame": case.impact_frame,
+                    "impact_video_s": round(t_imp, 6),
+                    "first_contact_sim_table_s": round(t_fc, 6),
+                    "first_contact_minus_impact_s": round(t_fc - t_imp, 6),
+                    "first_contact_minus_impact_sigma_s": round(sig, 6),
+                }
+            )
         fitted = None
         if self.head is not None:
             tv, meas = self._head_meas()
@@ -382,21 +429,41 @@ class Comparison:
                 if abs(tau) >= conf["fit_range_s"] - conf["fit_step_s"]:
                     out["fitted_note"] = "at the edge of the search range: no clear minimum"
         if method == "auto":
-            method = "table" if self.table_driven else ("first_contact" if "first_contact_minus_impact_s" in out else "fit")
+            method = (
+                "table" if self.table_driven else ("first_contact" if "first_contact_minus_impact_s" in out else "fit")
+            )
         if method == "table":
-            out.update(method="table", offset_s=0.0, sigma_s=0.0,
-                       note="the simulation was driven by this run's vehicle_motion.csv, whose t_s is the video clock"
-                       if self.table_driven else "offset 0 by request")
+            out.update(
+                method="table",
+                offset_s=0.0,
+                sigma_s=0.0,
+                note="the simulation was driven by this run's vehicle_motion.csv, whose t_s is the video clock"
+                if self.table_driven
+                else "offset 0 by request",
+            )
         elif method == "first_contact":
             if "first_contact_minus_impact_s" not in out:
-                raise VidreconError("config.compare.clock = first_contact: needs the case's impact_frame and a simulated first contact")
-            out.update(method="first_contact", offset_s=round(t_imp - t_fc, 6), sigma_s=out["first_contact_minus_impact_sigma_s"],
-                       note="simulated first vehicle contact placed at the impact frame's time")
+                raise VidreconError(
+                    "config.compare.clock = first_contact: needs the case's impact_frame and a simulated first contact"
+                )
+            out.update(
+                method="first_contact",
+                offset_s=round(t_imp - t_fc, 6),
+                sigma_s=out["first_contact_minus_impact_sigma_s"],
+                note="simulated first vehicle contact placed at the impact frame's time",
+            )
         else:
             if fitted is None:
-                raise VidreconError("config.compare.clock = fit: needs a tracked pedestrian_head point overlapping the simulation")
-            out.update(method="fit", offset_s=round(fitted[0], 6), sigma_s=None if fitted[1] is None else round(fitted[1], 6),
-                       note="offset minimising the forehead X/Z residuals; sigma assumes independent residuals (a lower bound)")
+                raise VidreconError(
+                    "config.compare.clock = fit: needs a tracked pedestrian_head point overlapping the simulation"
+                )
+            out.update(
+                method="fit",
+                offset_s=round(fitted[0], 6),
+                sigma_s=None if fitted[1] is None else round(fitted[1], 6),
+                note="offset minimising the forehead X/Z residuals; "
+                "sigma assumes independent residuals (a lower bound)",
+            )
         return out
 
     # -- simulated counterparts at video times ------------------------------------------------
@@ -434,8 +501,13 @@ class Comparison:
         if "x" not in cur or "z" not in cur:
             return None
         t = np.asarray(t_video, float)
-        W = np.column_stack([CurveFunction(cur["x"])(t), np.full(len(t), np.median(self.tracks[self.ref]["y"])),
-                             CurveFunction(cur["z"])(t)])
+        W = np.column_stack(
+            [
+                CurveFunction(cur["x"])(t),
+                np.full(len(t), np.median(self.tracks[self.ref]["y"])),
+                CurveFunction(cur["z"])(t),
+            ]
+        )
         pl = self.plane(self.ref)
         return on_plane_y(W, pl) if pl is not None else W
 
@@ -473,8 +545,11 @@ class Comparison:
             t = d["t"]
             W = self.sim_point(n, t)
             role = "forehead" if n == self.head else ("vehicle" if n == self.ref else "check_point")
-            label = {"forehead": f"tracked {n} vs simulated forehead", "vehicle": f"tracked {n} vs simulated vehicle reference",
-                     "check_point": f"tracked {n} vs simulated check-point site"}[role]
+            label = {
+                "forehead": f"tracked {n} vs simulated forehead",
+                "vehicle": f"tracked {n} vs simulated vehicle reference",
+                "check_point": f"tracked {n} vs simulated check-point site",
+            }[role]
             prefix = {"forehead": "forehead", "vehicle": "vehicle"}.get(role, n)
             add(f"{prefix}_x", t, d["x"], W[:, 0], "m", label + " (world X)")
             add(f"{prefix}_z", t, d["z"], W[:, 2], "m", label + " (world Z)")
@@ -482,13 +557,21 @@ class Comparison:
                 dist = np.hypot(W[:, 0] - d["x"], W[:, 2] - d["z"])
                 add(f"{prefix}_distance", t, np.zeros_like(dist), dist, "m", label + " (X-Z distance)")
             px = project_world(self.cam, W)
-            img[n] = {"what": label, "counterpart": prefix, **image_metrics(t, np.column_stack([d["u"], d["v"]]), px, events)}
+            img[n] = {
+                "what": label,
+                "counterpart": prefix,
+                **image_metrics(t, np.column_stack([d["u"], d["v"]]), px, events),
+            }
             if role == "forehead":
                 dd = np.hypot(W[:, 0] - d["x"], W[:, 2] - d["z"])
                 ok = np.isfinite(dd)
-                q["forehead_distance"] = {"what": label + " (X-Z distance)", "unit": "m", "n": int(ok.sum()),
-                                          "rmse": float(np.sqrt(np.mean(dd[ok] ** 2))) if ok.any() else None,
-                                          "max_abs": float(dd[ok].max()) if ok.any() else None}
+                q["forehead_distance"] = {
+                    "what": label + " (X-Z distance)",
+                    "unit": "m",
+                    "n": int(ok.sum()),
+                    "rmse": float(np.sqrt(np.mean(dd[ok] ** 2))) if ok.any() else None,
+                    "max_abs": float(dd[ok].max()) if ok.any() else None,
+                }
         veh = self.case.vehicle or {}
         pair = veh.get("pitch_pair")
         if pair and all(p in self.tracks for p in pair):
@@ -499,8 +582,15 @@ class Comparison:
             _, ps, _ = self.traj.vehicle(ts)
             t_tab0 = float(tp[0])
             th_rel = th - th[0]  # relative to the first common frame, as the motion table's pitch
-            add("vehicle_pitch", tp, np.degrees(th_rel), np.degrees(ps), "deg",
-                f"pitch of {pair[0]}->{pair[1]} vs simulated vehicle pitch (about +Y, nose-down +, from {t_tab0:.3f} s)")
+            add(
+                "vehicle_pitch",
+                tp,
+                np.degrees(th_rel),
+                np.degrees(ps),
+                "deg",
+                f"pitch of {pair[0]}->{pair[1]} vs simulated vehicle pitch "
+                f"(about +Y, nose-down +, from {t_tab0:.3f} s)",
+            )
         sim_ext = (self.sim.get("run") or {}).get("extrapolation") or {}
         ext_fracs = [v["extrapolated_fraction"] for v in q.values() if v.get("extrapolated_fraction") is not None]
         compared = [v for v in q.values() if v.get("t_range_s")]
@@ -509,37 +599,57 @@ class Comparison:
         ext_s = None
         if te is not None and t_hi is not None:
             ext_s = max(0.0, t_hi - max(te + self.offset, t_lo))
-        extrap = {"table_end_video_s": None if te is None else round(te + self.offset, 6),
-                  "compared_window_s": None if t_lo is None else [round(t_lo, 6), round(t_hi, 6)],
-                  "compared_extrapolated_s": None if ext_s is None else round(ext_s, 6),
-                  "compared_extrapolated_fraction": None if ext_s is None else round(ext_s / max(t_hi - t_lo, 1e-12), 4),
-                  "max_quantity_extrapolated_fraction": max(ext_fracs) if ext_fracs else None,
-                  "simulation_extrapolated_fraction": sim_ext.get("extrapolated_fraction"),
-                  "definition": "time after the last row of the vehicle motion table (end of the measured motion), where the "
-                                "simulated vehicle follows vehicle.motion.after_table_*; 'simulation_' is over the whole run"}
+        extrap = {
+            "table_end_video_s": None if te is None else round(te + self.offset, 6),
+            "compared_window_s": None if t_lo is None else [round(t_lo, 6), round(t_hi, 6)],
+            "compared_extrapolated_s": None if ext_s is None else round(ext_s, 6),
+            "compared_extrapolated_fraction": None if ext_s is None else round(ext_s / max(t_hi - t_lo, 1e-12), 4),
+            "max_quantity_extrapolated_fraction": max(ext_fracs) if ext_fracs else None,
+            "simulation_extrapolated_fraction": sim_ext.get("extrapolated_fraction"),
+            "definition": "time after the last row of the vehicle motion table (end of the measured motion), where the "
+            "simulated vehicle follows vehicle.motion.after_table_*; 'simulation_' is over the whole run",
+        }
         if extrap["compared_extrapolated_fraction"]:
-            self.warnings.append(f"{100 * extrap['compared_extrapolated_fraction']:.0f} % of the compared time lies after the "
-                                 "measured vehicle motion (extrapolated)")
+            self.warnings.append(
+                f"{100 * extrap['compared_extrapolated_fraction']:.0f} % of the compared time lies after the "
+                "measured vehicle motion (extrapolated)"
+            )
         for w in self.sim.get("warnings") or []:
             self.warnings.append(f"simulation: {w}")
         summary = {}
         if "forehead_x" in q:
             fi = img.get(self.head, {})
-            summary = {"forehead_rmse_m": q["forehead_distance"]["rmse"], "forehead_max_m": q["forehead_distance"]["max_abs"],
-                       "forehead_x_rmse_m": q["forehead_x"]["rmse"], "forehead_z_rmse_m": q["forehead_z"]["rmse"],
-                       "forehead_x_bias_m": q["forehead_x"]["bias"],
-                       "forehead_rmse_px": fi.get("rmse_px"), "forehead_max_px": fi.get("max_px"),
-                       "forehead_x_iso18571": q["forehead_x"]["iso18571"].get("overall"),
-                       "forehead_z_iso18571": q["forehead_z"]["iso18571"].get("overall")}
-        return {"provenance": prov, "clock": self.clock, "events_video_s": events, "summary": summary,
-                "quantities": q, "image": img, "extrapolation": extrap, "warnings": self.warnings,
-                "settings": dict(conf),
-                "conventions": {"residual": "simulated - measured", "time": "video clock (s from the first frame)",
-                                "world": "m, X along travel, Z up, Y lateral (right-handed)",
-                                "pixels": "OpenCV (origin at the centre of the top-left pixel)",
-                                "vehicle_markers": "simulated sites moved along Y onto their tracked point's plane",
-                                "iso18571": "objective-rating-metrics; reference = measured, comparison = simulated, as "
-                                            "excursions from the measured value at the window start, on a common base"}}
+            summary = {
+                "forehead_rmse_m": q["forehead_distance"]["rmse"],
+                "forehead_max_m": q["forehead_distance"]["max_abs"],
+                "forehead_x_rmse_m": q["forehead_x"]["rmse"],
+                "forehead_z_rmse_m": q["forehead_z"]["rmse"],
+                "forehead_x_bias_m": q["forehead_x"]["bias"],
+                "forehead_rmse_px": fi.get("rmse_px"),
+                "forehead_max_px": fi.get("max_px"),
+                "forehead_x_iso18571": q["forehead_x"]["iso18571"].get("overall"),
+                "forehead_z_iso18571": q["forehead_z"]["iso18571"].get("overall"),
+            }
+        return {
+            "provenance": prov,
+            "clock": self.clock,
+            "events_video_s": events,
+            "summary": summary,
+            "quantities": q,
+            "image": img,
+            "extrapolation": extrap,
+            "warnings": self.warnings,
+            "settings": dict(conf),
+            "conventions": {
+                "residual": "simulated - measured",
+                "time": "video clock (s from the first frame)",
+                "world": "m, X along travel, Z up, Y lateral (right-handed)",
+                "pixels": "OpenCV (origin at the centre of the top-left pixel)",
+                "vehicle_markers": "simulated sites moved along Y onto their tracked point's plane",
+                "iso18571": "objective-rating-metrics; reference = measured, comparison = simulated, as "
+                "excursions from the measured value at the window start, on a common base",
+            },
+        }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -608,10 +718,22 @@ def draw_frame(img_bgr, cmp: Comparison, i: int, t: float, fit_px, sim_px: dict,
             p = _pt(px[i])
             cv2.rectangle(im, (p[0] - 5 * s, p[1] - 5 * s), (p[0] + 5 * s, p[1] + 5 * s), SIM_BGR, 1, cv2.LINE_AA, S)
     w = im.shape[1]
-    cv2.putText(im, f"frame {i}  t = {t * 1000:.1f} ms  sim clock offset {cmp.offset * 1000:+.2f} ms ({cmp.clock['method']})",
-                (12, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1, cv2.LINE_AA)
-    legend = [("tracked", GREEN_BGR), ("fitted (motion)", MAGENTA_BGR), ("simulated point", SIM_BGR),
-              ("simulated outline", OUTLINE_BGR)]
+    cv2.putText(
+        im,
+        f"frame {i}  t = {t * 1000:.1f} ms  sim clock offset {cmp.offset * 1000:+.2f} ms ({cmp.clock['method']})",
+        (12, 24),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.55,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
+    legend = [
+        ("tracked", GREEN_BGR),
+        ("fitted (motion)", MAGENTA_BGR),
+        ("simulated point", SIM_BGR),
+        ("simulated outline", OUTLINE_BGR),
+    ]
     x0, y0 = w - 190, 12
     cv2.rectangle(im, (x0 - 8, y0 - 4), (w - 6, y0 + 20 * len(legend) + 2), (0, 0, 0), -1)
     for k, (txt, col) in enumerate(legend):
@@ -650,15 +772,23 @@ def write_plot(doc: dict, path, title: str):
     import matplotlib.pyplot as plt
 
     q = doc["quantities"]
-    names = [n for n in ("forehead_x", "forehead_z", "vehicle_x", "vehicle_z", "vehicle_pitch") if n in q and q[n].get("n")]
+    names = [
+        n for n in ("forehead_x", "forehead_z", "vehicle_x", "vehicle_z", "vehicle_pitch") if n in q and q[n].get("n")
+    ]
     names += [n for n in q if n.endswith("_distance") and n != "forehead_distance" and q[n].get("n")]
     if not names:
         return None
-    fig, axes = plt.subplots(2, len(names), figsize=(3.6 * len(names), 5.6), squeeze=False,
-                             gridspec_kw={"height_ratios": [3, 1.3]})
+    fig, axes = plt.subplots(
+        2, len(names), figsize=(3.6 * len(names), 5.6), squeeze=False, gridspec_kw={"height_ratios": [3, 1.3]}
+    )
     ev = doc["events_video_s"]
-    colours = {"impact_frame": "r", "sim_first_vehicle_contact": "tab:orange", "sim_head_vehicle_contact": "tab:purple",
-               "sim_separation": "tab:brown", "measured_motion_end": "0.4"}
+    colours = {
+        "impact_frame": "r",
+        "sim_first_vehicle_contact": "tab:orange",
+        "sim_head_vehicle_contact": "tab:purple",
+        "sim_separation": "tab:brown",
+        "measured_motion_end": "0.4",
+    }
     for j, n in enumerate(names):
         d = q[n]
         s = d["series"]
@@ -668,7 +798,9 @@ def write_plot(doc: dict, path, title: str):
         ax.plot(t, s["measured"], ".", ms=2.5, color="0.3", label="measured")
         ax.plot(t, s["simulated"], "-", lw=1.3, color="tab:orange", label="simulated")
         iso = d["iso18571"].get("overall")
-        ax.set_title(f"{n}: RMSE {d['rmse'] * scale:.1f} {unit}" + (f", ISO {iso:.2f}" if iso is not None else ""), fontsize=9)
+        ax.set_title(
+            f"{n}: RMSE {d['rmse'] * scale:.1f} {unit}" + (f", ISO {iso:.2f}" if iso is not None else ""), fontsize=9
+        )
         ax.set_ylabel(f"{n} ({d['unit']})", fontsize=8)
         axr.plot(t, np.asarray(s["residual"]) * scale, ".", ms=2, color="tab:orange")
         axr.axhline(0, color="0.5", lw=0.8)
@@ -702,12 +834,32 @@ def camera_transform(cam):
 def write_mcap(cmp: Comparison, video, path, doc: dict, prov: dict, conf):
     import foxglove
     from foxglove.channels import (
-        CameraCalibrationChannel, CompressedImageChannel, FrameTransformChannel, ImageAnnotationsChannel, SceneUpdateChannel,
+        CameraCalibrationChannel,
+        CompressedImageChannel,
+        FrameTransformChannel,
+        ImageAnnotationsChannel,
+        SceneUpdateChannel,
     )
     from foxglove.messages import (
-        CameraCalibration, Color, CompressedImage, FrameTransform, ImageAnnotations, LinePrimitive, LinePrimitiveLineType, Point2, Point3,
-        PointsAnnotation, PointsAnnotationType, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation,
-        Timestamp, Vector3,
+        CameraCalibration,
+        Color,
+        CompressedImage,
+        FrameTransform,
+        ImageAnnotations,
+        LinePrimitive,
+        LinePrimitiveLineType,
+        Point2,
+        Point3,
+        PointsAnnotation,
+        PointsAnnotationType,
+        Pose,
+        Quaternion,
+        SceneEntity,
+        SceneUpdate,
+        SpherePrimitive,
+        TextAnnotation,
+        Timestamp,
+        Vector3,
     )
 
     from vidrecon import mcapio
@@ -731,10 +883,16 @@ def write_mcap(cmp: Comparison, video, path, doc: dict, prov: dict, conf):
     idx = {n: {round(t, 6): k for k, t in enumerate(q[n]["series"]["t_s"])} for n in series_names}
     pos, quat = camera_transform(cam)
     K = cam.K
-    calib_msg = dict(frame_id="camera", width=video.size[0], height=video.size[1],
-                     distortion_model="rational_polynomial" if len(cam.dist) == 8 else "plumb_bob",
-                     D=cam.dist.tolist(), K=K.ravel().tolist(), R=np.eye(3).ravel().tolist(),
-                     P=np.column_stack([K, np.zeros(3)]).ravel().tolist())
+    calib_msg = dict(
+        frame_id="camera",
+        width=video.size[0],
+        height=video.size[1],
+        distortion_model="rational_polynomial" if len(cam.dist) == 8 else "plumb_bob",
+        D=cam.dist.tolist(),
+        K=K.ravel().tolist(),
+        R=np.eye(3).ravel().tolist(),
+        P=np.column_stack([K, np.zeros(3)]).ravel().tolist(),
+    )
     quality = int(conf["jpeg_quality"])
     n_ell = int(conf["ellipsoid_samples"])
     ctx = foxglove.Context()
@@ -753,22 +911,41 @@ def write_mcap(cmp: Comparison, video, path, doc: dict, prov: dict, conf):
                 props.update({f"{n}_measured": mcapio.NUM, f"{n}_simulated": mcapio.NUM, f"{n}_residual": mcapio.NUM})
             for n in names:
                 props.update({f"{n}_error_px": mcapio.NUM})
-            ch_ser = mcapio.json_channel("/compare/series", "CompareSample", props, ctx,
-                                         "measured vs simulated per video frame (units as in compare.json; residual = sim - meas)")
-            ch_ev = mcapio.json_channel("/compare/events", "CompareEvent", {"event": mcapio.STR, "t_s": mcapio.NUM}, ctx,
-                                        "named events on the video clock")
-            ch_sum = mcapio.json_channel("/compare/summary", "CompareSummary", {"summary": {"type": "object"},
-                                                                                  "clock": {"type": "object"}}, ctx)
+            ch_ser = mcapio.json_channel(
+                "/compare/series",
+                "CompareSample",
+                props,
+                ctx,
+                "measured vs simulated per video frame (units as in compare.json; residual = sim - meas)",
+            )
+            ch_ev = mcapio.json_channel(
+                "/compare/events",
+                "CompareEvent",
+                {"event": mcapio.STR, "t_s": mcapio.NUM},
+                ctx,
+                "named events on the video clock",
+            )
+            ch_sum = mcapio.json_channel(
+                "/compare/summary", "CompareSummary", {"summary": {"type": "object"}, "clock": {"type": "object"}}, ctx
+            )
             for i, img in enumerate(video.frames):
                 t = float(times[i])
                 stamp, ns = ts(t)
                 ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-                ch_img.log(CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(), format="jpeg"), log_time=ns)
+                ch_img.log(
+                    CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(), format="jpeg"), log_time=ns
+                )
                 ch_cal.log(CameraCalibration(timestamp=stamp, **calib_msg), log_time=ns)
-                ch_tf.log(FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id="camera",
-                                         translation=Vector3(x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
-                                         rotation=Quaternion(x=float(quat[0]), y=float(quat[1]), z=float(quat[2]), w=float(quat[3]))),
-                          log_time=ns)
+                ch_tf.log(
+                    FrameTransform(
+                        timestamp=stamp,
+                        parent_frame_id="world",
+                        child_frame_id="camera",
+                        translation=Vector3(x=float(pos[0]), y=float(pos[1]), z=float(pos[2])),
+                        rotation=Quaternion(x=float(quat[0]), y=float(quat[1]), z=float(quat[2]), w=float(quat[3])),
+                    ),
+                    log_time=ns,
+                )
                 # measured: tracked (green) + fitted reference (magenta); Foxglove px = OpenCV px + 0.5
                 pts, texts, spheres = [], [], []
                 for n, d in cmp.tracks.items():
@@ -776,26 +953,72 @@ def write_mcap(cmp: Comparison, video, path, doc: dict, prov: dict, conf):
                     if j < len(d["frame"]) and d["frame"][j] == i:
                         u, v = float(d["u"][j]) + 0.5, float(d["v"][j]) + 0.5
                         pts.append(Point2(x=u, y=v))
-                        texts.append(TextAnnotation(timestamp=stamp, position=Point2(x=u + 8, y=v - 8), text=n, font_size=14.0,
-                                                    text_color=col(GREEN_BGR), background_color=Color(r=0, g=0, b=0, a=0.5)))
-                        spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=float(d["x"][j]), y=float(d["y"][j]), z=float(d["z"][j])),
-                                                                 orientation=Quaternion(x=0, y=0, z=0, w=1)),
-                                                       size=Vector3(x=0.04, y=0.04, z=0.04), color=col(GREEN_BGR)))
-                pa = [PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.Points, points=pts, outline_color=col(GREEN_BGR),
-                                       fill_color=col(GREEN_BGR), thickness=6.0)]
+                        texts.append(
+                            TextAnnotation(
+                                timestamp=stamp,
+                                position=Point2(x=u + 8, y=v - 8),
+                                text=n,
+                                font_size=14.0,
+                                text_color=col(GREEN_BGR),
+                                background_color=Color(r=0, g=0, b=0, a=0.5),
+                            )
+                        )
+                        spheres.append(
+                            SpherePrimitive(
+                                pose=Pose(
+                                    position=Vector3(x=float(d["x"][j]), y=float(d["y"][j]), z=float(d["z"][j])),
+                                    orientation=Quaternion(x=0, y=0, z=0, w=1),
+                                ),
+                                size=Vector3(x=0.04, y=0.04, z=0.04),
+                                color=col(GREEN_BGR),
+                            )
+                        )
+                pa = [
+                    PointsAnnotation(
+                        timestamp=stamp,
+                        type=PointsAnnotationType.Points,
+                        points=pts,
+                        outline_color=col(GREEN_BGR),
+                        fill_color=col(GREEN_BGR),
+                        thickness=6.0,
+                    )
+                ]
                 if fit_px is not None and np.all(np.isfinite(fit_px[i])):
-                    pa.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.Points,
-                                               points=[Point2(x=float(fit_px[i, 0]) + 0.5, y=float(fit_px[i, 1]) + 0.5)],
-                                               outline_color=col(MAGENTA_BGR), fill_color=col(MAGENTA_BGR), thickness=4.0))
+                    pa.append(
+                        PointsAnnotation(
+                            timestamp=stamp,
+                            type=PointsAnnotationType.Points,
+                            points=[Point2(x=float(fit_px[i, 0]) + 0.5, y=float(fit_px[i, 1]) + 0.5)],
+                            outline_color=col(MAGENTA_BGR),
+                            fill_color=col(MAGENTA_BGR),
+                            thickness=4.0,
+                        )
+                    )
                 ch_meas.log(ImageAnnotations(points=pa, texts=texts), log_time=ns)
-                ch_mscene.log(SceneUpdate(entities=[SceneEntity(timestamp=stamp, frame_id="world", id="tracked", spheres=spheres)]),
-                              log_time=ns)
+                ch_mscene.log(
+                    SceneUpdate(
+                        entities=[SceneEntity(timestamp=stamp, frame_id="world", id="tracked", spheres=spheres)]
+                    ),
+                    log_time=ns,
+                )
                 # simulated: points (orange), pedestrian segment outlines and vehicle profile (blue)
                 spa, stx = [], []
-                sp = [Point2(x=float(px[i, 0]) + 0.5, y=float(px[i, 1]) + 0.5) for px in sim_px.values() if np.all(np.isfinite(px[i]))]
+                sp = [
+                    Point2(x=float(px[i, 0]) + 0.5, y=float(px[i, 1]) + 0.5)
+                    for px in sim_px.values()
+                    if np.all(np.isfinite(px[i]))
+                ]
                 if sp:
-                    spa.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.Points, points=sp, outline_color=col(SIM_BGR),
-                                                fill_color=col(SIM_BGR), thickness=6.0))
+                    spa.append(
+                        PointsAnnotation(
+                            timestamp=stamp,
+                            type=PointsAnnotationType.Points,
+                            points=sp,
+                            outline_color=col(SIM_BGR),
+                            fill_color=col(SIM_BGR),
+                            thickness=6.0,
+                        )
+                    )
                 tsim = t - cmp.offset
                 bodies = cmp.traj.bodies_at(tsim)
                 ents = []
@@ -805,33 +1028,73 @@ def write_mcap(cmp: Comparison, video, path, doc: dict, prov: dict, conf):
                     for k in range(len(cmp.traj.segments)):
                         hull = ellipsoid_outline(cam, c[k], qq[k], cmp.traj.semi_axes[k], n_ell)
                         if hull is not None:
-                            spa.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineLoop,
-                                                        points=[Point2(x=float(a) + 0.5, y=float(b) + 0.5) for a, b in hull],
-                                                        outline_color=col(OUTLINE_BGR), thickness=1.5))
+                            spa.append(
+                                PointsAnnotation(
+                                    timestamp=stamp,
+                                    type=PointsAnnotationType.LineLoop,
+                                    points=[Point2(x=float(a) + 0.5, y=float(b) + 0.5) for a, b in hull],
+                                    outline_color=col(OUTLINE_BGR),
+                                    thickness=1.5,
+                                )
+                            )
                         a = cmp.traj.semi_axes[k]
-                        ell.append(SpherePrimitive(pose=Pose(position=Vector3(x=float(c[k][0]), y=float(c[k][1]), z=float(c[k][2])),
-                                                             orientation=Quaternion(x=float(qq[k][1]), y=float(qq[k][2]), z=float(qq[k][3]),
-                                                                                    w=float(qq[k][0]))),
-                                                   size=Vector3(x=2 * float(a[0]), y=2 * float(a[1]), z=2 * float(a[2])),
-                                                   color=Color(r=0.3, g=0.55, b=0.95, a=0.8)))
+                        ell.append(
+                            SpherePrimitive(
+                                pose=Pose(
+                                    position=Vector3(x=float(c[k][0]), y=float(c[k][1]), z=float(c[k][2])),
+                                    orientation=Quaternion(
+                                        x=float(qq[k][1]), y=float(qq[k][2]), z=float(qq[k][3]), w=float(qq[k][0])
+                                    ),
+                                ),
+                                size=Vector3(x=2 * float(a[0]), y=2 * float(a[1]), z=2 * float(a[2])),
+                                color=Color(r=0.3, g=0.55, b=0.95, a=0.8),
+                            )
+                        )
                     ents.append(SceneEntity(timestamp=stamp, frame_id="world", id="pedestrian", spheres=ell))
                 vo = cmp.traj.vehicle_outline_world(tsim)
                 if vo is not None:
                     px = project_world(cam, vo)
                     if np.all(np.isfinite(px)):
-                        spa.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineStrip,
-                                                    points=[Point2(x=float(a) + 0.5, y=float(b) + 0.5) for a, b in px],
-                                                    outline_color=col(OUTLINE_BGR), thickness=1.5))
-                    ents.append(SceneEntity(timestamp=stamp, frame_id="world", id="vehicle_profile", lines=[
-                        LinePrimitive(type=LinePrimitiveLineType.LineStrip, pose=Pose(position=Vector3(x=0, y=0, z=0),
-                                                                          orientation=Quaternion(x=0, y=0, z=0, w=1)),
-                                      thickness=0.02, scale_invariant=False,
-                                      points=[Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in vo],
-                                      color=Color(r=0.2, g=0.8, b=1.0, a=1))]))
-                sims = [SpherePrimitive(pose=Pose(position=Vector3(x=float(W[i, 0]), y=float(W[i, 1]), z=float(W[i, 2])),
-                                                  orientation=Quaternion(x=0, y=0, z=0, w=1)),
-                                        size=Vector3(x=0.05, y=0.05, z=0.05), color=col(SIM_BGR))
-                        for W in simW.values() if np.all(np.isfinite(W[i]))]
+                        spa.append(
+                            PointsAnnotation(
+                                timestamp=stamp,
+                                type=PointsAnnotationType.LineStrip,
+                                points=[Point2(x=float(a) + 0.5, y=float(b) + 0.5) for a, b in px],
+                                outline_color=col(OUTLINE_BGR),
+                                thickness=1.5,
+                            )
+                        )
+                    ents.append(
+                        SceneEntity(
+                            timestamp=stamp,
+                            frame_id="world",
+                            id="vehicle_profile",
+                            lines=[
+                                LinePrimitive(
+                                    type=LinePrimitiveLineType.LineStrip,
+                                    pose=Pose(
+                                        position=Vector3(x=0, y=0, z=0), orientation=Quaternion(x=0, y=0, z=0, w=1)
+                                    ),
+                                    thickness=0.02,
+                                    scale_invariant=False,
+                                    points=[Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in vo],
+                                    color=Color(r=0.2, g=0.8, b=1.0, a=1),
+                                )
+                            ],
+                        )
+                    )
+                sims = [
+                    SpherePrimitive(
+                        pose=Pose(
+                            position=Vector3(x=float(W[i, 0]), y=float(W[i, 1]), z=float(W[i, 2])),
+                            orientation=Quaternion(x=0, y=0, z=0, w=1),
+                        ),
+                        size=Vector3(x=0.05, y=0.05, z=0.05),
+                        color=col(SIM_BGR),
+                    )
+                    for W in simW.values()
+                    if np.all(np.isfinite(W[i]))
+                ]
                 ents.append(SceneEntity(timestamp=stamp, frame_id="world", id="simulated_points", spheres=sims))
                 ch_sim.log(ImageAnnotations(points=spa, texts=stx), log_time=ns)
                 ch_scene.log(SceneUpdate(entities=ents), log_time=ns)
@@ -840,7 +1103,11 @@ def write_mcap(cmp: Comparison, video, path, doc: dict, prov: dict, conf):
                     k = idx[n].get(round(t, 6))
                     if k is not None:
                         s = q[n]["series"]
-                        rec[f"{n}_measured"], rec[f"{n}_simulated"], rec[f"{n}_residual"] = s["measured"][k], s["simulated"][k], s["residual"][k]
+                        rec[f"{n}_measured"], rec[f"{n}_simulated"], rec[f"{n}_residual"] = (
+                            s["measured"][k],
+                            s["simulated"][k],
+                            s["residual"][k],
+                        )
                 for n in names:
                     d = cmp.tracks[n]
                     j = np.searchsorted(d["frame"], i)
@@ -876,8 +1143,19 @@ def build(conf, case_path, out_dir, video=None):
     tracks = rd.read_tracks()
     motion = rd.read_motion() if rd.motion.exists() else None
     video = video or open_video(case.video, case.fps)
-    cmp = Comparison(case, cam, calib, tracks, motion, sim, rd.sim, video.times_s, video.fps, conf,
-                     sha256_file(rd.vehicle_motion) if rd.vehicle_motion.exists() else None)
+    cmp = Comparison(
+        case,
+        cam,
+        calib,
+        tracks,
+        motion,
+        sim,
+        rd.sim,
+        video.times_s,
+        video.fps,
+        conf,
+        sha256_file(rd.vehicle_motion) if rd.vehicle_motion.exists() else None,
+    )
     inputs = {"case": case.path, "video": case.video, "calibration": rd.calibration, "tracks": rd.tracks, "sim": rd.sim}
     if motion:
         inputs["motion"] = rd.motion
@@ -893,8 +1171,12 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     doc = cmp.document(prov)
     outputs = {}
     if conf["plot"]:
-        p = write_plot(doc, rd.compare_png, f"{case.path.parent.name}: measured vs simulated "
-                       f"(clock {cmp.clock['method']}, offset {1000 * cmp.offset:+.2f} ms)")
+        p = write_plot(
+            doc,
+            rd.compare_png,
+            f"{case.path.parent.name}: measured vs simulated "
+            f"(clock {cmp.clock['method']}, offset {1000 * cmp.offset:+.2f} ms)",
+        )
         if p:
             outputs["plot"] = rd.compare_png.name
     if conf["video"]:
@@ -911,18 +1193,35 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
 def format_summary(doc: dict) -> str:
     s = doc.get("summary") or {}
     c = doc["clock"]
-    lines = [f"clock: {c['method']}, offset {1000 * c['offset_s']:+.2f} ms"
-             + (f" (sigma {1000 * c['sigma_s']:.2f} ms)" if c.get("sigma_s") else "")
-             + (f"; first contact - impact frame {1000 * c['first_contact_minus_impact_s']:+.2f} "
-                f"+- {1000 * c['first_contact_minus_impact_sigma_s']:.2f} ms" if "first_contact_minus_impact_s" in c else "")
-             + (f"; best-fit forehead offset {1000 * c['fitted_offset_s']:+.1f} ms"
-                + (" (edge of the search range: no clear minimum)" if c.get("fitted_note") else
-                   f" +- {1000 * c['fitted_offset_sigma_s']:.1f} ms" if c.get("fitted_offset_sigma_s") else "")
-                if c.get("fitted_offset_s") is not None else "")]
+    lines = [
+        f"clock: {c['method']}, offset {1000 * c['offset_s']:+.2f} ms"
+        + (f" (sigma {1000 * c['sigma_s']:.2f} ms)" if c.get("sigma_s") else "")
+        + (
+            f"; first contact - impact frame {1000 * c['first_contact_minus_impact_s']:+.2f} "
+            f"+- {1000 * c['first_contact_minus_impact_sigma_s']:.2f} ms"
+            if "first_contact_minus_impact_s" in c
+            else ""
+        )
+        + (
+            f"; best-fit forehead offset {1000 * c['fitted_offset_s']:+.1f} ms"
+            + (
+                " (edge of the search range: no clear minimum)"
+                if c.get("fitted_note")
+                else f" +- {1000 * c['fitted_offset_sigma_s']:.1f} ms"
+                if c.get("fitted_offset_sigma_s")
+                else ""
+            )
+            if c.get("fitted_offset_s") is not None
+            else ""
+        )
+    ]
     if s:
-        lines.append(f"forehead: RMSE {s['forehead_rmse_m']:.3f} m (X {s['forehead_x_rmse_m']:.3f}, Z {s['forehead_z_rmse_m']:.3f} m; "
-                     f"X bias {s['forehead_x_bias_m']:+.3f} m), {s['forehead_rmse_px']:.1f} px RMSE in the image; "
-                     f"ISO/TS 18571 X {_f(s['forehead_x_iso18571'])}, Z {_f(s['forehead_z_iso18571'])}")
+        lines.append(
+            f"forehead: RMSE {s['forehead_rmse_m']:.3f} m "
+            f"(X {s['forehead_x_rmse_m']:.3f}, Z {s['forehead_z_rmse_m']:.3f} m; "
+            f"X bias {s['forehead_x_bias_m']:+.3f} m), {s['forehead_rmse_px']:.1f} px RMSE in the image; "
+            f"ISO/TS 18571 X {_f(s['forehead_x_iso18571'])}, Z {_f(s['forehead_z_iso18571'])}"
+        )
     q = doc["quantities"]
     for n in ("vehicle_x", "vehicle_z", "vehicle_pitch"):
         if n in q and q[n].get("n"):
@@ -930,9 +1229,15 @@ def format_summary(doc: dict) -> str:
             lines.append(f"{n}: RMSE {q[n]['rmse'] * sc:.2f} {u}, ISO {_f(q[n]['iso18571'].get('overall'))}")
     ex = doc["extrapolation"]
     if ex.get("compared_extrapolated_fraction") is not None:
-        lines.append(f"compared time extrapolated beyond the measured vehicle motion: {100 * ex['compared_extrapolated_fraction']:.0f} %"
-                     + (f" (simulation overall {100 * ex['simulation_extrapolated_fraction']:.0f} %)"
-                        if ex.get("simulation_extrapolated_fraction") is not None else ""))
+        lines.append(
+            "compared time extrapolated beyond the measured vehicle motion: "
+            f"{100 * ex['compared_extrapolated_fraction']:.0f} %"
+            + (
+                f" (simulation overall {100 * ex['simulation_extrapolated_fraction']:.0f} %)"
+                if ex.get("simulation_extrapolated_fraction") is not None
+                else ""
+            )
+        )
     for w in doc.get("warnings", []):
         lines.append(f"warning: {w}")
     return "\n".join(lines)
@@ -945,5 +1250,11 @@ def _f(x):
 def register(sub):
     from vidrecon.commands import stage_command
 
-    stage_command(sub, "compare", "the simulation back on the video: compare.json (residuals, ISO/TS 18571), compare.mp4, "
-                  "compare.png, compare.mcap", main, lambda path, args: f"{format_summary(read_json(path))}\n-> {path}")
+    stage_command(
+        sub,
+        "compare",
+        "the simulation back on the video: compare.json (residuals, ISO/TS 18571), compare.mp4, "
+        "compare.png, compare.mcap",
+        main,
+        lambda path, args: f"{format_summary(read_json(path))}\n-> {path}",
+    )

@@ -102,8 +102,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             ch_ann = ImageAnnotationsChannel("/camera/annotations", context=ctx)
             ch_scene = SceneUpdateChannel("/world/points", context=ctx)
             N = mcapio.NUM
-            ch_tr = {n: mcapio.json_channel(f"/tracks/{n}", "TrackSample", {"t_s": N, "frame": mcapio.INT, "u_px": N, "v_px": N,
-                                                                            "x_m": N, "y_m": N, "z_m": N, "quality": N}, ctx,
+            track_props = {"t_s": N, "frame": mcapio.INT, "u_px": N, "v_px": N, "x_m": N, "y_m": N, "z_m": N,
+                           "quality": N}
+            ch_tr = {n: mcapio.json_channel(f"/tracks/{n}", "TrackSample", track_props, ctx,
                                             "a tracked point: OpenCV px and world m on its plane")
                      for n in tracks}
             ch_fit = mcapio.json_channel("/motion/fit", "MotionFit", {"t_s": N, "frame": mcapio.INT, "x_m": N, "z_m": N,

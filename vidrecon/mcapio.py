@@ -5,6 +5,7 @@ Every MCAP vidrecon writes carries a metadata record named "vidrecon" with key "
 (JSON: tool version and the sha256 of the inputs), and its JSON channels use named schemas
 ("vidrecon.<Name>") so Foxglove shows what a topic holds instead of "schema-xxxx".
 """
+
 from __future__ import annotations
 
 import json
@@ -19,16 +20,18 @@ def json_schema(name: str, properties: dict, description: str = "") -> "object":
     doc = {"title": f"vidrecon.{name}", "type": "object", "properties": properties}
     if description:
         doc["description"] = description
-    return foxglove.Schema(name=f"vidrecon.{name}", encoding="jsonschema",
-                           data=json.dumps(doc, sort_keys=True).encode())
+    return foxglove.Schema(
+        name=f"vidrecon.{name}", encoding="jsonschema", data=json.dumps(doc, sort_keys=True).encode()
+    )
 
 
 def json_channel(topic: str, name: str, properties: dict, context, description: str = ""):
     """A JSON channel on `topic` with the named schema (log dicts with channel.log(dict, log_time=ns))."""
     import foxglove
 
-    return foxglove.Channel(topic, schema=json_schema(name, properties, description), message_encoding="json",
-                            context=context)
+    return foxglove.Channel(
+        topic, schema=json_schema(name, properties, description), message_encoding="json", context=context
+    )
 
 
 NUM = {"type": "number"}
@@ -98,4 +101,6 @@ def channel_schemas(path) -> dict:
 
     with open(path, "rb") as fh:
         s = make_reader(fh).get_summary()
-    return {c.topic: (c.message_encoding, s.schemas[c.schema_id].name if c.schema_id else None) for c in s.channels.values()}
+    return {
+        c.topic: (c.message_encoding, s.schemas[c.schema_id].name if c.schema_id else None) for c in s.channels.values()
+    }

@@ -222,7 +222,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             "step_s": conf["table_step_s"], "rows": len(table)})
         doc["motion_table"] = {"path": rd.vehicle_motion.name, "step_s": conf["table_step_s"], "rows": len(table),
                                "columns": "t_s video time (s from the first frame; rows from the first tracked frame); "
-                                          "x_m, z_m of the reference point; pitch_rad relative to the first tracked frame"}
+                                          "x_m, z_m of the reference point; "
+                                          "pitch_rad relative to the first tracked frame"}
     for w in warnings:
         print(f"motion: warning: {w}", file=sys.stderr)
     return rd.write_motion(doc)

@@ -127,7 +127,8 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
                 print(f"simulation: warning: {w}")
             cmp = RunDir(registry.run_stage("compare", c, out).parent).read_doc("compare")
             print("comparison with the video (simulated vs tracked):")
-            print("\n".join("  " + ln for ln in format_summary(cmp).splitlines() if not ln.startswith("warning: simulation:")))
+            lines = [ln for ln in format_summary(cmp).splitlines() if not ln.startswith("warning: simulation:")]
+            print("\n".join("  " + ln for ln in lines))
             print(f"  -> {rd.compare}, {rd.compare_mp4.name}, {rd.compare_png.name}, {rd.compare_mcap.name} "
                   "(Foxglove layout: pipelines/foxglove_compare_layout.json)")
     return 0

@@ -150,5 +150,6 @@ register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motio
                writes=("sim", "sim_mcap"), kwargs=(), full_config=False,
                help="MuJoCo reconstruction driven by the motion table -> sim.json, sim.mcap"))
 register(Stage("compare", "vidrecon.compare:main", reads=("calibration", "tracks", "sim"),
-               optional_reads=("motion", "vehicle_motion"), writes=("compare", "compare_mp4", "compare_png", "compare_mcap"),
+               optional_reads=("motion", "vehicle_motion"),
+               writes=("compare", "compare_mp4", "compare_png", "compare_mcap"),
                help="the simulation back on the video: residuals, ISO/TS 18571 -> compare.json, compare.mp4/png/mcap"))

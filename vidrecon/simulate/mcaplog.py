@@ -72,17 +72,21 @@ def write_mcap(path, run: engine.Run, world, doc: dict):
         scene_ch = SceneUpdateChannel("/scene", context=ctx)
         N, S, A = mcapio.NUM, mcapio.STR, mcapio.NUMS
         strs = {"type": "array", "items": S}
-        head_ch = mcapio.json_channel("/sim/head", "SimHead", {"t_s": N, "acc_g": N, "acc_xyz_g": A, "omega_head_radps": A,
-                                                               "head_cg_m": A, "forehead_m": A}, ctx,
-                                      "t_s from first contact; head-CG |a-g| (g) and vector, head-frame angular velocity")
-        veh_ch = mcapio.json_channel("/sim/vehicle", "SimVehicle", {"t_s": N, "x_m": N, "z_m": N, "pitch_rad": N, "vx_mps": N}, ctx)
-        con_ch = mcapio.json_channel("/sim/contacts", "SimContacts", {"t_s": N, "vehicle": strs, "ground": strs,
-                                                                      "fn_vehicle_N": N, "fn_ground_N": N}, ctx)
-        ev_ch = mcapio.json_channel("/sim/events", "SimEvent", {"event": S, "t_s": N, "segment": S}, ctx)
-        sum_ch = mcapio.json_channel("/sim/summary", "SimSummary", {"scenario": {"type": "object"}, "events": {"type": "object"},
-                                                                    "injury": {"type": "object"}, "throw": {"type": ["object", "null"]},
-                                                                    "ground_contact": {"type": ["object", "null"]},
-                                                                    "vehicle": {"type": "object"}}, ctx)
+        obj, obj_or_null = {"type": "object"}, {"type": ["object", "null"]}
+        head_ch = mcapio.json_channel(
+            "/sim/head", "SimHead",
+            {"t_s": N, "acc_g": N, "acc_xyz_g": A, "omega_head_radps": A, "head_cg_m": A, "forehead_m": A}, ctx,
+            "t_s from first contact; head-CG |a-g| (g) and vector, head-frame angular velocity")
+        veh_ch = mcapio.json_channel("/sim/vehicle", "SimVehicle",
+                                     {"t_s": N, "x_m": N, "z_m": N, "pitch_rad": N, "vx_mps": N}, ctx)
+        con_ch = mcapio.json_channel("/sim/contacts", "SimContacts",
+                                     {"t_s": N, "vehicle": strs, "ground": strs, "fn_vehicle_N": N, "fn_ground_N": N},
+                                     ctx)
+        ev_ch = mcapio.json_channel("/sim/events", "SimEvent",
+                                    {"event": S, "t_s": N, "segment": {"type": ["string", "null"]}}, ctx)
+        sum_ch = mcapio.json_channel("/sim/summary", "SimSummary",
+                                     {"scenario": obj, "events": obj, "injury": obj, "throw": obj_or_null,
+                                      "ground_contact": obj_or_null, "vehicle": obj}, ctx)
         dt = run.dt
         k0 = run.k0 if run.k0 is not None else 0
         t0 = run.t[k0] if run.n_steps else 0.0

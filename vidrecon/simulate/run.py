@@ -79,8 +79,8 @@ def extrapolation_report(run, table: prescribed.MotionTable) -> dict:
     span = max(t_b - t_a, 1e-12)
     return {"from_table_s": round(t_a, 6), "to_table_s": round(t_b, 6), "table_end_s": round(t_end, 6),
             "extrapolated_s": round(out_s, 6), "extrapolated_fraction": round(out_s / span, 4),
-            "definition": "share of the simulated time after the first vehicle contact that lies after the last row of the "
-                          "vehicle motion table (the end of the measured motion)"}
+            "definition": "share of the simulated time after the first vehicle contact that lies after the last "
+                          "row of the vehicle motion table (the end of the measured motion)"}
 
 
 def bodies_block(run, w: wd.World, res: dict, t_max_s: float | None = None) -> dict | None:
@@ -277,8 +277,8 @@ def simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, prog
                      if motion_info.get("after_table_decel_mps2") else "keeps the last measured velocity")
             doc["warnings"].append(
                 f"{100 * ext['extrapolated_fraction']:.0f} % of the simulated time after first contact "
-                f"({ext['extrapolated_s']:.2f} of {ext['to_table_s'] - ext['from_table_s']:.2f} s) lies after the measured vehicle "
-                f"motion (table ends at {ext['table_end_s']:.3f} s); there the vehicle {after} "
+                f"({ext['extrapolated_s']:.2f} of {ext['to_table_s'] - ext['from_table_s']:.2f} s) lies after the "
+                f"measured vehicle motion (table ends at {ext['table_end_s']:.3f} s); there the vehicle {after} "
                 "(set vehicle.motion.after_table_decel_mps2 / after_table_brake_onset_s when known): events after "
                 f"{ext['table_end_s']:.3f} s depend on that assumption")
     bodies_until = table.t[-1] if motion_info.get("kind") == "table" else None

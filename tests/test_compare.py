@@ -390,3 +390,17 @@ def test_fit_offset_recovers_a_known_shift():
 
     tau, sigma, n = fit_offset(t, [meas], model, 0.03, 0.00025)
     assert abs(tau - 0.007) < 3 * sigma + 2e-4 and sigma < 0.001 and n > 100
+
+
+def test_compare_is_deterministic(staged_compare, tmp_path):
+    from vidrecon.compare import main as compare
+
+    run = tmp_path / "run"
+    shutil.copytree(staged_compare, run)
+    compare({**_conf(), "video": False, "plot": False}, CASE, run)
+    assert (run / "compare.mcap").read_bytes() == (staged_compare / "compare.mcap").read_bytes()
+    a, b = (json.loads((d / "compare.json").read_text()) for d in (run, staged_compare))
+    for d in (a, b):
+        d.pop("outputs")
+        d.pop("settings")
+    assert a == b

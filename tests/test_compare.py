@@ -184,7 +184,7 @@ def test_sim_warns_when_most_time_is_extrapolated(staged_compare):
     sim = json.loads((staged_compare / "sim.json").read_text())
     ext = sim["run"]["extrapolation"]
     assert ext["extrapolated_fraction"] > 0.5
-    assert any("after the measured vehicle motion" in w for w in sim["warnings"])
+    assert any("outside the measured motion window" in w for w in sim["warnings"])
 
 
 def test_compare_video_is_h264_colour_frames(staged_compare):

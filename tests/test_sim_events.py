@@ -59,3 +59,21 @@ def test_separation_is_when_the_vehicle_force_ends(tmp_path, v_out):
         assert known - 0.001 <= ev["separation_s"] <= known + 0.004
         assert ev["separation_geometric_s"] > ev["separation_s"] + 0.005
     assert "threshold_N" in ev["definitions"] and "separation_s" in ev["definitions"]
+
+
+def test_warning_when_the_motion_is_extrapolated(tmp_path):
+    """A measured table that ends 60 ms after the first contact: the run goes on with the last
+    velocity, and sim.json says so, naming the events that fall in the extrapolated part."""
+    raw = sc.load_scenario_file(ROOT / "pipelines/shang2020_test01.toml")
+    syn = run_scenario(raw, tmp_path / "syn", {"sim.progress": False, "sim.duration_after_contact_s": 0.001,
+                                              "speed_kph": 30.0, "sim.write_mcap": False})
+    with open(tmp_path / "syn" / "vehicle_motion_synthetic.csv") as f:
+        first = next(r for r in csv.reader(f) if r and not r[0].startswith("#") and r[0] != "t_s")
+    t_c = syn["events"]["first_vehicle_contact_table_s"]
+    tab = tmp_path / "vehicle_motion.csv"
+    _table(tab, float(first[1]), 30.0 / 3.6, 10.0, 0.0, t_c + 0.06)
+    doc = run_scenario(raw, None, {"vehicle.motion.table": str(tab), "sim.progress": False,
+                                   "sim.duration_after_contact_s": 0.2, "sim.write_mcap": False})
+    w = [x for x in doc["warnings"] if x.startswith("vehicle motion extrapolated")]
+    assert len(w) == 1 and "head_vehicle_contact_s" in w[0]      # the head reaches the car after 60 ms
+    assert not any(x.startswith("vehicle braking assumed") for x in doc["warnings"])

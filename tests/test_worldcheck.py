@@ -137,3 +137,22 @@ def test_camera_below_lowest_point_is_only_a_warning_when_legitimate():
     warns, info = check(cam, W, cam.project(W), C, {})
     assert info["camera_height_m"] == pytest.approx(-1.0 - W[:, 2].min(), abs=1e-6)
     assert any("below the ground" in w for w in warns)
+
+
+@pytest.mark.parametrize("names", [("g1", "g3", "a4", "pole1", "pole4"), ("g1", "g4", "a3", "pole2", "pole4"),
+                                   ("g2", "a1", "pole1", "pole3")])
+def test_left_handed_few_points_caught_by_the_mirror_test(tmp_path, names):
+    """4-5 non-coplanar points with known intrinsics (too few for a DLT): the mirror image fits,
+    the set as given does not."""
+    def keep(d):
+        d["reference_points"] = [r for r in d["reference_points"] if r["name"] in names]
+
+    src = ROOT / "samples/staged"
+    ok = _variant(src, tmp_path / "ok", keep)
+    cal = json.loads(_calibrate(ok, tmp_path / "ok" / "out").read_text())
+    mt = cal["world_frame"]["mirror_test"]
+    assert mt["rms_px"] < 1.0 < mt["mirrored_rms_px"]
+    lh = _variant(src, tmp_path / "lh", lambda d: (keep(d), _flip_y(d)))
+    with pytest.raises(VidreconError, match=r"left-handed.*mirror image fits.*flip the Y axis") as e:
+        _calibrate(lh, tmp_path / "lh" / "out")
+    print(f"{names}: right-handed {mt['rms_px']:.2f} px (mirror {mt['mirrored_rms_px']:.1f} px); {str(e.value)[:120]}")

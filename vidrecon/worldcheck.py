@@ -7,6 +7,9 @@ Called by the calibrate stage after the pose is solved and before the tracked pl
                                         fixed so that the points lie in front of the camera) has
                                         det M = fx fy det R: negative means the reference frame is
                                         a mirror image of a right-handed one -> error
+  left-handed set, 4-5 points           too few for a DLT: the best pose for the set and for its
+                                        mirror image (y negated) with the intrinsics; the mirror
+                                        fitting 5x better (and the set worse than 2 px) -> error
   left-handed set, coplanar ground      a mirror image of a ground survey is fitted exactly by a
                                         camera reflected through the ground: the camera ends up
                                         below the ground -> error (flip an axis)
@@ -73,6 +76,22 @@ def dlt_handedness(world, px):
     return (1 if d > 0 else -1), rms
 
 
+def mirror_test(cam, world, px):
+    """For too few points for a DLT (4-5, non-coplanar) with the camera's intrinsics: RMS (px) of
+    the best pose for the set as given and for its mirror image (y negated)."""
+    import cv2
+
+    out = []
+    for W in (world, world * np.array([1.0, -1.0, 1.0])):
+        ok, rvec, tvec = cv2.solvePnP(W, px, cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP)
+        if not ok:
+            out.append(float("inf"))
+            continue
+        proj, _ = cv2.projectPoints(W, rvec, tvec, cam.K, cam.dist)
+        out.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - px) ** 2, 1)))))
+    return out[0], out[1]
+
+
 def check(cam, world, px, case, conf) -> tuple[list, dict]:
     """Raise VidreconError for a frame that cannot be right; return (warnings, info) otherwise.
     cam: the solved Camera; world (N,3) m, px (N,2) px of the reference points used."""
@@ -107,6 +126,13 @@ def check(cam, world, px, case, conf) -> tuple[list, dict]:
     if hand:
         info["handedness_test"] = {"det_sign": hand, "dlt_rms_px": dlt_rms}
     trust = hand != 0 and dlt_rms < max(3.0, 0.01 * max(cam.width or 0, cam.height or 0))
+    if not flat and hand == 0 and len(world) >= 4:
+        rms, rms_mirror = mirror_test(cam, world, px)
+        info["mirror_test"] = {"rms_px": rms, "mirrored_rms_px": rms_mirror}
+        if rms > 2.0 and rms_mirror < 0.2 * rms:
+            raise VidreconError(
+                f"reference_points: the reference set is left-handed: no camera fits it better than {rms:.1f} px "
+                f"RMS, its mirror image fits to {rms_mirror:.2f} px. Fix: " + FLIP_Y)
     if trust and hand < 0:
         raise VidreconError(
             "reference_points: the reference set is left-handed (a mirror image of a right-handed frame: the DLT "

@@ -10,10 +10,14 @@ written either way. Pitch is the rotation about +Y (nose-down positive) relative
 frame; X, Z are the reference point's, and the vehicle pitches about it (the table drives the
 simulator's body through that point). The check points are predicted from the fitted reference
 motion and pitch (a rigid offset fitted over the clip) and compared with their own tracks (seed
-000 Fig. B3). The speed at impact is dX/dt of the X model at the impact frame; `speed_series`
-gives it at every tracked frame.
+000 Fig. B3). The speed (`speed_mps`) is dX/dt of the X model at the impact frame (`speed_at` =
+"impact"; also `speed_at_impact_mps`, `t_impact_s`), or at the first tracked frame when the case
+gives no impact frame (`speed_at` = "t", time `speed_t_s`); `speed_series` gives it at every
+tracked frame.
 
-Case without a `vehicle` block (CCTV): the speed along the track of one point (`along_track`, below).
+Case without a `vehicle` block (CCTV): the speed along the fitted path of one point (`along_track`,
+below; vidrecon.path), at the impact frame or at the middle of the track; `path` holds the measured
+distance along the path per frame (what the `x` curve fits).
 
 Uncertainty (95 %, normal): the quadrature sum of
   tracking+fit   G Sigma G^T: G the model's linear influence on the speed, Sigma the noise of the
@@ -40,8 +44,9 @@ from vidrecon.config import stage_config
 from vidrecon.curves import Z95, CurveFunction, curve_doc, evaluate_curve, parse_candidates
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance
+from vidrecon.path import PathDistance
 from vidrecon.rundir import RunDir
-from vidrecon.timing import prepare_timing, principal_s
+from vidrecon.timing import prepare_timing
 from vidrecon.uncertainty import UNC_NOTE, Geometry, Measured, derivative_series, uncertainty_doc
 
 # re-exported: readers of motion.json curves (log, report, compare) import them from here
@@ -78,16 +83,17 @@ def speed_point(case, tr, conf, name=None) -> str:
 
 
 def along_track(case, geo, ref, conf, timing):
-    """Speed of `ref` along its principal direction with model selection; dict of results."""
+    """Speed of `ref` along its fitted path with model selection; dict of results."""
     d = geo.tr[ref]
     t = d["t"]
     if len(t) < 5:
         raise VidreconError(f"speed: {ref} was tracked in only {len(t)} frames")
     W0 = geo.nominal()[ref]
-    _, u = principal_s(W0)
+    path = PathDistance(W0)
+    u = path.u
 
     def extract(W):
-        return (W[ref] - W[ref][0]) @ u
+        return path(W[ref])
 
     cands = parse_candidates(conf["candidates_track"], conf["g_mps2"])
     m = Measured(geo, t, extract, [ref], cands, conf, None, "speed along the track")
@@ -96,35 +102,60 @@ def along_track(case, geo, ref, conf, timing):
         where = f"at the impact frame {case.impact_frame}"
     else:
         t_eval = float(0.5 * (t[0] + t[-1]))
-        where = f"at the middle of the track (t = {t_eval:.3f} s)"
+        where = f"at t = {t_eval:.3f} s (the middle of the track; no impact frame given)"
     v, tot, comp = m.std_components([t_eval], 1)
     v, tot = float(v[0]), float(tot[0])
     series = derivative_series(m, d["frame"], t)
-    return {"point": ref, "measured": m, "direction": u, "t_eval": t_eval, "speed_mps": v, "std_mps": tot,
-            "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp,
-            "definition": f"d/dt of the displacement of {ref} along its principal direction {np.round(u, 4).tolist()} "
-                          f"({m.fit.label}, {len(t)} frames) {where}",
+    warnings = []
+    limit = float(conf["heading_warn_deg"])
+    if path.heading_change_deg > limit:
+        warnings.append(f"{ref}: the path turns {path.heading_change_deg:.1f} deg over the measured frames "
+                        f"(> heading_warn_deg {limit:g}): the speed is along the fitted curved path; a straight-line "
+                        "distance between two frames under-reads it")
+    return {"point": ref, "measured": m, "direction": u, "path": path, "t_eval": t_eval,
+            "impact_frame": case.impact_frame,
+            "speed_mps": v, "std_mps": tot,
+            "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp, "warnings": warnings,
+            "distance_m": m.y, "t_s": np.asarray(t, float), "frames_all": np.asarray(d["frame"], int),
+            "definition": f"d/dt of the distance of {ref} along its fitted path (heading change "
+                          f"{path.heading_change_deg:.1f} deg; {m.fit.label}, {len(t)} frames) {where}",
             "uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                             "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
                             "texture_target": geo.is_texture(ref)},
             "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
 
 
+def speed_keys(v, lo_hi, t_s, impact_frame):
+    """The speed's keys in motion.json: speed_mps/_kmh, speed_t_s, speed_at ("impact" or "t");
+    with an impact frame also the legacy speed_at_impact_mps/_kmh and t_impact_s."""
+    d = {"speed_mps": v, "speed_kmh": v * 3.6, "speed_ci95_mps": lo_hi, "speed_t_s": t_s,
+         "speed_at": "impact" if impact_frame is not None else "t", "impact_frame": impact_frame}
+    if impact_frame is not None:
+        d.update({"t_impact_s": t_s, "speed_at_impact_mps": v, "speed_at_impact_kmh": v * 3.6})
+    return d
+
+
+def speed_label(doc) -> str:
+    """'speed at impact (frame N)' or 'speed at t = X s' for a motion.json."""
+    if doc.get("speed_at") == "impact" or ("speed_at" not in doc and doc.get("impact_frame") is not None):
+        return f"speed at impact (frame {doc.get('impact_frame')})"
+    return f"speed at t = {doc.get('speed_t_s', doc.get('t_impact_s', 0.0)):.3f} s"
+
+
 def motion_doc(res):
     """motion.json keys for a case without a vehicle block."""
     m = res["measured"]
     curve = m.curve_doc("m")
-    direction = np.round(res["direction"], 4).tolist()
-    curve["definition"] = "displacement along the track's principal direction " + str(direction)
-    return {"reference_point": res["point"], "t_impact_s": res["t_eval"], "impact_frame": None,
-            "speed_at_impact_mps": res["speed_mps"], "speed_ci95_mps": res["ci95_mps"],
-            "speed_at_impact_kmh": res["speed_mps"] * 3.6,
+    curve["definition"] = f"distance of {res['point']} along its fitted path (m)"
+    return {"reference_point": res["point"], **speed_keys(res["speed_mps"], res["ci95_mps"], res["t_eval"],
+                                                          res.get("impact_frame")),
             "speed_definition": res["definition"], "speed_uncertainty": res["uncertainty"],
-            "speed_series": {"definition": f"speed of {res['point']} along its track at each tracked frame, m/s, 95 % "
-                                           "interval",
+            "speed_series": {"definition": f"speed of {res['point']} along its fitted path at each tracked frame, m/s, "
+                                           "95 % interval",
                              **{("speed_mps" if k == "value" else k): v for k, v in res["series"].items()}},
+            "path": {**res["path"].describe(), "frame": [int(f) for f in res["frames_all"]],
+                     "t_s": [float(x) for x in res["t_s"]], "distance_m": [float(x) for x in res["distance_m"]]},
             "curves": {"x": curve}}
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -199,6 +230,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     else:
         res = along_track(case, geo, ref, conf, timing)
         doc.update(motion_doc(res))
+        warnings += res["warnings"]
     doc["timing"] = timing.report
     free = _free_bodies(case, geo, tr, conf, timing)
     if free:
@@ -257,16 +289,18 @@ def _vehicle(case, geo, tr, ref, conf, timing):
         definition = f"dX/dt of {ref} at the impact frame {case.impact_frame} ({mx.fit.label})"
     else:
         t_imp = float(t[0])
-        definition = f"dX/dt of {ref} at the first tracked frame ({mx.fit.label})"
+        definition = (f"dX/dt of {ref} at t = {t_imp:.4f} s, the first tracked frame (no impact frame given; "
+                      f"{mx.fit.label})")
     v, tot, comp = mx.std_components([t_imp], 1)
     v, tot = float(v[0]), float(tot[0])
     # per-candidate speed at impact, for the score table
     for row in curves["x"]["selection"]["scores"]:
-        row["speed_at_impact_mps"] = float(mx.sel.fits[row["label"]](np.array([t_imp]), 1)[0])
+        row["speed_mps"] = float(mx.sel.fits[row["label"]](np.array([t_imp]), 1)[0])
+        if case.impact_frame is not None:
+            row["speed_at_impact_mps"] = row["speed_mps"]
     series = derivative_series(mx, d["frame"], t)
     doc = {
-        "reference_point": ref, "t_impact_s": t_imp, "impact_frame": case.impact_frame,
-        "speed_at_impact_mps": v, "speed_ci95_mps": [v - Z95 * tot, v + Z95 * tot], "speed_at_impact_kmh": v * 3.6,
+        "reference_point": ref, **speed_keys(v, [v - Z95 * tot, v + Z95 * tot], t_imp, case.impact_frame),
         "speed_definition": definition,
         "speed_uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                               "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
@@ -405,8 +439,8 @@ def register(sub):
     def describe(path, args):
         d = RunDir(Path(path).parent).read_motion()
         lo, hi = d["speed_ci95_mps"]
-        lines = [f"speed {d['speed_at_impact_mps']:.3f} m/s ({d['speed_at_impact_kmh']:.2f} km/h), 95% [{lo:.3f}, "
-                 f"{hi:.3f}] m/s -> {path}"]
+        lines = [f"{speed_label(d)}: {d['speed_mps']:.3f} m/s ({d['speed_kmh']:.2f} km/h), "
+                 f"95% [{lo:.3f}, {hi:.3f}] m/s -> {path}"]
         for k, c in d.get("curves", {}).items():
             sel = c.get("selection")
             if sel:
@@ -417,6 +451,6 @@ def register(sub):
         lines += ["  " + g["message"] for g in d.get("gravity_check", {}).values() if "message" in g]
         return "\n".join(lines)
 
-    stage_command(sub, "motion",
-                  "fit X/Z/pitch with model selection, speed at impact with 95%% interval -> motion.json",
+    stage_command(sub, "motion", "fit X/Z/pitch (or the distance along the path) with model selection, speed at "
+                  "impact or at t with 95%% interval -> motion.json",
                   main, describe)

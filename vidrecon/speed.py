@@ -3,11 +3,13 @@
   speed between two frames   distance between the tracked positions in frames A and B over the
                              (re-timed) time between them -- the seed 001 method (6.628 m over 9
                              frames at 25 fps = 18.41 m/s), here with a 95 % interval;
-  speed along the track      the point's displacement along its principal direction fitted with
-                             the model chosen by cross-validation (constant speed, polynomials,
-                             smoothing spline, braking) and differentiated: at the impact frame
-                             when the case has one, else at the middle of the track; at every
-                             tracked frame in `speed_series`.
+  speed along the track      the point's distance along its fitted path (vidrecon.path: arc
+                             length, so a turning track is not under-read; a warning when the
+                             heading turns more than heading_warn_deg) fitted with the model
+                             chosen by cross-validation (constant speed, polynomials, smoothing
+                             spline, braking) and differentiated: at the impact frame when the
+                             case has one, else at the middle of the track ("speed at t"); at
+                             every tracked frame in `speed_series`.
 
 Frame timing (duplicated and dropped frames, re-timing): vidrecon.timing.
 
@@ -31,7 +33,6 @@ from vidrecon.outputs import provenance
 from vidrecon.rundir import RunDir
 from vidrecon.timing import Timing, prepare_timing  # noqa: F401 (re-exported)
 from vidrecon.uncertainty import Geometry
-
 
 # --------------------------------------------------------------------------------------------
 
@@ -110,11 +111,13 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
            "settings": conf, "point": ref, "timing": timing.report,
            "along_track": {"speed_mps": res["speed_mps"], "speed_kmh": res["speed_mps"] * 3.6,
                            "ci95_mps": res["ci95_mps"],
-                           "t_s": res["t_eval"], "definition": res["definition"], "model": m.fit.label,
+                           "t_s": res["t_eval"], "speed_at": "impact" if case.impact_frame is not None else "t",
+                           "definition": res["definition"], "model": m.fit.label,
                            "frames": res["frames"], "uncertainty": res["uncertainty"],
                            "curve": m.curve_doc("m")},
            "speed_series": {k if k != "value" else "speed_mps": v for k, v in res["series"].items()},
-           "warnings": timing.warnings}
+           "path": res["path"].describe(),
+           "warnings": timing.warnings + res["warnings"]}
     if frames:
         doc["between_frames"] = pair_speed(geo, ref, timing, res, int(frames[0]), int(frames[1]))
     return rd.write_speed(doc)

@@ -55,7 +55,9 @@ def collect(res: dict, conf: dict, ev: dict, motion_info: dict, table, run, join
             out.append(
                 f"vehicle motion extrapolated past the table's last row (t = {t_end:.4f} s, {rel:.4f} s after the "
                 f"first contact) with the last velocity"
-                + (f" and {table.decel_after_mps2:g} m/s^2 deceleration" if table.decel_after_mps2 > 0 else "")
+                + (f" and {table.decel_after_mps2:g} m/s^2 deceleration"
+                   + (f" from {table.brake_onset_after_s:g} s after it" if table.brake_onset_after_s > 0 else "")
+                   if table.decel_after_mps2 > 0 else "")
                 + (f"; events in the extrapolated part: {', '.join(after)}" if after else "")
             )
     if not P["joint_angles_deg"]:

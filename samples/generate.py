@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from samples.render import (  # noqa: E402
-    Checker2, Disc, Layer, Polygon, Quadrant, Smooth, covered, rect, render_layer, render_layer_fine, segment,
+    Checker2, Disc, Layer, Polygon, Quadrant, Smooth, covered, rect, render_layer, render_layer_fine, render_rolling, segment,
 )
 from vidrecon.camera import Camera  # noqa: E402
 from vidrecon.outputs import dumps_json, write_bytes_atomic  # noqa: E402
@@ -80,6 +80,10 @@ class StagedSpec:
     tune: str | None = None  # x264 tune, e.g. "grain": keeps the sensor noise that crf alone smooths away
     occluder: tuple | None = None  # (x_m, y_m, width_m, height_m): a dark post standing in front of the vehicle
     track_static: bool = False  # also list the floor and pole targets as `body: static` track points
+    # effects the case does not declare (issue 12); at these defaults the output is byte-identical
+    rolling_shutter_s_per_row: float = 0.0  # row v of a frame is exposed at t + v * this (s); 0 = global shutter
+    camera_motion: tuple | None = None  # (yaw_rate_radps, tilt_amp_rad, tilt_hz): the camera turns about its centre
+    debris_vy_mps: float = 0.0  # depth (+Y, away from the camera) velocity of the debris after release (m/s)
 
 
 # spec fields left out of truth.json while at their default (keeps older samples byte-identical)
@@ -179,6 +183,24 @@ def pedestrian_layer(spec, t):
     return Layer("pedestrian", origin, EX.copy(), EZ.copy(), shapes)
 
 
+def head_world(spec, t):
+    """World centre of the head (forehead target) at time t."""
+    ppx, ppz, psi = pedestrian_state(spec, t)
+    hh = head_offset(spec)
+    return np.array([ppx - hh * np.sin(psi), spec.ped_y, ppz + hh * np.cos(psi)])
+
+
+def _exposed(cam, world_at, t, s_per_row):
+    """Pixel where a moving point is seen in the frame at t: with a rolling shutter its row v is
+    exposed at t + v * s_per_row (fixed point, 3 iterations); None for a global shutter."""
+    if not s_per_row:
+        return None
+    p = cam.project(world_at(t))[0]
+    for _ in range(3):
+        p = cam.project(world_at(t + s_per_row * p[1]))[0]
+    return p
+
+
 def debris_state(spec, t):
     """Debris centre world (3,) and marker angle (rad) at time t: rides rigidly on the vehicle until
     release, then ballistic under gravity_mps2 with a constant spin."""
@@ -193,7 +215,7 @@ def debris_state(spec, t):
     vx, vz = v0[0] + spec.debris_velocity_mps[0], v0[2] + spec.debris_velocity_mps[1]
     tau = t - tr
     a0 = -float(staged_vehicle_pose(spec, tr)[2])
-    return (np.array([w0[0] + vx * tau, y, w0[2] + vz * tau - 0.5 * spec.gravity_mps2 * tau**2]),
+    return (np.array([w0[0] + vx * tau, y + spec.debris_vy_mps * tau, w0[2] + vz * tau - 0.5 * spec.gravity_mps2 * tau**2]),
             a0 + spec.debris_spin_radps * tau)
 
 
@@ -281,31 +303,74 @@ def staged_camera(spec):
                           spec.camera_target, dist=[spec.k1, spec.k2, 0, 0, 0], width=spec.width, height=spec.height)
 
 
+def camera_rotation(spec, t):
+    """Camera turn at time t (camera_motion): yaw about the image's vertical axis and tilt about its
+    horizontal axis (rad), relative to the first frame."""
+    if spec.camera_motion is None:
+        return 0.0, 0.0
+    rate, amp, hz = spec.camera_motion
+    return rate * t, amp * np.sin(2 * np.pi * hz * t)
+
+
+def staged_camera_at(spec, cam0, t):
+    """The camera at time t: cam0 turned about its own centre by camera_rotation(t)."""
+    import cv2
+
+    yaw, tilt = camera_rotation(spec, t)
+    if yaw == 0 and tilt == 0:
+        return cam0
+    Rd = cv2.Rodrigues(np.array([tilt, 0.0, 0.0]))[0] @ cv2.Rodrigues(np.array([0.0, yaw, 0.0]))[0]
+    R = Rd @ cam0.R
+    c = cam0.position
+    return RenderCamera(cam0.fx, cam0.fy, cam0.cx, cam0.cy, dist=cam0.dist, rvec=cv2.Rodrigues(R)[0].ravel(), tvec=-R @ c,
+                        width=cam0.width, height=cam0.height)
+
+
 def render_staged(spec: StagedSpec, out: Path, progress=True):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(spec.seed)
-    cam = staged_camera(spec)
+    cam = cam0 = staged_camera(spec)
     static_layers, refs = staged_static_layers(spec)
     occ = occluder_layer(spec)
     front = [occ] if occ is not None else []  # layers drawn in front of everything else
-    bg = np.zeros((spec.height, spec.width))
-    for L in static_layers:
-        render_layer_fine(bg, cam, L)
+    bg0 = np.zeros((spec.height, spec.width))
+    moving_cam = spec.camera_motion is not None
+    rs = float(spec.rolling_shutter_s_per_row)
+    if moving_cam:  # the background is re-rendered per frame; smooth shading needs no supersampling
+        for L in static_layers:
+            L.supersample = 1
+    else:
+        for L in static_layers:
+            render_layer_fine(bg0, cam, L)
     times = np.arange(spec.frames) / spec.fps
     frames = []
     names = list(MARKERS) + ["head"] + (["debris"] if spec.debris else [])
     truth_pts = {n: {"world": [], "px": [], "visible": []} for n in names + list(refs)}
     ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)])
+    cam_rot = []
     for i, t in enumerate(times):
         veh = vehicle_layer(spec, t)
         ped = pedestrian_layer(spec, t)
-        img = bg.copy()
-        render_layer_fine(img, cam, ped)
-        render_layer_fine(img, cam, veh)
         deb = [debris_layer(spec, t)] if spec.debris else []
-        for L in deb:  # in front of the vehicle side
-            render_layer_fine(img, cam, L)
+        if moving_cam:
+            cam = staged_camera_at(spec, cam0, t)
+            cam_rot.append(list(camera_rotation(spec, t)))
+            img = np.zeros_like(bg0)
+            for L in static_layers:
+                render_layer_fine(img, cam, L)
+        else:
+            img = bg0.copy()
+        if rs > 0:
+            render_rolling(img, cam, lambda tt: pedestrian_layer(spec, tt), t, rs)
+            render_rolling(img, cam, lambda tt: vehicle_layer(spec, tt), t, rs)
+            if spec.debris:  # in front of the vehicle side
+                render_rolling(img, cam, lambda tt: debris_layer(spec, tt), t, rs)
+        else:
+            render_layer_fine(img, cam, ped)
+            render_layer_fine(img, cam, veh)
+            for L in deb:  # in front of the vehicle side
+                render_layer_fine(img, cam, L)
         for L in front:
             render_layer(img, cam, L)
         img += rng.normal(0, spec.noise_sigma, img.shape)
@@ -317,16 +382,16 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
             if front:  # hidden as soon as the occluder touches the target disc (+1.5 px margin)
                 r_px = MARKER_R * spec.f_px / cam.depth(w[None])[0] + 1.5
                 vis = not covered(cam, front, cam.project(w)[0] + np.vstack([[0, 0], r_px * ring])).any()
-            _add_truth(truth_pts[n], cam, w, vis)
+            _add_truth(truth_pts[n], cam, w, vis, px=_exposed(cam, lambda tt, ab=ab: vehicle_local_to_world(spec, tt, ab), t, rs))
         ppx, ppz, psi = pedestrian_state(spec, t)
-        hh = head_offset(spec)
-        wh = np.array([ppx - hh * np.sin(psi), spec.ped_y, ppz + hh * np.cos(psi)])
+        wh = head_world(spec, t)
         hp = cam.project(wh)[0]
         vis = not covered(cam, [veh] + deb + front, hp + 6 * ring).any()
-        _add_truth(truth_pts["head"], cam, wh, vis, angle_rad=psi)
+        _add_truth(truth_pts["head"], cam, wh, vis, angle_rad=psi, px=_exposed(cam, lambda tt: head_world(spec, tt), t, rs))
         if spec.debris:
             wd, ang = debris_state(spec, t)
-            _add_truth(truth_pts["debris"], cam, wd, True, angle_rad=ang)
+            _add_truth(truth_pts["debris"], cam, wd, True, angle_rad=ang,
+                       px=_exposed(cam, lambda tt: debris_state(spec, tt)[0], t, rs))
         for n, (layer, w, _) in refs.items():
             rp = cam.project(w)[0]
             vis = not covered(cam, [veh, ped] + deb + front, rp + 8 * ring).any()
@@ -343,13 +408,21 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
     v_imp = (p0(t_imp + h) - p0(t_imp - h)) / (2 * h)
     truth = {
         "kind": "staged", "spec": _spec_dict(spec), "fps": spec.fps, "frames": spec.frames, "t_s": times.tolist(),
-        "camera": cam.to_dict(),
+        "camera": cam0.to_dict(),
         "impact_frame": spec.impact_frame, "t_impact_s": t_imp,
         "speed_at_impact_mps": float(v_imp[0]),
         "vehicle": {"pitch_centre_local_m": PITCH_CENTRE, "x_m": x.tolist(), "z_m": z.tolist(), "pitch_rad": (th - th[0]).tolist(),
                     "markers_local_m": MARKERS, "polygon_local_m": VEH_POLY},
         "points": truth_pts,
     }
+    if moving_cam:
+        truth["camera_rotation_rad"] = {"definition": "[yaw, tilt] of the camera at each frame relative to frame 0 "
+                                                      "(about its image-vertical and image-horizontal axes)", "per_frame": cam_rot}
+    if rs > 0:
+        truth["rolling_shutter_s_per_row"] = rs
+    if spec.debris and spec.debris_vy_mps:
+        truth["debris_vy_mps"] = spec.debris_vy_mps
+    cam = cam0  # picks and the case refer to the first frame's camera
     # the case: what a user knows
     ref_entries = []
     for n, (layer, w, _) in refs.items():
@@ -393,6 +466,8 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
         "impact_frame": spec.impact_frame,
         "pedestrian": {"height_m": spec.ped_height_m, "mass_kg": spec.ped_mass_kg},
     }
+    if case["camera"]["dist"] is None and spec.case_distortion == "none":  # the case (wrongly) states an ideal lens
+        case["camera"]["dist"] = [0, 0, 0, 0, 0]
     if case["camera"]["dist"] is None:  # a lens with unknown distortion: the tool must estimate it
         del case["camera"]["dist"]
         if spec.case_distortion is not None:
@@ -550,9 +625,10 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
 
 
 # ---------------------------------------------------------------------------------------------
-def _add_truth(d, cam, w, vis, angle_rad=None):
+def _add_truth(d, cam, w, vis, angle_rad=None, px=None):
+    """world at the frame time; px where it is seen (with a rolling shutter: at its row's exposure)."""
     d["world"].append([float(c) for c in w])
-    d["px"].append([float(c) for c in cam.project(w)[0]])
+    d["px"].append([float(c) for c in (cam.project(w)[0] if px is None else px)])
     d["visible"].append(bool(vis))
     if angle_rad is not None:
         d.setdefault("angle_rad", []).append(float(angle_rad))
@@ -562,7 +638,8 @@ def _r(px):
     return [round(float(px[0]), 2), round(float(px[1]), 2)]
 
 
-_LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False}  # recorded only when set
+_LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "rolling_shutter_s_per_row": 0.0,
+                 "camera_motion": None, "debris_vy_mps": 0.0}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -608,6 +685,13 @@ def main(argv=None):
     p.add_argument("--noise", type=float, help="sensor noise sigma (grey levels, default 2)")
     p.add_argument("--occluder", help="staged: x,y,width,height (m) of a dark post in front of the vehicle")
     p.add_argument("--track-static", action="store_true", help="staged: also track the floor and pole targets (body static)")
+    p.add_argument("--fps", type=float, help="staged: frame rate (default 250)")
+    p.add_argument("--case-distortion", help="staged with --k1/--k2: the lens model the case states (none: an ideal lens, "
+                   "wrongly; default k1k2)")
+    p.add_argument("--rolling-shutter", type=float, default=0.0, help="staged: row read-out time (s per row)")
+    p.add_argument("--camera-motion", help="staged: yaw_rate_radps,tilt_amp_rad,tilt_hz (camera turning about its centre)")
+    p.add_argument("--debris-velocity", help="staged --debris: vx,vz (m/s) relative to the vehicle at release (default -1.5,3)")
+    p.add_argument("--debris-vy", type=float, default=0.0, help="staged --debris: depth velocity after release (m/s, +Y)")
     p.add_argument("--drop", default="", help="CCTV: comma-separated source frames missing from the recording")
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
     a = p.parse_args(argv)
@@ -624,6 +708,16 @@ def main(argv=None):
         if a.occluder:
             spec.occluder = tuple(float(x) for x in a.occluder.split(","))
         spec.track_static = a.track_static
+        if a.fps:
+            spec.fps = a.fps
+        if a.case_distortion:
+            spec.case_distortion = None if a.case_distortion == "auto" else a.case_distortion
+        spec.rolling_shutter_s_per_row = a.rolling_shutter
+        if a.camera_motion:
+            spec.camera_motion = tuple(float(x) for x in a.camera_motion.split(","))
+        spec.debris_vy_mps = a.debris_vy
+        if a.debris_velocity:
+            spec.debris_velocity_mps = tuple(float(x) for x in a.debris_velocity.split(","))
         _common_options(spec, a)
         render_staged(spec, Path(a.out))
     else:

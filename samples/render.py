@@ -200,13 +200,16 @@ def _image_bbox(cam, layer, shape_bbox, w, h, margin=3):
     return max(u0, 0), min(u1, w - 1), max(v0, 0), min(v1, h - 1)
 
 
-def render_layer(img, cam, layer, shapes=None, supersample=None):
-    """Composite `layer` (or a subset of its shapes) onto float image `img` in place."""
+def render_layer(img, cam, layer, shapes=None, supersample=None, rows=None):
+    """Composite `layer` (or a subset of its shapes) onto float image `img` in place; `rows`
+    (v0, v1) limits it to those image rows (inclusive), for a rolling-shutter render."""
     h, w = img.shape
     shapes = layer.shapes if shapes is None else shapes
     s = supersample or layer.supersample
     sub = Layer(layer.name, layer.origin, layer.axis_a, layer.axis_b, shapes)
     u0, u1, v0, v1 = _image_bbox(cam, sub, sub.bbox(), w, h)
+    if rows is not None:
+        v0, v1 = max(v0, rows[0]), min(v1, rows[1])
     if u1 < u0 or v1 < v0:
         return
     offs = (np.arange(s) + 0.5) / s - 0.5
@@ -228,14 +231,28 @@ def render_layer(img, cam, layer, shapes=None, supersample=None):
         region += AV
 
 
-def render_layer_fine(img, cam, layer, fine_types=(Quadrant, Checker2), fine=16):
+def render_layer_fine(img, cam, layer, fine_types=(Quadrant, Checker2), fine=16, rows=None):
     """Render a layer: coarse shapes at the layer's supersampling, then small targets at `fine`."""
     coarse = [s for s in layer.shapes if not isinstance(s, fine_types)]
     if coarse:
-        render_layer(img, cam, layer, coarse)
+        render_layer(img, cam, layer, coarse, rows=rows)
     for s in layer.shapes:
         if isinstance(s, fine_types):
-            render_layer(img, cam, layer, [s], supersample=fine)
+            render_layer(img, cam, layer, [s], supersample=fine, rows=rows)
+
+
+def render_rolling(img, cam, layer_at, t0, s_per_row, margin=4):
+    """Rolling-shutter render of a moving layer: image row v shows `layer_at(t0 + v * s_per_row)`
+    (row 0 exposed at t0, read out top to bottom). Exact per row; the sub-rows of one row share
+    its time (an error of s_per_row / 2 at most)."""
+    h, w = img.shape
+    v_lo, v_hi = h, -1
+    for tt in (t0, t0 + (h - 1) * s_per_row):
+        L = layer_at(tt)
+        _, _, v0, v1 = _image_bbox(cam, L, L.bbox(), w, h)
+        v_lo, v_hi = min(v_lo, v0), max(v_hi, v1)
+    for v in range(max(0, v_lo - margin), min(h - 1, v_hi + margin) + 1):
+        render_layer_fine(img, cam, layer_at(t0 + v * s_per_row), rows=(v, v))
 
 
 def covered(cam, layers, px_list):

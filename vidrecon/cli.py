@@ -16,6 +16,7 @@ COMMANDS = [
     "vidrecon.speed",
     "vidrecon.log",
     "vidrecon.report",
+    "vidrecon.diagnose",
     "vidrecon.pipeline",
     "vidrecon.lens",
     "vidrecon.picker.cli",

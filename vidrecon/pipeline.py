@@ -18,7 +18,7 @@ from vidrecon.config import stage_config
 from vidrecon.outputs import read_json
 from vidrecon.video import open_video
 
-STAGES = ("calibrate", "track", "motion", "log", "report")
+STAGES = ("calibrate", "track", "motion", "log", "report", "diagnose")
 
 
 def load_pipeline(path) -> tuple[tuple, dict]:

@@ -1,0 +1,414 @@
+"""Stage `diagnose`: close the loop -- measure the residual of the declared model at each level,
+trace it to an effect the model lacks, add the effect, re-run the stages it changes and report
+the error before and after.
+
+    vidrecon diagnose CASE --out DIR      (after calibrate, track[, motion]; the last stage of `run`)
+
+The declared model is what the case states: its lens (or an ideal one), the nominal frame times,
+the paper's polynomials for the vehicle (X degree_x, Z degree_z, pitch degree_pitch of the
+motion config; the track of a CCTV point with degree_x), every point in its declared plane, a
+global shutter, a static camera, free bodies in free flight under g. Effects (vidrecon/effects/,
+one module each with its signature, parameters, fit and test) are tried level by level:
+
+    image   camera_motion, lens_distortion     -> calibrate re-run, tracks corrected
+    timing  frame_timing, rolling_shutter, out_of_plane  (free bodies: the competing alternatives
+            of vidrecon.effects.ballistic)    -> tracks re-timed / corrected
+    motion  vehicle_braking                    -> motion re-run with the braking model
+
+An effect is added only when it earns its place (held-out-free information criterion with the
+sample count corrected for serial correlation, or calibrate's F-test for the lens; thresholds in
+vidrecon/defaults/diagnose.toml). A residual that stays structured (trend, step, periodic) is
+reported as `unexplained` with its shape -- it is never absorbed into a higher polynomial degree.
+
+Writes DIR/diagnosis.json ({"effects": [{"name", "params", "evidence"}], "residual_before",
+"residual_after", "speed", "stages_rerun", ...}), DIR/diagnosis.png (before/after) and the
+re-run stages' outputs in DIR/diagnose/ (declared/: the declared model; final/: with the effects).
+"""
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from vidrecon.case import load_case
+from vidrecon.config import stage_config
+from vidrecon.effects import Finding, rms
+from vidrecon.effects.context import Context
+from vidrecon.errors import VidreconError
+from vidrecon.outputs import dumps_json, provenance, read_json, write_bytes_atomic, write_csv_atomic, write_json_atomic
+
+
+# --------------------------------------------------------------------------------------------
+# the declared model's motion settings
+# --------------------------------------------------------------------------------------------
+def declared_motion_conf(mconf: dict, braking=False, retime=False) -> dict:
+    """motion config of the declared model: the fixed polynomial degrees, nominal frame times."""
+    c = dict(mconf)
+    dx, dz, dp = int(c["degree_x"]), int(c["degree_z"]), int(c["degree_pitch"])
+    c.update({"selection": "cv", "candidates_x": ["braking"] if braking else [f"poly:{dx}-{dx}"],
+              "candidates_z": [f"poly:{dz}-{dz}"], "candidates_pitch": [f"poly:{dp}-{dp}"],
+              "candidates_track": ["braking"] if braking else [f"poly:{dx}-{dx}"], "candidates_free": ["flight"],
+              "retime": bool(retime)})
+    return c
+
+
+# --------------------------------------------------------------------------------------------
+# run folders for the re-runs
+# --------------------------------------------------------------------------------------------
+def _write_case(ctx, folder: Path, edits: dict) -> Path:
+    """A copy of the case in `folder` with the video path made absolute and `edits` applied."""
+    doc = copy.deepcopy(ctx.case_doc)
+    doc["video"] = str(Path(ctx.case.video).resolve())
+    if isinstance(doc.get("camera"), str) or (ctx.case.camera and "profile" in (ctx.case.camera or {})):
+        doc["camera"] = {k: v for k, v in ctx.case.camera.items() if k != "profile"}
+    if "distortion" in edits:
+        cam = doc.get("camera") or {}
+        cam.pop("dist", None)
+        doc["camera"] = cam
+        doc.setdefault("calibration", {})["distortion"] = edits["distortion"]
+    if "fps" in edits:
+        doc["fps"] = float(edits["fps"])
+    for name, px in edits.get("reference_px", {}).items():
+        for r in doc.get("reference_points", []):
+            if r["name"] == name and r.get("px") is not None:
+                r["px"] = [round(float(px[0]), 3), round(float(px[1]), 3)]
+    folder.mkdir(parents=True, exist_ok=True)
+    return write_bytes_atomic(folder / "case.json", dumps_json(doc).encode())
+
+
+def _write_tracks(ctx, folder: Path, tracks: dict, cam, note: str) -> Path:
+    from vidrecon.track import HEADER
+
+    rows = []
+    for tp in ctx.case.track:
+        d = tracks.get(tp.name)
+        if d is None or len(d["frame"]) == 0:
+            continue
+        W = cam.backproject_to_plane(np.column_stack([d["u"], d["v"]]), tp.plane)
+        for i in range(len(d["frame"])):
+            g = (lambda k: d[k][i] if k in d else np.nan)
+            rows.append([tp.name, int(d["frame"][i]), f"{d['t'][i]:.6f}", f"{d['u'][i]:.4f}", f"{d['v'][i]:.4f}",
+                         f"{W[i, 0]:.5f}", f"{W[i, 1]:.5f}", f"{W[i, 2]:.5f}", f"{g('quality'):.4f}",
+                         f"{g('u_std'):.4f}", f"{g('v_std'):.4f}", int(d["n_runs"][i]) if "n_runs" in d else 1])
+    comments = [f"vidrecon tracks corrected by diagnose: {note}",
+                "targets: " + ", ".join(f"{n}={k}" for n, k in ctx.kinds.items()),
+                "u,v px (OpenCV), t s, x,y,z m on each point's plane (see the stage `track`)"]
+    return write_csv_atomic(folder / "tracks.csv", HEADER, rows, comments)
+
+
+class _Quiet:
+    def __enter__(self):
+        self._err = sys.stderr
+        sys.stderr = open("/dev/null", "w")  # noqa: SIM115
+
+    def __exit__(self, *a):
+        sys.stderr.close()
+        sys.stderr = self._err
+
+
+def _motion(ctx, case_path, folder, mconf, video):
+    from vidrecon import motion
+
+    with _Quiet():
+        return read_json(motion.main(mconf, case_path, folder, video=video))
+
+
+# --------------------------------------------------------------------------------------------
+# residuals per level
+# --------------------------------------------------------------------------------------------
+def _poly_rms_mm(t, y, deg):
+    if len(t) < deg + 3:
+        return None
+    tt = (t - t.mean()) / max(np.ptp(t), 1e-12)
+    return 1000 * rms(y - np.polyval(np.polyfit(tt, y, deg), tt))
+
+
+def level_residuals(ctx, braking=None, flight_alt=None, static_after=None, motion_doc=None) -> dict:
+    """Residual of the model at each level, in its unit: image px, timing/motion mm, speed m/s."""
+    from vidrecon.effects.ballistic import flights
+    from vidrecon.effects.frame_timing import _along
+
+    mc = ctx.motion_conf
+    out = {"image": {"unit": "px", "reference_points_rms_px": float(ctx.calib["rms_px"])}, "motion": {"unit": "mm"}}
+    st = ctx.cache.get("static_rms_px") if static_after is None else static_after
+    if st is not None:
+        out["image"]["static_points_rms_px"] = float(st)
+    ref = ctx.vehicle_ref
+    if ref is not None:
+        d = ctx.tracks[ref]
+        W = ctx.world(ref)
+        if ctx.case.vehicle:
+            if braking is not None:
+                out["motion"]["vehicle_x_rms_mm"] = braking
+            else:
+                out["motion"]["vehicle_x_rms_mm"] = _poly_rms_mm(d["t"], W[:, 0], int(mc["degree_x"]))
+            out["motion"]["vehicle_z_rms_mm"] = _poly_rms_mm(d["t"], W[:, 2], int(mc["degree_z"]))
+        else:
+            out["motion"]["track_rms_mm"] = braking if braking is not None else _poly_rms_mm(d["t"], _along(W), int(mc["degree_x"]))
+    for n, ff in flights(ctx).items():
+        if ff.ok:
+            alt = (flight_alt or {}).get(n, "declared")
+            out["motion"][f"{n}_flight_rms_mm"] = ff.residual_mm(alt)
+            out["image"][f"{n}_flight_rms_px"] = rms(ff.fits[alt].fun)
+    if motion_doc is not None:
+        out["speed"] = {"unit": "m/s", "speed_at_impact_mps": motion_doc["speed_at_impact_mps"],
+                        "ci95_mps": motion_doc["speed_ci95_mps"], "definition": motion_doc.get("speed_definition")}
+        for q, c in (motion_doc.get("check_points") or {}).items():
+            if "rms_mm" in c:
+                out["motion"][f"check_point_{q}_rms_mm"] = float(np.hypot(c["rms_mm"]["x"], c["rms_mm"]["z"]))
+    return out
+
+
+def _static_declared_rms(static):
+    """RMS (px) of static points about their mean position (the declared static camera)."""
+    r = [np.column_stack([d["u"] - d["u"].mean(), d["v"] - d["v"].mean()]) for d in static.values() if len(d["u"]) > 1]
+    return rms(np.concatenate(r)) if r else None
+
+
+# --------------------------------------------------------------------------------------------
+def _claimed(items):
+    out = []
+    for f in items if isinstance(items, list) else [items]:
+        if f is not None:
+            out.append(f)
+    return out
+
+
+def diagnose(conf, case_path, out_dir, video=None, quiet=False):
+    """Run the diagnosis; returns (document, findings)."""
+    from vidrecon import calibrate
+    from vidrecon.effects import camera_motion, frame_timing, lens_distortion, out_of_plane, rolling_shutter, unexplained
+    from vidrecon.effects import vehicle_braking
+
+    out_dir = Path(out_dir)
+    work = out_dir / "diagnose"
+    if work.exists():
+        shutil.rmtree(work)
+    ctx0 = Context(conf, case_path, out_dir, video)
+    video = ctx0.video
+    tested, claimed, rerun = [], [], []
+    # --- declared model: its motion run ------------------------------------------------------
+    decl = work / "declared"
+    decl.mkdir(parents=True)
+    case_decl = _write_case(ctx0, decl, {})
+    shutil.copy(out_dir / "calibration.json", decl / "calibration.json")
+    _write_tracks(ctx0, decl, ctx0.tracks, ctx0.cam, "none (declared model)")
+    ctx0.cache["static_rms_px"] = _static_declared_rms(ctx0.static_tracks())
+    m_decl = _motion(ctx0, case_decl, decl, declared_motion_conf(ctx0.motion_conf), video)
+    before = level_residuals(ctx0, motion_doc=m_decl)
+
+    # --- image level -------------------------------------------------------------------------
+    found = _claimed(camera_motion.detect(ctx0, conf)) + _claimed(lens_distortion.detect(ctx0, conf))
+    tested += found
+    img = [f for f in found if f.claimed]
+    claimed += img
+    ctx = ctx0
+    static_after = None
+    if img:
+        edits, tracks = {}, {k: dict(v) for k, v in ctx0.tracks.items()}
+        static = {k: dict(v) for k, v in ctx0.static_tracks().items()}
+        for f in img:
+            if f.name == "camera_motion":
+                rot = f.apply["rotations"]
+                for d in list(tracks.values()) + list(static.values()):
+                    uv = camera_motion.stabilize(ctx0.cam, rot, d["frame"], np.column_stack([d["u"], d["v"]]))
+                    d["u"], d["v"] = uv[:, 0], uv[:, 1]
+                picks = {}
+                for r in ctx0.case.reference_points:
+                    if r.px is not None and r.frame in rot:
+                        picks[r.name] = camera_motion.stabilize(ctx0.cam, rot, [r.frame], r.px[None])[0]
+                edits["reference_px"] = picks
+                static_after = f.evidence["residual_after"]["static_points_rms_px"]
+            if f.name == "lens_distortion":
+                edits["distortion"] = f.apply["distortion"]
+        stage1 = work / "image"
+        case1 = _write_case(ctx0, stage1, edits)
+        with _Quiet():
+            calibrate.main(stage_config("calibrate", ctx0.case.config), case1, stage1, video=video)
+        rerun.append("calibrate")
+        cam1 = calibrate.load_calibration(stage1)[0]
+        _write_tracks(ctx0, stage1, tracks, cam1, ", ".join(f.name for f in img))
+        ctx = Context(conf, case1, stage1, video)
+        ctx.cache["static"] = static
+        ctx.cache["static_rms_px"] = static_after if static_after is not None else _static_declared_rms(static)
+
+    # --- timing / free bodies -------------------------------------------------------------------
+    found = []
+    for mod in (frame_timing, rolling_shutter, out_of_plane):
+        found += _claimed(mod.detect(ctx, conf))
+    tested += found
+    tim = [f for f in found if f.claimed]
+    claimed += tim
+    flight_alt = {}
+    if tim:
+        edits = {}
+        tracks = {k: dict(v) for k, v in ctx.tracks.items()}
+        for f in tim:
+            if f.name == "frame_timing" and "fps" in f.apply:
+                edits["fps"] = f.apply["fps"]
+                for d in tracks.values():
+                    d["t"] = (d["frame"] - 0) / f.apply["fps"] + 0.0
+            if f.name == "frame_timing" and f.apply.get("retime"):
+                from vidrecon.speed import prepare_timing
+
+                timing = prepare_timing(ctx.case, tracks, ctx.cam, dict(ctx.motion_conf, retime=True), video,
+                                        ctx.vehicle_ref, ctx.kinds)
+                tracks = timing.tracks
+            if f.name == "rolling_shutter":
+                for d in tracks.values():
+                    d["u"], d["v"] = rolling_shutter.correct_track(d, f.apply["s_per_row"])
+            body = f.params.get("body") if isinstance(f.params, dict) else None
+            if body:
+                flight_alt[body] = {"frame_timing": "time", "rolling_shutter": "rolling", "out_of_plane": "depth"}[f.name]
+        stage2 = work / "timing"
+        case2 = _write_case(ctx, stage2, edits) if edits else _write_case(ctx, stage2, {})
+        shutil.copy(ctx.out_dir / "calibration.json", stage2 / "calibration.json")
+        _write_tracks(ctx, stage2, tracks, ctx.cam, ", ".join(f.name for f in tim))
+        keep_static = ctx.cache.get("static"), ctx.cache.get("static_rms_px")
+        ctx_prev = ctx
+        ctx = Context(conf, case2, stage2, video)
+        ctx.cache["static"], ctx.cache["static_rms_px"] = keep_static
+        # the free bodies keep the fits that explained them (their tracks are corrected for the
+        # vehicle's sake; the body's own residual is the alternative's)
+        ctx.cache["flights"] = ctx_prev.cache.get("flights", {})
+
+    # --- motion level ----------------------------------------------------------------------------
+    found = _claimed(vehicle_braking.detect(ctx, conf))
+    tested += found
+    mot = [f for f in found if f.claimed]
+    claimed += mot
+    braking = bool(mot)
+
+    # --- final run with every effect -------------------------------------------------------------
+    final = work / "final"
+    case_f = _write_case(ctx, final, {})
+    shutil.copy(ctx.out_dir / "calibration.json", final / "calibration.json")
+    _write_tracks(ctx, final, ctx.tracks, ctx.cam, ", ".join(f.name for f in claimed) or "none")
+    m_final = _motion(ctx, case_f, final, declared_motion_conf(ctx.motion_conf, braking=braking), video)
+    if claimed:
+        rerun.append("motion")
+    b_after = mot[0].evidence["residual_after"]["vehicle_x_rms_mm"] if mot else None
+    if mot and not ctx.case.vehicle:
+        b_after = mot[0].evidence["residual_after"].get("track_rms_mm")
+    after = level_residuals(ctx, braking=b_after, flight_alt=flight_alt, static_after=static_after, motion_doc=m_final)
+
+    # --- what is left: unexplained structure --------------------------------------------------------
+    left = unexplained.detect(ctx, conf, braking=braking, flight_alt=flight_alt)
+    tested += left
+    claimed += [f for f in left if f.claimed]
+
+    doc = {
+        "provenance": provenance({"case": ctx0.case.path, "video": ctx0.case.video,
+                                  "calibration": out_dir / "calibration.json", "tracks": out_dir / "tracks.csv"}),
+        "declared_model": {
+            "lens": "as the case states" + (" (ideal)" if not np.any(ctx0.cam.dist) else ""),
+            "frame_times": f"nominal ({ctx0.fps_used:.4g} fps)", "shutter": "global", "camera": "static",
+            "vehicle": (f"polynomials X {ctx0.motion_conf['degree_x']}, Z {ctx0.motion_conf['degree_z']}, pitch "
+                        f"{ctx0.motion_conf['degree_pitch']} (seed 000 Appendix B)") if ctx0.case.vehicle else
+                       f"track polynomial of degree {ctx0.motion_conf['degree_x']}",
+            "points": "in their declared planes", "free_bodies": f"free flight under g = {conf['g_mps2']} m/s^2"},
+        "effects": [f.doc() for f in claimed],
+        "tested": [{"name": f.name, "claimed": f.claimed, "test": f.evidence.get("test", f.evidence.get("status"))}
+                   for f in tested],
+        "residual_before": before,
+        "residual_after": after,
+        "speed": {"declared_mps": m_decl["speed_at_impact_mps"], "declared_ci95_mps": m_decl["speed_ci95_mps"],
+                  "final_mps": m_final["speed_at_impact_mps"], "final_ci95_mps": m_final["speed_ci95_mps"],
+                  "final_kmh": m_final["speed_at_impact_mps"] * 3.6, "definition": m_final.get("speed_definition")},
+        "stages_rerun": sorted(set(rerun), key=["calibrate", "track", "motion"].index),
+        "outputs": {"declared": "diagnose/declared/", "final": "diagnose/final/"},
+        "summary": summary_line(claimed, before, after, m_decl, m_final),
+    }
+    if ctx0.cache.get("static_warning"):
+        doc["warnings"] = [ctx0.cache["static_warning"]]
+    return doc, claimed
+
+
+def summary_line(claimed, before, after, m_decl, m_final) -> str:
+    if not claimed:
+        s = "no effect found: the declared model explains the residuals"
+    else:
+        s = "effects: " + ", ".join(f.name + (f" ({f.params.get('shape')})" if f.name == "unexplained" else "") for f in claimed)
+    return s + (f"; speed {m_decl['speed_at_impact_mps']:.4f} -> {m_final['speed_at_impact_mps']:.4f} m/s")
+
+
+def plot(doc, path):
+    """Before/after bar chart of every residual (log scale) and the speed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels, b, a = [], [], []
+    for lvl in ("image", "motion"):
+        for k, v in doc["residual_before"].get(lvl, {}).items():
+            if k == "unit" or v is None:
+                continue
+            w = doc["residual_after"].get(lvl, {}).get(k)
+            if w is None:
+                continue
+            labels.append(k)
+            b.append(max(float(v), 1e-4))
+            a.append(max(float(w), 1e-4))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 1]})
+    y = np.arange(len(labels))
+    ax.barh(y - 0.2, b, 0.4, label="declared model", color="#c44")
+    ax.barh(y + 0.2, a, 0.4, label="with the effects found", color="#48c")
+    ax.set_yticks(y, labels, fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel("residual RMS (px or mm, as named)")
+    ax.legend(fontsize=8)
+    ax.set_title(doc["summary"][:110], fontsize=8)
+    sp = doc["speed"]
+    for i, (k, lab) in enumerate((("declared", "declared"), ("final", "final"))):
+        v = sp[f"{k}_mps"]
+        lo, hi = sp[f"{k}_ci95_mps"]
+        ax2.errorbar([i], [v], yerr=[[v - lo], [hi - v]], fmt="o", capsize=4)
+    ax2.set_xticks([0, 1], ["declared", "with effects"])
+    ax2.set_ylabel("speed at impact (m/s), 95 %")
+    fig.tight_layout()
+    from vidrecon.outputs import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+    return path
+
+
+def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
+    """Diagnose the run in out_dir; write out_dir/diagnosis.json (+ diagnosis.png) and return its path."""
+    case = load_case(case_path)
+    conf = conf or stage_config("diagnose", case.config)
+    out_dir = Path(out_dir)
+    for need in ("calibration.json", "tracks.csv"):
+        if not (out_dir / need).exists():
+            raise VidreconError(f"{out_dir / need}: not found; run `vidrecon calibrate` and `vidrecon track` first "
+                                "(or `vidrecon run`)")
+    doc, _ = diagnose(conf, case_path, out_dir, video)
+    path = write_json_atomic(out_dir / "diagnosis.json", doc)
+    if conf.get("plot", True):
+        plot(doc, out_dir / "diagnosis.png")
+    return path
+
+
+def format_report(doc) -> str:
+    L = [doc["summary"]]
+    for e in doc["effects"]:
+        ps = ", ".join(f"{k} {v['value']:.5g} [{v['ci95'][0]:.5g}, {v['ci95'][1]:.5g}] {v.get('unit', '')}"
+                       for k, v in e["params"].items() if isinstance(v, dict) and "ci95" in v)
+        rb, ra = e["evidence"].get("residual_before", {}), e["evidence"].get("residual_after", {})
+        rr = "; ".join(f"{k} {rb[k]:.4g} -> {ra.get(k, float('nan')):.4g}" for k in rb if isinstance(rb[k], (int, float)))
+        L.append(f"  {e['name']}: {ps}" + (f"; residual {rr}" if rr else ""))
+    L.append(f"  stages re-run: {', '.join(doc['stages_rerun']) or 'none'}")
+    return "\n".join(L)
+
+
+def register(sub):
+    from vidrecon.cli import stage_command
+
+    stage_command(sub, "diagnose", "trace residuals to effects the declared model lacks -> diagnosis.json", main,
+                  lambda path, args: f"{format_report(json.loads(Path(path).read_text()))}\n-> {path}")

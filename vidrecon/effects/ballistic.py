@@ -1,0 +1,172 @@
+"""Free-flight fits of a free body in pixels: the declared model and the three effects that bend
+a known motion law (shared by out_of_plane, rolling_shutter and frame_timing).
+
+A tracked point with body "free" flies, after its release, as
+    P(tau) = P0 + V tau + g_vec tau^2 / 2,     g_vec = (0, 0, -g)  (world m, s)
+and is seen at pixel project(P). Declared: P0 and V lie in the point's declared plane (4 in-plane
+parameters), tau = t - t_release with the nominal frame times, global shutter. Alternatives:
+  depth     P0 and V get a component along the plane normal (+2: offset_m, velocity_mps)
+  time      tau = c (t - t_release): the frame times are off by a factor (+1: c = fps_used / fps_true)
+  rolling   each row is exposed later: tau = t + r v - t_release (+1: r s/row, v the pixel row)
+The release time comes from a free-flight onset fit of the declared world Z (vidrecon.curves).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from vidrecon.curves import fit_onset
+from vidrecon.effects import earns, lag1, lsq_covariance, n_effective, param, rms
+
+ALTERNATIVES = {"depth": ("offset_m", "velocity_mps"), "time": ("time_factor",), "rolling": ("s_per_row",)}
+
+
+def plane_basis(plane):
+    n = np.asarray(plane[:3], float)
+    s = np.linalg.norm(n)
+    n, d = n / s, float(plane[3]) / s
+    ref = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 0, 1.0])
+    e1 = ref - (ref @ n) * n
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    return n * d, e1, e2, n
+
+
+class FreeFlight:
+    """Declared and alternative flight models of one free body (fits run on construction)."""
+
+    def __init__(self, name, track, plane, cam, g, dt_frame, height_px, conf):
+        self.name, self.cam, self.g = name, cam, float(g)
+        t_all = np.asarray(track["t"], float)
+        uv_all = np.column_stack([track["u"], track["v"]])
+        W = cam.backproject_to_plane(uv_all, plane)
+        self.ok = False
+        if len(t_all) < 12:
+            self.status = f"tracked in {len(t_all)} frames: too few for a flight fit"
+            return
+        try:
+            on = fit_onset(t_all, W[:, 2], np.ones(len(t_all)), "free_flight", g=None)
+        except Exception as e:  # noqa: BLE001 -- any failure means: no flight model
+            self.status = f"no flight onset: {e}"
+            return
+        ton = on.params["onset_s"]
+        ton = float(t_all[0]) if ton is None else float(ton)
+        keep = t_all > ton + 1.5 * dt_frame
+        if keep.sum() < 12:
+            self.status = f"{int(keep.sum())} samples after the release at {ton:.4f} s: too few"
+            return
+        self.t_release = ton
+        self.t, self.uv = t_all[keep], uv_all[keep]
+        self.frames = np.asarray(track["frame"])[keep]
+        self.p0, self.e1, self.e2, self.n = plane_basis(plane)
+        self.gv = np.array([0, 0, -self.g])
+        self.dt_frame, self.height = float(dt_frame), int(height_px)
+        self.conf = conf
+        self.ok = True
+        self.status = "fitted"
+        self._fit_all(W[keep])
+
+    # model ------------------------------------------------------------------------------
+    def _world(self, x, alt, v_row):
+        a, b, c, d = x[:4]
+        off = vel = 0.0
+        cf, r = 1.0, 0.0
+        if alt == "depth":
+            off, vel = x[4], x[5]
+        elif alt == "time":
+            cf = x[4]
+        elif alt == "rolling":
+            r = x[4]
+        tau = cf * (self.t + r * v_row - self.t_release)
+        P0 = self.p0 + a * self.e1 + b * self.e2 + off * self.n
+        V = c * self.e1 + d * self.e2 + vel * self.n
+        return P0 + tau[:, None] * V + 0.5 * tau[:, None] ** 2 * self.gv
+
+    def _res(self, x, alt):
+        return (self.cam.project(self._world(x, alt, self.uv[:, 1])) - self.uv).ravel()
+
+    def _fit_all(self, Wk):
+        tau = self.t - self.t_release
+        # initial in-plane parameters from the world positions on the declared plane
+        rel = Wk - self.p0 - 0.5 * tau[:, None] ** 2 * self.gv
+        A = np.column_stack([np.ones_like(tau), tau])
+        ca = np.linalg.lstsq(A, rel @ self.e1, rcond=None)[0]
+        cb = np.linalg.lstsq(A, rel @ self.e2, rcond=None)[0]
+        x0 = np.array([ca[0], cb[0], ca[1], cb[1]])
+        depth = float(np.median(self.cam.depth(Wk)))
+        r_max = 1.5 * self.dt_frame / max(self.height, 1)
+        # apparent gravity on the declared plane -> initial time factor
+        q = np.polyfit(tau, Wk[:, 2], 2)
+        c0 = float(np.sqrt(np.clip(-2 * q[0] / self.g, 1e-4, 1e4)))
+        self.fits = {}
+        decl = least_squares(self._res, x0, args=("declared",), method="lm", x_scale="jac")
+        self.fits["declared"] = decl
+        xd = decl.x
+        starts = {"depth": (np.r_[xd, 0.0, 0.0], ([-np.inf] * 4 + [-0.5 * depth, -50.0], [np.inf] * 4 + [0.5 * depth, 50.0])),
+                  "time": (np.r_[x0[:2], x0[2:] / c0, c0], ([-np.inf] * 4 + [1e-3], [np.inf] * 4 + [1e3])),
+                  "rolling": (np.r_[xd, 0.0], ([-np.inf] * 4 + [-r_max], [np.inf] * 4 + [r_max]))}
+        for alt, (xs, bounds) in starts.items():
+            xs = np.clip(xs, np.array(bounds[0]) + 1e-12, np.array(bounds[1]) - 1e-12)
+            self.fits[alt] = least_squares(self._res, xs, args=(alt,), bounds=bounds, x_scale="jac", method="trf")
+
+    # summary ----------------------------------------------------------------------------
+    def rho(self, alt):
+        r = self.fits[alt].fun.reshape(-1, 2)
+        return 0.5 * (lag1(r[:, 0]) + lag1(r[:, 1]))
+
+    def compare(self, threshold):
+        """Declared vs each alternative: rss, dBIC, passes, fitted parameters with intervals."""
+        d = self.fits["declared"]
+        rss0 = float(d.fun @ d.fun)
+        n = d.fun.size
+        out = {"declared": {"rms_px": rms(d.fun), "rss_px2": rss0, "parameters": 4}}
+        for alt, names in ALTERNATIVES.items():
+            f = self.fits[alt]
+            rss1 = float(f.fun @ f.fun)
+            rho = self.rho(alt)
+            dbic, ne, ok = earns(rss0, rss1, n, len(names), rho, threshold)
+            C = lsq_covariance(f.jac, f.fun, rho)
+            ps = {nm: (float(f.x[4 + i]), float(np.sqrt(max(C[4 + i, 4 + i], 0)))) for i, nm in enumerate(names)}
+            out[alt] = {"rms_px": rms(f.fun), "rss_px2": rss1, "parameters": 4 + len(names), "delta_bic": dbic,
+                        "n_eff": ne, "earns": ok, "fitted": ps,
+                        "bic": ne * np.log(max(rss1, 1e-300) / n) + (4 + len(names)) * np.log(ne)}
+        return out
+
+    def residual_mm(self, alt):
+        """RMS of the fit residual converted to mm at the body's depth (px x mm/px)."""
+        f = self.fits[alt]
+        W = self._world(f.x, alt, self.uv[:, 1])
+        mm_per_px = 1000.0 * float(np.median(self.cam.depth(W))) / self.cam.fx
+        return rms(f.fun) * mm_per_px
+
+
+def flights(ctx):
+    """FreeFlight of every tracked free body (cached on the context)."""
+    if "flights" in ctx.cache:
+        return ctx.cache["flights"]
+    out = {}
+    for tp in ctx.case.track:
+        if tp.body != "free" or tp.name not in ctx.tracks:
+            continue
+        out[tp.name] = FreeFlight(tp.name, ctx.tracks[tp.name], tp.plane, ctx.cam, ctx.conf["g_mps2"], ctx.dt_frame,
+                                  ctx.size[1], ctx.conf)
+    ctx.cache["flights"] = out
+    return out
+
+
+def best_alternative(ctx, threshold):
+    """{body: (comparison, best alternative name or None)}: the alternative with the lowest BIC
+    among those that earn their place."""
+    res = {}
+    for n, ff in flights(ctx).items():
+        if not ff.ok:
+            res[n] = ({"status": ff.status}, None)
+            continue
+        cmp_ = ff.compare(threshold)
+        ok = [a for a in ALTERNATIVES if cmp_[a]["earns"]]
+        best = min(ok, key=lambda a: cmp_[a]["bic"]) if ok else None
+        res[n] = (cmp_, best)
+    return res
+
+
+__all__ = ["FreeFlight", "flights", "best_alternative", "param", "n_effective"]

@@ -1,0 +1,97 @@
+"""What the effects read: the case, the calibration, the tracks and the video of one run folder."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from vidrecon.camera import Camera
+from vidrecon.case import load_case
+from vidrecon.config import stage_config
+from vidrecon.errors import VidreconError
+from vidrecon.outputs import read_json
+
+
+class Context:
+    """Inputs of a diagnosis (run folder `out_dir` after calibrate and track)."""
+
+    def __init__(self, conf, case_path, out_dir, video=None):
+        from vidrecon.motion import target_kinds
+        from vidrecon.track import load_tracks
+
+        self.conf = conf
+        self.case = load_case(case_path)
+        self.case_doc = json.loads(Path(self.case.path).read_text())
+        self.out_dir = Path(out_dir)
+        self.calib = read_json(self.out_dir / "calibration.json", "calibration.json")
+        self.cam = Camera.from_dict(self.calib["camera"])
+        self.tracks = load_tracks(self.out_dir)
+        self.kinds = target_kinds(self.out_dir, self.case)
+        self._video = video
+        self.size = tuple(self.calib.get("image_size_px") or (self.cam.width, self.cam.height))
+        self.cache = {}
+        self.motion_conf = stage_config("motion", self.case.config)
+        ts = np.concatenate([d["t"] for d in self.tracks.values()]) if self.tracks else np.zeros(1)
+        fr = np.concatenate([d["frame"] for d in self.tracks.values()]) if self.tracks else np.zeros(1)
+        if len(np.unique(fr)) < 2:
+            raise VidreconError("tracks.csv: fewer than two tracked frames: nothing to diagnose")
+        _, i = np.unique(fr, return_index=True)
+        self.dt_frame = float(np.median(np.diff(ts[i]) / np.diff(fr[i])))
+        self.fps_used = 1.0 / self.dt_frame
+
+    @property
+    def video(self):
+        if self._video is None:
+            from vidrecon.video import open_video
+
+            self._video = open_video(self.case.video, self.case.fps)
+        return self._video
+
+    @property
+    def vehicle_ref(self) -> str | None:
+        """The point whose speed the run reports (vehicle reference, else the speed point)."""
+        if self.case.vehicle:
+            ref = self.case.vehicle["reference"]
+            return ref if ref in self.tracks else None
+        from vidrecon.speed import speed_point
+
+        try:
+            return speed_point(self.case, self.tracks, self.motion_conf)
+        except VidreconError:
+            return None
+
+    def world(self, name, cam=None):
+        d = self.tracks[name]
+        return (cam or self.cam).backproject_to_plane(np.column_stack([d["u"], d["v"]]), self.case.track_point(name).plane)
+
+    def static_tracks(self) -> dict:
+        """Static points followed through the clip: the reference points (tracked here from their
+        calibration pick) and the case's `body: static` track points. {name: track dict}."""
+        if "static" in self.cache:
+            return self.cache["static"]
+        from vidrecon.track import track_points
+
+        out = {f"track:{tp.name}": self.tracks[tp.name] for tp in self.case.track
+               if tp.body == "static" and tp.name in self.tracks and len(self.tracks[tp.name]["frame"]) >= 3}
+        refs = [r for r in self.calib.get("reference_points", []) if r.get("used", True)]
+        frame_of = {r.name: r.frame for r in self.case.reference_points}
+        pts = [{"name": f"ref:{r['name']}", "frame": int(frame_of.get(r["name"], 0)), "px": np.asarray(r["px_used"], float),
+                "target": "auto", "radius": None} for r in refs]
+        if pts and self.conf["track_reference_points"]:
+            tconf = stage_config("track", self.case.config)
+            tconf["progress"] = False
+            tconf["repeats"] = 1
+            try:
+                res = track_points(self.video.frames, pts, tconf)
+            except (VidreconError, ValueError) as e:
+                res = {}
+                self.cache["static_warning"] = f"tracking the reference points failed: {e}"
+            for p in pts:
+                samples = res.get(p["name"], ([], None))[0]
+                if len(samples) >= 3:
+                    fr = np.array([s.frame for s in samples])
+                    out[p["name"]] = {"frame": fr, "t": np.asarray(self.video.times_s, float)[fr],
+                                      "u": np.array([s.u for s in samples]), "v": np.array([s.v for s in samples])}
+        self.cache["static"] = out
+        return out

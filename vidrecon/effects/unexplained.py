@@ -1,0 +1,133 @@
+"""`unexplained`: a structured residual that no effect explains, reported with its shape.
+
+SIGNATURE  after the effects found, a residual series (static points' common motion, the vehicle
+           reference's X and Z against their model, a CCTV track, a free body's flight) still has
+           a shape: a trend (straight line), a step (two levels), or a periodic component
+           (sinusoid). "common to all points": the static points' frame-by-frame mean.
+PARAMS     the shape, the series it is in, its size (RMS of the shape component, in the level's
+           unit) and its parameters (slope, step time and height, period and amplitude).
+TEST       dBIC (vidrecon.effects) of the shape against a constant: k = 1 (trend), 2 (step: time and
+           height), 3 (periodic: frequency, amplitude, phase), and the shape's RMS above the
+           level's floor (unexplained_floor_px / unexplained_floor_mm): noise-sized structure is
+           not reported. Nothing is re-fitted and no degree is raised: the residual stays visible.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from vidrecon.effects import Finding, earns, lag1, rms
+
+NAME = "unexplained"
+
+
+def shapes(t, r, threshold):
+    """Best-supported shape of residual series r(t): list of (shape, dBIC, component rms, params)."""
+    t, r = np.asarray(t, float), np.asarray(r, float)
+    n = len(r)
+    if n < 10:
+        return []
+    r = r - r.mean()
+    rss0 = float(r @ r)
+    out = []
+    tt = (t - t.mean()) / max(np.ptp(t), 1e-12)
+    # trend
+    A = np.column_stack([np.ones(n), tt])
+    c = np.linalg.lstsq(A, r, rcond=None)[0]
+    e = r - A @ c
+    d, _, ok = earns(rss0, e @ e, n, 1, lag1(e), threshold)
+    out.append(("trend", d, ok, rms(A @ c), {"slope_per_s": float(c[1] / max(np.ptp(t), 1e-12))}))
+    # step
+    best = None
+    cs = np.cumsum(r)
+    for k in range(3, n - 3):
+        m1, m2 = cs[k - 1] / k, (cs[-1] - cs[k - 1]) / (n - k)
+        rss1 = rss0 - k * m1**2 - (n - k) * m2**2
+        if best is None or rss1 < best[0]:
+            best = (rss1, k, m1, m2)
+    if best is not None:
+        rss1, k, m1, m2 = best
+        e = r - np.where(np.arange(n) < k, m1, m2)
+        d, _, ok = earns(rss0, e @ e, n, 2, lag1(e), threshold)
+        out.append(("step", d, ok, rms(np.where(np.arange(n) < k, m1, m2)),
+                    {"at_s": float(0.5 * (t[k - 1] + t[k])), "height": float(m2 - m1)}))
+    # periodic
+    T = max(np.ptp(t), 1e-12)
+    dt = float(np.median(np.diff(t))) if n > 1 else 1.0
+    best = None
+    for f in np.linspace(1.5 / T, 0.5 / dt, 200):
+        A = np.column_stack([np.ones(n), np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)])
+        c = np.linalg.lstsq(A, r, rcond=None)[0]
+        e = r - A @ c
+        if best is None or e @ e < best[0]:
+            best = (float(e @ e), f, c, e)
+    if best is not None:
+        rss1, f, c, e = best
+        d, _, ok = earns(rss0, rss1, n, 3, lag1(e), threshold)
+        out.append(("periodic", d, ok, float(np.hypot(c[1], c[2]) / np.sqrt(2)),
+                    {"period_s": float(1 / f), "amplitude": float(np.hypot(c[1], c[2]))}))
+    return out
+
+
+def _series(ctx, braking, flight_alt):
+    from vidrecon.curves import fit_onset
+    from vidrecon.effects.ballistic import flights
+
+    out = []
+    static = ctx.cache.get("static") or {}
+    if len(static) >= 3:
+        frames = np.unique(np.concatenate([d["frame"] for d in static.values()]))
+        for ax in ("u", "v"):
+            acc = {int(k): [] for k in frames}
+            for d in static.values():
+                for k, x in zip(d["frame"], d[ax] - d[ax].mean()):
+                    acc[int(k)].append(x)
+            ks = [k for k in acc if len(acc[k]) >= 3]
+            if len(ks) >= 10:
+                out.append((f"static points, common {ax} (frame mean)", "px", np.array(ks, float) * ctx.dt_frame,
+                            np.array([np.mean(acc[k]) for k in ks])))
+    ref = ctx.vehicle_ref
+    if ref is not None and len(ctx.tracks[ref]["t"]) >= 12:
+        d = ctx.tracks[ref]
+        W = ctx.world(ref)
+        t = d["t"]
+        tt = (t - t.mean()) / max(np.ptp(t), 1e-12)
+        if ctx.case.vehicle:
+            if braking:
+                x = 1000 * fit_onset(t, W[:, 0], np.ones_like(t), "braking").residuals
+            else:
+                x = 1000 * (W[:, 0] - np.polyval(np.polyfit(tt, W[:, 0], int(ctx.motion_conf["degree_x"])), tt))
+            out.append((f"vehicle {ref} X", "mm", t, x))
+            dz = min(int(ctx.motion_conf["degree_z"]), len(t) - 3)
+            out.append((f"vehicle {ref} Z", "mm", t, 1000 * (W[:, 2] - np.polyval(np.polyfit(tt, W[:, 2], dz), tt))))
+        else:
+            from vidrecon.effects.frame_timing import _along, _poly_res
+
+            out.append((f"track {ref} along its direction", "mm", t,
+                        _poly_res(t, 1000 * _along(W), int(ctx.motion_conf["degree_x"]))))
+    for n, ff in flights(ctx).items():
+        if ff.ok:
+            alt = (flight_alt or {}).get(n, "declared")
+            r = ff.fits[alt].fun.reshape(-1, 2)
+            out.append((f"free body {n} flight u ({alt})", "px", ff.t, r[:, 0]))
+            out.append((f"free body {n} flight v ({alt})", "px", ff.t, r[:, 1]))
+    return out
+
+
+def detect(ctx, conf, braking=False, flight_alt=None):
+    """One Finding per series whose residual keeps a shape (claimed) -- usually none."""
+    found = []
+    thr = conf["unexplained_bic_threshold"]
+    for label, unit, t, r in _series(ctx, braking, flight_alt):
+        floor = conf["unexplained_floor_px"] if unit == "px" else conf["unexplained_floor_mm"]
+        cands = [s for s in shapes(t, r, thr) if s[2] and s[3] > floor]
+        if not cands:
+            continue
+        shape, d, _, size, p = max(cands, key=lambda s: s[1])
+        found.append(Finding(NAME, "unexplained", {"shape": shape, "series": label, "size_rms": size, "unit": unit,
+                                                   "shape_params": p,
+                                                   "common_to_all_points": label.startswith("static points")},
+                             {"signature": f"{shape} left in the residual of {label}",
+                              "test": {"criterion": "dBIC of the shape vs a constant, size above the floor",
+                                       "delta_bic": d, "threshold": thr, "floor": floor, "passed": True},
+                              "residual_rms": rms(r)}, claimed=True))
+    return found

@@ -24,7 +24,7 @@ EFFECT_CASES = {
     # rows read out top to bottom in 12 us each (8.6 ms per frame at 100 fps)
     # (seen through a free body thrown up at 5 m/s: its rows and vertical speed change over the flight)
     "rolling_shutter": {"args": ["staged", "--fps", "100", "--frames", "60", "--impact-frame", "12", "--debris",
-                                 "--debris-velocity", "-1.5,5", "--track-static", "--rolling-shutter", "1.2e-5"],
+                                 "--debris-velocity=-1.5,5", "--track-static", "--rolling-shutter", "1.2e-5"],
                         "effect": "rolling_shutter"},
     # the container says 30 fps, the camera ran at 250; the case gives no fps
     "wrong_fps": {"args": ["staged", "--frames", "100", "--impact-frame", "20", "--debris", "--track-static",
@@ -73,3 +73,81 @@ def main(argv=None):
 
 if __name__ == "__main__":
     main()
+
+
+# ---------------------------------------------------------------------------------------------
+# checking a diagnosis against the truth (used by tests/test_diagnose.py and bench/diagnose.py)
+# ---------------------------------------------------------------------------------------------
+def _inside(p, x):
+    return bool(p["ci95"][0] <= x <= p["ci95"][1])
+
+
+def truth_speed(truth):
+    return float(truth.get("speed_at_impact_mps", truth.get("speed_mps")))
+
+
+def check(name, case_dir, diag) -> dict:
+    """Compare diagnosis.json `diag` of effect case `name` (or a clean case: name starting with
+    "clean") with its truth.json: effect named, parameters in their interval, residual ratio, speed."""
+    import json
+
+    import numpy as np
+
+    truth = json.loads((Path(case_dir) / "truth.json").read_text())
+    spec = EFFECT_CASES.get(name, {"effect": None})
+    named = [e["name"] for e in diag["effects"]]
+    v_true = truth_speed(truth)
+    v = diag["speed"]["final_mps"]
+    tol = 0.01 if truth["kind"] == "cctv" else 0.003
+    out = {"case": name, "expected": spec["effect"], "named": named, "speed_true_mps": v_true, "speed_final_mps": v,
+           "speed_declared_mps": diag["speed"]["declared_mps"], "speed_error_pct": 100 * (v - v_true) / v_true,
+           "speed_ok": abs(v - v_true) <= tol * v_true, "speed_tolerance_pct": 100 * tol}
+    if spec["effect"] is None:
+        out["named_ok"] = not named
+        return out
+    out["named_ok"] = named == [spec["effect"]]
+    eff = next((e for e in diag["effects"] if e["name"] == spec["effect"]), None)
+    if eff is None:
+        out.update(params_ok=False, ratio_ok=False)
+        return out
+    p, ev = eff["params"], eff["evidence"]
+    pr = {}
+    if name == "lens_distortion":
+        pr["k1"] = (p["k1"], truth["spec"]["k1"])
+        if "k2" in p:
+            pr["k2"] = (p["k2"], truth["spec"].get("k2", 0.0))
+    elif name == "rolling_shutter":
+        pr["s_per_row"] = (p["s_per_row"], truth["rolling_shutter_s_per_row"])
+    elif name == "wrong_fps":
+        pr["fps_true"] = (p["fps_true"], truth["fps"])
+        out["fps_applied"] = p["fps_applied"]
+    elif name == "braking":
+        pr["decel_mps2"] = (p["decel_mps2"], truth["spec"]["decel_mps2"])
+        pr["onset_after_impact_s"] = (p["onset_after_impact_s"], truth["spec"]["brake_after_impact_s"])
+    elif name == "out_of_plane":
+        pr["velocity_mps"] = (p["velocity_mps"], truth["debris_vy_mps"] * float(np.sign(p["normal"][1] or 1)))
+    ok = all(_inside(a, b) for a, b in pr.values())
+    out["params"] = {k: {"value": a["value"], "ci95": a["ci95"], "truth": b, "inside": _inside(a, b)} for k, (a, b) in pr.items()}
+    if name == "drop_dup":
+        src = truth["recorded_source_frames"]
+        drops = [[k - 1, k] for k in range(1, len(src)) if src[k] - src[k - 1] > 1]
+        dups = [k for k in range(1, len(src)) if src[k] == src[k - 1]]
+        got_drops = [d["between_frames"] for d in p["dropped"]]
+        ok = got_drops == drops and p["duplicated_frames"] == dups
+        out["params"] = {"dropped": {"value": got_drops, "truth": drops}, "duplicated": {"value": p["duplicated_frames"], "truth": dups}}
+    if name == "camera_motion":
+        rot = np.array(truth["camera_rotation_rad"]["per_frame"])  # [yaw, tilt]
+        fr = p["frames"]
+        ins = [_inside(p["pan_rad"][i], rot[k, 0]) for i, k in enumerate(fr) if k > 0] + \
+              [_inside(p["tilt_rad"][i], rot[k, 1]) for i, k in enumerate(fr) if k > 0]
+        err = [1000 * (p["pan_rad"][i]["value"] - rot[k, 0]) for i, k in enumerate(fr)] + \
+              [1000 * (p["tilt_rad"][i]["value"] - rot[k, 1]) for i, k in enumerate(fr)]
+        out["params"] = {"per_frame_inside_fraction": float(np.mean(ins)), "rms_error_mrad": float(np.sqrt(np.mean(np.square(err)))),
+                         "max_rotation_mrad": p["max_rotation_mrad"]}
+        ok = float(np.mean(ins)) >= 0.9
+    out["params_ok"] = bool(ok)
+    rb, ra = ev["residual_before"], ev["residual_after"]
+    key = next(iter(rb))
+    out["residual"] = {"quantity": key, "before": rb[key], "after": ra[key], "ratio": rb[key] / max(ra[key], 1e-12)}
+    out["ratio_ok"] = bool(ra[key] <= rb[key] / 3)
+    return out

@@ -169,4 +169,14 @@ def best_alternative(ctx, threshold):
     return res
 
 
-__all__ = ["FreeFlight", "flights", "best_alternative", "param", "n_effective"]
+def runner_up(cmp_, best):
+    """The next-best earning alternative and its BIC margin over the best ({} when none): a small
+    margin (< 6, "strong" evidence) means the two effects are hard to tell apart on this body."""
+    ok = sorted((cmp_[a]["bic"], a) for a in ALTERNATIVES if a in cmp_ and cmp_[a]["earns"] and a != best)
+    if best is None or not ok:
+        return {}
+    m = float(ok[0][0] - cmp_[best]["bic"])
+    return {"runner_up": ok[0][1], "bic_margin": m, "ambiguous": bool(m < 6.0)}
+
+
+__all__ = ["runner_up", "FreeFlight", "flights", "best_alternative", "param", "n_effective"]

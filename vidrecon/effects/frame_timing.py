@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from vidrecon.effects import Finding, earns, lag1, param, rms, significant
-from vidrecon.effects.ballistic import best_alternative, flights
+from vidrecon.effects.ballistic import best_alternative, flights, runner_up
 
 NAME = "frame_timing"
 
@@ -105,7 +105,8 @@ def wrong_rate(ctx, conf):
                     "test": {"criterion": "dBIC of the time factor (k = 1), lowest BIC among the free-flight alternatives "
                                           "(depth, time, rolling), factor outside its 95 % interval of 1",
                              "alternatives": {a: {k: v for k, v in r.items() if k != "fitted"} for a, r in cmp_.items()},
-                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed)},
+                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed),
+                             **runner_up(cmp_, best)},
                     "residual_before": {f"{name}_rms_px": cmp_["declared"]["rms_px"],
                                         f"{name}_rms_mm": ff.residual_mm("declared")},
                     "residual_after": {f"{name}_rms_px": cmp_["time"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("time")},

@@ -16,7 +16,7 @@ APPLY      the body's world track is the 3-D flight (reported here); the vehicle
 from __future__ import annotations
 
 from vidrecon.effects import Finding, param, significant
-from vidrecon.effects.ballistic import best_alternative, flights
+from vidrecon.effects.ballistic import best_alternative, flights, runner_up
 
 NAME = "out_of_plane"
 
@@ -36,7 +36,8 @@ def detect(ctx, conf):
                     "test": {"criterion": "dBIC of the depth offset and velocity (k = 2), lowest BIC among the free-flight "
                                           "alternatives, one of them outside its 95 % interval of 0",
                              "alternatives": {a: {k: x for k, x in r.items() if k != "fitted"} for a, r in cmp_.items()},
-                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed)},
+                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed),
+                             **runner_up(cmp_, best)},
                     "residual_before": {f"{name}_rms_px": cmp_["declared"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("declared")},
                     "residual_after": {f"{name}_rms_px": cmp_["depth"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("depth")},
                     "level_unit": "px"}

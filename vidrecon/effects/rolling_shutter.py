@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from vidrecon.effects import Finding, param, significant
-from vidrecon.effects.ballistic import best_alternative, flights
+from vidrecon.effects.ballistic import best_alternative, flights, runner_up
 
 NAME = "rolling_shutter"
 
@@ -37,7 +37,8 @@ def detect(ctx, conf):
                     "test": {"criterion": "dBIC of the read-out time (k = 1), lowest BIC among the free-flight "
                                           "alternatives, r outside its 95 % interval of 0",
                              "alternatives": {a: {k: v for k, v in x.items() if k != "fitted"} for a, x in cmp_.items()},
-                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed)},
+                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed),
+                             **runner_up(cmp_, best)},
                     "residual_before": {f"{name}_rms_px": cmp_["declared"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("declared")},
                     "residual_after": {f"{name}_rms_px": cmp_["rolling"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("rolling")},
                     "level_unit": "px"}

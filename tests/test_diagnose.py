@@ -1,0 +1,98 @@
+"""diagnose: on rendered cases whose case.json does not declare their effect, the right effect is
+named, its parameters are within their interval of the truth, the residual falls >= 3x and the
+final speed is within the motion targets (staged 0.3 %, CCTV 1 %); clean controls get no effect.
+The 10-seed false-alarm count is bench/diagnose.py."""
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from samples.effect_cases import EFFECT_CASES, check, clean_case, render
+
+CLEAN = {"clean_staged_3": clean_case("staged", 3), "clean_cctv_5": clean_case("cctv", 5)}
+
+
+@pytest.fixture(scope="session")
+def case_root(tmp_path_factory):
+    """Renders cached per session (or in $VIDRECON_TEST_CACHE across sessions)."""
+    root = os.environ.get("VIDRECON_TEST_CACHE")
+    return Path(root) if root else tmp_path_factory.mktemp("effect_cases")
+
+
+_done = {}
+
+
+def diagnosed(case_root, name):
+    if name in _done:
+        return _done[name]
+    from vidrecon.diagnose import main as diagnose
+    from vidrecon.pipeline import run
+
+    spec = EFFECT_CASES.get(name) or CLEAN[name]
+    d = render(spec["args"], case_root / name)
+    out = d / "out"
+    if not (out / "tracks.csv").exists():
+        run(d / "case.json", out, stages=("calibrate", "track"), quiet=True)
+    diag = json.loads(Path(diagnose(None, d / "case.json", out)).read_text())
+    _done[name] = (d, diag)
+    return _done[name]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(EFFECT_CASES))
+def test_effect_case(case_root, name):
+    d, diag = diagnosed(case_root, name)
+    r = check(name, d, diag)
+    assert r["named_ok"], r
+    assert r["params_ok"], r
+    assert r["ratio_ok"], r
+    assert r["speed_ok"], r
+    assert (d / "out" / "diagnosis.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(CLEAN))
+def test_clean_case(case_root, name):
+    d, diag = diagnosed(case_root, name)
+    r = check(name, d, diag)
+    assert r["named_ok"], (r, diag["effects"])
+    assert r["speed_ok"], r
+    assert diag["stages_rerun"] == []
+    # every effect was tested and each test says why it was not claimed
+    names = {t["name"] for t in diag["tested"]}
+    assert {"camera_motion", "vehicle_braking" if "staged" in name else "camera_motion"} <= names
+
+
+def test_diagnosis_document_shape(case_root):
+    """diagnosis.json names the declared model, the residuals per level in their units and the speed."""
+    d, diag = diagnosed(case_root, "drop_dup")
+    assert set(diag) >= {"effects", "residual_before", "residual_after", "speed", "stages_rerun", "declared_model", "provenance"}
+    assert diag["residual_before"]["image"]["unit"] == "px" and diag["residual_before"]["motion"]["unit"] == "mm"
+    assert diag["residual_before"]["speed"]["unit"] == "m/s"
+    e = diag["effects"][0]
+    assert set(e) >= {"name", "params", "evidence"} and e["evidence"]["test"]["passed"]
+    assert diag["stages_rerun"] == ["motion"]
+
+
+def test_missing_inputs_error(tmp_path):
+    from vidrecon.diagnose import main
+    from vidrecon.errors import VidreconError
+
+    root = Path(__file__).resolve().parents[1]
+    with pytest.raises(VidreconError, match="calibration.json"):
+        main(None, root / "samples/cctv/case.json", tmp_path)
+
+
+def test_shape_tests_find_a_step_and_ignore_noise():
+    import numpy as np
+
+    from vidrecon.effects.unexplained import shapes
+
+    rng = np.random.default_rng(1)
+    t = np.arange(60) / 25.0
+    noise = rng.normal(0, 1.0, 60)
+    assert not any(s[2] for s in shapes(t, noise, 10.0))
+    step = noise + np.where(t > 1.0, 4.0, 0.0)
+    best = max((s for s in shapes(t, step, 10.0) if s[2]), key=lambda s: s[1])
+    assert best[0] == "step" and abs(best[4]["at_s"] - 1.0) < 0.05

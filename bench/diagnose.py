@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from samples.effect_cases import EFFECT_CASES, check, clean_case, render  # noqa: E402
+from samples.effect_cases import EFFECT_CASES, check, clean_case, render
 
 
 def run_case(name, spec, root):
@@ -51,7 +51,7 @@ def main(argv=None):
     results = []
     for name, spec in cases.items():
         t0 = time.time()
-        r, diag = run_case(name, spec, root)
+        r, _ = run_case(name, spec, root)
         r["seconds"] = round(time.time() - t0, 1)
         results.append(r)
         if spec["effect"] is None:

@@ -383,7 +383,7 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
                 r_px = MARKER_R * spec.f_px / cam.depth(w[None])[0] + 1.5
                 vis = not covered(cam, front, cam.project(w)[0] + np.vstack([[0, 0], r_px * ring])).any()
             _add_truth(truth_pts[n], cam, w, vis, px=_exposed(cam, lambda tt, ab=ab: vehicle_local_to_world(spec, tt, ab), t, rs))
-        ppx, ppz, psi = pedestrian_state(spec, t)
+        _, _, psi = pedestrian_state(spec, t)
         wh = head_world(spec, t)
         hp = cam.project(wh)[0]
         vis = not covered(cam, [veh] + deb + front, hp + 6 * ring).any()

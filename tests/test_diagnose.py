@@ -66,7 +66,7 @@ def test_clean_case(case_root, name):
 
 def test_diagnosis_document_shape(case_root):
     """diagnosis.json names the declared model, the residuals per level in their units and the speed."""
-    d, diag = diagnosed(case_root, "drop_dup")
+    _, diag = diagnosed(case_root, "drop_dup")
     assert set(diag) >= {"effects", "residual_before", "residual_after", "speed", "stages_rerun", "declared_model", "provenance"}
     assert diag["residual_before"]["image"]["unit"] == "px" and diag["residual_before"]["motion"]["unit"] == "mm"
     assert diag["residual_before"]["speed"]["unit"] == "m/s"

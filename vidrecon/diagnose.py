@@ -36,10 +36,11 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.effects import Finding, rms
+from vidrecon.effects import rms
 from vidrecon.effects.context import Context
 from vidrecon.errors import VidreconError
-from vidrecon.outputs import dumps_json, provenance, read_json, write_bytes_atomic, write_csv_atomic, write_json_atomic
+from vidrecon.outputs import dumps_json, provenance, read_json, write_bytes_atomic
+from vidrecon.rundir import TRACK_COLUMNS, RunDir
 
 
 # --------------------------------------------------------------------------------------------
@@ -81,8 +82,6 @@ def _write_case(ctx, folder: Path, edits: dict) -> Path:
 
 
 def _write_tracks(ctx, folder: Path, tracks: dict, cam, note: str) -> Path:
-    from vidrecon.track import HEADER
-
     rows = []
     for tp in ctx.case.track:
         d = tracks.get(tp.name)
@@ -90,20 +89,27 @@ def _write_tracks(ctx, folder: Path, tracks: dict, cam, note: str) -> Path:
             continue
         W = cam.backproject_to_plane(np.column_stack([d["u"], d["v"]]), tp.plane)
         for i in range(len(d["frame"])):
-            g = (lambda k: d[k][i] if k in d else np.nan)
+            def g(k, d=d, i=i):
+                return d[k][i] if k in d else np.nan
             rows.append([tp.name, int(d["frame"][i]), f"{d['t'][i]:.6f}", f"{d['u'][i]:.4f}", f"{d['v'][i]:.4f}",
                          f"{W[i, 0]:.5f}", f"{W[i, 1]:.5f}", f"{W[i, 2]:.5f}", f"{g('quality'):.4f}",
-                         f"{g('u_std'):.4f}", f"{g('v_std'):.4f}", int(d["n_runs"][i]) if "n_runs" in d else 1])
-    comments = [f"vidrecon tracks corrected by diagnose: {note}",
-                "targets: " + ", ".join(f"{n}={k}" for n, k in ctx.kinds.items()),
-                "u,v px (OpenCV), t s, x,y,z m on each point's plane (see the stage `track`)"]
-    return write_csv_atomic(folder / "tracks.csv", HEADER, rows, comments)
+                         f"{g('u_std'):.4f}", f"{g('v_std'):.4f}", int(d["n_runs"][i]) if "n_runs" in d else 1,
+                         ctx.kinds.get(tp.name, "texture")])
+    rd = RunDir(folder)
+    meta = {"provenance": provenance({"case": ctx.case.path, "tracks": ctx.rd.tracks}),
+            "corrected_by_diagnose": note, "targets": dict(ctx.kinds),
+            "columns": "as the stage track's tracks.meta.json; u, v corrected for the effects named, t re-timed"}
+    return rd.write_tracks(rows, meta, TRACK_COLUMNS)
+
+
+def _copy_calibration(src_rd, folder: Path):
+    RunDir(folder).write_calibration(src_rd.read_calibration())
 
 
 class _Quiet:
     def __enter__(self):
         self._err = sys.stderr
-        sys.stderr = open("/dev/null", "w")  # noqa: SIM115
+        sys.stderr = open("/dev/null", "w")
 
     def __exit__(self, *a):
         sys.stderr.close()
@@ -130,7 +136,7 @@ def _poly_rms_mm(t, y, deg):
 def level_residuals(ctx, braking=None, flight_alt=None, static_after=None, motion_doc=None) -> dict:
     """Residual of the model at each level, in its unit: image px, timing/motion mm, speed m/s."""
     from vidrecon.effects.ballistic import flights
-    from vidrecon.effects.frame_timing import _along
+    from vidrecon.effects.frame_timing import along_track_m
 
     mc = ctx.motion_conf
     out = {"image": {"unit": "px", "reference_points_rms_px": float(ctx.calib["rms_px"])}, "motion": {"unit": "mm"}}
@@ -148,7 +154,7 @@ def level_residuals(ctx, braking=None, flight_alt=None, static_after=None, motio
                 out["motion"]["vehicle_x_rms_mm"] = _poly_rms_mm(d["t"], W[:, 0], int(mc["degree_x"]))
             out["motion"]["vehicle_z_rms_mm"] = _poly_rms_mm(d["t"], W[:, 2], int(mc["degree_z"]))
         else:
-            out["motion"]["track_rms_mm"] = braking if braking is not None else _poly_rms_mm(d["t"], _along(W), int(mc["degree_x"]))
+            out["motion"]["track_rms_mm"] = braking if braking is not None else _poly_rms_mm(d["t"], along_track_m(W), int(mc["degree_x"]))
     for n, ff in flights(ctx).items():
         if ff.ok:
             alt = (flight_alt or {}).get(n, "declared")
@@ -181,8 +187,15 @@ def _claimed(items):
 def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     """Run the diagnosis; returns (document, findings)."""
     from vidrecon import calibrate
-    from vidrecon.effects import camera_motion, frame_timing, lens_distortion, out_of_plane, rolling_shutter, unexplained
-    from vidrecon.effects import vehicle_braking
+    from vidrecon.effects import (
+        camera_motion,
+        frame_timing,
+        lens_distortion,
+        out_of_plane,
+        rolling_shutter,
+        unexplained,
+        vehicle_braking,
+    )
 
     out_dir = Path(out_dir)
     work = out_dir / "diagnose"
@@ -195,7 +208,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     decl = work / "declared"
     decl.mkdir(parents=True)
     case_decl = _write_case(ctx0, decl, {})
-    shutil.copy(out_dir / "calibration.json", decl / "calibration.json")
+    _copy_calibration(RunDir(out_dir), decl)
     _write_tracks(ctx0, decl, ctx0.tracks, ctx0.cam, "none (declared model)")
     ctx0.cache["static_rms_px"] = _static_declared_rms(ctx0.static_tracks())
     m_decl = _motion(ctx0, case_decl, decl, declared_motion_conf(ctx0.motion_conf), video)
@@ -230,7 +243,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
         with _Quiet():
             calibrate.main(stage_config("calibrate", ctx0.case.config), case1, stage1, video=video)
         rerun.append("calibrate")
-        cam1 = calibrate.load_calibration(stage1)[0]
+        cam1 = RunDir(stage1).camera()
         _write_tracks(ctx0, stage1, tracks, cam1, ", ".join(f.name for f in img))
         ctx = Context(conf, case1, stage1, video)
         ctx.cache["static"] = static
@@ -253,7 +266,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
                 for d in tracks.values():
                     d["t"] = (d["frame"] - 0) / f.apply["fps"] + 0.0
             if f.name == "frame_timing" and f.apply.get("retime"):
-                from vidrecon.speed import prepare_timing
+                from vidrecon.timing import prepare_timing
 
                 timing = prepare_timing(ctx.case, tracks, ctx.cam, dict(ctx.motion_conf, retime=True), video,
                                         ctx.vehicle_ref, ctx.kinds)
@@ -266,7 +279,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
                 flight_alt[body] = {"frame_timing": "time", "rolling_shutter": "rolling", "out_of_plane": "depth"}[f.name]
         stage2 = work / "timing"
         case2 = _write_case(ctx, stage2, edits) if edits else _write_case(ctx, stage2, {})
-        shutil.copy(ctx.out_dir / "calibration.json", stage2 / "calibration.json")
+        _copy_calibration(ctx.rd, stage2)
         _write_tracks(ctx, stage2, tracks, ctx.cam, ", ".join(f.name for f in tim))
         keep_static = ctx.cache.get("static"), ctx.cache.get("static_rms_px")
         ctx_prev = ctx
@@ -286,7 +299,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     # --- final run with every effect -------------------------------------------------------------
     final = work / "final"
     case_f = _write_case(ctx, final, {})
-    shutil.copy(ctx.out_dir / "calibration.json", final / "calibration.json")
+    _copy_calibration(ctx.rd, final)
     _write_tracks(ctx, final, ctx.tracks, ctx.cam, ", ".join(f.name for f in claimed) or "none")
     m_final = _motion(ctx, case_f, final, declared_motion_conf(ctx.motion_conf, braking=braking), video)
     if claimed:
@@ -303,7 +316,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
 
     doc = {
         "provenance": provenance({"case": ctx0.case.path, "video": ctx0.case.video,
-                                  "calibration": out_dir / "calibration.json", "tracks": out_dir / "tracks.csv"}),
+                                  "calibration": ctx0.rd.calibration, "tracks": ctx0.rd.tracks}),
         "declared_model": {
             "lens": "as the case states" + (" (ideal)" if not np.any(ctx0.cam.dist) else ""),
             "frame_times": f"nominal ({ctx0.fps_used:.4g} fps)", "shutter": "global", "camera": "static",
@@ -384,14 +397,15 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     case = load_case(case_path)
     conf = conf or stage_config("diagnose", case.config)
     out_dir = Path(out_dir)
-    for need in ("calibration.json", "tracks.csv"):
-        if not (out_dir / need).exists():
-            raise VidreconError(f"{out_dir / need}: not found; run `vidrecon calibrate` and `vidrecon track` first "
+    rd = RunDir(out_dir)
+    for need in ("calibration", "tracks"):
+        if not rd.exists(need):
+            raise VidreconError(f"{rd.path(need)}: not found; run `vidrecon calibrate` and `vidrecon track` first "
                                 "(or `vidrecon run`)")
     doc, _ = diagnose(conf, case_path, out_dir, video)
-    path = write_json_atomic(out_dir / "diagnosis.json", doc)
+    path = rd.write_doc("diagnosis", doc)
     if conf.get("plot", True):
-        plot(doc, out_dir / "diagnosis.png")
+        plot(doc, rd.diagnosis_png)
     return path
 
 
@@ -408,7 +422,7 @@ def format_report(doc) -> str:
 
 
 def register(sub):
-    from vidrecon.cli import stage_command
+    from vidrecon.commands import stage_command
 
     stage_command(sub, "diagnose", "trace residuals to effects the declared model lacks -> diagnosis.json", main,
                   lambda path, args: f"{format_report(json.loads(Path(path).read_text()))}\n-> {path}")

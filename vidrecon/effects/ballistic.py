@@ -179,4 +179,4 @@ def runner_up(cmp_, best):
     return {"runner_up": ok[0][1], "bic_margin": m, "ambiguous": bool(m < 6.0)}
 
 
-__all__ = ["runner_up", "FreeFlight", "flights", "best_alternative", "param", "n_effective"]
+__all__ = ["FreeFlight", "best_alternative", "flights", "n_effective", "param", "runner_up"]

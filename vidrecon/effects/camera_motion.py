@@ -127,7 +127,7 @@ def detect(ctx, conf):
     frames = np.unique(np.concatenate([d["frame"] for d in static.values()]))
     if len(frames) < 3:
         return None
-    W, S, before, after, rho, p_total = fit_rotations(ctx.cam, static, frames)
+    W, S, before, after, rho, _ = fit_rotations(ctx.cam, static, frames)
     n = before.size
     rss0, rss1 = float(np.sum(before**2)), float(np.sum(after**2))
     k = 3 * (len(frames) - 1)
@@ -137,7 +137,7 @@ def detect(ctx, conf):
     ang = np.linalg.norm(W, axis=1)
     evidence = {
         "signature": "static points move together in the image",
-        "static_points": len(static), "frames": int(len(frames)),
+        "static_points": len(static), "frames": len(frames),
         "test": {"criterion": "dBIC, k = 3 per frame, n_eff from the lag-1 autocorrelation", "delta_bic": dbic, "n_eff": ne,
                  "threshold": conf["bic_threshold"], "max_rotation_z": float(np.nanmax(z)) if np.isfinite(z).any() else 0.0,
                  "z_threshold": conf["camera_motion_z"], "passed": bool(ok and sig)},

@@ -10,7 +10,7 @@ from vidrecon.camera import Camera
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
 from vidrecon.errors import VidreconError
-from vidrecon.outputs import read_json
+from vidrecon.rundir import RunDir
 
 
 class Context:
@@ -18,15 +18,15 @@ class Context:
 
     def __init__(self, conf, case_path, out_dir, video=None):
         from vidrecon.motion import target_kinds
-        from vidrecon.track import load_tracks
 
         self.conf = conf
         self.case = load_case(case_path)
         self.case_doc = json.loads(Path(self.case.path).read_text())
         self.out_dir = Path(out_dir)
-        self.calib = read_json(self.out_dir / "calibration.json", "calibration.json")
+        self.rd = RunDir(out_dir)
+        self.calib = self.rd.read_calibration()
         self.cam = Camera.from_dict(self.calib["camera"])
-        self.tracks = load_tracks(self.out_dir)
+        self.tracks = self.rd.read_tracks()
         self.kinds = target_kinds(self.out_dir, self.case)
         self._video = video
         self.size = tuple(self.calib.get("image_size_px") or (self.cam.width, self.cam.height))
@@ -54,7 +54,7 @@ class Context:
         if self.case.vehicle:
             ref = self.case.vehicle["reference"]
             return ref if ref in self.tracks else None
-        from vidrecon.speed import speed_point
+        from vidrecon.motion import speed_point
 
         try:
             return speed_point(self.case, self.tracks, self.motion_conf)

@@ -26,21 +26,23 @@ from vidrecon.effects.ballistic import best_alternative, flights, runner_up
 NAME = "frame_timing"
 
 
-def _along(W):
+def along_track_m(W):
+    """Displacement (m) of world positions W (n, 3) along their principal direction from the first."""
     c = W.mean(0)
     _, _, vt = np.linalg.svd(W - c)
     u = vt[0] if vt[0] @ (W[-1] - W[0]) >= 0 else -vt[0]
     return (W - W[0]) @ u
 
 
-def _poly_res(t, s, deg):
+def poly_residual(t, s, deg):
+    """Residual of s(t) about its least-squares polynomial of degree `deg`."""
     deg = min(deg, len(t) - 2)
     tt = (t - t.mean()) / max(np.ptp(t), 1e-12)
     return s - np.polyval(np.polyfit(tt, s, deg), tt)
 
 
 def drops_and_duplicates(ctx, conf):
-    from vidrecon.speed import prepare_timing
+    from vidrecon.timing import prepare_timing
 
     ref = ctx.vehicle_ref
     if ref is None or len(ctx.tracks[ref]["t"]) < 8:
@@ -53,13 +55,13 @@ def drops_and_duplicates(ctx, conf):
     rep = timing.report
     deg = int(ctx.motion_conf["degree_x"])
     d0 = ctx.tracks[ref]
-    s0 = 1000.0 * _along(ctx.world(ref))
-    r0 = _poly_res(d0["t"], s0, deg)
+    s0 = 1000.0 * along_track_m(ctx.world(ref))
+    r0 = poly_residual(d0["t"], s0, deg)
     d1 = timing.tracks[ref]
     pl = ctx.case.track_point(ref).plane
     W1 = ctx.cam.backproject_to_plane(np.column_stack([d1["u"], d1["v"]]), pl)
-    s1 = 1000.0 * _along(W1)
-    r1 = _poly_res(d1["t"], s1, deg)
+    s1 = 1000.0 * along_track_m(W1)
+    r1 = poly_residual(d1["t"], s1, deg)
     drops = rep.get("drops", [])
     dups = rep.get("duplicate_frames", [])
     n_ev = sum(int(x.get("missing_frames", 1)) for x in drops) + len(dups)

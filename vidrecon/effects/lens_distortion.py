@@ -39,7 +39,7 @@ def detect(ctx, conf):
     c = ctx.cam
     known = None if ("f" in free or "fx" in free) else Camera(c.fx, c.fy, c.cx, c.cy, width=c.width, height=c.height)
     try:
-        cam1, res1, info = solve(world, px, ctx.size, known, cal["method"], "auto", "cx" not in free, "scipy", "ftest",
+        cam1, _, info = solve(world, px, ctx.size, known, cal["method"], "auto", "cx" not in free, "scipy", "ftest",
                                  conf["lens_alpha"])
     except Exception as e:  # noqa: BLE001 -- a failed re-solve is no evidence for the effect
         return Finding(NAME, "image", {}, {"status": f"re-solve failed: {e}"}, claimed=False)

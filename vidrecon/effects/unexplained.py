@@ -100,10 +100,10 @@ def _series(ctx, braking, flight_alt):
             dz = min(int(ctx.motion_conf["degree_z"]), len(t) - 3)
             out.append((f"vehicle {ref} Z", "mm", t, 1000 * (W[:, 2] - np.polyval(np.polyfit(tt, W[:, 2], dz), tt))))
         else:
-            from vidrecon.effects.frame_timing import _along, _poly_res
+            from vidrecon.effects.frame_timing import along_track_m, poly_residual
 
             out.append((f"track {ref} along its direction", "mm", t,
-                        _poly_res(t, 1000 * _along(W), int(ctx.motion_conf["degree_x"]))))
+                        poly_residual(t, 1000 * along_track_m(W), int(ctx.motion_conf["degree_x"]))))
     for n, ff in flights(ctx).items():
         if ff.ok:
             alt = (flight_alt or {}).get(n, "declared")

@@ -59,9 +59,9 @@ def detect(ctx, conf, times=None):
             continue
         try:
             bo = fit_onset(ctx.tracks[tp.name]["t"], ctx.world(tp.name)[:, 0], np.ones(len(ctx.tracks[tp.name]["t"])), "braking")
-        except Exception:  # noqa: BLE001
-            continue
-        if bo.params["onset_s"] is not None:
+        except Exception:  # noqa: BLE001 -- a point too short for the model adds no spread
+            bo = None
+        if bo is not None and bo.params["onset_s"] is not None:
             others[tp.name] = {"onset_s": float(bo.params["onset_s"]), "decel_mps2": float(bo.params["a"])}
     sp_t = sp_a = 0.0
     if len(others) >= 2:

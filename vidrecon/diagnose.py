@@ -117,10 +117,14 @@ class _Quiet:
 
 
 def _motion(ctx, case_path, folder, mconf, video):
+    """motion.json of a re-run, or {"status": why not} (e.g. only static points are tracked)."""
     from vidrecon import motion
 
-    with _Quiet():
-        return read_json(motion.main(mconf, case_path, folder, video=video))
+    try:
+        with _Quiet():
+            return read_json(motion.main(mconf, case_path, folder, video=video))
+    except VidreconError as e:
+        return {"status": f"no motion run: {e}"}
 
 
 # --------------------------------------------------------------------------------------------
@@ -160,7 +164,7 @@ def level_residuals(ctx, braking=None, flight_alt=None, static_after=None, motio
             alt = (flight_alt or {}).get(n, "declared")
             out["motion"][f"{n}_flight_rms_mm"] = ff.residual_mm(alt)
             out["image"][f"{n}_flight_rms_px"] = rms(ff.fits[alt].fun)
-    if motion_doc is not None:
+    if motion_doc is not None and "speed_at_impact_mps" in motion_doc:
         out["speed"] = {"unit": "m/s", "speed_at_impact_mps": motion_doc["speed_at_impact_mps"],
                         "ci95_mps": motion_doc["speed_ci95_mps"], "definition": motion_doc.get("speed_definition")}
         for q, c in (motion_doc.get("check_points") or {}).items():
@@ -329,9 +333,11 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
                    for f in tested],
         "residual_before": before,
         "residual_after": after,
-        "speed": {"declared_mps": m_decl["speed_at_impact_mps"], "declared_ci95_mps": m_decl["speed_ci95_mps"],
-                  "final_mps": m_final["speed_at_impact_mps"], "final_ci95_mps": m_final["speed_ci95_mps"],
-                  "final_kmh": m_final["speed_at_impact_mps"] * 3.6, "definition": m_final.get("speed_definition")},
+        "speed": ({"declared_mps": m_decl["speed_at_impact_mps"], "declared_ci95_mps": m_decl["speed_ci95_mps"],
+                   "final_mps": m_final["speed_at_impact_mps"], "final_ci95_mps": m_final["speed_ci95_mps"],
+                   "final_kmh": m_final["speed_at_impact_mps"] * 3.6, "definition": m_final.get("speed_definition")}
+                  if "speed_at_impact_mps" in m_final and "speed_at_impact_mps" in m_decl else
+                  {"status": m_final.get("status", m_decl.get("status"))}),
         "stages_rerun": sorted(set(rerun), key=["calibrate", "track", "motion"].index),
         "outputs": {"declared": "diagnose/declared/", "final": "diagnose/final/"},
         "summary": summary_line(claimed, before, after, m_decl, m_final),
@@ -346,6 +352,8 @@ def summary_line(claimed, before, after, m_decl, m_final) -> str:
         s = "no effect found: the declared model explains the residuals"
     else:
         s = "effects: " + ", ".join(f.name + (f" ({f.params.get('shape')})" if f.name == "unexplained" else "") for f in claimed)
+    if "speed_at_impact_mps" not in m_decl or "speed_at_impact_mps" not in m_final:
+        return s + "; no speed (no tracked moving point)"
     return s + (f"; speed {m_decl['speed_at_impact_mps']:.4f} -> {m_final['speed_at_impact_mps']:.4f} m/s")
 
 
@@ -377,7 +385,7 @@ def plot(doc, path):
     ax.legend(fontsize=8)
     ax.set_title(doc["summary"][:110], fontsize=8)
     sp = doc["speed"]
-    for i, (k, lab) in enumerate((("declared", "declared"), ("final", "final"))):
+    for i, k in enumerate(("declared", "final") if "final_mps" in sp else ()):
         v = sp[f"{k}_mps"]
         lo, hi = sp[f"{k}_ci95_mps"]
         ax2.errorbar([i], [v], yerr=[[v - lo], [hi - v]], fmt="o", capsize=4)

@@ -5,8 +5,8 @@ OpenCV checkerboard photos (left01..14.jpg).
 
 Dublin (384x330, 30 fps, 217 frames): the 20 surveyed tram-rail points of tram_tracks.xlsx (frame
 19, ground plane Z = 0) are the reference points; the case states the camera of example.tacal
-(Tsai: fx = f Sx, fy = f, principal point Cx, Cy) as an ideal lens, as a user who drops Tsai's k
-would, and once with no camera at all (homography + focal length). Two rail points are also
+(fx = fy = f, principal point Cx, Cy: the convention that reproduces the annotated points) as an
+ideal lens, as a user who drops Tsai's k would, and once with no camera at all (homography + focal length). Two rail points are also
 tracked as static points. Diagnose then tests every effect; the reference points are tracked
 through the whole clip (a moving camera would show).
 
@@ -91,7 +91,9 @@ def dublin(src: Path, out: Path):
                        "target": "texture", "template_radius_px": 8} for r in static],
             "notes": "SafeCross Dublin example: tram-rail points of tram_tracks.xlsx (frame 19) as reference points"}
     results = {}
-    for name, camera in (("dublin_tsai_ideal_lens", {"fx": tc["f"] * tc["Sx"], "fy": tc["f"], "cx": tc["Cx"], "cy": tc["Cy"],
+    # the annotated points are reproduced to 0.00 px by the Tsai pose with fx = fy = f and no
+    # distortion (SafeCross computed their world coordinates that way); with fx = f Sx they are 37 px off
+    for name, camera in (("dublin_tsai_ideal_lens", {"fx": tc["f"], "fy": tc["f"], "cx": tc["Cx"], "cy": tc["Cy"],
                                                      "dist": [0, 0, 0, 0, 0]}),
                          ("dublin_no_camera", None)):
         d = out / name

@@ -69,7 +69,10 @@ def _write_case(ctx, folder: Path, edits: dict) -> Path:
     if "distortion" in edits:
         cam = doc.get("camera") or {}
         cam.pop("dist", None)
-        doc["camera"] = cam
+        if cam:
+            doc["camera"] = cam
+        else:
+            doc.pop("camera", None)
         doc.setdefault("calibration", {})["distortion"] = edits["distortion"]
     if "fps" in edits:
         doc["fps"] = float(edits["fps"])

@@ -324,6 +324,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     doc = {
         "provenance": provenance({"case": ctx0.case.path, "video": ctx0.case.video,
                                   "calibration": ctx0.rd.calibration, "tracks": ctx0.rd.tracks}),
+        "settings": conf,
         "declared_model": {
             "lens": "as the case states" + (" (ideal)" if not np.any(ctx0.cam.dist) else ""),
             "frame_times": f"nominal ({ctx0.fps_used:.4g} fps)", "shutter": "global", "camera": "static",

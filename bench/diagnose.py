@@ -8,6 +8,7 @@ Prints, per case: the effect named, its parameters vs the truth (inside the 95 %
 residual before -> after in the effect's level unit, and the final speed error; then the number
 of clean cases (staged and CCTV, seeds 0..N-1) with any effect claimed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from samples.effect_cases import EFFECT_CASES, check, clean_case, render
+from samples.effect_cases import EFFECT_CASES, check, clean_case, render  # noqa: E402
 
 
 def run_case(name, spec, root):
@@ -55,18 +56,30 @@ def main(argv=None):
         r["seconds"] = round(time.time() - t0, 1)
         results.append(r)
         if spec["effect"] is None:
-            print(f"{name:18s} named {r['named'] or '-'}  speed {r['speed_final_mps']:.4f} vs {r['speed_true_mps']:.4f} "
-                  f"({r['speed_error_pct']:+.3f} %)  {'OK' if r['named_ok'] else 'FALSE ALARM'}", flush=True)
+            print(
+                f"{name:18s} named {r['named'] or '-'}  speed {r['speed_final_mps']:.4f} vs {r['speed_true_mps']:.4f} "
+                f"({r['speed_error_pct']:+.3f} %)  {'OK' if r['named_ok'] else 'FALSE ALARM'}",
+                flush=True,
+            )
             continue
-        pr = "; ".join(f"{k} {v['value']:.5g} [{v['ci95'][0]:.5g}, {v['ci95'][1]:.5g}] truth {v['truth']:.5g}"
-                       if isinstance(v, dict) and "ci95" in v else f"{k} {v}" for k, v in r.get("params", {}).items())
+        pr = "; ".join(
+            f"{k} {v['value']:.5g} [{v['ci95'][0]:.5g}, {v['ci95'][1]:.5g}] truth {v['truth']:.5g}"
+            if isinstance(v, dict) and "ci95" in v
+            else f"{k} {v}"
+            for k, v in r.get("params", {}).items()
+        )
         res = r.get("residual", {})
-        print(f"{name:18s} expected {r['expected']:16s} named {r['named']}  params: {pr} ({'in' if r.get('params_ok') else 'OUT'})\n"
-              f"{'':18s} residual {res.get('quantity')} {res.get('before', float('nan')):.4g} -> {res.get('after', float('nan')):.4g} "
-              f"(x{res.get('ratio', float('nan')):.1f})  speed declared {r['speed_declared_mps']:.4f} -> final "
-              f"{r['speed_final_mps']:.4f} vs truth {r['speed_true_mps']:.4f} ({r['speed_error_pct']:+.3f} %, "
-              f"limit {r['speed_tolerance_pct']} %)  "
-              f"{'PASS' if all(r.get(k) for k in ('named_ok', 'params_ok', 'ratio_ok', 'speed_ok')) else 'FAIL'}", flush=True)
+        print(
+            f"{name:18s} expected {r['expected']:16s} named {r['named']}  params: {pr} "
+            f"({'in' if r.get('params_ok') else 'OUT'})\n"
+            f"{'':18s} residual {res.get('quantity')} {res.get('before', float('nan')):.4g} -> "
+            f"{res.get('after', float('nan')):.4g} "
+            f"(x{res.get('ratio', float('nan')):.1f})  speed declared {r['speed_declared_mps']:.4f} -> final "
+            f"{r['speed_final_mps']:.4f} vs truth {r['speed_true_mps']:.4f} ({r['speed_error_pct']:+.3f} %, "
+            f"limit {r['speed_tolerance_pct']} %)  "
+            f"{'PASS' if all(r.get(k) for k in ('named_ok', 'params_ok', 'ratio_ok', 'speed_ok')) else 'FAIL'}",
+            flush=True,
+        )
     clean = [r for r in results if r["expected"] is None]
     if clean:
         fa = [r["case"] for r in clean if not r["named_ok"]]

@@ -6,8 +6,8 @@ OpenCV checkerboard photos (left01..14.jpg).
 Dublin (384x330, 30 fps, 217 frames): the 20 surveyed tram-rail points of tram_tracks.xlsx (frame
 19, ground plane Z = 0) are the reference points; the case states the camera of example.tacal
 (fx = fy = f, principal point Cx, Cy: the convention that reproduces the annotated points) as an
-ideal lens, as a user who drops Tsai's k would, and once with no camera at all (homography + focal length). Two rail points are also
-tracked as static points. Diagnose then tests every effect; the reference points are tracked
+ideal lens, as a user who drops Tsai's k would, and once with no camera at all (homography + focal
+length). Two rail points are also tracked as static points. Diagnose then tests every effect; the reference points are tracked
 through the whole clip (a moving camera would show).
 
 Checkerboards: each photo becomes a 2-frame still "clip" whose reference points are the 54 inner
@@ -15,6 +15,7 @@ corners (cv2.findChessboardCorners + cornerSubPix; 9x6, square 25 mm) and whose 
 ideal lens with unknown focal length. The k1 diagnose fits on each photo alone is compared with
 OpenCV's calibrateCamera over all photos.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -83,19 +84,43 @@ def describe(diag):
 def dublin(src: Path, out: Path):
     rows = [r for r in read_xlsx_rows(src / "tram_tracks.xlsx") if r and r[1] and r[1].replace(".", "").isdigit()]
     tc = read_tacal(src / "example.tacal")
-    refs = [{"name": f"rail{int(r[4])}_{i}", "world": [float(r[5]), float(r[6]), 0.0], "frame": int(r[1]),
-             "px": [float(r[2]), float(r[3])]} for i, r in enumerate(rows)]
+    refs = [
+        {
+            "name": f"rail{int(r[4])}_{i}",
+            "world": [float(r[5]), float(r[6]), 0.0],
+            "frame": int(r[1]),
+            "px": [float(r[2]), float(r[3])],
+        }
+        for i, r in enumerate(rows)
+    ]
     static = [refs[2], refs[-3]]
-    base = {"video": str((src / "example.mp4").resolve()), "reference_points": refs,
-            "track": [{"name": f"s_{r['name']}", "frame": r["frame"], "px": r["px"], "plane": [0, 0, 1, 0.0], "body": "static",
-                       "target": "texture", "template_radius_px": 8} for r in static],
-            "notes": "SafeCross Dublin example: tram-rail points of tram_tracks.xlsx (frame 19) as reference points"}
+    base = {
+        "video": str((src / "example.mp4").resolve()),
+        "reference_points": refs,
+        "track": [
+            {
+                "name": f"s_{r['name']}",
+                "frame": r["frame"],
+                "px": r["px"],
+                "plane": [0, 0, 1, 0.0],
+                "body": "static",
+                "target": "texture",
+                "template_radius_px": 8,
+            }
+            for r in static
+        ],
+        "notes": "SafeCross Dublin example: tram-rail points of tram_tracks.xlsx (frame 19) as reference points",
+    }
     results = {}
     # the annotated points are reproduced to 0.00 px by the Tsai pose with fx = fy = f and no
     # distortion (SafeCross computed their world coordinates that way); with fx = f Sx they are 37 px off
-    for name, camera in (("dublin_tsai_ideal_lens", {"fx": tc["f"], "fy": tc["f"], "cx": tc["Cx"], "cy": tc["Cy"],
-                                                     "dist": [0, 0, 0, 0, 0]}),
-                         ("dublin_no_camera", None)):
+    for name, camera in (
+        (
+            "dublin_tsai_ideal_lens",
+            {"fx": tc["f"], "fy": tc["f"], "cx": tc["Cx"], "cy": tc["Cy"], "dist": [0, 0, 0, 0, 0]},
+        ),
+        ("dublin_no_camera", None),
+    ):
         d = out / name
         d.mkdir(parents=True, exist_ok=True)
         case = dict(base)
@@ -115,7 +140,7 @@ def boards(src: Path, out: Path, board=(9, 6), square=0.025):
 
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
     objp = np.zeros((board[0] * board[1], 3))
-    objp[:, :2] = np.mgrid[0: board[0], 0: board[1]].T.reshape(-1, 2) * square
+    objp[:, :2] = np.mgrid[0 : board[0], 0 : board[1]].T.reshape(-1, 2) * square
     allobj, allimg, found = [], [], {}
     size = None
     for p in sorted(src.glob("left*.jpg")):
@@ -130,8 +155,11 @@ def boards(src: Path, out: Path, board=(9, 6), square=0.025):
         allimg.append(c.astype(np.float32))
         found[p] = c
     rms, K, dist, _, _ = cv2.calibrateCamera(allobj, allimg, size, None, None)
-    print(f"OpenCV calibrateCamera over {len(found)} photos: rms {rms:.3f} px, fx {K[0, 0]:.1f}, k1 {dist[0, 0]:+.4f}, "
-          f"k2 {dist[0, 1]:+.4f}", flush=True)
+    print(
+        f"OpenCV calibrateCamera over {len(found)} photos: rms {rms:.3f} px, fx {K[0, 0]:.1f}, k1 {dist[0, 0]:+.4f}, "
+        f"k2 {dist[0, 1]:+.4f}",
+        flush=True,
+    )
     res = {"opencv": {"rms_px": rms, "fx": K[0, 0], "k1": dist[0, 0], "k2": dist[0, 1]}, "photos": {}}
     for p, c in found.items():
         d = out / f"board_{p.stem}"
@@ -141,18 +169,26 @@ def boards(src: Path, out: Path, board=(9, 6), square=0.025):
             q = frames / f"{k:03d}.jpg"
             if not q.exists():
                 q.symlink_to(p.resolve())
-        refs = [{"name": f"c{i}", "world": objp[i].tolist(), "frame": 0, "px": c[i].tolist(), "refine": False}
-                for i in range(len(c))]
-        case = {"video": "frames", "fps": 1.0, "reference_points": refs, "calibration": {"distortion": "none"},
-                "track": [{"name": "corner0", "frame": 0, "px": c[0].tolist(), "plane": [0, 0, 1, 0.0], "body": "static"}]}
+        refs = [
+            {"name": f"c{i}", "world": objp[i].tolist(), "frame": 0, "px": c[i].tolist(), "refine": False}
+            for i in range(len(c))
+        ]
+        case = {
+            "video": "frames",
+            "fps": 1.0,
+            "reference_points": refs,
+            "calibration": {"distortion": "none"},
+            "track": [{"name": "corner0", "frame": 0, "px": c[0].tolist(), "plane": [0, 0, 1, 0.0], "body": "static"}],
+        }
         (d / "case.json").write_text(json.dumps(case, indent=1))
         diag = run(d / "case.json", d / "out")
         eff = {e["name"]: e for e in diag["effects"]}
         k1 = eff.get("lens_distortion", {}).get("params", {}).get("k1")
         rb = diag["residual_before"]["image"]["reference_points_rms_px"]
         ra = diag["residual_after"]["image"]["reference_points_rms_px"]
-        line = (f"{p.name}: effects {list(eff) or 'none'}; reference residual {rb:.3f} -> {ra:.3f} px"
-                + (f"; k1 {k1['value']:+.4f} [{k1['ci95'][0]:+.4f}, {k1['ci95'][1]:+.4f}]" if k1 else ""))
+        line = f"{p.name}: effects {list(eff) or 'none'}; reference residual {rb:.3f} -> {ra:.3f} px" + (
+            f"; k1 {k1['value']:+.4f} [{k1['ci95'][0]:+.4f}, {k1['ci95'][1]:+.4f}]" if k1 else ""
+        )
         print(line, flush=True)
         res["photos"][p.name] = {"effects": list(eff), "k1": k1, "rms_before_px": rb, "rms_after_px": ra}
     return res
@@ -168,8 +204,15 @@ def main(argv=None):
     out = Path(a.out)
     res = {}
     if a.only in (None, "dublin") and Path(a.dublin).exists():
-        res["dublin"] = {k: {"effects": v["effects"], "tested": v["tested"], "residual_before": v["residual_before"],
-                             "residual_after": v["residual_after"]} for k, v in dublin(Path(a.dublin), out).items()}
+        res["dublin"] = {
+            k: {
+                "effects": v["effects"],
+                "tested": v["tested"],
+                "residual_before": v["residual_before"],
+                "residual_after": v["residual_after"],
+            }
+            for k, v in dublin(Path(a.dublin), out).items()
+        }
     if a.only in (None, "boards") and Path(a.boards).exists():
         res["boards"] = boards(Path(a.boards), out)
     out.mkdir(parents=True, exist_ok=True)

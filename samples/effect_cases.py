@@ -7,6 +7,7 @@ Each case is `samples/generate.py` with the options below; `EFFECT_CASES[name]["
 effect the diagnosis must name and `truth` how to read its parameters from truth.json.
 Short clips (50-100 frames) keep the renders to ~10-40 s each on one core.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,24 +20,88 @@ STAGED = ["staged", "--frames", "50", "--impact-frame", "20", "--debris", "--tra
 
 EFFECT_CASES = {
     # the lens has k1 = -0.15 but the case states an ideal lens (dist = 0)
-    "lens_distortion": {"args": ["staged", "--frames", "50", "--impact-frame", "20", "--track-static", "--extra-refs",
-                                 "--k1", "-0.15", "--case-distortion", "none"], "effect": "lens_distortion"},
+    "lens_distortion": {
+        "args": [
+            "staged",
+            "--frames",
+            "50",
+            "--impact-frame",
+            "20",
+            "--track-static",
+            "--extra-refs",
+            "--k1",
+            "-0.15",
+            "--case-distortion",
+            "none",
+        ],
+        "effect": "lens_distortion",
+    },
     # rows read out top to bottom in 12 us each (8.6 ms per frame at 100 fps)
     # (seen through a free body thrown up at 5 m/s: its rows and vertical speed change over the flight)
-    "rolling_shutter": {"args": ["staged", "--fps", "100", "--frames", "60", "--impact-frame", "12", "--debris",
-                                 "--debris-velocity=-1.5,5", "--track-static", "--rolling-shutter", "1.2e-5"],
-                        "effect": "rolling_shutter"},
+    "rolling_shutter": {
+        "args": [
+            "staged",
+            "--fps",
+            "100",
+            "--frames",
+            "60",
+            "--impact-frame",
+            "12",
+            "--debris",
+            "--debris-velocity=-1.5,5",
+            "--track-static",
+            "--rolling-shutter",
+            "1.2e-5",
+        ],
+        "effect": "rolling_shutter",
+    },
     # the container says 30 fps, the camera ran at 250; the case gives no fps
-    "wrong_fps": {"args": ["staged", "--frames", "100", "--impact-frame", "20", "--debris", "--track-static",
-                           "--container-fps", "30"], "effect": "frame_timing"},
+    "wrong_fps": {
+        "args": [
+            "staged",
+            "--frames",
+            "100",
+            "--impact-frame",
+            "20",
+            "--debris",
+            "--track-static",
+            "--container-fps",
+            "30",
+        ],
+        "effect": "frame_timing",
+    },
     # CCTV: a dropped and a duplicated frame
     "drop_dup": {"args": ["cctv", "--drop", "14", "--dup", "24"], "effect": "frame_timing"},
     # braking 10 ms after impact at 7 m/s^2
-    "braking": {"args": ["staged", "--frames", "80", "--impact-frame", "20", "--debris", "--track-static",
-                         "--brake-after-impact-s", "0.01"], "effect": "vehicle_braking"},
+    "braking": {
+        "args": [
+            "staged",
+            "--frames",
+            "80",
+            "--impact-frame",
+            "20",
+            "--debris",
+            "--track-static",
+            "--brake-after-impact-s",
+            "0.01",
+        ],
+        "effect": "vehicle_braking",
+    },
     # the debris moves towards the camera at 2 m/s while declared in its plane
-    "out_of_plane": {"args": ["staged", "--frames", "70", "--impact-frame", "20", "--debris", "--track-static",
-                              "--debris-vy", "-2.0"], "effect": "out_of_plane"},
+    "out_of_plane": {
+        "args": [
+            "staged",
+            "--frames",
+            "70",
+            "--impact-frame",
+            "20",
+            "--debris",
+            "--track-static",
+            "--debris-vy",
+            "-2.0",
+        ],
+        "effect": "out_of_plane",
+    },
     # the camera pans 0.02 rad/s and shakes 2 mrad at 5 Hz
     "camera_motion": {"args": STAGED + ["--camera-motion", "0.02,0.002,5"], "effect": "camera_motion"},
 }
@@ -55,8 +120,13 @@ def render(args, out: Path, quiet=True) -> Path:
     if (out / "case.json").exists() and stamp.exists() and stamp.read_text() == " ".join(args):
         return out
     cmd = [sys.executable, str(ROOT / "samples" / "generate.py"), *args, "--out", str(out)]
-    subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL if quiet else None,
-                   stderr=subprocess.DEVNULL if quiet else None)
+    subprocess.run(
+        cmd,
+        check=True,
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL if quiet else None,
+        stderr=subprocess.DEVNULL if quiet else None,
+    )
     stamp.write_text(" ".join(args))
     return out
 
@@ -99,9 +169,17 @@ def check(name, case_dir, diag) -> dict:
     v_true = truth_speed(truth)
     v = diag["speed"]["final_mps"]
     tol = 0.01 if truth["kind"] == "cctv" else 0.003
-    out = {"case": name, "expected": spec["effect"], "named": named, "speed_true_mps": v_true, "speed_final_mps": v,
-           "speed_declared_mps": diag["speed"]["declared_mps"], "speed_error_pct": 100 * (v - v_true) / v_true,
-           "speed_ok": abs(v - v_true) <= tol * v_true, "speed_tolerance_pct": 100 * tol}
+    out = {
+        "case": name,
+        "expected": spec["effect"],
+        "named": named,
+        "speed_true_mps": v_true,
+        "speed_final_mps": v,
+        "speed_declared_mps": diag["speed"]["declared_mps"],
+        "speed_error_pct": 100 * (v - v_true) / v_true,
+        "speed_ok": abs(v - v_true) <= tol * v_true,
+        "speed_tolerance_pct": 100 * tol,
+    }
     if spec["effect"] is None:
         out["named_ok"] = not named
         return out
@@ -127,23 +205,33 @@ def check(name, case_dir, diag) -> dict:
     elif name == "out_of_plane":
         pr["velocity_mps"] = (p["velocity_mps"], truth["debris_vy_mps"] * float(np.sign(p["normal"][1] or 1)))
     ok = all(_inside(a, b) for a, b in pr.values())
-    out["params"] = {k: {"value": a["value"], "ci95": a["ci95"], "truth": b, "inside": _inside(a, b)} for k, (a, b) in pr.items()}
+    out["params"] = {
+        k: {"value": a["value"], "ci95": a["ci95"], "truth": b, "inside": _inside(a, b)} for k, (a, b) in pr.items()
+    }
     if name == "drop_dup":
         src = truth["recorded_source_frames"]
         drops = [[k - 1, k] for k in range(1, len(src)) if src[k] - src[k - 1] > 1]
         dups = [k for k in range(1, len(src)) if src[k] == src[k - 1]]
         got_drops = [d["between_frames"] for d in p["dropped"]]
         ok = got_drops == drops and p["duplicated_frames"] == dups
-        out["params"] = {"dropped": {"value": got_drops, "truth": drops}, "duplicated": {"value": p["duplicated_frames"], "truth": dups}}
+        out["params"] = {
+            "dropped": {"value": got_drops, "truth": drops},
+            "duplicated": {"value": p["duplicated_frames"], "truth": dups},
+        }
     if name == "camera_motion":
         rot = np.array(truth["camera_rotation_rad"]["per_frame"])  # [yaw, tilt]
         fr = p["frames"]
-        ins = [_inside(p["pan_rad"][i], rot[k, 0]) for i, k in enumerate(fr) if k > 0] + \
-              [_inside(p["tilt_rad"][i], rot[k, 1]) for i, k in enumerate(fr) if k > 0]
-        err = [1000 * (p["pan_rad"][i]["value"] - rot[k, 0]) for i, k in enumerate(fr)] + \
-              [1000 * (p["tilt_rad"][i]["value"] - rot[k, 1]) for i, k in enumerate(fr)]
-        out["params"] = {"per_frame_inside_fraction": float(np.mean(ins)), "rms_error_mrad": float(np.sqrt(np.mean(np.square(err)))),
-                         "max_rotation_mrad": p["max_rotation_mrad"]}
+        ins = [_inside(p["pan_rad"][i], rot[k, 0]) for i, k in enumerate(fr) if k > 0] + [
+            _inside(p["tilt_rad"][i], rot[k, 1]) for i, k in enumerate(fr) if k > 0
+        ]
+        err = [1000 * (p["pan_rad"][i]["value"] - rot[k, 0]) for i, k in enumerate(fr)] + [
+            1000 * (p["tilt_rad"][i]["value"] - rot[k, 1]) for i, k in enumerate(fr)
+        ]
+        out["params"] = {
+            "per_frame_inside_fraction": float(np.mean(ins)),
+            "rms_error_mrad": float(np.sqrt(np.mean(np.square(err)))),
+            "max_rotation_mrad": p["max_rotation_mrad"],
+        }
         ok = float(np.mean(ins)) >= 0.9
     out["params_ok"] = bool(ok)
     rb, ra = ev["residual_before"], ev["residual_after"]

@@ -25,7 +25,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from samples.render import (  # noqa: E402
-    Checker2, Disc, Layer, Polygon, Quadrant, Smooth, covered, rect, render_layer, render_layer_fine, render_rolling, segment,
+    Checker2, Disc, Layer, Polygon, Quadrant, Smooth, covered, rect, render_layer, render_layer_fine, render_rolling,
+    segment,
 )
 from vidrecon.camera import Camera  # noqa: E402
 from vidrecon.outputs import dumps_json, write_bytes_atomic  # noqa: E402
@@ -216,7 +217,8 @@ def debris_state(spec, t):
     vx, vz = v0[0] + spec.debris_velocity_mps[0], v0[2] + spec.debris_velocity_mps[1]
     tau = t - tr
     a0 = -float(staged_vehicle_pose(spec, tr)[2])
-    return (np.array([w0[0] + vx * tau, y + spec.debris_vy_mps * tau, w0[2] + vz * tau - 0.5 * spec.gravity_mps2 * tau**2]),
+    return (np.array([w0[0] + vx * tau, y + spec.debris_vy_mps * tau,
+                      w0[2] + vz * tau - 0.5 * spec.gravity_mps2 * tau**2]),
             a0 + spec.debris_spin_radps * tau)
 
 
@@ -323,7 +325,8 @@ def staged_camera_at(spec, cam0, t):
     Rd = cv2.Rodrigues(np.array([tilt, 0.0, 0.0]))[0] @ cv2.Rodrigues(np.array([0.0, yaw, 0.0]))[0]
     R = Rd @ cam0.R
     c = cam0.position
-    return RenderCamera(cam0.fx, cam0.fy, cam0.cx, cam0.cy, dist=cam0.dist, rvec=cv2.Rodrigues(R)[0].ravel(), tvec=-R @ c,
+    return RenderCamera(cam0.fx, cam0.fy, cam0.cx, cam0.cy, dist=cam0.dist, rvec=cv2.Rodrigues(R)[0].ravel(),
+                        tvec=-R @ c,
                         width=cam0.width, height=cam0.height)
 
 
@@ -383,12 +386,14 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
             if front:  # hidden as soon as the occluder touches the target disc (+1.5 px margin)
                 r_px = MARKER_R * spec.f_px / cam.depth(w[None])[0] + 1.5
                 vis = not covered(cam, front, cam.project(w)[0] + np.vstack([[0, 0], r_px * ring])).any()
-            _add_truth(truth_pts[n], cam, w, vis, px=_exposed(cam, lambda tt, ab=ab: vehicle_local_to_world(spec, tt, ab), t, rs))
+            _add_truth(truth_pts[n], cam, w, vis,
+                       px=_exposed(cam, lambda tt, ab=ab: vehicle_local_to_world(spec, tt, ab), t, rs))
         _, _, psi = pedestrian_state(spec, t)
         wh = head_world(spec, t)
         hp = cam.project(wh)[0]
         vis = not covered(cam, [veh] + deb + front, hp + 6 * ring).any()
-        _add_truth(truth_pts["head"], cam, wh, vis, angle_rad=psi, px=_exposed(cam, lambda tt: head_world(spec, tt), t, rs))
+        _add_truth(truth_pts["head"], cam, wh, vis, angle_rad=psi,
+                   px=_exposed(cam, lambda tt: head_world(spec, tt), t, rs))
         if spec.debris:
             wd, ang = debris_state(spec, t)
             _add_truth(truth_pts["debris"], cam, wd, True, angle_rad=ang,
@@ -419,7 +424,8 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
     }
     if moving_cam:
         truth["camera_rotation_rad"] = {"definition": "[yaw, tilt] of the camera at each frame relative to frame 0 "
-                                                      "(about its image-vertical and image-horizontal axes)", "per_frame": cam_rot}
+                                                      "(about its image-vertical and image-horizontal axes)",
+                                        "per_frame": cam_rot}
     if rs > 0:
         truth["rolling_shutter_s_per_row"] = rs
     if spec.debris and spec.debris_vy_mps:
@@ -709,12 +715,15 @@ def main(argv=None):
     p.add_argument("--track-static", action="store_true",
                    help="staged: also track the floor and pole targets (body static)")
     p.add_argument("--fps", type=float, help="staged: frame rate (default 250)")
-    p.add_argument("--case-distortion", help="staged with --k1/--k2: the lens model the case states (none: an ideal lens, "
-                   "wrongly; default k1k2)")
+    p.add_argument("--case-distortion", help="staged with --k1/--k2: the lens model the case states "
+                   "(none: an ideal lens, wrongly; default k1k2)")
     p.add_argument("--rolling-shutter", type=float, default=0.0, help="staged: row read-out time (s per row)")
-    p.add_argument("--camera-motion", help="staged: yaw_rate_radps,tilt_amp_rad,tilt_hz (camera turning about its centre)")
-    p.add_argument("--debris-velocity", help="staged --debris: vx,vz (m/s) relative to the vehicle at release (default -1.5,3)")
-    p.add_argument("--debris-vy", type=float, default=0.0, help="staged --debris: depth velocity after release (m/s, +Y)")
+    p.add_argument("--camera-motion",
+                   help="staged: yaw_rate_radps,tilt_amp_rad,tilt_hz (camera turning about its centre)")
+    p.add_argument("--debris-velocity",
+                   help="staged --debris: vx,vz (m/s) relative to the vehicle at release (default -1.5,3)")
+    p.add_argument("--debris-vy", type=float, default=0.0,
+                   help="staged --debris: depth velocity after release (m/s, +Y)")
     p.add_argument("--drop", default="", help="CCTV: comma-separated source frames missing from the recording")
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
     a = p.parse_args(argv)

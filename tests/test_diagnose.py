@@ -2,6 +2,7 @@
 named, its parameters are within their interval of the truth, the residual falls >= 3x and the
 final speed is within the motion targets (staged 0.3 %, CCTV 1 %); clean controls get no effect.
 The 10-seed false-alarm count is bench/diagnose.py."""
+
 import json
 import os
 from pathlib import Path
@@ -67,7 +68,15 @@ def test_clean_case(case_root, name):
 def test_diagnosis_document_shape(case_root):
     """diagnosis.json names the declared model, the residuals per level in their units and the speed."""
     _, diag = diagnosed(case_root, "drop_dup")
-    assert set(diag) >= {"effects", "residual_before", "residual_after", "speed", "stages_rerun", "declared_model", "provenance"}
+    assert set(diag) >= {
+        "effects",
+        "residual_before",
+        "residual_after",
+        "speed",
+        "stages_rerun",
+        "declared_model",
+        "provenance",
+    }
     assert diag["residual_before"]["image"]["unit"] == "px" and diag["residual_before"]["motion"]["unit"] == "mm"
     assert diag["residual_before"]["speed"]["unit"] == "m/s"
     e = diag["effects"][0]

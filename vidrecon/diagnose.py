@@ -24,6 +24,7 @@ Writes DIR/diagnosis.json ({"effects": [{"name", "params", "evidence"}], "residu
 "residual_after", "speed", "stages_rerun", ...}), DIR/diagnosis.png (before/after) and the
 re-run stages' outputs in DIR/diagnose/ (declared/: the declared model; final/: with the effects).
 """
+
 from __future__ import annotations
 
 import copy
@@ -50,10 +51,17 @@ def declared_motion_conf(mconf: dict, braking=False, retime=False) -> dict:
     """motion config of the declared model: the fixed polynomial degrees, nominal frame times."""
     c = dict(mconf)
     dx, dz, dp = int(c["degree_x"]), int(c["degree_z"]), int(c["degree_pitch"])
-    c.update({"selection": "cv", "candidates_x": ["braking"] if braking else [f"poly:{dx}-{dx}"],
-              "candidates_z": [f"poly:{dz}-{dz}"], "candidates_pitch": [f"poly:{dp}-{dp}"],
-              "candidates_track": ["braking"] if braking else [f"poly:{dx}-{dx}"], "candidates_free": ["flight"],
-              "retime": bool(retime)})
+    c.update(
+        {
+            "selection": "cv",
+            "candidates_x": ["braking"] if braking else [f"poly:{dx}-{dx}"],
+            "candidates_z": [f"poly:{dz}-{dz}"],
+            "candidates_pitch": [f"poly:{dp}-{dp}"],
+            "candidates_track": ["braking"] if braking else [f"poly:{dx}-{dx}"],
+            "candidates_free": ["flight"],
+            "retime": bool(retime),
+        }
+    )
     return c
 
 
@@ -92,16 +100,34 @@ def _write_tracks(ctx, folder: Path, tracks: dict, cam, note: str) -> Path:
             continue
         W = cam.backproject_to_plane(np.column_stack([d["u"], d["v"]]), tp.plane)
         for i in range(len(d["frame"])):
+
             def g(k, d=d, i=i):
                 return d[k][i] if k in d else np.nan
-            rows.append([tp.name, int(d["frame"][i]), f"{d['t'][i]:.6f}", f"{d['u'][i]:.4f}", f"{d['v'][i]:.4f}",
-                         f"{W[i, 0]:.5f}", f"{W[i, 1]:.5f}", f"{W[i, 2]:.5f}", f"{g('quality'):.4f}",
-                         f"{g('u_std'):.4f}", f"{g('v_std'):.4f}", int(d["n_runs"][i]) if "n_runs" in d else 1,
-                         ctx.kinds.get(tp.name, "texture")])
+
+            rows.append(
+                [
+                    tp.name,
+                    int(d["frame"][i]),
+                    f"{d['t'][i]:.6f}",
+                    f"{d['u'][i]:.4f}",
+                    f"{d['v'][i]:.4f}",
+                    f"{W[i, 0]:.5f}",
+                    f"{W[i, 1]:.5f}",
+                    f"{W[i, 2]:.5f}",
+                    f"{g('quality'):.4f}",
+                    f"{g('u_std'):.4f}",
+                    f"{g('v_std'):.4f}",
+                    int(d["n_runs"][i]) if "n_runs" in d else 1,
+                    ctx.kinds.get(tp.name, "texture"),
+                ]
+            )
     rd = RunDir(folder)
-    meta = {"provenance": provenance({"case": ctx.case.path, "tracks": ctx.rd.tracks}),
-            "corrected_by_diagnose": note, "targets": dict(ctx.kinds),
-            "columns": "as the stage track's tracks.meta.json; u, v corrected for the effects named, t re-timed"}
+    meta = {
+        "provenance": provenance({"case": ctx.case.path, "tracks": ctx.rd.tracks}),
+        "corrected_by_diagnose": note,
+        "targets": dict(ctx.kinds),
+        "columns": "as the stage track's tracks.meta.json; u, v corrected for the effects named, t re-timed",
+    }
     return rd.write_tracks(rows, meta, TRACK_COLUMNS)
 
 
@@ -161,15 +187,21 @@ def level_residuals(ctx, braking=None, flight_alt=None, static_after=None, motio
                 out["motion"]["vehicle_x_rms_mm"] = _poly_rms_mm(d["t"], W[:, 0], int(mc["degree_x"]))
             out["motion"]["vehicle_z_rms_mm"] = _poly_rms_mm(d["t"], W[:, 2], int(mc["degree_z"]))
         else:
-            out["motion"]["track_rms_mm"] = braking if braking is not None else _poly_rms_mm(d["t"], along_track_m(W), int(mc["degree_x"]))
+            out["motion"]["track_rms_mm"] = (
+                braking if braking is not None else _poly_rms_mm(d["t"], along_track_m(W), int(mc["degree_x"]))
+            )
     for n, ff in flights(ctx).items():
         if ff.ok:
             alt = (flight_alt or {}).get(n, "declared")
             out["motion"][f"{n}_flight_rms_mm"] = ff.residual_mm(alt)
             out["image"][f"{n}_flight_rms_px"] = rms(ff.fits[alt].fun)
     if motion_doc is not None and "speed_at_impact_mps" in motion_doc:
-        out["speed"] = {"unit": "m/s", "speed_at_impact_mps": motion_doc["speed_at_impact_mps"],
-                        "ci95_mps": motion_doc["speed_ci95_mps"], "definition": motion_doc.get("speed_definition")}
+        out["speed"] = {
+            "unit": "m/s",
+            "speed_at_impact_mps": motion_doc["speed_at_impact_mps"],
+            "ci95_mps": motion_doc["speed_ci95_mps"],
+            "definition": motion_doc.get("speed_definition"),
+        }
         for q, c in (motion_doc.get("check_points") or {}).items():
             if "rms_mm" in c:
                 out["motion"][f"check_point_{q}_rms_mm"] = float(np.hypot(c["rms_mm"]["x"], c["rms_mm"]["z"]))
@@ -275,15 +307,18 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
             if f.name == "frame_timing" and f.apply.get("retime"):
                 from vidrecon.timing import prepare_timing
 
-                timing = prepare_timing(ctx.case, tracks, ctx.cam, dict(ctx.motion_conf, retime=True), video,
-                                        ctx.vehicle_ref, ctx.kinds)
+                timing = prepare_timing(
+                    ctx.case, tracks, ctx.cam, dict(ctx.motion_conf, retime=True), video, ctx.vehicle_ref, ctx.kinds
+                )
                 tracks = timing.tracks
             if f.name == "rolling_shutter":
                 for d in tracks.values():
                     d["u"], d["v"] = rolling_shutter.correct_track(d, f.apply["s_per_row"])
             body = f.params.get("body") if isinstance(f.params, dict) else None
             if body:
-                flight_alt[body] = {"frame_timing": "time", "rolling_shutter": "rolling", "out_of_plane": "depth"}[f.name]
+                flight_alt[body] = {"frame_timing": "time", "rolling_shutter": "rolling", "out_of_plane": "depth"}[
+                    f.name
+                ]
         stage2 = work / "timing"
         case2 = _write_case(ctx, stage2, edits) if edits else _write_case(ctx, stage2, {})
         _copy_calibration(ctx.rd, stage2)
@@ -322,26 +357,48 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     claimed += [f for f in left if f.claimed]
 
     doc = {
-        "provenance": provenance({"case": ctx0.case.path, "video": ctx0.case.video,
-                                  "calibration": ctx0.rd.calibration, "tracks": ctx0.rd.tracks}),
+        "provenance": provenance(
+            {
+                "case": ctx0.case.path,
+                "video": ctx0.case.video,
+                "calibration": ctx0.rd.calibration,
+                "tracks": ctx0.rd.tracks,
+            }
+        ),
         "settings": conf,
         "declared_model": {
             "lens": "as the case states" + (" (ideal)" if not np.any(ctx0.cam.dist) else ""),
-            "frame_times": f"nominal ({ctx0.fps_used:.4g} fps)", "shutter": "global", "camera": "static",
-            "vehicle": (f"polynomials X {ctx0.motion_conf['degree_x']}, Z {ctx0.motion_conf['degree_z']}, pitch "
-                        f"{ctx0.motion_conf['degree_pitch']} (seed 000 Appendix B)") if ctx0.case.vehicle else
-                       f"track polynomial of degree {ctx0.motion_conf['degree_x']}",
-            "points": "in their declared planes", "free_bodies": f"free flight under g = {conf['g_mps2']} m/s^2"},
+            "frame_times": f"nominal ({ctx0.fps_used:.4g} fps)",
+            "shutter": "global",
+            "camera": "static",
+            "vehicle": (
+                f"polynomials X {ctx0.motion_conf['degree_x']}, Z {ctx0.motion_conf['degree_z']}, pitch "
+                f"{ctx0.motion_conf['degree_pitch']} (seed 000 Appendix B)"
+            )
+            if ctx0.case.vehicle
+            else f"track polynomial of degree {ctx0.motion_conf['degree_x']}",
+            "points": "in their declared planes",
+            "free_bodies": f"free flight under g = {conf['g_mps2']} m/s^2",
+        },
         "effects": [f.doc() for f in claimed],
-        "tested": [{"name": f.name, "claimed": f.claimed, "test": f.evidence.get("test", f.evidence.get("status"))}
-                   for f in tested],
+        "tested": [
+            {"name": f.name, "claimed": f.claimed, "test": f.evidence.get("test", f.evidence.get("status"))}
+            for f in tested
+        ],
         "residual_before": before,
         "residual_after": after,
-        "speed": ({"declared_mps": m_decl["speed_at_impact_mps"], "declared_ci95_mps": m_decl["speed_ci95_mps"],
-                   "final_mps": m_final["speed_at_impact_mps"], "final_ci95_mps": m_final["speed_ci95_mps"],
-                   "final_kmh": m_final["speed_at_impact_mps"] * 3.6, "definition": m_final.get("speed_definition")}
-                  if "speed_at_impact_mps" in m_final and "speed_at_impact_mps" in m_decl else
-                  {"status": m_final.get("status", m_decl.get("status"))}),
+        "speed": (
+            {
+                "declared_mps": m_decl["speed_at_impact_mps"],
+                "declared_ci95_mps": m_decl["speed_ci95_mps"],
+                "final_mps": m_final["speed_at_impact_mps"],
+                "final_ci95_mps": m_final["speed_ci95_mps"],
+                "final_kmh": m_final["speed_at_impact_mps"] * 3.6,
+                "definition": m_final.get("speed_definition"),
+            }
+            if "speed_at_impact_mps" in m_final and "speed_at_impact_mps" in m_decl
+            else {"status": m_final.get("status", m_decl.get("status"))}
+        ),
         "stages_rerun": sorted(set(rerun), key=["calibrate", "track", "motion"].index),
         "outputs": {"declared": "diagnose/declared/", "final": "diagnose/final/"},
         "summary": summary_line(claimed, before, after, m_decl, m_final),
@@ -355,7 +412,9 @@ def summary_line(claimed, before, after, m_decl, m_final) -> str:
     if not claimed:
         s = "no effect found: the declared model explains the residuals"
     else:
-        s = "effects: " + ", ".join(f.name + (f" ({f.params.get('shape')})" if f.name == "unexplained" else "") for f in claimed)
+        s = "effects: " + ", ".join(
+            f.name + (f" ({f.params.get('shape')})" if f.name == "unexplained" else "") for f in claimed
+        )
     if "speed_at_impact_mps" not in m_decl or "speed_at_impact_mps" not in m_final:
         return s + "; no speed (no tracked moving point)"
     return s + (f"; speed {m_decl['speed_at_impact_mps']:.4f} -> {m_final['speed_at_impact_mps']:.4f} m/s")
@@ -412,8 +471,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     rd = RunDir(out_dir)
     for need in ("calibration", "tracks"):
         if not rd.exists(need):
-            raise VidreconError(f"{rd.path(need)}: not found; run `vidrecon calibrate` and `vidrecon track` first "
-                                "(or `vidrecon run`)")
+            raise VidreconError(
+                f"{rd.path(need)}: not found; run `vidrecon calibrate` and `vidrecon track` first (or `vidrecon run`)"
+            )
     doc, _ = diagnose(conf, case_path, out_dir, video)
     path = rd.write_doc("diagnosis", doc)
     if conf.get("plot", True):
@@ -424,10 +484,15 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
 def format_report(doc) -> str:
     L = [doc["summary"]]
     for e in doc["effects"]:
-        ps = ", ".join(f"{k} {v['value']:.5g} [{v['ci95'][0]:.5g}, {v['ci95'][1]:.5g}] {v.get('unit', '')}"
-                       for k, v in e["params"].items() if isinstance(v, dict) and "ci95" in v)
+        ps = ", ".join(
+            f"{k} {v['value']:.5g} [{v['ci95'][0]:.5g}, {v['ci95'][1]:.5g}] {v.get('unit', '')}"
+            for k, v in e["params"].items()
+            if isinstance(v, dict) and "ci95" in v
+        )
         rb, ra = e["evidence"].get("residual_before", {}), e["evidence"].get("residual_after", {})
-        rr = "; ".join(f"{k} {rb[k]:.4g} -> {ra.get(k, float('nan')):.4g}" for k in rb if isinstance(rb[k], (int, float)))
+        rr = "; ".join(
+            f"{k} {rb[k]:.4g} -> {ra.get(k, float('nan')):.4g}" for k in rb if isinstance(rb[k], (int, float))
+        )
         L.append(f"  {e['name']}: {ps}" + (f"; residual {rr}" if rr else ""))
     L.append(f"  stages re-run: {', '.join(doc['stages_rerun']) or 'none'}")
     return "\n".join(L)
@@ -436,5 +501,10 @@ def format_report(doc) -> str:
 def register(sub):
     from vidrecon.commands import stage_command
 
-    stage_command(sub, "diagnose", "trace residuals to effects the declared model lacks -> diagnosis.json", main,
-                  lambda path, args: f"{format_report(json.loads(Path(path).read_text()))}\n-> {path}")
+    stage_command(
+        sub,
+        "diagnose",
+        "trace residuals to effects the declared model lacks -> diagnosis.json",
+        main,
+        lambda path, args: f"{format_report(json.loads(Path(path).read_text()))}\n-> {path}",
+    )

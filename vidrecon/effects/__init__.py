@@ -19,6 +19,7 @@ Kass & Raftery 1995). Tracking noise is serially correlated (slow template/compr
 which the n_eff correction keeps from buying parameters; lens distortion uses the calibrate
 stage's F-test (independent picks). Thresholds live in vidrecon/defaults/diagnose.toml.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -44,8 +45,13 @@ class Finding:
     apply: dict = field(default_factory=dict)  # what the re-run changes (diagnose reads it)
 
     def doc(self) -> dict:
-        return {"name": self.name, "level": self.level, "params": self.params, "evidence": self.evidence,
-                "stages_rerun": self.rerun}
+        return {
+            "name": self.name,
+            "level": self.level,
+            "params": self.params,
+            "evidence": self.evidence,
+            "stages_rerun": self.rerun,
+        }
 
 
 def lag1(r) -> float:

@@ -10,6 +10,7 @@ parameters), tau = t - t_release with the nominal frame times, global shutter. A
   rolling   each row is exposed later: tau = t + r v - t_release (+1: r s/row, v the pixel row)
 The release time comes from a free-flight onset fit of the declared world Z (vidrecon.curves).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -102,9 +103,11 @@ class FreeFlight:
         decl = least_squares(self._res, x0, args=("declared",), method="lm", x_scale="jac")
         self.fits["declared"] = decl
         xd = decl.x
-        starts = {"depth": (np.r_[xd, 0.0, 0.0], ([-np.inf] * 4 + [-0.5 * depth, -50.0], [np.inf] * 4 + [0.5 * depth, 50.0])),
-                  "time": (np.r_[x0[:2], x0[2:] / c0, c0], ([-np.inf] * 4 + [1e-3], [np.inf] * 4 + [1e3])),
-                  "rolling": (np.r_[xd, 0.0], ([-np.inf] * 4 + [-r_max], [np.inf] * 4 + [r_max]))}
+        starts = {
+            "depth": (np.r_[xd, 0.0, 0.0], ([-np.inf] * 4 + [-0.5 * depth, -50.0], [np.inf] * 4 + [0.5 * depth, 50.0])),
+            "time": (np.r_[x0[:2], x0[2:] / c0, c0], ([-np.inf] * 4 + [1e-3], [np.inf] * 4 + [1e3])),
+            "rolling": (np.r_[xd, 0.0], ([-np.inf] * 4 + [-r_max], [np.inf] * 4 + [r_max])),
+        }
         for alt, (xs, bounds) in starts.items():
             xs = np.clip(xs, np.array(bounds[0]) + 1e-12, np.array(bounds[1]) - 1e-12)
             self.fits[alt] = least_squares(self._res, xs, args=(alt,), bounds=bounds, x_scale="jac", method="trf")
@@ -127,9 +130,16 @@ class FreeFlight:
             dbic, ne, ok = earns(rss0, rss1, n, len(names), rho, threshold)
             C = lsq_covariance(f.jac, f.fun, rho)
             ps = {nm: (float(f.x[4 + i]), float(np.sqrt(max(C[4 + i, 4 + i], 0)))) for i, nm in enumerate(names)}
-            out[alt] = {"rms_px": rms(f.fun), "rss_px2": rss1, "parameters": 4 + len(names), "delta_bic": dbic,
-                        "n_eff": ne, "earns": ok, "fitted": ps,
-                        "bic": ne * np.log(max(rss1, 1e-300) / n) + (4 + len(names)) * np.log(ne)}
+            out[alt] = {
+                "rms_px": rms(f.fun),
+                "rss_px2": rss1,
+                "parameters": 4 + len(names),
+                "delta_bic": dbic,
+                "n_eff": ne,
+                "earns": ok,
+                "fitted": ps,
+                "bic": ne * np.log(max(rss1, 1e-300) / n) + (4 + len(names)) * np.log(ne),
+            }
         return out
 
     def residual_mm(self, alt):
@@ -148,8 +158,9 @@ def flights(ctx):
     for tp in ctx.case.track:
         if tp.body != "free" or tp.name not in ctx.tracks:
             continue
-        out[tp.name] = FreeFlight(tp.name, ctx.tracks[tp.name], tp.plane, ctx.cam, ctx.conf["g_mps2"], ctx.dt_frame,
-                                  ctx.size[1], ctx.conf)
+        out[tp.name] = FreeFlight(
+            tp.name, ctx.tracks[tp.name], tp.plane, ctx.cam, ctx.conf["g_mps2"], ctx.dt_frame, ctx.size[1], ctx.conf
+        )
     ctx.cache["flights"] = out
     return out
 

@@ -14,6 +14,7 @@ TEST       dBIC (vidrecon.effects) of the rotations against the declared static 
 APPLY      every tracked pixel is mapped to the first frame's camera (u' = K R_k^T K^-1 u, with the
            lens model), reference picks made in other frames too; calibrate and motion re-run.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -137,24 +138,40 @@ def detect(ctx, conf):
     ang = np.linalg.norm(W, axis=1)
     evidence = {
         "signature": "static points move together in the image",
-        "static_points": len(static), "frames": len(frames),
-        "test": {"criterion": "dBIC, k = 3 per frame, n_eff from the lag-1 autocorrelation", "delta_bic": dbic, "n_eff": ne,
-                 "threshold": conf["bic_threshold"], "max_rotation_z": float(np.nanmax(z)) if np.isfinite(z).any() else 0.0,
-                 "z_threshold": conf["camera_motion_z"], "passed": bool(ok and sig)},
+        "static_points": len(static),
+        "frames": len(frames),
+        "test": {
+            "criterion": "dBIC, k = 3 per frame, n_eff from the lag-1 autocorrelation",
+            "delta_bic": dbic,
+            "n_eff": ne,
+            "threshold": conf["bic_threshold"],
+            "max_rotation_z": float(np.nanmax(z)) if np.isfinite(z).any() else 0.0,
+            "z_threshold": conf["camera_motion_z"],
+            "passed": bool(ok and sig),
+        },
         "residual_before": {"static_points_rms_px": rms(before)},
         "residual_after": {"static_points_rms_px": rms(after)},
         "level_unit": "px",
     }
     Sx = np.nan_to_num(S, nan=0.0)
-    params = {"frames": frames.astype(int).tolist(),
-              "tilt_rad": [param(w, s, "rad") for w, s in zip(W[:, 0], Sx[:, 0])],
-              "pan_rad": [param(w, s, "rad") for w, s in zip(W[:, 1], Sx[:, 1])],
-              "roll_rad": [param(w, s, "rad") for w, s in zip(W[:, 2], Sx[:, 2])],
-              "max_rotation_mrad": float(1000 * ang.max()),
-              "definition": "rotation vector (tilt about image x, pan about image y, roll about the optical axis) of the "
-                            "camera at each frame relative to the first, about the camera centre"}
-    fi = Finding(NAME, "image", params, evidence, claimed=bool(ok and sig), rerun=["calibrate", "motion"],
-                 apply={"rotations": {int(k): W[i] for i, k in enumerate(frames)}})
+    params = {
+        "frames": frames.astype(int).tolist(),
+        "tilt_rad": [param(w, s, "rad") for w, s in zip(W[:, 0], Sx[:, 0])],
+        "pan_rad": [param(w, s, "rad") for w, s in zip(W[:, 1], Sx[:, 1])],
+        "roll_rad": [param(w, s, "rad") for w, s in zip(W[:, 2], Sx[:, 2])],
+        "max_rotation_mrad": float(1000 * ang.max()),
+        "definition": "rotation vector (tilt about image x, pan about image y, roll about the optical axis) of the "
+        "camera at each frame relative to the first, about the camera centre",
+    }
+    fi = Finding(
+        NAME,
+        "image",
+        params,
+        evidence,
+        claimed=bool(ok and sig),
+        rerun=["calibrate", "motion"],
+        apply={"rotations": {int(k): W[i] for i, k in enumerate(frames)}},
+    )
     return fi
 
 

@@ -1,4 +1,5 @@
 """What the effects read: the case, the calibration, the tracks and the video of one run folder."""
+
 from __future__ import annotations
 
 import json
@@ -63,7 +64,9 @@ class Context:
 
     def world(self, name, cam=None):
         d = self.tracks[name]
-        return (cam or self.cam).backproject_to_plane(np.column_stack([d["u"], d["v"]]), self.case.track_point(name).plane)
+        return (cam or self.cam).backproject_to_plane(
+            np.column_stack([d["u"], d["v"]]), self.case.track_point(name).plane
+        )
 
     def static_tracks(self) -> dict:
         """Static points followed through the clip: the reference points (tracked here from their
@@ -72,12 +75,23 @@ class Context:
             return self.cache["static"]
         from vidrecon.track import track_points
 
-        out = {f"track:{tp.name}": self.tracks[tp.name] for tp in self.case.track
-               if tp.body == "static" and tp.name in self.tracks and len(self.tracks[tp.name]["frame"]) >= 3}
+        out = {
+            f"track:{tp.name}": self.tracks[tp.name]
+            for tp in self.case.track
+            if tp.body == "static" and tp.name in self.tracks and len(self.tracks[tp.name]["frame"]) >= 3
+        }
         refs = [r for r in self.calib.get("reference_points", []) if r.get("used", True)]
         frame_of = {r.name: r.frame for r in self.case.reference_points}
-        pts = [{"name": f"ref:{r['name']}", "frame": int(frame_of.get(r["name"], 0)), "px": np.asarray(r["px_used"], float),
-                "target": "auto", "radius": None} for r in refs]
+        pts = [
+            {
+                "name": f"ref:{r['name']}",
+                "frame": int(frame_of.get(r["name"], 0)),
+                "px": np.asarray(r["px_used"], float),
+                "target": "auto",
+                "radius": None,
+            }
+            for r in refs
+        ]
         if pts and self.conf["track_reference_points"]:
             tconf = stage_config("track", self.case.config)
             tconf["progress"] = False
@@ -91,7 +105,11 @@ class Context:
                 samples = res.get(p["name"], ([], None))[0]
                 if len(samples) >= 3:
                     fr = np.array([s.frame for s in samples])
-                    out[p["name"]] = {"frame": fr, "t": np.asarray(self.video.times_s, float)[fr],
-                                      "u": np.array([s.u for s in samples]), "v": np.array([s.v for s in samples])}
+                    out[p["name"]] = {
+                        "frame": fr,
+                        "t": np.asarray(self.video.times_s, float)[fr],
+                        "u": np.array([s.u for s in samples]),
+                        "v": np.array([s.v for s in samples]),
+                    }
         self.cache["static"] = out
         return out

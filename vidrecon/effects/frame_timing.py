@@ -16,6 +16,7 @@ TEST       dBIC (vidrecon.effects) of the re-timed against the nominal times, k 
            c outside its 95 % interval of 1.
 APPLY      motion re-run with re-timing on; or the case's fps set to fps_true.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -69,17 +70,37 @@ def drops_and_duplicates(ctx, conf):
         return None
     # compare on the samples both keep (duplicates removed from the nominal series too would hide
     # their effect: the declared model keeps every frame at its nominal time)
-    dbic, ne, ok = earns(float(r0 @ r0) * len(r1) / len(r0), float(r1 @ r1), len(r1), n_ev, lag1(r1), conf["bic_threshold"])
-    params = {"dropped": [{"between_frames": x["between_frames"], "missing_frames": int(x.get("missing_frames", 1)),
-                           "displacement_multiple": x.get("displacement_multiple")} for x in drops],
-              "duplicated_frames": [int(k) for k in dups], "reference_point": ref}
-    evidence = {"signature": "the step along the track jumps to an integer multiple of the local step (drop) or to zero "
-                             "with a near-identical image (duplicate)",
-                "timing_report": {k: v for k, v in rep.items() if k in ("summary", "drop_test", "duplicate_test", "retracked")},
-                "test": {"criterion": "dBIC of the re-timed vs the nominal frame times (degree_x polynomial along the "
-                                      "track), k = 1 per event", "delta_bic": dbic, "n_eff": ne,
-                         "threshold": conf["bic_threshold"], "passed": ok},
-                "residual_before": {"track_rms_mm": rms(r0)}, "residual_after": {"track_rms_mm": rms(r1)}, "level_unit": "mm"}
+    dbic, ne, ok = earns(
+        float(r0 @ r0) * len(r1) / len(r0), float(r1 @ r1), len(r1), n_ev, lag1(r1), conf["bic_threshold"]
+    )
+    params = {
+        "dropped": [
+            {
+                "between_frames": x["between_frames"],
+                "missing_frames": int(x.get("missing_frames", 1)),
+                "displacement_multiple": x.get("displacement_multiple"),
+            }
+            for x in drops
+        ],
+        "duplicated_frames": [int(k) for k in dups],
+        "reference_point": ref,
+    }
+    evidence = {
+        "signature": "the step along the track jumps to an integer multiple of the local step (drop) or to zero "
+        "with a near-identical image (duplicate)",
+        "timing_report": {k: v for k, v in rep.items() if k in ("summary", "drop_test", "duplicate_test", "retracked")},
+        "test": {
+            "criterion": "dBIC of the re-timed vs the nominal frame times (degree_x polynomial along the "
+            "track), k = 1 per event",
+            "delta_bic": dbic,
+            "n_eff": ne,
+            "threshold": conf["bic_threshold"],
+            "passed": ok,
+        },
+        "residual_before": {"track_rms_mm": rms(r0)},
+        "residual_after": {"track_rms_mm": rms(r1)},
+        "level_unit": "mm",
+    }
     return Finding(NAME, "timing", params, evidence, claimed=ok, rerun=["motion"], apply={"retime": True})
 
 
@@ -100,19 +121,32 @@ def wrong_rate(ctx, conf):
         lo, hi = ctx.fps_used / pc["ci95"][1], ctx.fps_used / max(pc["ci95"][0], 1e-9)
         snapped, did = snap_fps(fps, (lo, hi), conf["standard_fps"])
         ff = flights(ctx)[name]
-        params = {"fps_true": {"value": fps, "ci95": [lo, hi], "std": ctx.fps_used * sc / c**2, "unit": "1/s"},
-                  "fps_used": ctx.fps_used, "time_factor": pc,
-                  "fps_applied": snapped, "snapped_to_standard": did, "body": name}
-        evidence = {"signature": "a free body's fall has the shape of free flight but the wrong gravity",
-                    "test": {"criterion": "dBIC of the time factor (k = 1), lowest BIC among the free-flight alternatives "
-                                          "(depth, time, rolling), factor outside its 95 % interval of 1",
-                             "alternatives": {a: {k: v for k, v in r.items() if k != "fitted"} for a, r in cmp_.items()},
-                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed),
-                             **runner_up(cmp_, best)},
-                    "residual_before": {f"{name}_rms_px": cmp_["declared"]["rms_px"],
-                                        f"{name}_rms_mm": ff.residual_mm("declared")},
-                    "residual_after": {f"{name}_rms_px": cmp_["time"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("time")},
-                    "level_unit": "px"}
+        params = {
+            "fps_true": {"value": fps, "ci95": [lo, hi], "std": ctx.fps_used * sc / c**2, "unit": "1/s"},
+            "fps_used": ctx.fps_used,
+            "time_factor": pc,
+            "fps_applied": snapped,
+            "snapped_to_standard": did,
+            "body": name,
+        }
+        evidence = {
+            "signature": "a free body's fall has the shape of free flight but the wrong gravity",
+            "test": {
+                "criterion": "dBIC of the time factor (k = 1), lowest BIC among the free-flight alternatives "
+                "(depth, time, rolling), factor outside its 95 % interval of 1",
+                "alternatives": {a: {k: v for k, v in r.items() if k != "fitted"} for a, r in cmp_.items()},
+                "threshold": conf["bic_threshold"],
+                "best": best,
+                "passed": bool(claimed),
+                **runner_up(cmp_, best),
+            },
+            "residual_before": {
+                f"{name}_rms_px": cmp_["declared"]["rms_px"],
+                f"{name}_rms_mm": ff.residual_mm("declared"),
+            },
+            "residual_after": {f"{name}_rms_px": cmp_["time"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("time")},
+            "level_unit": "px",
+        }
         f = Finding(NAME, "timing", params, evidence, claimed=bool(claimed), rerun=["motion"], apply={"fps": snapped})
         if out is None or (f.claimed and not out.claimed):
             out = f

@@ -11,6 +11,7 @@ TEST       calibrate's sequential F-test on the reprojection sums of squares at 
            the points reaching >= 40 % of the half-diagonal, and k1 outside its 95 % interval of 0.
 APPLY      the case's lens becomes "estimate k1[k2]"; calibrate and motion re-run.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -39,8 +40,9 @@ def detect(ctx, conf):
     c = ctx.cam
     known = None if ("f" in free or "fx" in free) else Camera(c.fx, c.fy, c.cx, c.cy, width=c.width, height=c.height)
     try:
-        cam1, _, info = solve(world, px, ctx.size, known, cal["method"], "auto", "cx" not in free, "scipy", "ftest",
-                                 conf["lens_alpha"])
+        cam1, _, info = solve(
+            world, px, ctx.size, known, cal["method"], "auto", "cx" not in free, "scipy", "ftest", conf["lens_alpha"]
+        )
     except Exception as e:  # noqa: BLE001 -- a failed re-solve is no evidence for the effect
         return Finding(NAME, "image", {}, {"status": f"re-solve failed: {e}"}, claimed=False)
     sel = info["distortion_selection"]
@@ -57,11 +59,26 @@ def detect(ctx, conf):
     before = rows.get("none", {}).get("rms_px", cal["rms_px"])
     after = rows.get(chosen, {}).get("rms_px", before)
     patt = cal.get("residual_pattern", {})
-    evidence = {"signature": "radial trend of the reference-point residuals",
-                "radial_correlation_r2": patt.get("radial_correlation"), "radial_rms_px": patt.get("radial_rms_px"),
-                "test": {"criterion": f"sequential F-test on the reprojection RSS at alpha {conf['lens_alpha']}",
-                         "candidates": sel["candidates"], "chosen": chosen, "passed": bool(claimed)},
-                "residual_before": {"reference_points_rms_px": float(before)},
-                "residual_after": {"reference_points_rms_px": float(after)}, "level_unit": "px"}
-    return Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=["calibrate", "motion"],
-                   apply={"distortion": chosen})
+    evidence = {
+        "signature": "radial trend of the reference-point residuals",
+        "radial_correlation_r2": patt.get("radial_correlation"),
+        "radial_rms_px": patt.get("radial_rms_px"),
+        "test": {
+            "criterion": f"sequential F-test on the reprojection RSS at alpha {conf['lens_alpha']}",
+            "candidates": sel["candidates"],
+            "chosen": chosen,
+            "passed": bool(claimed),
+        },
+        "residual_before": {"reference_points_rms_px": float(before)},
+        "residual_after": {"reference_points_rms_px": float(after)},
+        "level_unit": "px",
+    }
+    return Finding(
+        NAME,
+        "image",
+        params,
+        evidence,
+        claimed=bool(claimed),
+        rerun=["calibrate", "motion"],
+        apply={"distortion": chosen},
+    )

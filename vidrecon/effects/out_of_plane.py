@@ -13,6 +13,7 @@ TEST       dBIC (k = 2) against the declared in-plane flight, the lowest BIC amo
 APPLY      the body's world track is the 3-D flight (reported here); the vehicle's stages are not
            affected and are not re-run.
 """
+
 from __future__ import annotations
 
 from vidrecon.effects import Finding, param, significant
@@ -30,17 +31,32 @@ def detect(ctx, conf):
         po, pv = param(o, so, "m"), param(v, sv, "m/s")
         claimed = best == "depth" and (significant(po) or significant(pv))
         ff = flights(ctx)[name]
-        params = {"offset_m": po, "velocity_mps": pv, "normal": ff.n.tolist(), "body": name,
-                  "release_s": ff.t_release, "declared_plane": ctx.case.track_point(name).plane.tolist()}
-        evidence = {"signature": "a free body's horizontal motion accelerates / its gravity is off on the declared plane",
-                    "test": {"criterion": "dBIC of the depth offset and velocity (k = 2), lowest BIC among the free-flight "
-                                          "alternatives, one of them outside its 95 % interval of 0",
-                             "alternatives": {a: {k: x for k, x in r.items() if k != "fitted"} for a, r in cmp_.items()},
-                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed),
-                             **runner_up(cmp_, best)},
-                    "residual_before": {f"{name}_rms_px": cmp_["declared"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("declared")},
-                    "residual_after": {f"{name}_rms_px": cmp_["depth"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("depth")},
-                    "level_unit": "px"}
+        params = {
+            "offset_m": po,
+            "velocity_mps": pv,
+            "normal": ff.n.tolist(),
+            "body": name,
+            "release_s": ff.t_release,
+            "declared_plane": ctx.case.track_point(name).plane.tolist(),
+        }
+        evidence = {
+            "signature": "a free body's horizontal motion accelerates / its gravity is off on the declared plane",
+            "test": {
+                "criterion": "dBIC of the depth offset and velocity (k = 2), lowest BIC among the free-flight "
+                "alternatives, one of them outside its 95 % interval of 0",
+                "alternatives": {a: {k: x for k, x in r.items() if k != "fitted"} for a, r in cmp_.items()},
+                "threshold": conf["bic_threshold"],
+                "best": best,
+                "passed": bool(claimed),
+                **runner_up(cmp_, best),
+            },
+            "residual_before": {
+                f"{name}_rms_px": cmp_["declared"]["rms_px"],
+                f"{name}_rms_mm": ff.residual_mm("declared"),
+            },
+            "residual_after": {f"{name}_rms_px": cmp_["depth"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("depth")},
+            "level_unit": "px",
+        }
         f = Finding(NAME, "motion", params, evidence, claimed=bool(claimed), rerun=[], apply={})
         if out is None or (f.claimed and not out.claimed):
             out = f

@@ -12,6 +12,7 @@ TEST       dBIC (k = 1) against the declared global shutter, the lowest BIC amon
 APPLY      every tracked pixel is moved to where the point was at the frame's time (row 0):
            u' = u - r v du/dt (du/dt from a local quadratic of the track); motion re-run.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,17 +32,33 @@ def detect(ctx, conf):
         pr = param(r, sr, "s/row")
         claimed = best == "rolling" and significant(pr, 0.0)
         ff = flights(ctx)[name]
-        params = {"s_per_row": pr, "readout_s": param(r * ctx.size[1], sr * ctx.size[1], "s", rows=int(ctx.size[1])),
-                  "direction": "top to bottom" if r > 0 else "bottom to top", "body": name}
-        evidence = {"signature": "a free body departs from free flight by (row x image velocity)",
-                    "test": {"criterion": "dBIC of the read-out time (k = 1), lowest BIC among the free-flight "
-                                          "alternatives, r outside its 95 % interval of 0",
-                             "alternatives": {a: {k: v for k, v in x.items() if k != "fitted"} for a, x in cmp_.items()},
-                             "threshold": conf["bic_threshold"], "best": best, "passed": bool(claimed),
-                             **runner_up(cmp_, best)},
-                    "residual_before": {f"{name}_rms_px": cmp_["declared"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("declared")},
-                    "residual_after": {f"{name}_rms_px": cmp_["rolling"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("rolling")},
-                    "level_unit": "px"}
+        params = {
+            "s_per_row": pr,
+            "readout_s": param(r * ctx.size[1], sr * ctx.size[1], "s", rows=int(ctx.size[1])),
+            "direction": "top to bottom" if r > 0 else "bottom to top",
+            "body": name,
+        }
+        evidence = {
+            "signature": "a free body departs from free flight by (row x image velocity)",
+            "test": {
+                "criterion": "dBIC of the read-out time (k = 1), lowest BIC among the free-flight "
+                "alternatives, r outside its 95 % interval of 0",
+                "alternatives": {a: {k: v for k, v in x.items() if k != "fitted"} for a, x in cmp_.items()},
+                "threshold": conf["bic_threshold"],
+                "best": best,
+                "passed": bool(claimed),
+                **runner_up(cmp_, best),
+            },
+            "residual_before": {
+                f"{name}_rms_px": cmp_["declared"]["rms_px"],
+                f"{name}_rms_mm": ff.residual_mm("declared"),
+            },
+            "residual_after": {
+                f"{name}_rms_px": cmp_["rolling"]["rms_px"],
+                f"{name}_rms_mm": ff.residual_mm("rolling"),
+            },
+            "level_unit": "px",
+        }
         f = Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=["motion"], apply={"s_per_row": r})
         if out is None or (f.claimed and not out.claimed):
             out = f

@@ -11,6 +11,7 @@ TEST       dBIC (vidrecon.effects) of the shape against a constant: k = 1 (trend
            level's floor (unexplained_floor_px / unexplained_floor_mm): noise-sized structure is
            not reported. Nothing is re-fitted and no degree is raised: the residual stays visible.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -48,8 +49,15 @@ def shapes(t, r, threshold):
         rss1, k, m1, m2 = best
         e = r - np.where(np.arange(n) < k, m1, m2)
         d, _, ok = earns(rss0, e @ e, n, 2, lag1(e), threshold)
-        out.append(("step", d, ok, rms(np.where(np.arange(n) < k, m1, m2)),
-                    {"at_s": float(0.5 * (t[k - 1] + t[k])), "height": float(m2 - m1)}))
+        out.append(
+            (
+                "step",
+                d,
+                ok,
+                rms(np.where(np.arange(n) < k, m1, m2)),
+                {"at_s": float(0.5 * (t[k - 1] + t[k])), "height": float(m2 - m1)},
+            )
+        )
     # periodic
     T = max(np.ptp(t), 1e-12)
     dt = float(np.median(np.diff(t))) if n > 1 else 1.0
@@ -63,8 +71,15 @@ def shapes(t, r, threshold):
     if best is not None:
         rss1, f, c, e = best
         d, _, ok = earns(rss0, rss1, n, 3, lag1(e), threshold)
-        out.append(("periodic", d, ok, float(np.hypot(c[1], c[2]) / np.sqrt(2)),
-                    {"period_s": float(1 / f), "amplitude": float(np.hypot(c[1], c[2]))}))
+        out.append(
+            (
+                "periodic",
+                d,
+                ok,
+                float(np.hypot(c[1], c[2]) / np.sqrt(2)),
+                {"period_s": float(1 / f), "amplitude": float(np.hypot(c[1], c[2]))},
+            )
+        )
     return out
 
 
@@ -83,8 +98,14 @@ def _series(ctx, braking, flight_alt):
                     acc[int(k)].append(x)
             ks = [k for k in acc if len(acc[k]) >= 3]
             if len(ks) >= 10:
-                out.append((f"static points, common {ax} (frame mean)", "px", np.array(ks, float) * ctx.dt_frame,
-                            np.array([np.mean(acc[k]) for k in ks])))
+                out.append(
+                    (
+                        f"static points, common {ax} (frame mean)",
+                        "px",
+                        np.array(ks, float) * ctx.dt_frame,
+                        np.array([np.mean(acc[k]) for k in ks]),
+                    )
+                )
     ref = ctx.vehicle_ref
     if ref is not None and len(ctx.tracks[ref]["t"]) >= 12:
         d = ctx.tracks[ref]
@@ -102,8 +123,14 @@ def _series(ctx, braking, flight_alt):
         else:
             from vidrecon.effects.frame_timing import along_track_m, poly_residual
 
-            out.append((f"track {ref} along its direction", "mm", t,
-                        poly_residual(t, 1000 * along_track_m(W), int(ctx.motion_conf["degree_x"]))))
+            out.append(
+                (
+                    f"track {ref} along its direction",
+                    "mm",
+                    t,
+                    poly_residual(t, 1000 * along_track_m(W), int(ctx.motion_conf["degree_x"])),
+                )
+            )
     for n, ff in flights(ctx).items():
         if ff.ok:
             alt = (flight_alt or {}).get(n, "declared")
@@ -123,11 +150,30 @@ def detect(ctx, conf, braking=False, flight_alt=None):
         if not cands:
             continue
         shape, d, _, size, p = max(cands, key=lambda s: s[1])
-        found.append(Finding(NAME, "unexplained", {"shape": shape, "series": label, "size_rms": size, "unit": unit,
-                                                   "shape_params": p,
-                                                   "common_to_all_points": label.startswith("static points")},
-                             {"signature": f"{shape} left in the residual of {label}",
-                              "test": {"criterion": "dBIC of the shape vs a constant, size above the floor",
-                                       "delta_bic": d, "threshold": thr, "floor": floor, "passed": True},
-                              "residual_rms": rms(r)}, claimed=True))
+        found.append(
+            Finding(
+                NAME,
+                "unexplained",
+                {
+                    "shape": shape,
+                    "series": label,
+                    "size_rms": size,
+                    "unit": unit,
+                    "shape_params": p,
+                    "common_to_all_points": label.startswith("static points"),
+                },
+                {
+                    "signature": f"{shape} left in the residual of {label}",
+                    "test": {
+                        "criterion": "dBIC of the shape vs a constant, size above the floor",
+                        "delta_bic": d,
+                        "threshold": thr,
+                        "floor": floor,
+                        "passed": True,
+                    },
+                    "residual_rms": rms(r),
+                },
+                claimed=True,
+            )
+        )
     return found

@@ -14,6 +14,7 @@ TEST       dBIC (vidrecon.effects) of the braking model against the polynomial, 
            interval of 0.
 APPLY      motion re-run with the braking model for X.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -58,7 +59,9 @@ def detect(ctx, conf, times=None):
         if tp.body != "vehicle" or tp.name == ref or tp.name not in ctx.tracks or len(ctx.tracks[tp.name]["t"]) < 12:
             continue
         try:
-            bo = fit_onset(ctx.tracks[tp.name]["t"], ctx.world(tp.name)[:, 0], np.ones(len(ctx.tracks[tp.name]["t"])), "braking")
+            bo = fit_onset(
+                ctx.tracks[tp.name]["t"], ctx.world(tp.name)[:, 0], np.ones(len(ctx.tracks[tp.name]["t"])), "braking"
+            )
         except Exception:  # noqa: BLE001 -- a point too short for the model adds no spread
             bo = None
         if bo is not None and bo.params["onset_s"] is not None:
@@ -67,20 +70,39 @@ def detect(ctx, conf, times=None):
     if len(others) >= 2:
         sp_t = float(np.std([o["onset_s"] for o in others.values()] + [ton], ddof=1))
         sp_a = float(np.std([o["decel_mps2"] for o in others.values()] + [a], ddof=1))
-    pa = param(a, np.hypot(np.sqrt(max(C[2, 2], 0)), sp_a), "m/s^2", fit_std=float(np.sqrt(max(C[2, 2], 0))),
-               between_points_std=sp_a)
-    pt = param(ton, np.hypot(np.sqrt(max(C[3, 3], 0)), sp_t), "s", fit_std=float(np.sqrt(max(C[3, 3], 0))),
-               between_points_std=sp_t)
+    pa = param(
+        a,
+        np.hypot(np.sqrt(max(C[2, 2], 0)), sp_a),
+        "m/s^2",
+        fit_std=float(np.sqrt(max(C[2, 2], 0))),
+        between_points_std=sp_a,
+    )
+    pt = param(
+        ton,
+        np.hypot(np.sqrt(max(C[3, 3], 0)), sp_t),
+        "s",
+        fit_std=float(np.sqrt(max(C[3, 3], 0))),
+        between_points_std=sp_t,
+    )
     claimed = bool(ok and pa["ci95"][0] > 0)
     params = {"decel_mps2": pa, "onset_s": pt, "speed_before_mps": float(b.params["c1"]), "reference_point": ref}
     if ctx.case.impact_frame is not None:
         t_imp = float(np.interp(ctx.case.impact_frame, d["frame"], t))
         params["onset_after_impact_s"] = param(ton - t_imp, pt["std"], "s")
-    evidence = {"signature": "structured residual of X against the declared polynomial around a braking onset",
-                "test": {"criterion": f"dBIC of braking vs polynomial({deg}) of X, k = 1, decel > 0 outside its 95 % "
-                                      "interval", "delta_bic": dbic, "n_eff": ne, "threshold": conf["bic_threshold"],
-                         "passed": claimed},
-                "other_points": others,
-                "residual_before": {"vehicle_x_rms_mm": rms(r0)}, "residual_after": {"vehicle_x_rms_mm": rms(r1)},
-                "level_unit": "mm"}
-    return Finding(NAME, "motion", params, evidence, claimed=claimed, rerun=["motion"], apply={"candidates_x": ["braking"]})
+    evidence = {
+        "signature": "structured residual of X against the declared polynomial around a braking onset",
+        "test": {
+            "criterion": f"dBIC of braking vs polynomial({deg}) of X, k = 1, decel > 0 outside its 95 % interval",
+            "delta_bic": dbic,
+            "n_eff": ne,
+            "threshold": conf["bic_threshold"],
+            "passed": claimed,
+        },
+        "other_points": others,
+        "residual_before": {"vehicle_x_rms_mm": rms(r0)},
+        "residual_after": {"vehicle_x_rms_mm": rms(r1)},
+        "level_unit": "mm",
+    }
+    return Finding(
+        NAME, "motion", params, evidence, claimed=claimed, rerun=["motion"], apply={"candidates_x": ["braking"]}
+    )

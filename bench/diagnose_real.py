@@ -7,8 +7,8 @@ Dublin (384x330, 30 fps, 217 frames): the 20 surveyed tram-rail points of tram_t
 19, ground plane Z = 0) are the reference points; the case states the camera of example.tacal
 (fx = fy = f, principal point Cx, Cy: the convention that reproduces the annotated points) as an
 ideal lens, as a user who drops Tsai's k would, and once with no camera at all (homography + focal
-length). Two rail points are also tracked as static points. Diagnose then tests every effect; the reference points are tracked
-through the whole clip (a moving camera would show).
+length). Two rail points are also tracked as static points. Diagnose then tests every effect; the
+reference points are tracked through the whole clip (a moving camera would show).
 
 Checkerboards: each photo becomes a 2-frame still "clip" whose reference points are the 54 inner
 corners (cv2.findChessboardCorners + cornerSubPix; 9x6, square 25 mm) and whose case states an

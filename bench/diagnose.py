@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from samples.effect_cases import EFFECT_CASES, check, clean_case, render  # noqa: E402
+from samples.effect_cases import EFFECT_CASES, check, clean_case, render, variants  # noqa: E402
 
 
 def run_case(name, spec, root):
@@ -40,10 +40,14 @@ def main(argv=None):
     p.add_argument("--out", default=str(ROOT / "out" / "bench_diagnose"))
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--only", nargs="*")
+    p.add_argument("--variants", action="store_true",
+                   help="also other seeds, crf 28 and a lens the case does not state")
     a = p.parse_args(argv)
     root = Path(a.out)
     root.mkdir(parents=True, exist_ok=True)
     cases = dict(EFFECT_CASES)
+    if a.variants:
+        cases.update(variants())
     for kind in ("staged", "cctv"):
         for s in range(a.seeds):
             cases[f"clean_{kind}_{s}"] = clean_case(kind, s)

@@ -107,6 +107,19 @@ EFFECT_CASES = {
 }
 
 
+def variants() -> dict:
+    """Unseen variations of the effect cases for the bench: other seeds, a harder codec (x264 crf 28),
+    a lens the case says nothing about (calibrate chooses it; diagnose must still name it)."""
+    out = {}
+    for name, spec in EFFECT_CASES.items():
+        for seed in (1, 2):
+            out[f"{name}_seed{seed}"] = {**spec, "args": spec["args"] + ["--seed", str(seed)], "like": name}
+        out[f"{name}_crf28"] = {**spec, "args": spec["args"] + ["--crf", "28"], "like": name}
+    a = [x for x in EFFECT_CASES["lens_distortion"]["args"] if x not in ("--case-distortion", "none")]
+    out["lens_auto"] = {"args": a + ["--auto-distortion"], "effect": "lens_distortion", "like": "lens_distortion"}
+    return out
+
+
 def clean_case(kind: str, seed: int) -> dict:
     """A clean control: nothing undeclared (staged: with debris and static points, so every test runs)."""
     args = STAGED if kind == "staged" else ["cctv"]
@@ -164,7 +177,8 @@ def check(name, case_dir, diag) -> dict:
     import numpy as np
 
     truth = json.loads((Path(case_dir) / "truth.json").read_text())
-    spec = EFFECT_CASES.get(name, {"effect": None})
+    spec = EFFECT_CASES.get(name) or variants().get(name) or {"effect": None}
+    name = spec.get("like", name)
     named = [e["name"] for e in diag["effects"]]
     v_true = truth_speed(truth)
     v = diag["speed"]["final_mps"]

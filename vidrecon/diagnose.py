@@ -260,6 +260,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     claimed += img
     ctx = ctx0
     static_after = None
+    img = [f for f in img if f.rerun]  # an effect calibrate applied already needs no re-run
     if img:
         edits, tracks = {}, {k: dict(v) for k, v in ctx0.tracks.items()}
         static = {k: dict(v) for k, v in ctx0.static_tracks().items()}
@@ -275,7 +276,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
                         picks[r.name] = camera_motion.stabilize(ctx0.cam, rot, [r.frame], r.px[None])[0]
                 edits["reference_px"] = picks
                 static_after = f.evidence["residual_after"]["static_points_rms_px"]
-            if f.name == "lens_distortion":
+            if f.name == "lens_distortion" and "distortion" in f.apply:
                 edits["distortion"] = f.apply["distortion"]
         stage1 = work / "image"
         case1 = _write_case(ctx0, stage1, edits)

@@ -253,3 +253,33 @@ def check(name, case_dir, diag) -> dict:
     out["residual"] = {"quantity": key, "before": rb[key], "after": ra[key], "ratio": rb[key] / max(ra[key], 1e-12)}
     out["ratio_ok"] = bool(ra[key] <= rb[key] / 3)
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# twin experiment (simulation level): the head moves as a MuJoCo run with a non-default parameter
+# ---------------------------------------------------------------------------------------------
+TWIN_BASE = ["staged", "--frames", "60", "--impact-frame", "20"]
+TWIN = {"key": "pedestrian.velocity_mps[0]", "value": 1.2, "lo": -2.5, "hi": 2.5, "declared": 0.0}
+
+
+def twin_case(out: Path, key=TWIN["key"], value=TWIN["value"], quiet=True) -> Path:
+    """Render the twin: (1) a staged clip with the analytic pedestrian -> calibrate, track, motion
+    (the vehicle motion); (2) simulate with key = value -> the forehead path; (3) the same clip with
+    the head on that path (generate.py --head-path), then calibrate and track. Returns its folder."""
+    import json
+
+    from vidrecon.effects.sim_parameters import sim_forehead_path, simulate
+    from vidrecon.pipeline import run
+
+    out = Path(out)
+    base = render(TWIN_BASE, out / "base")
+    if not (base / "out" / "motion.json").exists():
+        run(base / "case.json", base / "out", stages=("calibrate", "track", "motion"), quiet=quiet)
+    path = out / f"head_path_{key}_{value}.json"
+    if not path.exists():
+        sim_true = simulate(base / "case.json", base / "out", key, value)
+        path.write_text(json.dumps(sim_forehead_path(sim_true, 250.0, 60)))
+    tw = render(TWIN_BASE + ["--head-path", str(path.resolve())], out / f"twin_{value}")
+    if not (tw / "out" / "tracks.csv").exists():
+        run(tw / "case.json", tw / "out", stages=("calibrate", "track"), quiet=quiet)
+    return tw

@@ -85,6 +85,9 @@ class StagedSpec:
     rolling_shutter_s_per_row: float = 0.0  # row v of a frame is exposed at t + v * this (s); 0 = global shutter
     camera_motion: tuple | None = None  # (yaw_rate_radps, tilt_amp_rad, tilt_hz): the camera turns about its centre
     debris_vy_mps: float = 0.0  # depth (+Y, away from the camera) velocity of the debris after release (m/s)
+    # twin experiment: the head follows this path (JSON {"t_s", "x_m", "z_m"[, "angle_rad"]}, frame times) instead
+    # of the analytic wrap model, e.g. a MuJoCo run's forehead (bench/twin.py)
+    head_path: str | None = None
 
 
 # spec fields left out of truth.json while at their default (keeps older samples byte-identical)
@@ -162,7 +165,30 @@ def head_offset(spec):
     return H - 0.065 * H - 0.53 * H  # head centre above the pivot (m)
 
 
+_HEAD_PATHS = {}
+
+
+def _head_path(spec):
+    import json
+
+    if spec.head_path not in _HEAD_PATHS:
+        d = json.loads(Path(spec.head_path).read_text())
+        _HEAD_PATHS[spec.head_path] = {k: np.asarray(v, float) for k, v in d.items() if isinstance(v, list)}
+    return _HEAD_PATHS[spec.head_path]
+
+
+def _path_head(spec, t):
+    d = _head_path(spec)
+    ang = float(np.interp(t, d["t_s"], d["angle_rad"])) if "angle_rad" in d else 0.0
+    return np.array([np.interp(t, d["t_s"], d["x_m"]), spec.ped_y, np.interp(t, d["t_s"], d["z_m"])]), ang
+
+
 def pedestrian_layer(spec, t):
+    if spec.head_path:  # twin experiment: a head (with its forehead target) and a neck/torso hanging below it
+        c, ang = _path_head(spec, t)
+        return Layer("pedestrian", c, EX.copy(), EZ.copy(), [
+            segment((0, -0.1), (-0.02, -0.75), 0.3, 95.0), segment((0, -0.05), (0, -0.14), 0.1, 170.0),
+            Disc(0.0, 0.0, 0.105, 175.0), Quadrant(0.0, 0.0, 0.04, ang)])
     px, pz, psi = pedestrian_state(spec, t)
     H = spec.ped_height_m
     origin = np.array([px, spec.ped_y, pz])
@@ -186,6 +212,8 @@ def pedestrian_layer(spec, t):
 
 def head_world(spec, t):
     """World centre of the head (forehead target) at time t."""
+    if spec.head_path:
+        return _path_head(spec, t)[0]
     ppx, ppz, psi = pedestrian_state(spec, t)
     hh = head_offset(spec)
     return np.array([ppx - hh * np.sin(psi), spec.ped_y, ppz + hh * np.cos(psi)])
@@ -662,7 +690,7 @@ def _r(px):
 
 
 _LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "rolling_shutter_s_per_row": 0.0,
-                 "camera_motion": None, "debris_vy_mps": 0.0}  # recorded only when set
+                 "camera_motion": None, "debris_vy_mps": 0.0, "head_path": None}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -724,6 +752,7 @@ def main(argv=None):
                    help="staged --debris: vx,vz (m/s) relative to the vehicle at release (default -1.5,3)")
     p.add_argument("--debris-vy", type=float, default=0.0,
                    help="staged --debris: depth velocity after release (m/s, +Y)")
+    p.add_argument("--head-path", help="staged: JSON path of the head (t_s, x_m, z_m): twin experiment")
     p.add_argument("--drop", default="", help="CCTV: comma-separated source frames missing from the recording")
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
     a = p.parse_args(argv)
@@ -748,6 +777,7 @@ def main(argv=None):
         if a.camera_motion:
             spec.camera_motion = tuple(float(x) for x in a.camera_motion.split(","))
         spec.debris_vy_mps = a.debris_vy
+        spec.head_path = a.head_path
         if a.debris_velocity:
             spec.debris_velocity_mps = tuple(float(x) for x in a.debris_velocity.split(","))
         _common_options(spec, a)

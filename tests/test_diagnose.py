@@ -105,3 +105,26 @@ def test_shape_tests_find_a_step_and_ignore_noise():
     step = noise + np.where(t > 1.0, 4.0, 0.0)
     best = max((s for s in shapes(t, step, 10.0) if s[2]), key=lambda s: s[1])
     assert best[0] == "step" and abs(best[4]["at_s"] - 1.0) < 0.05
+
+
+@pytest.mark.slow
+def test_twin_experiment_simulation_level(case_root):
+    """A head rendered from a MuJoCo run with the pedestrian walking at 1.2 m/s along X: diagnose,
+    told to fit that parameter, recovers it within its interval and the forehead RMSE falls >= 3x."""
+    from samples.effect_cases import TWIN, twin_case
+    from vidrecon.config import stage_config
+    from vidrecon.diagnose import main as diagnose
+
+    tw = twin_case(case_root / "twin")
+    conf = stage_config("diagnose")
+    conf["simulation_parameters"] = [{k: TWIN[k] for k in ("key", "lo", "hi", "declared")}]
+    diag = json.loads(Path(diagnose(conf, tw / "case.json", tw / "out")).read_text())
+    eff = [e for e in diag["effects"] if e["name"] == "simulation_parameter"]
+    assert eff, diag["tested"]
+    p = eff[0]["params"]["parameter"]
+    assert p["ci95"][0] <= TWIN["value"] <= p["ci95"][1], p
+    ev = eff[0]["evidence"]
+    assert ev["residual_after"]["forehead_rms_mm"] <= ev["residual_before"]["forehead_rms_mm"] / 3
+    assert ev["simulations"] <= 15
+    assert diag["residual_before"]["simulation"]["unit"] == "mm"
+    assert "simulate" in diag["stages_rerun"]

@@ -37,7 +37,7 @@ import numpy as np
 
 from vidrecon.case import load_case
 from vidrecon.config import stage_config
-from vidrecon.effects import rms
+from vidrecon.effects import Finding, rms
 from vidrecon.effects.context import Context
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import dumps_json, provenance, read_json, write_bytes_atomic
@@ -352,6 +352,19 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
         b_after = mot[0].evidence["residual_after"].get("track_rms_mm")
     after = level_residuals(ctx, braking=b_after, flight_alt=flight_alt, static_after=static_after, motion_doc=m_final)
 
+    # --- simulation level (opt-in: a few MuJoCo runs per parameter) ---------------------------------
+    if conf["simulation_parameters"] and "speed_at_impact_mps" in m_final:
+        sim_found = _simulation_level(ctx, case_f, final, conf)
+        tested += sim_found
+        claimed += [f for f in sim_found if f.claimed]
+        for f in sim_found:
+            before.setdefault("simulation", {"unit": "mm"})["forehead_rms_mm"] = f.evidence["residual_before"][
+                "forehead_rms_mm"]
+            if f.claimed:
+                after.setdefault("simulation", {"unit": "mm"})["forehead_rms_mm"] = f.evidence["residual_after"][
+                    "forehead_rms_mm"]
+                rerun.append("simulate")
+
     # --- what is left: unexplained structure --------------------------------------------------------
     left = unexplained.detect(ctx, conf, braking=braking, flight_alt=flight_alt)
     tested += left
@@ -400,13 +413,46 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
             if "speed_at_impact_mps" in m_final and "speed_at_impact_mps" in m_decl
             else {"status": m_final.get("status", m_decl.get("status"))}
         ),
-        "stages_rerun": sorted(set(rerun), key=["calibrate", "track", "motion"].index),
+        "stages_rerun": sorted(set(rerun), key=["calibrate", "track", "motion", "simulate"].index),
         "outputs": {"declared": "diagnose/declared/", "final": "diagnose/final/"},
         "summary": summary_line(claimed, before, after, m_decl, m_final),
     }
     if ctx0.cache.get("static_warning"):
         doc["warnings"] = [ctx0.cache["static_warning"]]
     return doc, claimed
+
+
+def _simulation_level(ctx, case_path, run_dir, conf):
+    """Fit each listed scenario parameter to the tracked forehead (vidrecon.effects.sim_parameters)."""
+    from vidrecon.effects import param
+    from vidrecon.effects.sim_parameters import NAME, fit_parameter
+
+    if not any(t.body == "pedestrian_head" for t in ctx.case.track) or not (ctx.case.vehicle or {}).get("profile"):
+        return []
+    out = []
+    for item in conf["simulation_parameters"]:
+        try:
+            r = fit_parameter(case_path, run_dir, item["key"], (float(item["lo"]), float(item["hi"])),
+                              float(item.get("declared", 0.0)), max_sims=int(conf["simulation_max_runs"]),
+                              threshold=conf["bic_threshold"])
+        except (VidreconError, KeyError, ValueError) as e:
+            out.append(Finding(NAME, "simulation", {"key": item.get("key")}, {"status": f"not fitted: {e}"},
+                               claimed=False))
+            continue
+        if "status" in r:
+            continue
+        lo, hi = r["ci95"]
+        p = param(r["value"], ((hi - lo) / 3.92) if lo is not None else np.inf, "as the scenario key",
+                  key=r["parameter"], declared=r["declared"], bounds=r["bounds"])
+        if lo is not None:
+            p["ci95"] = [lo, hi]
+        ok = bool(r["test"]["passed"] and lo is not None and not (lo <= r["declared"] <= hi))
+        ev = {"signature": "the simulated forehead departs from the tracked one", "test": r["test"],
+              "simulations": r["simulations"], "evaluations": r["evaluations"],
+              "residual_before": {"forehead_rms_mm": r["forehead_rms_mm_before"]},
+              "residual_after": {"forehead_rms_mm": r["forehead_rms_mm_after"]}, "level_unit": "mm"}
+        out.append(Finding(NAME, "simulation", {"parameter": p}, ev, claimed=ok, rerun=["simulate"]))
+    return out
 
 
 def summary_line(claimed, before, after, m_decl, m_final) -> str:

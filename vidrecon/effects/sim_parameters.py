@@ -1,0 +1,143 @@
+"""Simulation level: the simulated forehead against the tracked one, traced to a scenario
+parameter and fitted with a bounded optimiser over a few simulations.
+
+SIGNATURE  the forehead of the MuJoCo reconstruction (sim.json series, driven by the measured
+           vehicle motion) departs from the tracked `pedestrian_head` point (world X, Z on its
+           declared plane) by more than the tracking noise.
+PARAMS     one scenario parameter at a time (dotted override key, e.g. the pedestrian's initial
+           velocity along X `pedestrian.velocity_mps[0]`, `contact.damping_scale`,
+           `friction.ground_mu` -- see vidrecon/simulate/scenario_defaults.toml), within bounds.
+FIT        scipy minimize_scalar (bounded, Brent) of the forehead RSS over the parameter: each
+           evaluation is one simulation (vidrecon.simulate.casefile.run_case) over the tracked window.
+TEST       dBIC (vidrecon.effects) of the fitted against the scenario's value, k = 1; the 95 %
+           interval is where n_eff ln(RSS / RSS_min) rises by 3.84 (profile, chi-square 1 dof), read
+           from a parabola through the evaluations around the minimum.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+
+import numpy as np
+
+from vidrecon.effects import earns, lag1, rms
+from vidrecon.rundir import RunDir
+
+NAME = "simulation_parameter"
+FAST = {"duration_after_contact_s": 0.3, "write_mcap": False, "progress": False, "stop_at_rest": False}
+
+
+def forehead_series(sim: dict, t):
+    """Simulated forehead world (X, Z) (m) at frame times t (s, table time = tracks' t): the sim's
+    series after first contact; before it the pedestrian holds its posture and moves with its
+    initial velocity."""
+    s = sim["series"]
+    tc = float(sim["events"]["first_vehicle_contact_table_s"] or 0.0)
+    ts = np.asarray(s["t_s"], float) + tc
+    x, z = np.asarray(s["forehead_x_m"], float), np.asarray(s["forehead_z_m"], float)
+    v = np.asarray(sim["inputs"]["pedestrian"].get("velocity_mps", [0, 0, 0]), float)
+    t = np.asarray(t, float)
+    xo = np.where(t >= tc, np.interp(t, ts, x), x[0] - v[0] * (tc - t))
+    zo = np.where(t >= tc, np.interp(t, ts, z), z[0] - v[2] * (tc - t))
+    return np.column_stack([xo, zo])
+
+
+def forehead_residual_mm(sim: dict, tracks: dict, head: str):
+    """Tracked - simulated forehead (X, Z), mm, at the head's tracked frames."""
+    d = tracks[head]
+    return 1000.0 * (np.column_stack([d["x"], d["z"]]) - forehead_series(sim, d["t"]))
+
+
+def _set(overrides: dict, key: str, value: float, base: dict):
+    """Override `key` (dotted; `name[i]` sets one element of a list) to value."""
+    if key.endswith("]"):
+        k, i = key[:-1].split("[")
+        cur = list(base.get(k, [0.0, 0.0, 0.0]))
+        cur[int(i)] = float(value)
+        overrides[k] = cur
+    else:
+        overrides[key] = float(value)
+    return overrides
+
+
+def simulate(case_path, run_dir, key, value, base_overrides=None, work=None):
+    """One simulation with `key` = value in a scratch copy of the run folder; returns sim.json content."""
+    from vidrecon.simulate.casefile import run_case
+
+    src = RunDir(run_dir)
+    with tempfile.TemporaryDirectory(dir=work) as tmp:
+        dst = RunDir(tmp)
+        for art in ("vehicle_motion", "vehicle_motion_meta", "tracks", "tracks_meta", "motion"):
+            if src.exists(art):
+                shutil.copy(src.path(art), dst.path(art))
+        ov = dict(base_overrides or {})
+        if value is not None:
+            ov = _set(ov, key, value, {"pedestrian.velocity_mps": [0.0, 0.0, 0.0], **ov})
+        return run_case(case_path, tmp, dict(FAST), ov or None)
+
+
+def fit_parameter(case_path, run_dir, key, bounds, declared, head=None, max_sims=12, threshold=10.0):
+    """Bounded fit of one scenario parameter to the tracked forehead. Returns a result dict."""
+    from scipy.optimize import minimize_scalar
+
+    from vidrecon.case import load_case
+
+    case = load_case(case_path)
+    tracks = RunDir(run_dir).read_tracks()
+    head = head or next((t.name for t in case.track if t.body == "pedestrian_head" and t.name in tracks), None)
+    if head is None:
+        return {"status": "no tracked pedestrian_head point"}
+    evals = {}
+
+    def rss(p):
+        p = float(p)
+        if p not in evals:
+            r = forehead_residual_mm(simulate(case_path, run_dir, key, p), tracks, head)
+            evals[p] = r
+        r = evals[p]
+        return float(np.sum(r * r))
+
+    r0 = forehead_residual_mm(simulate(case_path, run_dir, key, declared), tracks, head)
+    evals[float(declared)] = r0
+    res = minimize_scalar(rss, bounds=bounds, method="bounded",
+                          options={"xatol": 1e-3 * (bounds[1] - bounds[0]), "maxiter": max_sims})
+    p_hat = float(res.x)
+    rss(p_hat)
+    r1 = evals[p_hat]
+    rho = 0.5 * (lag1(r1[:, 0]) + lag1(r1[:, 1]))
+    dbic, ne, ok = earns(float(np.sum(r0 * r0)), float(np.sum(r1 * r1)), r1.size, 1, rho, threshold)
+    # profile interval: n_eff ln(RSS/RSS_min) <= 3.84, from a parabola through the nearest evaluations
+    ps = np.array(sorted(evals))
+    q = np.array([ne * np.log(np.sum(evals[p] ** 2) / np.sum(r1 * r1)) for p in ps])
+    near = np.argsort(np.abs(ps - p_hat))[: min(5, len(ps))]
+    lo = hi = None
+    if len(near) >= 3:
+        c = np.polyfit(ps[near] - p_hat, q[near], 2)
+        if c[0] > 0:
+            half = float(np.sqrt(3.84 / c[0]))
+            lo, hi = p_hat - half, p_hat + half
+    return {"parameter": key, "value": p_hat, "ci95": [lo, hi], "declared": float(declared), "bounds": list(bounds),
+            "simulations": len(evals), "head": head,
+            "forehead_rms_mm_before": rms(r0), "forehead_rms_mm_after": rms(r1),
+            "test": {"criterion": "dBIC of the fitted parameter vs the scenario's value, k = 1", "delta_bic": dbic,
+                     "n_eff": ne, "threshold": threshold, "passed": bool(ok)},
+            "evaluations": [{"value": float(p), "forehead_rms_mm": rms(evals[p])} for p in ps]}
+
+
+def sim_forehead_path(sim: dict, fps: float, frames: int) -> dict:
+    """The simulated forehead at frame times 0..frames-1 (for rendering a twin experiment)."""
+    t = np.arange(frames) / fps
+    xz = forehead_series(sim, t)
+    rot = sim["series"].get("body_rotation_deg")
+    ang = None
+    if rot is not None:
+        tc = float(sim["events"]["first_vehicle_contact_table_s"] or 0.0)
+        ts = np.asarray(sim["series"]["t_s"], float) + tc
+        ang = np.radians(np.interp(t, ts, np.asarray(rot, float) - float(rot[0]))).tolist()
+    out = {"t_s": t.tolist(), "x_m": xz[:, 0].tolist(), "z_m": xz[:, 1].tolist()}
+    if ang is not None:
+        out["angle_rad"] = ang
+    return out
+
+
+__all__ = ["fit_parameter", "forehead_residual_mm", "forehead_series", "sim_forehead_path", "simulate"]

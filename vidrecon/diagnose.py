@@ -540,6 +540,10 @@ def format_report(doc) -> str:
         rr = "; ".join(
             f"{k} {rb[k]:.4g} -> {ra.get(k, float('nan')):.4g}" for k in rb if isinstance(rb[k], (int, float))
         )
+        if e["name"] == "unexplained":
+            p = e["params"]
+            ps = (f"{p['shape']} in {p['series']}, {p['size_rms']:.3g} {p['unit']} RMS "
+                  + ", ".join(f"{k} {v:.4g}" for k, v in p["shape_params"].items()))
         L.append(f"  {e['name']}: {ps}" + (f"; residual {rr}" if rr else ""))
     L.append(f"  stages re-run: {', '.join(doc['stages_rerun']) or 'none'}")
     return "\n".join(L)

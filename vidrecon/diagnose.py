@@ -151,7 +151,10 @@ def _motion(ctx, case_path, folder, mconf, video):
 
     try:
         with _Quiet():
-            return read_json(motion.main(mconf, case_path, folder, video=video))
+            doc = read_json(motion.main(mconf, case_path, folder, video=video))
+        if "speed_at_impact_mps" not in doc and "speed_mps" in doc:  # no impact frame: the speed at t
+            doc["speed_at_impact_mps"] = doc["speed_mps"]
+        return doc
     except VidreconError as e:
         return {"status": f"no motion run: {e}"}
 
@@ -200,6 +203,7 @@ def level_residuals(ctx, braking=None, flight_alt=None, static_after=None, motio
             "unit": "m/s",
             "speed_at_impact_mps": motion_doc["speed_at_impact_mps"],
             "ci95_mps": motion_doc["speed_ci95_mps"],
+            "at": motion_doc.get("speed_at", "impact"),
             "definition": motion_doc.get("speed_definition"),
         }
         for q, c in (motion_doc.get("check_points") or {}).items():

@@ -248,13 +248,14 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             "description": f"prescribed vehicle motion of {ref} (world X along travel, Z up); the body pitches about "
                            f"{ref}; pitch about +Y, nose-down positive, relative to the first frame",
             "models": {k: doc["curves"][k]["label"] for k in ("x", "z", "pitch") if k in doc["curves"]},
-            "columns": {"t_s": "s from the first tracked frame", "x_m": "world X of the reference point (m)",
-                        "z_m": "world Z of the reference point (m)",
+            "columns": {"t_s": "video time (s from the first frame; rows from the first tracked frame)",
+                        "x_m": "world X of the reference point (m)", "z_m": "world Z of the reference point (m)",
                         "pitch_rad": "rotation about +Y, nose-down positive (rad)"},
             "step_s": conf["table_step_s"], "rows": len(table)})
         doc["motion_table"] = {"path": rd.vehicle_motion.name, "step_s": conf["table_step_s"], "rows": len(table),
-                               "columns": "t_s from the first tracked frame; x_m, z_m of the reference point; "
-                                          "pitch_rad"}
+                               "columns": "t_s video time (s from the first frame; rows from the first tracked frame); "
+                                          "x_m, z_m of the reference point; "
+                                          "pitch_rad relative to the first tracked frame"}
     for w in warnings:
         print(f"motion: warning: {w}", file=sys.stderr)
     return rd.write_motion(doc)
@@ -362,7 +363,9 @@ def _motion_table(mx, mz, mp, t, step):
     x = mx.fit(ts)
     z = mz.fit(ts)
     th = _pitch_rel(mp, ts, t[0])
-    return [[f"{a:.6f}", f"{b:.6f}", f"{c:.6f}", f"{d:.8f}"] for a, b, c, d in zip(ts - t[0], x, z, th)]
+    # t_s on the video clock (s from the first frame), as vehicle_motion.csv promises: the simulation and the
+    # check-point report compare it with tracks.csv times (a reference first tracked after frame 0 shifted it)
+    return [[f"{a:.6f}", f"{b:.6f}", f"{c:.6f}", f"{d:.8f}"] for a, b, c, d in zip(ts, x, z, th)]
 
 
 # --------------------------------------------------------------------------------------------

@@ -86,3 +86,17 @@ def test_separation_is_not_cut_at_the_landing():
     assert ev["separation_s"] > ev["first_ground_contact_s"] > ev["last_vehicle_contact_before_landing_s"]
     assert ev["separation_s"] > ev["vehicle_contact_after_landing_s"]
     assert any("constant after the impact" in x for x in d["warnings"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", sorted(EXPECTED))
+def test_throw_phases_add_up_and_the_flight_is_ballistic(six, n):
+    """The throw split (carry + flight + ground = throw); the airborne CG follows a ballistic arc
+    (flight time = ballistic time from the CG state at separation within 5 ms); the ground phase
+    agrees with Wood's slide/roll/bounce for the landing state (seed 004 eqs. 27-28, mu 0.561)
+    within a factor 1.5 (it is a different contact model: Coulomb 0.6 on segment geometry)."""
+    p = six[n]["throw_phases"]
+    assert p["carry_m"] + p["flight_m"] + p["ground_m"] == pytest.approx(six[n]["throw"]["throw_distance_m"], abs=2e-3)
+    assert p["flight_time_s"] == pytest.approx(p["flight_time_ballistic_s"], abs=0.005)
+    assert 1 / 1.5 < p["ground_m"] / p["ground_m_wood_slide"] < 1.5
+    assert 0.5 < p["projection_speed_ratio"] <= 1.05   # the CG never overtakes the impact speed by much

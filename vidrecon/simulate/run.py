@@ -232,6 +232,7 @@ def simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, prog
         doc["ground_contact"] = None
         doc["vehicle"] = {"note": "no vehicle-pedestrian contact"}
         doc["series"] = None
+    doc["throw_phases"] = throw_phases(doc) if k0 is not None else None
     from vidrecon.simulate import assumptions
 
     doc["warnings"] = assumptions.collect(res, conf, ev, motion_info, table, run, doc.get("joints"))
@@ -292,6 +293,60 @@ def write_outputs(out_dir, doc, run, w, conf):
     rd.write_sim(doc)
 
 
+G_MPS2 = 9.80665
+
+
+def throw_phases(doc: dict, mu_ref: float = 0.561) -> dict | None:
+    """Split the simulated throw (body CG, X) into carry / flight / ground phases, with the CG state
+    at separation and at landing, and compare each phase with the textbook model of it.
+
+    carry: first vehicle contact -> last vehicle contact before the first landing (pedestrian on / pushed
+    by the vehicle); flight: -> first landing; ground: -> rest. Speeds from central differences of the
+    recorded CG series (m/s, world X along travel, Z up). References: ballistic flight time from the CG
+    height and vertical speed at separation to the CG height at landing; Wood's slide/roll/bounce
+    (seed 004 eqs. 27-28): V_f = V_land - mu V_vert, S = V_f^2 / (2 mu g) with the coefficient of
+    retardation mu_ref (seed 004 Appendix 2: mean 0.561). None if there is no landing."""
+    s, ev = doc.get("series"), doc["events"]
+    land = ev.get("first_ground_contact_s")
+    sep = ev.get("last_vehicle_contact_before_landing_s")
+    if s is None or land is None or sep is None or len(s["t_s"]) < 3:
+        return None
+    t, x, z = (np.asarray(s[k], float) for k in ("t_s", "com_x_m", "com_z_m"))
+    xv = np.asarray(s["vehicle_p0_x_m"], float)
+    vx, vz, vv = np.gradient(x, t), np.gradient(z, t), np.gradient(xv, t)
+    i_s = min(int(np.searchsorted(t, sep)), len(t) - 1)
+    i_l = min(int(np.searchsorted(t, land)), len(t) - 1)
+    j = max(i_l - 2, i_s)  # landing state: central difference of samples all before the landing
+    v0 = float(vv[0])
+    carry, flight, total = x[i_s] - x[0], x[i_l] - x[i_s], x[-1] - x[0]
+    ground = total - (x[i_l] - x[0])
+    disc = vz[i_s] ** 2 + 2 * G_MPS2 * (z[i_s] - z[i_l])
+    t_ball = (vz[i_s] + np.sqrt(disc)) / G_MPS2 if disc >= 0 else None
+    vf = max(float(vx[j] - mu_ref * abs(min(vz[j], 0.0))), 0.0)
+    s_wood = vf**2 / (2 * mu_ref * G_MPS2)
+    i_max = int(np.argmax(vx[: i_s + 1]))
+    vmax = float(vx[i_max])
+    return {
+        "definition": "carry = first vehicle contact to last vehicle contact before the first landing; flight = "
+                      "to the first landing; ground = to rest (body CG X); speeds of the CG by central differences",
+        "carry_m": _r(carry, 4), "flight_m": _r(flight, 4), "ground_m": _r(ground, 4),
+        "vehicle_speed_at_contact_mps": _r(v0, 4),
+        "vehicle_speed_at_separation_mps": _r(float(vv[i_s]), 4),
+        "cg_speed_x_at_separation_mps": _r(float(vx[i_s]), 4), "cg_speed_z_at_separation_mps": _r(float(vz[i_s]), 4),
+        "cg_height_at_separation_m": _r(float(z[i_s]), 4),
+        "cg_max_speed_x_before_separation_mps": _r(vmax, 4),
+        "projection_speed_ratio": _r(vmax / v0, 4) if v0 > 0 else None,
+        "cg_max_speed_x_time_s": _r(float(t[i_max]), 4),
+        "projection_speed_ratio_to_vehicle_then": _r(vmax / float(vv[i_max]), 4) if vv[i_max] > 0 else None,
+        "cg_speed_x_at_landing_mps": _r(float(vx[j]), 4), "cg_speed_z_at_landing_mps": _r(float(vz[j]), 4),
+        "cg_height_at_landing_m": _r(float(z[i_l]), 4),
+        "flight_time_s": _r(float(t[i_l] - t[i_s]), 4),
+        "flight_time_ballistic_s": _r(float(t_ball), 4) if t_ball is not None else None,
+        "ground_retardation_effective": _r(float(vx[j]) ** 2 / (2 * G_MPS2 * ground), 4) if ground > 0 else None,
+        "ground_m_wood_slide": _r(s_wood, 4), "wood_mu": mu_ref,
+    }
+
+
 def summary_scalars(doc: dict) -> dict:
     """Scalar results of a sim.json (None where absent)."""
     ev = doc["events"]
@@ -299,6 +354,7 @@ def summary_scalars(doc: dict) -> dict:
     g = lambda ph, k: (inj.get(ph) or {}).get(k) if inj.get(ph) else None  # noqa: E731
     th = doc.get("throw") or {}
     gc = doc.get("ground_contact") or {}
+    tp = doc.get("throw_phases") or {}
     return {
         "throw_distance_m": th.get("throw_distance_m"), "throw_distance_head_m": th.get("throw_distance_head_m"),
         "hic15": g("whole", "hic15"), "hic36": g("whole", "hic36"), "bric": g("whole", "bric"),
@@ -315,4 +371,7 @@ def summary_scalars(doc: dict) -> dict:
         "max_joint_beyond_limit_deg": max((doc.get("joints") or {}).get("max_beyond_limit_deg", {}).values(),
                                           default=None),
         "n_warnings": len(doc.get("warnings", [])),
+        **{k: tp.get(k) for k in ("carry_m", "flight_m", "ground_m", "projection_speed_ratio",
+                                   "projection_speed_ratio_to_vehicle_then",
+                                   "cg_height_at_separation_m", "cg_speed_z_at_separation_mps", "ground_m_wood_slide")},
     }

@@ -43,6 +43,7 @@ ARTIFACTS = {
     "compare_png": "compare.png",
     "compare_mcap": "compare.mcap",
     "diagnosis": "diagnosis.json",
+    "diagnosis_png": "diagnosis.png",
 }
 
 # CSV artifact -> its JSON sidecar artifact (provenance, column documentation, settings)

@@ -59,7 +59,7 @@ class Stage:
 REGISTRY: dict[str, Stage] = {}
 
 # the chain `vidrecon run` runs when no pipeline file names the stages
-DEFAULT_PIPELINE = ("calibrate", "track", "motion", "log", "report")
+DEFAULT_PIPELINE = ("calibrate", "track", "motion", "log", "report", "diagnose")
 
 
 def register(stage: Stage) -> Stage:
@@ -146,6 +146,9 @@ register(Stage("log", "vidrecon.log:main", reads=("calibration", "tracks"), opti
 register(Stage("report", "vidrecon.report:main", reads=("calibration", "tracks"),
                optional_reads=("motion", "tracks_lost"),
                writes=("overlay", "motion_png"), help="overlay.mp4 (tracked + fitted points) and motion.png (fits)"))
+register(Stage("diagnose", "vidrecon.diagnose:main", reads=("calibration", "tracks"), optional_reads=("motion",),
+               writes=("diagnosis", "diagnosis_png"),
+               help="trace residuals to effects the declared model lacks, re-run, before/after -> diagnosis.json"))
 register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motion",),
                optional_reads=("tracks", "motion"),
                writes=("sim", "sim_mcap"), kwargs=(), full_config=False,

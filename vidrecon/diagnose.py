@@ -119,6 +119,7 @@ def _write_tracks(ctx, folder: Path, tracks: dict, cam, note: str) -> Path:
                     f"{g('v_std'):.4f}",
                     int(d["n_runs"][i]) if "n_runs" in d else 1,
                     ctx.kinds.get(tp.name, "texture"),
+                    int(d["segment"][i]) if "segment" in d else 0,
                 ]
             )
     rd = RunDir(folder)

@@ -84,6 +84,39 @@ def test_diagnosis_document_shape(case_root):
     assert diag["stages_rerun"] == ["motion"]
 
 
+def test_diagnosis_mcap(case_root):
+    """diagnosis.mcap: every message decodes with the mcap reader, schemas are named, the effects
+    message is diagnosis.json's, and the CCTV track's residual series falls with the effect found."""
+    import numpy as np
+
+    from vidrecon import mcapio
+
+    d, diag = diagnosed(case_root, "drop_dup")
+    path = d / "out" / "diagnosis.mcap"
+    schemas = mcapio.channel_schemas(path)
+    assert schemas and all(enc == "json" and name.startswith("vidrecon.") for enc, name in schemas.values())
+    msgs = list(mcapio.read_messages(path))
+    assert {t for t, *_ in msgs} == set(schemas)
+    (eff,) = [m for t, _, _, m in msgs if t == "/diagnose/effects"]
+    assert eff["effects"] == json.loads(json.dumps(diag["effects"]))
+    assert [e["name"] for e in eff["effects"]] == ["frame_timing"]
+    (res,) = [m for t, _, _, m in msgs if t == "/diagnose/residuals"]
+    assert res["residual_before"] == diag["residual_before"] and res["residual_after"] == diag["residual_after"]
+    ser = [(ns, m) for t, _, ns, m in msgs if t == "/diagnose/series/motion/track_mm"]
+    before = np.array([m["before_mm"] for _, m in ser if "before_mm" in m])
+    after = np.array([m["after_mm"] for _, m in ser if "after_mm" in m])
+    assert len(before) > 20 and len(after) > 20
+    # log time is the frame's video time; the series' RMS is the one diagnosis.json reports
+    assert all(ns == round(m["t_s"] * 1e9) for ns, m in ser) and ser == sorted(ser, key=lambda x: x[0])
+    rms = lambda x: float(np.sqrt(np.mean(x**2)))  # noqa: E731
+    assert rms(before) == pytest.approx(diag["residual_before"]["motion"]["track_rms_mm"], rel=1e-6)
+    assert rms(after) == pytest.approx(diag["residual_after"]["motion"]["track_rms_mm"], rel=1e-6)
+    assert rms(before) > 10 * rms(after)
+    meta = mcapio.read_metadata(path)["vidrecon"]
+    assert json.loads(meta["provenance"]) == diag["provenance"]
+    assert json.loads(meta["settings"]) == json.loads(json.dumps(diag["settings"]))
+
+
 def test_missing_inputs_error(tmp_path):
     from vidrecon.diagnose import main
     from vidrecon.errors import VidreconError

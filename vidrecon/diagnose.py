@@ -21,7 +21,8 @@ vidrecon/defaults/diagnose.toml). A residual that stays structured (trend, step,
 reported as `unexplained` with its shape -- it is never absorbed into a higher polynomial degree.
 
 Writes DIR/diagnosis.json ({"effects": [{"name", "params", "evidence"}], "residual_before",
-"residual_after", "speed", "stages_rerun", ...}), DIR/diagnosis.png (before/after) and the
+"residual_after", "speed", "stages_rerun", ...}), DIR/diagnosis.png (before/after),
+DIR/diagnosis.mcap (the same for Foxglove, with the per-sample residual series) and the
 re-run stages' outputs in DIR/diagnose/ (declared/: the declared model; final/: with the effects).
 """
 
@@ -163,11 +164,50 @@ def _motion(ctx, case_path, folder, mconf, video):
 # --------------------------------------------------------------------------------------------
 # residuals per level
 # --------------------------------------------------------------------------------------------
-def _poly_rms_mm(t, y, deg):
+def _poly_residual_mm(t, y, deg):
+    """Residual (mm) of y (m) about its least-squares polynomial of degree deg in t (s); None if too short."""
     if len(t) < deg + 3:
         return None
     tt = (t - t.mean()) / max(np.ptp(t), 1e-12)
-    return 1000 * rms(y - np.polyval(np.polyfit(tt, y, deg), tt))
+    return 1000 * (y - np.polyval(np.polyfit(tt, y, deg), tt))
+
+
+def _poly_rms_mm(t, y, deg):
+    r = _poly_residual_mm(t, y, deg)
+    return None if r is None else rms(r)
+
+
+def residual_series(ctx, flight_alt=None, braking=False) -> dict:
+    """Per-sample residuals of the model (the ones level_residuals summarises as RMS), for plots:
+    {(level, name): {"unit", "frame": int array, "t_video_s": the frames' video times (s), "value": array}};
+    the vehicle's X series is left out when the braking model replaces its polynomial (its residual
+    is the braking fit's)."""
+    from vidrecon.effects.ballistic import flights
+    from vidrecon.effects.frame_timing import along_track_m
+
+    mc, out = ctx.motion_conf, {}
+    tv = np.asarray(ctx.video.times_s, float)
+    ref = ctx.vehicle_ref
+    if ref is not None:
+        d, W = ctx.tracks[ref], ctx.world(ref)
+        fr = np.asarray(d["frame"], int)
+        if ctx.case.vehicle:
+            items = [("vehicle_z_mm", W[:, 2], int(mc["degree_z"]))]
+            if not braking:
+                items.insert(0, ("vehicle_x_mm", W[:, 0], int(mc["degree_x"])))
+        else:
+            items = [] if braking else [("track_mm", along_track_m(W), int(mc["degree_x"]))]
+        for name, y, deg in items:
+            r = _poly_residual_mm(np.asarray(d["t"], float), y, deg)
+            if r is not None:
+                out[("motion", name)] = {"unit": "mm", "frame": fr, "t_video_s": tv[fr], "value": r}
+    for n, ff in flights(ctx).items():
+        if ff.ok:
+            r = ff.fits[(flight_alt or {}).get(n, "declared")].fun.reshape(-1, 2)
+            fr = np.asarray(ff.frames, int)
+            out[("image", f"{n}_flight_px")] = {"unit": "px", "frame": fr, "t_video_s": tv[fr],
+                                                "value": np.hypot(r[:, 0], r[:, 1])}
+    return out
 
 
 def level_residuals(ctx, braking=None, flight_alt=None, static_after=None, motion_doc=None) -> dict:
@@ -228,8 +268,9 @@ def _claimed(items):
     return out
 
 
-def diagnose(conf, case_path, out_dir, video=None, quiet=False):
-    """Run the diagnosis; returns (document, findings)."""
+def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
+    """Run the diagnosis; returns (document, findings). `series` (a dict), if given, receives the
+    per-sample residuals before/after: {(level, name): {"before": ..., "after": ...}} (residual_series)."""
     from vidrecon import calibrate
     from vidrecon.effects import (
         camera_motion,
@@ -257,6 +298,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     ctx0.cache["static_rms_px"] = _static_declared_rms(ctx0.static_tracks())
     m_decl = _motion(ctx0, case_decl, decl, declared_motion_conf(ctx0.motion_conf), video)
     before = level_residuals(ctx0, motion_doc=m_decl)
+    series_before = residual_series(ctx0) if series is not None else {}
 
     # --- image level -------------------------------------------------------------------------
     found = _claimed(camera_motion.detect(ctx0, conf)) + _claimed(lens_distortion.detect(ctx0, conf))
@@ -356,6 +398,10 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False):
     if mot and not ctx.case.vehicle:
         b_after = mot[0].evidence["residual_after"].get("track_rms_mm")
     after = level_residuals(ctx, braking=b_after, flight_alt=flight_alt, static_after=static_after, motion_doc=m_final)
+    if series is not None:
+        series_after = residual_series(ctx, flight_alt=flight_alt, braking=braking)
+        for k in sorted(set(series_before) | set(series_after)):
+            series[k] = {"before": series_before.get(k), "after": series_after.get(k)}
 
     # --- simulation level (opt-in: a few MuJoCo runs per parameter) ---------------------------------
     if conf["simulation_parameters"] and "speed_at_impact_mps" in m_final:
@@ -515,8 +561,60 @@ def plot(doc, path):
     return path
 
 
+def write_mcap(doc, series, path):
+    """diagnosis.mcap for Foxglove: the effects found and the RMS residuals (as in diagnosis.json, one
+    message each on /diagnose/effects and /diagnose/residuals) and, per level and series, the
+    per-sample residual before (declared model) and after (with the effects) on
+    /diagnose/series/<level>/<name> (vidrecon.DiagnosisResidualSample; log time = the frame's video
+    time, ns); metadata "vidrecon": provenance, settings, summary."""
+    import foxglove
+
+    from vidrecon import mcapio
+    from vidrecon.outputs import atomic_path
+
+    N, OBJ = mcapio.NUM, {"type": "object"}
+    rows = {}  # (level, name) -> {frame: record}
+    for (level, name), ba in series.items():
+        recs = rows.setdefault((level, name), {})
+        for which in ("before", "after"):
+            s = ba.get(which)
+            if s is None:
+                continue
+            for f, t, v in zip(s["frame"], s["t_video_s"], s["value"]):
+                r = recs.setdefault(int(f), {"frame": int(f), "t_s": float(t), "unit": s["unit"]})
+                r[f"{which}_{s['unit']}"] = float(v)
+    t_all = [r["t_s"] for recs in rows.values() for r in recs.values()]
+    t0 = int(round(min(t_all) * 1e9)) if t_all else 0
+    ctx = foxglove.Context()
+    with atomic_path(path) as tmp:
+        tmp.unlink()
+        with foxglove.open_mcap(str(tmp), allow_overwrite=True, context=ctx) as writer:
+            ch_eff = mcapio.json_channel(
+                "/diagnose/effects", "DiagnosisEffects",
+                {"effects": {"type": "array", "items": OBJ}, "stages_rerun": {"type": "array"}, "summary": mcapio.STR},
+                ctx, "the effects found (name, params, evidence) as in diagnosis.json")
+            ch_res = mcapio.json_channel(
+                "/diagnose/residuals", "DiagnosisResiduals",
+                {"residual_before": OBJ, "residual_after": OBJ, "speed": OBJ}, ctx,
+                "RMS residuals per level (own units) of the declared model and with the effects, and the speed")
+            ch_eff.log({"effects": doc["effects"], "stages_rerun": doc["stages_rerun"], "summary": doc["summary"]},
+                       log_time=t0)
+            ch_res.log({k: doc[k] for k in ("residual_before", "residual_after", "speed")}, log_time=t0)
+            for (level, name), recs in sorted(rows.items()):
+                unit = next(iter(recs.values()))["unit"]
+                ch = mcapio.json_channel(
+                    f"/diagnose/series/{level}/{name}", "DiagnosisResidualSample",
+                    {"frame": mcapio.INT, "t_s": N, "unit": mcapio.STR, f"before_{unit}": N, f"after_{unit}": N}, ctx,
+                    "per-sample residual magnitude: before = declared model, after = with the effects found")
+                for f in sorted(recs):
+                    ch.log(recs[f], log_time=int(round(recs[f]["t_s"] * 1e9)))
+            mcapio.write_provenance(writer, doc["provenance"], {"settings": doc["settings"], "summary": doc["summary"]})
+    return path
+
+
 def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
-    """Diagnose the run in out_dir; write out_dir/diagnosis.json (+ diagnosis.png) and return its path."""
+    """Diagnose the run in out_dir; write out_dir/diagnosis.json (+ diagnosis.png, diagnosis.mcap) and
+    return its path."""
     case = load_case(case_path)
     conf = conf or stage_config("diagnose", case.config)
     out_dir = Path(out_dir)
@@ -526,10 +624,13 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             raise VidreconError(
                 f"{rd.path(need)}: not found; run `vidrecon calibrate` and `vidrecon track` first (or `vidrecon run`)"
             )
-    doc, _ = diagnose(conf, case_path, out_dir, video)
+    series = {}
+    doc, _ = diagnose(conf, case_path, out_dir, video, series=series)
     path = rd.write_doc("diagnosis", doc)
     if conf.get("plot", True):
         plot(doc, rd.diagnosis_png)
+    if conf.get("mcap", True):
+        write_mcap(doc, series, rd.diagnosis_mcap)
     return path
 
 

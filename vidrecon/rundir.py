@@ -44,6 +44,7 @@ ARTIFACTS = {
     "compare_mcap": "compare.mcap",
     "diagnosis": "diagnosis.json",
     "diagnosis_png": "diagnosis.png",
+    "diagnosis_mcap": "diagnosis.mcap",
 }
 
 # CSV artifact -> its JSON sidecar artifact (provenance, column documentation, settings)

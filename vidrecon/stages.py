@@ -147,8 +147,9 @@ register(Stage("report", "vidrecon.report:main", reads=("calibration", "tracks")
                optional_reads=("motion", "tracks_lost"),
                writes=("overlay", "motion_png"), help="overlay.mp4 (tracked + fitted points) and motion.png (fits)"))
 register(Stage("diagnose", "vidrecon.diagnose:main", reads=("calibration", "tracks"), optional_reads=("motion",),
-               writes=("diagnosis", "diagnosis_png"),
-               help="trace residuals to effects the declared model lacks, re-run, before/after -> diagnosis.json"))
+               writes=("diagnosis", "diagnosis_png", "diagnosis_mcap"),
+               help="trace residuals to effects the declared model lacks, re-run, before/after "
+                    "-> diagnosis.json, .png, .mcap"))
 register(Stage("simulate", "vidrecon.simulate.stage:main", reads=("vehicle_motion",),
                optional_reads=("tracks", "motion"),
                writes=("sim", "sim_mcap"), kwargs=(), full_config=False,

@@ -190,4 +190,29 @@ def runner_up(cmp_, best):
     return {"runner_up": ok[0][1], "bic_margin": m, "ambiguous": bool(m < 6.0)}
 
 
-__all__ = ["FreeFlight", "best_alternative", "flights", "n_effective", "param", "runner_up"]
+def alternative_evidence(signature, criterion, name, cmp_, best, alternative, threshold, claimed, ff):
+    """The evidence block of a free-flight alternative (`alternative`: "time", "rolling", "depth"):
+    its test against the other alternatives and the body's residual (px and mm) before and after."""
+    return {
+        "signature": signature,
+        "test": {
+            "criterion": criterion,
+            "alternatives": {a: {k: v for k, v in r.items() if k != "fitted"} for a, r in cmp_.items()},
+            "threshold": threshold,
+            "best": best,
+            "passed": bool(claimed),
+            **runner_up(cmp_, best),
+        },
+        "residual_before": {
+            f"{name}_rms_px": cmp_["declared"]["rms_px"],
+            f"{name}_rms_mm": ff.residual_mm("declared"),
+        },
+        "residual_after": {
+            f"{name}_rms_px": cmp_[alternative]["rms_px"],
+            f"{name}_rms_mm": ff.residual_mm(alternative),
+        },
+        "level_unit": "px",
+    }
+
+
+__all__ = ["FreeFlight", "alternative_evidence", "best_alternative", "flights", "n_effective", "param", "runner_up"]

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from vidrecon.effects import Finding, earns, lag1, param, rms, significant
-from vidrecon.effects.ballistic import best_alternative, flights, runner_up
+from vidrecon.effects.ballistic import alternative_evidence, best_alternative, flights
 
 NAME = "frame_timing"
 
@@ -129,24 +129,12 @@ def wrong_rate(ctx, conf):
             "snapped_to_standard": did,
             "body": name,
         }
-        evidence = {
-            "signature": "a free body's fall has the shape of free flight but the wrong gravity",
-            "test": {
-                "criterion": "dBIC of the time factor (k = 1), lowest BIC among the free-flight alternatives "
-                "(depth, time, rolling), factor outside its 95 % interval of 1",
-                "alternatives": {a: {k: v for k, v in r.items() if k != "fitted"} for a, r in cmp_.items()},
-                "threshold": conf["bic_threshold"],
-                "best": best,
-                "passed": bool(claimed),
-                **runner_up(cmp_, best),
-            },
-            "residual_before": {
-                f"{name}_rms_px": cmp_["declared"]["rms_px"],
-                f"{name}_rms_mm": ff.residual_mm("declared"),
-            },
-            "residual_after": {f"{name}_rms_px": cmp_["time"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("time")},
-            "level_unit": "px",
-        }
+        evidence = alternative_evidence(
+            "a free body's fall has the shape of free flight but the wrong gravity",
+            "dBIC of the time factor (k = 1), lowest BIC among the free-flight alternatives "
+            "(depth, time, rolling), factor outside its 95 % interval of 1",
+            name, cmp_, best, "time", conf["bic_threshold"], claimed, ff,
+        )
         f = Finding(NAME, "timing", params, evidence, claimed=bool(claimed), rerun=["motion"], apply={"fps": snapped})
         if out is None or (f.claimed and not out.claimed):
             out = f

@@ -17,7 +17,7 @@ APPLY      the body's world track is the 3-D flight (reported here); the vehicle
 from __future__ import annotations
 
 from vidrecon.effects import Finding, param, significant
-from vidrecon.effects.ballistic import best_alternative, flights, runner_up
+from vidrecon.effects.ballistic import alternative_evidence, best_alternative, flights
 
 NAME = "out_of_plane"
 
@@ -39,24 +39,12 @@ def detect(ctx, conf):
             "release_s": ff.t_release,
             "declared_plane": ctx.case.track_point(name).plane.tolist(),
         }
-        evidence = {
-            "signature": "a free body's horizontal motion accelerates / its gravity is off on the declared plane",
-            "test": {
-                "criterion": "dBIC of the depth offset and velocity (k = 2), lowest BIC among the free-flight "
-                "alternatives, one of them outside its 95 % interval of 0",
-                "alternatives": {a: {k: x for k, x in r.items() if k != "fitted"} for a, r in cmp_.items()},
-                "threshold": conf["bic_threshold"],
-                "best": best,
-                "passed": bool(claimed),
-                **runner_up(cmp_, best),
-            },
-            "residual_before": {
-                f"{name}_rms_px": cmp_["declared"]["rms_px"],
-                f"{name}_rms_mm": ff.residual_mm("declared"),
-            },
-            "residual_after": {f"{name}_rms_px": cmp_["depth"]["rms_px"], f"{name}_rms_mm": ff.residual_mm("depth")},
-            "level_unit": "px",
-        }
+        evidence = alternative_evidence(
+            "a free body's horizontal motion accelerates / its gravity is off on the declared plane",
+            "dBIC of the depth offset and velocity (k = 2), lowest BIC among the free-flight "
+            "alternatives, one of them outside its 95 % interval of 0",
+            name, cmp_, best, "depth", conf["bic_threshold"], claimed, ff,
+        )
         f = Finding(NAME, "motion", params, evidence, claimed=bool(claimed), rerun=[], apply={})
         if out is None or (f.claimed and not out.claimed):
             out = f

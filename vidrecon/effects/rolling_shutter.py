@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from vidrecon.effects import Finding, param, significant
-from vidrecon.effects.ballistic import best_alternative, flights, runner_up
+from vidrecon.effects.ballistic import alternative_evidence, best_alternative, flights
 
 NAME = "rolling_shutter"
 
@@ -38,27 +38,12 @@ def detect(ctx, conf):
             "direction": "top to bottom" if r > 0 else "bottom to top",
             "body": name,
         }
-        evidence = {
-            "signature": "a free body departs from free flight by (row x image velocity)",
-            "test": {
-                "criterion": "dBIC of the read-out time (k = 1), lowest BIC among the free-flight "
-                "alternatives, r outside its 95 % interval of 0",
-                "alternatives": {a: {k: v for k, v in x.items() if k != "fitted"} for a, x in cmp_.items()},
-                "threshold": conf["bic_threshold"],
-                "best": best,
-                "passed": bool(claimed),
-                **runner_up(cmp_, best),
-            },
-            "residual_before": {
-                f"{name}_rms_px": cmp_["declared"]["rms_px"],
-                f"{name}_rms_mm": ff.residual_mm("declared"),
-            },
-            "residual_after": {
-                f"{name}_rms_px": cmp_["rolling"]["rms_px"],
-                f"{name}_rms_mm": ff.residual_mm("rolling"),
-            },
-            "level_unit": "px",
-        }
+        evidence = alternative_evidence(
+            "a free body departs from free flight by (row x image velocity)",
+            "dBIC of the read-out time (k = 1), lowest BIC among the free-flight "
+            "alternatives, r outside its 95 % interval of 0",
+            name, cmp_, best, "rolling", conf["bic_threshold"], claimed, ff,
+        )
         f = Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=["motion"], apply={"s_per_row": r})
         if out is None or (f.claimed and not out.claimed):
             out = f

@@ -1,11 +1,20 @@
-"""FrameReader (random access to single frames) gives exactly the frames open_video decodes."""
+"""FrameReader (random access to single frames) gives exactly the frames a plain sequential decode gives."""
 from fractions import Fraction
 
 import numpy as np
 import pytest
 
 from vidrecon.errors import VidreconError
-from vidrecon.video import FrameReader, open_video
+from vidrecon.video import FrameReader
+
+
+def decode_all(path):
+    """Every frame, grey, by one plain sequential PyAV decode (the reference), and frame times (s)."""
+    import av
+
+    with av.open(str(path)) as c:
+        frames = [(f.to_ndarray(format="gray"), f.time) for f in c.decode(c.streams.video[0])]
+    return [f for f, _ in frames], np.array([t for _, t in frames])
 
 
 def _gop_video(path, n=40, gop=7):
@@ -29,18 +38,20 @@ def _gop_video(path, n=40, gop=7):
 
 def test_random_access_matches_sequential_decode(tmp_path):
     path = _gop_video(tmp_path / "gop.mp4")
-    ref = open_video(path)
+    ref, times = decode_all(path)
     rng = np.random.default_rng(0)
     with FrameReader(path, cache_frames=4) as r:
         assert len(r) == len(ref) == 40
-        assert r.size == ref.size == (64, 48)
+        assert r.size == (64, 48)
+        assert np.array_equal(r.times_s, times)
         assert len(r._keys) > 3  # several keyframes: real seeks happen
         order = list(rng.permutation(40)) + list(range(40)) + list(range(39, -1, -1))
         for k in order:
-            assert np.array_equal(r.read(int(k)), ref.frames[k]), f"frame {k}"
+            assert np.array_equal(r.read(int(k)), ref[k]), f"frame {k}"
+            assert len(r._cache) <= 4
         bgr = r.read(17, "bgr24")
         assert bgr.shape == (48, 64, 3)
-        assert abs(float(bgr.mean(axis=2).mean()) - float(ref.frames[17].mean())) < 3
+        assert abs(float(bgr.mean(axis=2).mean()) - float(ref[17].mean())) < 3
         with pytest.raises(VidreconError, match="out of range"):
             r.read(40)
 

@@ -35,23 +35,29 @@ def load_pipeline(path) -> tuple[tuple, dict]:
     return stages, doc
 
 
-def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False) -> dict:
-    """Run `stages` in order on one case; returns {stage: path written}."""
+def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, video=None) -> dict:
+    """Run `stages` in order on one case; returns {stage: path written}.
+
+    The stages share one `Video` (frames decoded on demand, bounded cache); `video` replaces the
+    case's video file (e.g. `Video.from_frames`)."""
+    import contextlib
+
     import importlib
 
     case = load_case(case_path)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    video = open_video(case.video, case.fps)
     written = {}
-    for name in stages:
-        mod = importlib.import_module(f"vidrecon.{name}")
-        conf = stage_config(name, case.config, override)
-        t0 = time.perf_counter()
-        kwargs = {"video": video} if "video" in mod.main.__code__.co_varnames else {}
-        written[name] = mod.main(conf, case.path, out_dir, **kwargs)
-        if not quiet:
-            print(f"[{name}] {time.perf_counter() - t0:.1f} s -> {written[name]}", file=sys.stderr)
+    own = video is None
+    with open_video(case.video, case.fps) if own else contextlib.nullcontext(video) as video:
+        for name in stages:
+            mod = importlib.import_module(f"vidrecon.{name}")
+            conf = stage_config(name, case.config, override)
+            t0 = time.perf_counter()
+            kwargs = {"video": video} if "video" in mod.main.__code__.co_varnames else {}
+            written[name] = mod.main(conf, case.path, out_dir, **kwargs)
+            if not quiet:
+                print(f"[{name}] {time.perf_counter() - t0:.1f} s -> {written[name]}", file=sys.stderr)
     return written
 
 

@@ -39,23 +39,25 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
     for n, d in tracks.items():
         for j, f in enumerate(d["frame"]):
             by_frame.setdefault(int(f), []).append((n, d["u"][j], d["v"][j]))
-    frames = []
     s = 1 << SHIFT
-    for i, img in enumerate(video.frames):
-        im = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-        for n, u, v in by_frame.get(i, []):
-            c = (int(round(u * s)), int(round(v * s)))
-            cv2.drawMarker(im, (int(round(u)), int(round(v))), (60, 230, 60), cv2.MARKER_CROSS, 14, 1)
-            cv2.circle(im, c, 2 * s, (60, 230, 60), 1, cv2.LINE_AA, SHIFT)
-            cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1, cv2.LINE_AA)
-        if fit_px is not None:
-            c = (int(round(fit_px[i, 0] * s)), int(round(fit_px[i, 1] * s)))
-            cv2.circle(im, c, 7 * s, (230, 40, 230), 1, cv2.LINE_AA, SHIFT)
-        cv2.putText(im, f"frame {i}  t = {video.times_s[i] * 1000:.1f} ms", (12, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                    (255, 255, 255), 1, cv2.LINE_AA)
-        frames.append(im)
+
+    def drawn():  # one frame at a time, straight into the encoder
+        for i, img in enumerate(video.frames):
+            im = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+            for n, u, v in by_frame.get(i, []):
+                c = (int(round(u * s)), int(round(v * s)))
+                cv2.drawMarker(im, (int(round(u)), int(round(v))), (60, 230, 60), cv2.MARKER_CROSS, 14, 1)
+                cv2.circle(im, c, 2 * s, (60, 230, 60), 1, cv2.LINE_AA, SHIFT)
+                cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1, cv2.LINE_AA)
+            if fit_px is not None:
+                c = (int(round(fit_px[i, 0] * s)), int(round(fit_px[i, 1] * s)))
+                cv2.circle(im, c, 7 * s, (230, 40, 230), 1, cv2.LINE_AA, SHIFT)
+            cv2.putText(im, f"frame {i}  t = {video.times_s[i] * 1000:.1f} ms", (12, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+            yield im
+
     with atomic_path(path) as tmp:
-        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20)
+        write_video(tmp, drawn(), fps_out or min(video.fps, 50.0), crf=20)
     return path
 
 

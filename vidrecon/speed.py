@@ -181,7 +181,7 @@ def retrack(case, video, cam, name, dups, step_px):
     while start in dset and start > 0:
         start -= 1
     j0 = keep.index(start)
-    samples, kind = track_point([video.frames[k] for k in keep], j0, tp.px, conf, tp.target, tp.template_radius_px)
+    samples, kind = track_point(video.frames.subset(keep), j0, tp.px, conf, tp.target, tp.template_radius_px)
     fr = np.array([keep[s.frame] for s in samples])
     uv = np.array([[s.u, s.v] for s in samples])
     q = np.array([s.quality for s in samples])

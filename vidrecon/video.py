@@ -1,8 +1,20 @@
-"""Reading frames and their timestamps from a video file (PyAV) or a folder of numbered images."""
+"""Reading frames and their timestamps from a video file (PyAV) or a folder of numbered images.
+
+Frames are decoded on demand, never the whole clip at once: `open_video` indexes the file (demux
+only: packet timestamps and keyframes, no decoding) and returns a `Video` whose `frames` is a lazy
+sequence. Reading frame k seeks to the keyframe at or before it and decodes forward; decoded frames
+are kept in a cache bounded in MiB, so reading in increasing order decodes every frame once and
+reading backwards decodes each keyframe interval about once per cache-full of frames. Memory is
+flat in the clip length: a 3000-frame 1080p clip needs what a 100-frame one needs.
+"""
 from __future__ import annotations
 
+import bisect
+import queue
 import re
-from dataclasses import dataclass
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -10,106 +22,272 @@ import numpy as np
 from vidrecon.errors import VidreconError
 
 IMAGE_EXT = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm"}
-
-
-@dataclass
-class Video:
-    """All frames of a clip in memory as 8-bit grey, with per-frame times in seconds from frame 0.
-
-    `container_fps` is what the file declares; `fps` is what the times are based on (the case's
-    fps when given: high-speed cameras often write a nominal 25/30 fps container)."""
-
-    path: Path
-    frames: list  # list of (H, W) uint8
-    times_s: np.ndarray
-    fps: float
-    container_fps: float | None
-
-    @property
-    def size(self):
-        h, w = self.frames[0].shape[:2]
-        return w, h
-
-    def __len__(self):
-        return len(self.frames)
+CACHE_MB = 96  # decoded frames kept per open video (MiB): ~100 720p or ~46 1080p grey frames
 
 
 def _natural_key(p: Path):
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
 
 
-def open_video(path, fps: float | None = None, max_frames: int | None = None, progress=None) -> Video:
-    """Decode `path` to grey frames. `fps` (from the case) overrides the container's frame rate
-    and rescales its timestamps, keeping any irregular spacing (dropped frames)."""
+def _image_files(path: Path):
+    files = sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXT), key=_natural_key)
+    if not files:
+        raise VidreconError(f"{path}: folder holds no images ({', '.join(sorted(IMAGE_EXT))})")
+    return files
+
+
+class Frames(Sequence):
+    """Lazy, read-only sequence of a clip's frames (or of a subset of them, by frame number):
+    `frames[k]` decodes on demand (cached), iteration is one sequential decode pass."""
+
+    def __init__(self, video, index=None):
+        self._video = video
+        self._index = None if index is None else [int(k) for k in index]
+
+    def __len__(self):
+        return len(self._video) if self._index is None else len(self._index)
+
+    def _frame_number(self, j):
+        n = len(self)
+        j = int(j)
+        if j < 0:
+            j += n
+        if not 0 <= j < n:
+            raise IndexError(f"frame index {j} out of range (0..{n - 1})")
+        return j if self._index is None else self._index[j]
+
+    def __getitem__(self, j):
+        if isinstance(j, slice):
+            return self.subset(range(len(self))[j])
+        return self._video.frame(self._frame_number(j))
+
+    def __iter__(self):
+        if self._index is None:
+            for _, im in self._video.iter_frames():
+                yield im
+        else:
+            for k in self._index:
+                yield self._video.frame(k)
+
+    def subset(self, index):
+        """The frames at positions `index` of this sequence, as a new lazy sequence."""
+        return Frames(self._video, [self._frame_number(j) for j in index])
+
+
+class Video:
+    """A clip as 8-bit grey frames decoded on demand, with per-frame times in seconds from frame 0.
+
+    `container_fps` is what the file declares; `fps` is what the times are based on (the case's
+    fps when given: high-speed cameras often write a nominal 25/30 fps container). `frames` is a
+    lazy sequence (index, slice, iterate); `frame(k)` one frame; `iter_frames()` (k, frame) in
+    order. Thread-safe (one lock around the decoder). `Video.from_frames` wraps frames in memory."""
+
+    def __init__(self, path, times_s, fps, container_fps, reader=None, frames_in_memory=None):
+        self.path = Path(path) if path is not None else None
+        self.times_s = np.asarray(times_s, float)
+        self.fps = float(fps)
+        self.container_fps = container_fps
+        self._reader = reader
+        self._mem = frames_in_memory
+        self._tee = None  # (_Tee, consumer index) for a view made by tee()
+        self.frames = Frames(self)
+
+    @classmethod
+    def from_frames(cls, frames, times_s=None, fps=25.0, path=None):
+        """A Video over frames already in memory (list of (H, W) uint8)."""
+        frames = list(frames)
+        t = np.arange(len(frames)) / fps if times_s is None else times_s
+        return cls(path, t, fps, None, frames_in_memory=frames)
+
+    def __len__(self):
+        return len(self.times_s)
+
+    @property
+    def size(self):
+        """(width, height) px."""
+        if self._mem is not None:
+            h, w = self._mem[0].shape[:2]
+            return w, h
+        return self._reader.size
+
+    def frame(self, k: int, fmt: str = "gray"):
+        """Frame k as (H, W) uint8 grey (or (H, W, 3) BGR with fmt="bgr24"); do not modify it."""
+        k = int(k)
+        if not 0 <= k < len(self):
+            raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {len(self)} frames, 0..{len(self) - 1})")
+        if self._mem is not None:
+            if fmt != "gray":
+                raise ValueError("frames in memory are grey")
+            return self._mem[k]
+        return self._reader.read(k, fmt)
+
+    def iter_frames(self, start: int = 0, stop: int | None = None):
+        """(k, grey frame) for k in start..stop-1, decoded once in order. The first full pass of a
+        view made by `tee` comes from the decode shared with the other views."""
+        stop = len(self) if stop is None else min(int(stop), len(self))
+        if self._tee is not None and start == 0 and stop == len(self):
+            tee, i = self._tee
+            if tee.claim(i):
+                yield from tee.consume(i)
+                return
+        for k in range(int(start), stop):
+            yield k, self.frame(k)
+
+    def tee(self, n: int, depth: int = 8) -> list:
+        """`n` views of this video whose first full pass over the frames is one shared decode
+        (frames handed to each view through a queue of `depth`): stages run concurrently on the
+        views read the clip once. Random access on a view reads the shared decoder. Call
+        `detach()` on a view whose user is finished, so the others do not wait for it."""
+        t = _Tee(self, n, depth)
+        views = []
+        for i in range(n):
+            v = Video.__new__(Video)
+            v.__dict__.update(self.__dict__)
+            v._tee = (t, i)
+            v.frames = Frames(v)
+            views.append(v)
+        return views
+
+    def detach(self):
+        if self._tee is not None:
+            self._tee[0].detach(self._tee[1])
+
+    def close(self):
+        if self._reader is not None:
+            self._reader.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class _Tee:
+    """One producer thread decodes the clip once and hands each frame to every attached consumer."""
+
+    _END = object()
+
+    def __init__(self, video, n, depth):
+        self.video = video
+        self.queues = [queue.Queue(max(1, int(depth))) for _ in range(n)]
+        self.claimed = [False] * n
+        self.detached = [False] * n
+        self.lock = threading.Lock()
+        self.thread = None
+
+    def claim(self, i):
+        """True the first time consumer i asks for a full pass (which then comes from the tee)."""
+        with self.lock:
+            if self.claimed[i] or self.detached[i]:
+                return False
+            self.claimed[i] = True
+            if self.thread is None:
+                self.thread = threading.Thread(target=self._produce, name="vidrecon-decode", daemon=True)
+                self.thread.start()
+            return True
+
+    def detach(self, i):
+        self.detached[i] = True
+        q = self.queues[i]
+        while True:  # unblock the producer
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                break
+
+    def _put(self, i, item):
+        while not self.detached[i]:
+            try:
+                self.queues[i].put(item, timeout=0.05)
+                return
+            except queue.Full:
+                continue
+
+    def _produce(self):
+        v = self.video
+        try:
+            for k in range(len(v)):
+                if all(self.detached):
+                    return
+                im = v.frame(k)
+                for i in range(len(self.queues)):
+                    self._put(i, (k, im))
+            item = self._END
+        except BaseException as e:  # handed to the consumers, raised there
+            item = e
+        for i in range(len(self.queues)):
+            self._put(i, item)
+
+    def consume(self, i):
+        q = self.queues[i]
+        try:
+            while True:
+                item = q.get()
+                if item is self._END:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                yield item
+        finally:
+            self.detach(i)
+
+
+def open_video(path, fps: float | None = None, max_frames: int | None = None, progress=None,
+               cache_mb: float = CACHE_MB) -> Video:
+    """Index `path` (video file or folder of numbered images) and return a lazy `Video`.
+
+    `fps` (from the case) overrides the container's frame rate and rescales its timestamps,
+    keeping any irregular spacing (dropped frames). Only the frames a caller reads are decoded;
+    at most `cache_mb` MiB of them are kept. `progress(k)` is called while indexing."""
     path = Path(path)
     if not path.exists():
         raise VidreconError(f"{path}: video not found")
+    reader = FrameReader(path, cache_mb=cache_mb, progress=progress)
+    n = len(reader) if not max_frames else min(len(reader), int(max_frames))
     if path.is_dir():
-        import cv2
-
-        files = sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXT), key=_natural_key)
-        if not files:
-            raise VidreconError(f"{path}: folder holds no images ({', '.join(sorted(IMAGE_EXT))})")
         if fps is None:
+            reader.close()
             raise VidreconError(f"{path}: a folder of images has no timestamps: set 'fps' in the case file")
-        files = files[:max_frames] if max_frames else files
-        frames = []
-        for f in files:
-            im = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-            if im is None:
-                raise VidreconError(f"{f}: not a readable image")
-            frames.append(im)
-        return Video(path, frames, np.arange(len(frames)) / fps, float(fps), None)
-
-    import av
-
-    try:
-        container = av.open(str(path))
-    except Exception as e:  # PyAV raises several types for unreadable files
-        raise VidreconError(f"{path}: not a readable video ({e})") from None
-    with container:
-        if not container.streams.video:
-            raise VidreconError(f"{path}: holds no video stream")
-        stream = container.streams.video[0]
-        rate = stream.average_rate or stream.guessed_rate
-        container_fps = float(rate) if rate else None
-        frames, pts = [], []
-        for frame in container.decode(stream):
-            frames.append(frame.to_ndarray(format="gray"))
-            pts.append(frame.time if frame.time is not None else (len(pts) / container_fps if container_fps else np.nan))
-            if progress:
-                progress(len(frames))
-            if max_frames and len(frames) >= max_frames:
-                break
-    if not frames:
-        raise VidreconError(f"{path}: no frames could be decoded")
-    t = np.asarray(pts, float)
+        return Video(path, np.arange(n) / fps, float(fps), None, reader)
+    container_fps = reader.container_fps
+    t = np.asarray(reader.times_s[:n], float)
     if np.any(~np.isfinite(t)):
         if fps is None and container_fps is None:
+            reader.close()
             raise VidreconError(f"{path}: frames carry no timestamps and no frame rate: set 'fps' in the case file")
-        t = np.arange(len(frames)) / (fps or container_fps)
+        t = np.arange(n) / (fps or container_fps)
     t = t - t[0]
     if fps is not None:
         if container_fps:
             t = t * (container_fps / fps)
         else:
-            t = np.arange(len(frames)) / fps
+            t = np.arange(n) / fps
     eff_fps = float(fps) if fps is not None else container_fps
     if eff_fps is None:
         eff_fps = float(1.0 / np.median(np.diff(t))) if len(t) > 1 else 1.0
-    return Video(path, frames, t, eff_fps, container_fps)
+    reader._n = n
+    return Video(path, t, eff_fps, container_fps, reader)
 
 
 def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None):
-    """Encode grey or BGR uint8 frames to H.264 (PyAV), deterministically (single thread).
+    """Encode grey or BGR uint8 frames (any iterable, consumed once: a generator streams) to H.264
+    (PyAV), deterministically (single thread).
 
     `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away)."""
+    import itertools
     from fractions import Fraction
 
     import av
 
     path = Path(path)
-    h, w = frames[0].shape[:2]
+    it = iter(frames)
+    try:
+        first = next(it)
+    except StopIteration:
+        raise VidreconError(f"{path}: no frames to write") from None
+    frames = itertools.chain([first], it)
+    h, w = first.shape[:2]
     rate = Fraction(fps).limit_denominator(1001)
     with av.open(str(path), "w", format="mp4") as out:
         s = out.add_stream(codec, rate=rate)
@@ -130,34 +308,32 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
 
 
 class FrameReader:
-    """Random access to single frames without decoding the whole clip (for interactive tools).
+    """Random access to single frames without decoding the whole clip; thread-safe.
 
-    Frame k is numbered as in `open_video` (k-th frame in presentation order). A video file is
-    demuxed once (packets only, no decoding) to list frame timestamps and keyframes; `read(k)`
-    then seeks to the keyframe at or before k and decodes forward, keeping a small cache, and
-    continues decoding without seeking when frames are read in increasing order. Streams whose
-    packets carry no timestamps fall back to decoding everything once. Not thread-safe: guard
-    with a lock when shared."""
+    Frame k is the k-th frame in presentation order. A video file is demuxed once (packets only,
+    no decoding) to list frame timestamps (`times_s`, s, container clock) and keyframes; `read(k)`
+    then seeks to the keyframe at or before k and decodes forward, caching the frames up to k
+    (at most `cache_frames`, by default as many as fit in `cache_mb` MiB), and continues decoding
+    without seeking when frames are read in increasing order. Streams whose packets carry no
+    timestamps are decoded once to count their frames and then read by decoding from the start."""
 
-    def __init__(self, path, cache_frames: int = 24):
-        from collections import OrderedDict
-
+    def __init__(self, path, cache_frames: int | None = None, cache_mb: float = CACHE_MB, progress=None):
         self.path = Path(path)
         if not self.path.exists():
             raise VidreconError(f"{self.path}: video not found")
+        self._lock = threading.RLock()
         self._cache = OrderedDict()  # (k, fmt) -> ndarray
-        self._cache_frames = int(cache_frames)
+        self._bytes = 0
+        self._cache_frames = int(cache_frames) if cache_frames else 2
+        self._cache_mb = None if cache_frames else float(cache_mb)
         self._files = None
         self._container = None
-        self._all = None  # fallback: every frame decoded, {fmt: [ndarray]}
+        self.container_fps = None
         if self.path.is_dir():
-            files = sorted((p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_EXT), key=_natural_key)
-            if not files:
-                raise VidreconError(f"{self.path}: folder holds no images ({', '.join(sorted(IMAGE_EXT))})")
-            self._files = files
-            self._n = len(files)
-            im = self.read(0)
-            self.width, self.height = im.shape[1], im.shape[0]
+            self._files = _image_files(self.path)
+            self._n = len(self._files)
+            self.times_s = np.full(self._n, np.nan)
+            self._first()
             return
         import av
 
@@ -169,6 +345,8 @@ class FrameReader:
             raise VidreconError(f"{self.path}: holds no video stream")
         self._stream = self._container.streams.video[0]
         self._stream.thread_type = "AUTO"
+        rate = self._stream.average_rate or self._stream.guessed_rate
+        self.container_fps = float(rate) if rate else None
         pts, keys = [], []
         for pkt in self._container.demux(self._stream):
             if pkt.size == 0:
@@ -179,27 +357,37 @@ class FrameReader:
             pts.append(pkt.pts)
             if pkt.is_keyframe:
                 keys.append(pkt.pts)
-        if pts is not None and pts and keys:
+            if progress:
+                progress(len(pts))
+        self._decoder = None  # live decode iterator, positioned after frame self._pos
+        self._pos = None
+        if pts and keys:
             self._pts = sorted(pts)
             self._index = {p: k for k, p in enumerate(self._pts)}
             self._keys = sorted(keys)
             self._n = len(self._pts)
-        else:  # no usable timestamps: decode once
-            self._n = None
-        self._decoder = None  # live decode iterator, positioned after frame self._pos
-        self._pos = None
+            tb = self._stream.time_base
+            self.times_s = np.array([float(p) * tb.numerator / tb.denominator for p in self._pts]) if tb else \
+                np.full(self._n, np.nan)
+        else:  # no usable timestamps: decode once to count the frames (and read their times)
+            self._pts = None
+            self._seek_to(None)
+            times = []
+            for fr in self._decoder:
+                times.append(fr.time if fr.time is not None else
+                             (len(times) / self.container_fps if self.container_fps else np.nan))
+            self._n = len(times)
+            self.times_s = np.asarray(times, float)
         self._seek_to(None)
-        if self._n is None:
-            gray, bgr = [], []
-            for fr in self._container.decode(self._stream):
-                gray.append(fr.to_ndarray(format="gray"))
-                bgr.append(fr.to_ndarray(format="bgr24"))
-            self._all = {"gray": gray, "bgr24": bgr}
-            self._n = len(gray)
         if not self._n:
             raise VidreconError(f"{self.path}: no frames could be decoded")
+        self._first()
+
+    def _first(self):
         im = self.read(0)
         self.width, self.height = im.shape[1], im.shape[0]
+        if self._cache_mb is not None:
+            self._cache_frames = max(2, int(self._cache_mb * 2**20 // max(1, im.nbytes)))
 
     def __len__(self):
         return self._n
@@ -208,10 +396,17 @@ class FrameReader:
     def size(self):
         return self.width, self.height
 
+    @property
+    def cache_frames(self):
+        return self._cache_frames
+
     def close(self):
-        if self._container is not None:
-            self._container.close()
-            self._container = None
+        with self._lock:
+            if self._container is not None:
+                self._container.close()
+                self._container = None
+            self._cache.clear()
+            self._bytes = 0
 
     def __enter__(self):
         return self
@@ -220,10 +415,14 @@ class FrameReader:
         self.close()
 
     def _remember(self, key, im):
+        if key in self._cache:
+            self._bytes -= self._cache[key].nbytes
         self._cache[key] = im
         self._cache.move_to_end(key)
-        while len(self._cache) > self._cache_frames:
-            self._cache.popitem(last=False)
+        self._bytes += im.nbytes
+        limit = None if self._cache_mb is None else self._cache_mb * 2**20
+        while len(self._cache) > 1 and (len(self._cache) > self._cache_frames or (limit and self._bytes > limit)):
+            self._bytes -= self._cache.popitem(last=False)[1].nbytes
 
     def _seek_to(self, key_pts):
         if key_pts is None:
@@ -235,42 +434,54 @@ class FrameReader:
         self._floor = key_pts
 
     def read(self, k: int, fmt: str = "gray"):
-        """Frame k as (H, W) uint8 grey (fmt="gray") or (H, W, 3) uint8 BGR (fmt="bgr24")."""
-        import bisect
-
+        """Frame k as (H, W) uint8 grey (fmt="gray") or (H, W, 3) uint8 BGR (fmt="bgr24").
+        The array may be shared with other callers: do not modify it."""
         if fmt not in ("gray", "bgr24"):
             raise ValueError(f"fmt must be 'gray' or 'bgr24', not {fmt!r}")
         k = int(k)
         if not 0 <= k < self._n:
             raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {self._n} frames, 0..{self._n - 1})")
         key = (k, fmt)
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
-        if self._files is not None:
-            import cv2
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+            if self._files is not None:
+                import cv2
 
-            im = cv2.imread(str(self._files[k]), cv2.IMREAD_GRAYSCALE if fmt == "gray" else cv2.IMREAD_COLOR)
-            if im is None:
-                raise VidreconError(f"{self._files[k]}: not a readable image")
-            self._remember(key, im)
-            return im
-        if self._all is not None:
-            return self._all[fmt][k]
-        target = self._pts[k]
-        kp = self._keys[max(bisect.bisect_right(self._keys, target) - 1, 0)]
-        # keep decoding forward when no keyframe lies between the decoder position and the target
-        if self._pos is None or self._pos >= k or self._pts[self._pos] < kp:
-            self._seek_to(kp)
-        for fr in self._decoder:
-            j = self._index.get(fr.pts)
-            if j is None or (self._floor is not None and fr.pts < self._floor):
-                continue  # leading frames of an open GOP that belong before the seek point
-            self._pos = j
-            if j >= k or j + self._cache_frames // 2 >= k:
-                self._remember((j, fmt), fr.to_ndarray(format=fmt))
-            if j >= k:
-                break
-        if key not in self._cache:
-            raise VidreconError(f"{self.path}: frame {k} could not be decoded")
-        return self._cache[key]
+                im = cv2.imread(str(self._files[k]), cv2.IMREAD_GRAYSCALE if fmt == "gray" else cv2.IMREAD_COLOR)
+                if im is None:
+                    raise VidreconError(f"{self._files[k]}: not a readable image")
+                self._remember(key, im)
+                return im
+            if self._container is None:
+                raise VidreconError(f"{self.path}: reader is closed")
+            if self._pts is None:  # no timestamps: count decoded frames from the start
+                if self._pos is None or self._pos >= k:
+                    self._seek_to(None)
+                    self._pos = -1
+                for fr in self._decoder:
+                    self._pos += 1
+                    if self._pos > k - self._cache_frames:
+                        self._remember((self._pos, fmt), fr.to_ndarray(format=fmt))
+                    if self._pos >= k:
+                        break
+            else:
+                target = self._pts[k]
+                kp = self._keys[max(bisect.bisect_right(self._keys, target) - 1, 0)]
+                # keep decoding forward unless a whole keyframe interval or more lies between the
+                # decoder position and the target (then jump to the target's keyframe)
+                if self._pos is None or self._pos >= k or self._index[kp] > self._pos + 1:
+                    self._seek_to(kp)
+                for fr in self._decoder:
+                    j = self._index.get(fr.pts)
+                    if j is None or (self._floor is not None and fr.pts < self._floor):
+                        continue  # leading frames of an open GOP that belong before the seek point
+                    self._pos = j
+                    if j > k - self._cache_frames:  # the frames up to k: reading backwards finds them cached
+                        self._remember((j, fmt), fr.to_ndarray(format=fmt))
+                    if j >= k:
+                        break
+            if key not in self._cache:
+                raise VidreconError(f"{self.path}: frame {k} could not be decoded")
+            return self._cache[key]

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from test_frame_reader import _gop_video, decode_all
+
 from vidrecon.errors import VidreconError
 from vidrecon.video import Video, open_video
 

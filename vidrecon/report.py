@@ -48,7 +48,8 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
                 c = (int(round(u * s)), int(round(v * s)))
                 cv2.drawMarker(im, (int(round(u)), int(round(v))), (60, 230, 60), cv2.MARKER_CROSS, 14, 1)
                 cv2.circle(im, c, 2 * s, (60, 230, 60), 1, cv2.LINE_AA, SHIFT)
-                cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1, cv2.LINE_AA)
+                cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1,
+                            cv2.LINE_AA)
             if fit_px is not None:
                 c = (int(round(fit_px[i, 0] * s)), int(round(fit_px[i, 1] * s)))
                 cv2.circle(im, c, 7 * s, (230, 40, 230), 1, cv2.LINE_AA, SHIFT)

@@ -114,7 +114,8 @@ class Video:
         """Frame k as (H, W) uint8 grey (or (H, W, 3) BGR with fmt="bgr24"); do not modify it."""
         k = int(k)
         if not 0 <= k < len(self):
-            raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {len(self)} frames, 0..{len(self) - 1})")
+            n = len(self)
+            raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {n} frames, 0..{n - 1})")
         if self._mem is not None:
             if fmt != "gray":
                 raise ValueError("frames in memory are grey")
@@ -214,7 +215,7 @@ class _Tee:
                 for i in range(len(self.queues)):
                     self._put(i, (k, im))
             item = self._END
-        except BaseException as e:  # handed to the consumers, raised there
+        except BaseException as e:  # noqa: BLE001 -- handed to the consumers, raised there
             item = e
         for i in range(len(self.queues)):
             self._put(i, item)
@@ -440,7 +441,8 @@ class FrameReader:
             raise ValueError(f"fmt must be 'gray' or 'bgr24', not {fmt!r}")
         k = int(k)
         if not 0 <= k < self._n:
-            raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {self._n} frames, 0..{self._n - 1})")
+            n = self._n
+            raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {n} frames, 0..{n - 1})")
         key = (k, fmt)
         with self._lock:
             if key in self._cache:

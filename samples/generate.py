@@ -119,16 +119,16 @@ def staged_vehicle_pose(spec: StagedSpec, t):
     return x, z, pitch
 
 
-def vehicle_local_to_world(spec, t, ab):
-    """Vehicle-local (a, b) (m) -> world (3,) at time t."""
-    x, z, th = staged_vehicle_pose(spec, t)
+def vehicle_local_to_world(spec, t, ab, pose=None):
+    """Vehicle-local (a, b) (m) -> world (3,) at time t (or at `pose` = (x, z, pitch) if given)."""
+    x, z, th = staged_vehicle_pose(spec, t) if pose is None else pose
     da, db = ab[0] - PITCH_CENTRE[0], ab[1] - PITCH_CENTRE[1]
     # rotation about +Y by th: (a, b) -> (a cos + b sin, -a sin + b cos)
     return np.array([x + da * np.cos(th) + db * np.sin(th), spec.vehicle_y, z - da * np.sin(th) + db * np.cos(th)])
 
 
-def vehicle_layer(spec, t):
-    x, z, th = staged_vehicle_pose(spec, t)
+def vehicle_layer(spec, t, pose=None):
+    x, z, th = staged_vehicle_pose(spec, t) if pose is None else pose
     ea = np.array([np.cos(th), 0, -np.sin(th)])
     eb = np.array([np.sin(th), 0, np.cos(th)])
     origin = np.array([x, spec.vehicle_y, z]) - PITCH_CENTRE[0] * ea - PITCH_CENTRE[1] * eb

@@ -136,9 +136,8 @@ def _run_bytes(case, out, video):
 
 def _check_identical(a, b):
     want = {"calibration.json", "tracks.csv", "motion.json", "run.mcap", "overlay.mp4", "motion.png"}
-    assert want <= set(a)
-    assert a.keys() == b.keys()
-    for name in a:
+    assert want <= set(b) <= set(a)  # a session's run folder may hold more (other tests add stages)
+    for name in b:
         assert a[name] == b[name], name
 
 

@@ -35,29 +35,68 @@ def load_pipeline(path) -> tuple[tuple, dict]:
     return stages, doc
 
 
-def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, video=None) -> dict:
+# Stages that read only earlier stages' outputs plus every frame in one pass, and write files no
+# other stage of the group reads: consecutive ones run concurrently (threads: their encoders,
+# x264 and JPEG, release the GIL) on one shared decode of the clip.
+CONCURRENT = frozenset({"log", "report"})
+
+
+def _groups(stages):
+    out = []
+    for name in stages:
+        if out and name in CONCURRENT and out[-1][-1] in CONCURRENT:
+            out[-1].append(name)
+        else:
+            out.append([name])
+    return out
+
+
+def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, video=None,
+        concurrent: bool = True) -> dict:
     """Run `stages` in order on one case; returns {stage: path written}.
 
-    The stages share one `Video` (frames decoded on demand, bounded cache); `video` replaces the
-    case's video file (e.g. `Video.from_frames`)."""
+    The stages share one `Video` (frames decoded on demand, bounded cache); `log` and `report` run
+    side by side on one decode (`concurrent=False`: one after the other). Outputs do not depend
+    on either. `video` replaces the case's video file (e.g. `Video.from_frames`)."""
     import contextlib
-
     import importlib
+    from concurrent.futures import ThreadPoolExecutor
 
     case = load_case(case_path)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = {}
+
+    def one(name, v):
+        mod = importlib.import_module(f"vidrecon.{name}")
+        conf = stage_config(name, case.config, override)
+        t0 = time.perf_counter()
+        kwargs = {"video": v} if "video" in mod.main.__code__.co_varnames else {}
+        try:
+            return mod.main(conf, case.path, out_dir, **kwargs), time.perf_counter() - t0
+        finally:
+            v.detach()  # a view of a shared pass: the others need not wait for this stage
+
     own = video is None
     with open_video(case.video, case.fps) if own else contextlib.nullcontext(video) as video:
-        for name in stages:
-            mod = importlib.import_module(f"vidrecon.{name}")
-            conf = stage_config(name, case.config, override)
-            t0 = time.perf_counter()
-            kwargs = {"video": video} if "video" in mod.main.__code__.co_varnames else {}
-            written[name] = mod.main(conf, case.path, out_dir, **kwargs)
-            if not quiet:
-                print(f"[{name}] {time.perf_counter() - t0:.1f} s -> {written[name]}", file=sys.stderr)
+        for group in _groups(stages):
+            if group[0] in CONCURRENT:
+                video.clear_cache()  # one sequential pass from here: the random-access cache is not needed
+            if len(group) == 1 or not concurrent:
+                done = [one(name, video) for name in group]
+            else:
+                views = video.tee(len(group))
+                with ThreadPoolExecutor(len(group), thread_name_prefix="vidrecon-stage") as ex:
+                    futures = [ex.submit(one, name, v) for name, v in zip(group, views)]
+                    errors = [f.exception() for f in futures]
+                for e in errors:
+                    if e is not None:
+                        raise e
+                done = [f.result() for f in futures]
+            for name, (path, dt) in zip(group, done):
+                written[name] = path
+                if not quiet:
+                    print(f"[{name}] {dt:.1f} s -> {path}", file=sys.stderr)
     return written
 
 

@@ -27,7 +27,7 @@ def _fits(motion):
     return {k: CurveFunction(c) for k, c in motion.get("curves", {}).items()}
 
 
-def overlay(case, video, cam, tracks, motion, path, fps_out=None):
+def overlay(case, video, cam, tracks, motion, path, fps_out=None, preset="medium", lookahead_mb=None):
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = None
@@ -58,7 +58,7 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None):
             yield im
 
     with atomic_path(path) as tmp:
-        write_video(tmp, drawn(), fps_out or min(video.fps, 50.0), crf=20)
+        write_video(tmp, drawn(), fps_out or min(video.fps, 50.0), crf=20, preset=preset, lookahead_mb=lookahead_mb)
     return path
 
 
@@ -125,7 +125,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     if not conf["overlay"]:
         return out_dir / "motion.png"
     video = video or open_video(case.video, case.fps)
-    return overlay(case, video, cam, tracks, motion, out_dir / "overlay.mp4", conf["overlay_fps"] or None)
+    return overlay(case, video, cam, tracks, motion, out_dir / "overlay.mp4", conf["overlay_fps"] or None,
+                   conf["overlay_preset"], conf["overlay_lookahead_mb"] or None)
 
 
 def register(sub):

@@ -22,7 +22,7 @@ import numpy as np
 from vidrecon.errors import VidreconError
 
 IMAGE_EXT = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm"}
-CACHE_MB = 96  # decoded frames kept per open video (MiB): ~100 720p or ~46 1080p grey frames
+CACHE_MB = 64  # decoded frames kept per open video (MiB): ~70 720p or ~30 1080p grey frames
 
 
 def _natural_key(p: Path):
@@ -34,6 +34,16 @@ def _image_files(path: Path):
     if not files:
         raise VidreconError(f"{path}: folder holds no images ({', '.join(sorted(IMAGE_EXT))})")
     return files
+
+
+def _trim_heap():
+    """Return freed heap memory to the OS (glibc keeps freed frame-sized blocks otherwise)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
 
 
 class Frames(Sequence):
@@ -153,6 +163,11 @@ class Video:
         if self._tee is not None:
             self._tee[0].detach(self._tee[1])
 
+    def clear_cache(self):
+        """Drop the decoded frames kept for random access (later reads decode again)."""
+        if self._reader is not None:
+            self._reader.clear_cache()
+
     def close(self):
         if self._reader is not None:
             self._reader.close()
@@ -271,11 +286,21 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
     return Video(path, t, eff_fps, container_fps, reader)
 
 
-def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None):
+# x264's rate-control lookahead (frames) per preset, and its memory per lookahead frame (bytes per
+# pixel, measured with x264 via PyAV 18: ~7.5 MB a 1920x1080 frame, ~3.3 MB a 1280x720 one)
+X264_LOOKAHEAD = {"ultrafast": 0, "superfast": 0, "veryfast": 10, "faster": 20, "fast": 30, "medium": 40,
+                  "slow": 50, "slower": 60, "veryslow": 60, "placebo": 60}
+X264_LOOKAHEAD_BYTES_PER_PX = 3.6
+
+
+def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
+                preset: str = "medium", lookahead_mb: float | None = None):
     """Encode grey or BGR uint8 frames (any iterable, consumed once: a generator streams) to H.264
     (PyAV), deterministically (single thread).
 
-    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away)."""
+    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away).
+    `lookahead_mb` caps the memory of x264's rate-control lookahead (MiB): frames so large that the
+    preset's lookahead would need more get a shorter one (fewer frames; same quality settings)."""
     import itertools
     from fractions import Fraction
 
@@ -295,9 +320,15 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
         s.width, s.height = w, h
         s.pix_fmt = "yuv420p"
         s.thread_count = 1
-        s.options = {"crf": str(crf), "preset": "medium", "threads": "1"}
+        opts = {"crf": str(crf), "preset": preset, "threads": "1"}
         if tune:
-            s.options = {**s.options, "tune": tune}
+            opts["tune"] = tune
+        if lookahead_mb is not None and codec == "libx264":
+            full = X264_LOOKAHEAD.get(preset, 40)
+            fits = int(lookahead_mb * 2**20 // (X264_LOOKAHEAD_BYTES_PER_PX * w * h))
+            if fits < full:
+                opts["rc-lookahead"] = str(max(1, fits))
+        s.options = opts
         for im in frames:
             fmt = "gray" if im.ndim == 2 else "bgr24"
             vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format=fmt)
@@ -401,13 +432,19 @@ class FrameReader:
     def cache_frames(self):
         return self._cache_frames
 
+    def clear_cache(self):
+        """Drop every cached frame and hand the memory back to the system."""
+        with self._lock:
+            self._cache.clear()
+            self._bytes = 0
+        _trim_heap()
+
     def close(self):
         with self._lock:
             if self._container is not None:
                 self._container.close()
                 self._container = None
-            self._cache.clear()
-            self._bytes = 0
+            self.clear_cache()
 
     def __enter__(self):
         return self

@@ -22,7 +22,7 @@ Per clip, side by side in this run (the machine may be shared: compare ratios, n
 Printed: wall s, ms/frame and its ratio to the 100-frame clip's, peak MiB and its ratio to the
 100-frame clip's, run/plain wall ratio, the run's stage times, and the tracking error of the
 vehicle markers against truth (RMS px), so a fast run that tracks badly shows.
-Results also go to --work/results.json.
+Results also go to --work/results.json (with --keep, added to the clips measured before).
 """
 from __future__ import annotations
 
@@ -273,6 +273,9 @@ def main(argv=None):
     ap.add_argument("--lengths", default="100,1000,3000")
     ap.add_argument("--res", default="720,1080")
     ap.add_argument("--work", default=str(ROOT / "bench/out/scale"))
+    ap.add_argument("--keep", action="store_true", help="add to the clips already in --work/results.json (a bench "
+                                                          "split over several invocations; each clip's run and plain "
+                                                          "loop are still measured side by side)")
     ap.add_argument("--plain", help=argparse.SUPPRESS)  # child mode: the plain OpenCV loop on this case
     a = ap.parse_args(argv)
     if a.plain:
@@ -281,7 +284,8 @@ def main(argv=None):
     work = Path(a.work)
     lengths = [int(x) for x in a.lengths.split(",")]
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), "MUJOCO_GL": "egl"}
-    results = []
+    store = work / "results.json"
+    results = {(r["res"], r["frames"]): r for r in json.loads(store.read_text())} if store.exists() and a.keep else {}
     for res in [int(x) for x in a.res.split(",")]:
         pdir = render_period(res, work)
         for n in lengths:
@@ -296,23 +300,26 @@ def main(argv=None):
                 raise SystemExit(f"vidrecon run failed on {case}:\n{err[-3000:]}")
             rms, cover = _track_error_px(clip, pdir)
             r = {"res": res, "frames": n, "run_s": rw, "run_peak_mib": rm, "run_maxrss_mib": rr, "plain_s": pw,
-                 "plain_peak_mib": pm, "stages_s": _stage_times(err), "marker_rms_px": rms, "marker_coverage": cover}
-            results.append(r)
-            print(f"{res}p {n:5d} frames: run {rw:7.1f} s ({1000 * rw / n:6.1f} ms/frame), peak {rm:6.0f} MiB | "
-                  f"plain {pw:6.1f} s, {pm:5.0f} MiB | markers {rms:.3f} px RMS, {100 * cover:.1f} % found", flush=True)
+                 "plain_peak_mib": pm, "stages_s": _stage_times(err), "marker_rms_px": rms, "marker_coverage": cover,
+                 "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+            results[(res, n)] = r
+            store.write_text(json.dumps(sorted(results.values(), key=lambda r: (r["res"], r["frames"])), indent=1))
+            print(f"{res}p {n:5d} frames: run {rw:7.1f} s ({1000 * rw / n:6.1f} ms/frame), peak {rm:6.0f} MiB "
+                  f"(ru_maxrss {rr:.0f}) | plain {pw:6.1f} s, {pm:5.0f} MiB | markers {rms:.3f} px RMS, "
+                  f"{100 * cover:.1f} % found", flush=True)
+    results = sorted(results.values(), key=lambda r: (r["res"], r["frames"]))
     print()
     hdr = (f"{'clip':>12} {'run s':>8} {'ms/frame':>9} {'x100':>6} {'peak MiB':>9} {'x100':>6} {'plain s':>8} "
            f"{'run/plain':>9}  stages (s)")
     print(hdr)
     for r in results:
-        base = next(b for b in results if b["res"] == r["res"] and b["frames"] == min(lengths))
+        base = min((b for b in results if b["res"] == r["res"]), key=lambda b: b["frames"])
         per, per0 = r["run_s"] / r["frames"], base["run_s"] / base["frames"]
         st = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_s"].items())
         print(f"{r['res']:>5}p {r['frames']:>5} {r['run_s']:8.1f} {1000 * per:9.1f} {per / per0:6.2f} "
               f"{r['run_peak_mib']:9.0f} {r['run_peak_mib'] / base['run_peak_mib']:6.2f} {r['plain_s']:8.1f} "
               f"{r['run_s'] / r['plain_s']:9.2f}  {st}")
-    (work / "results.json").write_text(json.dumps(results, indent=1))
-    print(f"\n-> {work / 'results.json'}")
+    print(f"\n-> {store}")
     return 0
 
 

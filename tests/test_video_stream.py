@@ -8,7 +8,7 @@ import pytest
 from test_frame_reader import _gop_video, decode_all
 
 from vidrecon.errors import VidreconError
-from vidrecon.video import Video, open_video
+from vidrecon.video import Video, open_video, write_video, x264_lookahead
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -158,6 +158,31 @@ def test_run_on_streamed_frames_matches_frames_in_memory(tmp_path):
     a = _run_bytes(case.path, tmp_path / "streamed", streamed)
     b = _run_bytes(case.path, tmp_path / "memory", _in_memory(case, streamed.times_s, streamed.fps))
     _check_identical(a, b)
+    # log and report one after the other instead of side by side on a shared decode: same bytes
+    from vidrecon.pipeline import run
+
+    run(case.path, tmp_path / "serial", quiet=True, concurrent=False)
+    c = {p.name: p.read_bytes() for p in sorted((tmp_path / "serial").iterdir()) if p.is_file()}
+    _check_identical(a, c)
+
+
+def test_overlay_lookahead_cap():
+    """The encoder is left alone up to 1280x720 (medium: 40 frames of lookahead fit 140 MiB) and
+    gets a shorter lookahead above, so its memory stops growing with the frame size."""
+    assert x264_lookahead("medium", 1280, 720, 140) is None
+    assert x264_lookahead("medium", 1920, 1080, 140) == 19
+    assert x264_lookahead("medium", 3840, 2160, 140) == 4
+    assert x264_lookahead("medium", 3840, 2160, None) is None
+    assert x264_lookahead("veryfast", 1920, 1080, 140) is None  # its 10 frames fit
+
+
+def test_write_video_streams_a_generator(tmp_path):
+    frames = [np.full((48, 64), 20 * k, np.uint8) for k in range(6)]
+    write_video(tmp_path / "g.mp4", (f for f in frames), 25, crf=0, lookahead_mb=0.01)
+    got, _ = decode_all(tmp_path / "g.mp4")
+    assert len(got) == 6 and all(abs(int(g.mean()) - int(f.mean())) <= 1 for g, f in zip(got, frames))
+    with pytest.raises(VidreconError, match="no frames"):
+        write_video(tmp_path / "e.mp4", iter([]), 25)
 
 
 @pytest.mark.slow

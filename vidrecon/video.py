@@ -293,6 +293,16 @@ X264_LOOKAHEAD = {"ultrafast": 0, "superfast": 0, "veryfast": 10, "faster": 20, 
 X264_LOOKAHEAD_BYTES_PER_PX = 3.6
 
 
+def x264_lookahead(preset: str, width: int, height: int, budget_mb: float | None):
+    """Frames of x264 lookahead that fit `budget_mb` MiB at this frame size, or None when the
+    preset's own lookahead fits (or there is no budget): then the encoder is left as it is."""
+    if budget_mb is None:
+        return None
+    full = X264_LOOKAHEAD.get(preset, 40)
+    fits = int(budget_mb * 2**20 // (X264_LOOKAHEAD_BYTES_PER_PX * width * height))
+    return None if fits >= full else max(1, fits)
+
+
 def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
                 preset: str = "medium", lookahead_mb: float | None = None):
     """Encode grey or BGR uint8 frames (any iterable, consumed once: a generator streams) to H.264
@@ -323,11 +333,9 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
         opts = {"crf": str(crf), "preset": preset, "threads": "1"}
         if tune:
             opts["tune"] = tune
-        if lookahead_mb is not None and codec == "libx264":
-            full = X264_LOOKAHEAD.get(preset, 40)
-            fits = int(lookahead_mb * 2**20 // (X264_LOOKAHEAD_BYTES_PER_PX * w * h))
-            if fits < full:
-                opts["rc-lookahead"] = str(max(1, fits))
+        la = x264_lookahead(preset, w, h, lookahead_mb) if codec == "libx264" else None
+        if la is not None:
+            opts["rc-lookahead"] = str(la)
         s.options = opts
         for im in frames:
             fmt = "gray" if im.ndim == 2 else "bgr24"

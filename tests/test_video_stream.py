@@ -77,7 +77,7 @@ def test_tee_shares_one_decode(gop_clip):
     v = open_video(path, cache_mb=_tiny_cache_mb(ref, 3))
     reads = []
     orig = v._reader.read
-    v._reader.read = lambda k, fmt="gray": (reads.append(k), orig(k, fmt))[1]
+    v._reader.read = lambda k, fmt="gray", keep=True: (reads.append(k), orig(k, fmt, keep))[1]
     a, b, idle = v.tee(3, depth=2)
     got = {0: [], 1: []}
 
@@ -95,6 +95,7 @@ def test_tee_shares_one_decode(gop_clip):
     for i in (0, 1):
         assert len(got[i]) == 90 and all(np.array_equal(x, y) for x, y in zip(got[i], ref))
     assert sorted(reads) == list(range(90))  # every frame decoded once for both consumers
+    assert len(v._reader._cache) <= 1  # a one-pass read does not fill the random-access cache
     assert np.array_equal(a.frames[7], ref[7])  # random access on a view reads the shared decoder
     assert len(list(a.frames)) == 90  # a second pass decodes again, on its own
 
@@ -103,7 +104,7 @@ def test_tee_passes_decode_errors_on(gop_clip):
     path, ref, _ = gop_clip
     v = open_video(path)
 
-    def broken(k, fmt="gray"):
+    def broken(k, fmt="gray", keep=True):
         if k == 5:
             raise VidreconError("frame 5 could not be decoded")
         return ref[k]

@@ -120,8 +120,9 @@ class Video:
             return w, h
         return self._reader.size
 
-    def frame(self, k: int, fmt: str = "gray"):
-        """Frame k as (H, W) uint8 grey (or (H, W, 3) BGR with fmt="bgr24"); do not modify it."""
+    def frame(self, k: int, fmt: str = "gray", keep: bool = True):
+        """Frame k as (H, W) uint8 grey (or (H, W, 3) BGR with fmt="bgr24"); do not modify it.
+        `keep=False`: not added to the cache (a sequential pass that will not come back)."""
         k = int(k)
         if not 0 <= k < len(self):
             n = len(self)
@@ -130,7 +131,7 @@ class Video:
             if fmt != "gray":
                 raise ValueError("frames in memory are grey")
             return self._mem[k]
-        return self._reader.read(k, fmt)
+        return self._reader.read(k, fmt, keep)
 
     def iter_frames(self, start: int = 0, stop: int | None = None):
         """(k, grey frame) for k in start..stop-1, decoded once in order. The first full pass of a
@@ -142,7 +143,7 @@ class Video:
                 yield from tee.consume(i)
                 return
         for k in range(int(start), stop):
-            yield k, self.frame(k)
+            yield k, self.frame(k, keep=k + 1 >= stop)
 
     def tee(self, n: int, depth: int = 8) -> list:
         """`n` views of this video whose first full pass over the frames is one shared decode
@@ -226,7 +227,7 @@ class _Tee:
             for k in range(len(v)):
                 if all(self.detached):
                     return
-                im = v.frame(k)
+                im = v.frame(k, keep=False)
                 for i in range(len(self.queues)):
                     self._put(i, (k, im))
             item = self._END
@@ -479,9 +480,10 @@ class FrameReader:
         self._pos = None
         self._floor = key_pts
 
-    def read(self, k: int, fmt: str = "gray"):
+    def read(self, k: int, fmt: str = "gray", keep: bool = True):
         """Frame k as (H, W) uint8 grey (fmt="gray") or (H, W, 3) uint8 BGR (fmt="bgr24").
-        The array may be shared with other callers: do not modify it."""
+        The array may be shared with other callers: do not modify it. `keep=False`: neither k
+        nor the frames decoded on the way are cached (one sequential pass)."""
         if fmt not in ("gray", "bgr24"):
             raise ValueError(f"fmt must be 'gray' or 'bgr24', not {fmt!r}")
         k = int(k)
@@ -499,18 +501,23 @@ class FrameReader:
                 im = cv2.imread(str(self._files[k]), cv2.IMREAD_GRAYSCALE if fmt == "gray" else cv2.IMREAD_COLOR)
                 if im is None:
                     raise VidreconError(f"{self._files[k]}: not a readable image")
-                self._remember(key, im)
+                if keep:
+                    self._remember(key, im)
                 return im
             if self._container is None:
                 raise VidreconError(f"{self.path}: reader is closed")
+            got = None
             if self._pts is None:  # no timestamps: count decoded frames from the start
                 if self._pos is None or self._pos >= k:
                     self._seek_to(None)
                     self._pos = -1
                 for fr in self._decoder:
                     self._pos += 1
-                    if self._pos > k - self._cache_frames:
-                        self._remember((self._pos, fmt), fr.to_ndarray(format=fmt))
+                    if self._pos == k or (keep and self._pos > k - self._cache_frames):
+                        im = fr.to_ndarray(format=fmt)
+                        got = im if self._pos == k else got
+                        if keep:
+                            self._remember((self._pos, fmt), im)
                     if self._pos >= k:
                         break
             else:
@@ -525,10 +532,14 @@ class FrameReader:
                     if j is None or (self._floor is not None and fr.pts < self._floor):
                         continue  # leading frames of an open GOP that belong before the seek point
                     self._pos = j
-                    if j > k - self._cache_frames:  # the frames up to k: reading backwards finds them cached
-                        self._remember((j, fmt), fr.to_ndarray(format=fmt))
+                    # the frames up to k are kept: reading backwards then finds them cached
+                    if j == k or (keep and j > k - self._cache_frames):
+                        im = fr.to_ndarray(format=fmt)
+                        got = im if j == k else got
+                        if keep:
+                            self._remember((j, fmt), im)
                     if j >= k:
                         break
-            if key not in self._cache:
+            if got is None:
                 raise VidreconError(f"{self.path}: frame {k} could not be decoded")
-            return self._cache[key]
+            return got

@@ -4,6 +4,12 @@ Prescribed vehicle (profile -> geoms, driven by the motion table), scaled 15-seg
 explicit force-deformation contacts, key events, HIC15/HIC36/BrIC, throw distance. See
 docs/simulate.md.
 """
-from vidrecon.simulate.stage import main, run_scenario, summary_scalars, sweep_runner
-
 __all__ = ["main", "run_scenario", "sweep_runner", "summary_scalars"]
+
+
+def __getattr__(name):  # imported on first use: MuJoCo and numba cost ~90 MiB and 0.5 s at every CLI start
+    if name in __all__:
+        from vidrecon.simulate import stage
+
+        return getattr(stage, name)
+    raise AttributeError(f"module 'vidrecon.simulate' has no attribute {name!r}")

@@ -294,8 +294,8 @@ def main(argv=None):
             pw, pm, _, rc, err = measure([sys.executable, __file__, "--plain", str(case)], env)
             if rc:
                 raise SystemExit(f"plain loop failed on {case}:\n{err[-2000:]}")
-            rw, rm, rr, rc, err = measure([sys.executable, "-m", "vidrecon", "run", str(case), "--out", str(clip / "out")],
-                                          env, cwd=str(ROOT))
+            cmd = [sys.executable, "-m", "vidrecon", "run", str(case), "--out", str(clip / "out")]
+            rw, rm, rr, rc, err = measure(cmd, env, cwd=str(ROOT))
             if rc:
                 raise SystemExit(f"vidrecon run failed on {case}:\n{err[-3000:]}")
             rms, cover = _track_error_px(clip, pdir)

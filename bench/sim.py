@@ -18,7 +18,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from vidrecon.simulate import engine, stage  # noqa: E402
+from vidrecon.simulate import engine  # noqa: E402
+from vidrecon.simulate import run as sim_run  # noqa: E402
 from vidrecon.simulate import scenario as sc  # noqa: E402
 
 
@@ -26,9 +27,9 @@ def one(path, dt, window):
     over = {"sim.timestep_s": dt, "sim.max_time_s": window, "sim.duration_after_contact_s": 100.0,
             "sim.stop_at_rest": False, "sim.progress": False}
     t_all = time.perf_counter()
-    res, conf = stage._prepare(sc.load_scenario_file(path), over)
-    w, _, _ = stage._build(res, conf)
-    table, _, _ = stage._synthetic_motion(res, w, None)
+    res, conf = sim_run.prepare(sc.load_scenario_file(path), over)
+    w, _, _ = sim_run.build_world(res, conf)
+    table, _, _ = sim_run.synthetic_motion(res, w, None)
     t0 = time.perf_counter()
     run = engine.simulate(w, table, res, conf, progress=False)
     t_loop = time.perf_counter() - t0
@@ -58,9 +59,12 @@ def main():
           f"{'head_veh_s':>10} {'HIC15':>8} {'forehead_z_end':>14}")
     for r in rows:
         per = r["loop_s"] / r["sim_s"]
-        print(f"{r['dt'] * 1e3:6.3f} {r['steps']:6d} {r['loop_s']:7.3f} {r['total_s']:7.3f} {per:10.3f} "
-              f"{per / (base['loop_s'] / base['sim_s']):7.2f} {r['head_vehicle_s'] if r['head_vehicle_s'] is not None else float('nan'):10.4f} "
-              f"{r['hic15'] or 0:8.1f} {r['forehead_z_end']:14.4f}")
+        print(
+            f"{r['dt'] * 1e3:6.3f} {r['steps']:6d} {r['loop_s']:7.3f} {r['total_s']:7.3f} {per:10.3f} "
+            f"{per / (base['loop_s'] / base['sim_s']):7.2f} "
+            f"{r['head_vehicle_s'] if r['head_vehicle_s'] is not None else float('nan'):10.4f} {r['hic15'] or 0:8.1f} "
+            f"{r['forehead_z_end']:14.4f}"
+        )
     ok = base["total_s"] <= 2.0
     print(f"default step {base['dt'] * 1e3:g} ms: {a.window} s reconstructed in {base['total_s']:.2f} s wall "
           f"(loop {base['loop_s']:.2f} s) -> target <= 2 s: {'met' if ok else 'NOT met'}")

@@ -1,9 +1,10 @@
-"""Pipelines chain stages; they hold no measurement logic of their own.
+"""Pipelines chain registered stages (vidrecon.stages); they hold no measurement logic of their own.
 
   vidrecon run CASE --out DIR [--pipeline pipelines/NAME.toml]
                                   calibrate -> track -> motion -> log -> report, or the stages a
-                                  pipeline file lists (`stages = [...]`), with its per-stage
-                                  tables ([track], [motion], ...) overriding the defaults
+                                  pipeline file lists (`stages = [...]`, any registered stage),
+                                  with its per-stage tables ([track], [motion], ...) overriding
+                                  the defaults; an unknown stage or table is an error naming it
   vidrecon demo [--out DIR]       `run` on the bundled samples, compared with their truth.json
 """
 from __future__ import annotations
@@ -13,76 +14,88 @@ import sys
 import time
 from pathlib import Path
 
+from vidrecon import stages as registry
 from vidrecon.case import load_case, project_root
-from vidrecon.config import stage_config
-from vidrecon.outputs import read_json
+from vidrecon.rundir import RunDir
 from vidrecon.video import open_video
 
-STAGES = ("calibrate", "track", "motion", "log", "report")
+STAGES = registry.DEFAULT_PIPELINE
 
 
 def load_pipeline(path) -> tuple[tuple, dict]:
-    """A pipeline file: `stages = [...]` plus per-stage override tables. Returns (stages, override)."""
+    """A pipeline file: `stages = [...]` plus per-stage override tables. Returns (stages, override).
+    A stage or table that is not registered is an error naming it and the valid ones."""
     from vidrecon.config import load_toml
-    from vidrecon.errors import VidreconError
 
     doc = load_toml(path)
     stages = tuple(doc.pop("stages", STAGES))
-    unknown = [s for s in stages if s not in STAGES]
-    if unknown:
-        raise VidreconError(f"{path}: stages: unknown stage(s) {', '.join(unknown)} (known: {', '.join(STAGES)})")
+    for s in stages:
+        registry.get(s, f"{path}: stages")
     doc.pop("description", None)
+    registry.check_config_tables(doc, f"{path}: table")
+    from vidrecon.config import deep_merge, load_defaults
+
+    for name, table in doc.items():  # a misspelled setting is an error here, naming the file
+        deep_merge(load_defaults(name), table, f"{path}: [{name}]")
     return stages, doc
 
 
-# Stages that read only earlier stages' outputs plus every frame in one pass, and write files no
-# other stage of the group reads: consecutive ones run concurrently (threads: their encoders,
-# x264 and JPEG, release the GIL) on one shared decode of the clip.
+# Stages that read only earlier stages' outputs plus every frame in one pass: consecutive ones
+# that do not read each other's artifacts (vidrecon.stages reads/writes) run concurrently
+# (threads: their encoders, x264 and JPEG, release the GIL) on one shared decode of the clip.
 CONCURRENT = frozenset({"log", "report"})
 
 
 def _groups(stages):
     out = []
     for name in stages:
+        st = registry.get(name)
         if out and name in CONCURRENT and out[-1][-1] in CONCURRENT:
-            out[-1].append(name)
-        else:
-            out.append([name])
+            group = [registry.get(n) for n in out[-1]]
+            wrote = {a for g in group for a in g.writes}
+            needs = {a for g in group for a in g.reads + g.optional_reads}
+            if not (set(st.reads + st.optional_reads) & wrote or set(st.writes) & needs):
+                out[-1].append(name)
+                continue
+        out.append([name])
     return out
 
 
 def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, video=None,
         concurrent: bool = True) -> dict:
-    """Run `stages` in order on one case; returns {stage: path written}.
+    """Run `stages` (registered names) in order on one case; returns {stage: path written}.
 
     The stages share one `Video` (frames decoded on demand, bounded cache); `log` and `report` run
     side by side on one decode (`concurrent=False`: one after the other). Outputs do not depend
     on either. `video` replaces the case's video file (e.g. `Video.from_frames`)."""
     import contextlib
-    import importlib
     from concurrent.futures import ThreadPoolExecutor
 
     case = load_case(case_path)
+    for name in stages:
+        registry.get(name)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = {}
 
     def one(name, v):
-        mod = importlib.import_module(f"vidrecon.{name}")
-        conf = stage_config(name, case.config, override)
         t0 = time.perf_counter()
-        kwargs = {"video": v} if "video" in mod.main.__code__.co_varnames else {}
         try:
-            return mod.main(conf, case.path, out_dir, **kwargs), time.perf_counter() - t0
+            return registry.run_stage(name, case, out_dir, override, video=v), time.perf_counter() - t0
         finally:
-            v.detach()  # a view of a shared pass: the others need not wait for this stage
+            if v is not None:
+                v.detach()  # a view of a shared pass: the others need not wait for this stage
 
-    own = video is None
-    with open_video(case.video, case.fps) if own else contextlib.nullcontext(video) as video:
+    need_video = any("video" in registry.get(n).kwargs for n in stages)
+    if video is None and need_video:
+        opened = open_video(case.video, case.fps)
+    else:
+        opened = contextlib.nullcontext(video)
+    with opened as video:
         for group in _groups(stages):
-            if group[0] in CONCURRENT:
+            if video is not None and group[0] in CONCURRENT:
                 video.clear_cache()  # one sequential pass from here: the random-access cache is not needed
-            if len(group) == 1 or not concurrent:
+            if len(group) == 1 or not concurrent or video is None:
                 done = [one(name, video) for name in group]
             else:
                 views = video.tee(len(group))
@@ -101,13 +114,14 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
 
 
 def summary(out_dir) -> str:
-    out_dir = Path(out_dir)
-    cal = read_json(out_dir / "calibration.json")
-    mo = read_json(out_dir / "motion.json")
+    rd = RunDir(out_dir)
+    cal = rd.read_calibration()
+    mo = rd.read_motion()
     lo, hi = mo["speed_ci95_mps"]
-    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference points",
-             f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
-             f"({mo['speed_definition']})"]
+    lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} reference "
+             "points",
+             f"speed: {mo['speed_at_impact_mps']:.3f} m/s = {mo['speed_at_impact_kmh']:.2f} km/h, 95% [{lo:.3f}, "
+             f"{hi:.3f}] m/s ({mo['speed_definition']})"]
     for w in cal["warnings"]:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
@@ -125,38 +139,41 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         out = Path(out_root) / name
         print(f"== sample {name}: {case}")
         run(case, out)
-        mo = read_json(out / "motion.json")
+        rd = RunDir(out)
+        mo = rd.read_motion()
         truth = json.loads((root / name / "truth.json").read_text())
         v_true = truth.get("speed_at_impact_mps", truth.get("speed_mps"))
         v = mo["speed_at_impact_mps"]
         print(summary(out))
-        print(f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} %"
-              f"{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}")
-        print(f"outputs: {out}/calibration.json tracks.csv motion.json run.mcap (open in Foxglove) overlay.mp4 motion.png")
+        print(
+            f"truth: {v_true:.3f} m/s -> error {100 * (v - v_true) / v_true:+.2f} "
+            f"%{'' if mo['speed_ci95_mps'][0] <= v_true <= mo['speed_ci95_mps'][1] else ' (outside the 95% interval)'}"
+        )
+        names = [rd.path(a).name for n in STAGES for a in registry.get(n).writes if rd.path(a).exists()]
+        print(f"outputs: {out}/ " + " ".join(names) + f" ({rd.run_mcap.name}: open in Foxglove)")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
-            from vidrecon.simulate.stage import main as simulate
-
-            sim = read_json(simulate(None, case, out))
+            sim = RunDir(registry.run_stage("simulate", load_case(case), out).parent).read_sim()
             ev = sim["events"]
             cps = sim.get("check_points", {}).get("comparison", {})
             print("simulation (MuJoCo, driven by the fitted motion): check points "
                   + ", ".join(f"{q} RMS {1000 * c['rms_m']:.1f} mm" for q, c in cps.items())
                   + "; after first contact: head-vehicle " + _s(ev.get("head_vehicle_contact_s"))
                   + ", head-ground " + _s(ev.get("head_ground_contact_s"))
-                  + f" -> {out}/sim.json, sim.mcap")
+                  + f" -> {rd.sim}, {rd.sim_mcap.name}")
     return 0
 
 
 def register(sub):
-    from vidrecon.cli import add_case_args, load_override
+    from vidrecon.commands import add_case_args, load_override
 
-    sp = sub.add_parser("run", help="calibrate, track, motion, log, report in one go")
+    sp = sub.add_parser("run", help="calibrate, track, motion, log, report in one go (or a pipeline file's stages)")
     add_case_args(sp)
     sp.add_argument("--pipeline", help="pipeline file (pipelines/*.toml): stages to run and their settings")
 
     def _run(args):
         stages, override = load_pipeline(args.pipeline) if args.pipeline else (STAGES, {})
+        override = {k: dict(v) for k, v in override.items()}
         for k, v in load_override(args).items():
             override.setdefault(k, {}).update(v)
         run(args.case, args.out, override, stages)

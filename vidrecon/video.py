@@ -145,7 +145,7 @@ class Video:
         for k in range(int(start), stop):
             yield k, self.frame(k, keep=k + 1 >= stop)
 
-    def tee(self, n: int, depth: int = 8) -> list:
+    def tee(self, n: int, depth: int = 2) -> list:
         """`n` views of this video whose first full pass over the frames is one shared decode
         (frames handed to each view through a queue of `depth`): stages run concurrently on the
         views read the clip once. Random access on a view reads the shared decoder. Call
@@ -305,11 +305,12 @@ def x264_lookahead(preset: str, width: int, height: int, budget_mb: float | None
 
 
 def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
-                preset: str = "medium", lookahead_mb: float | None = None):
+                metadata: dict | None = None, preset: str = "medium", lookahead_mb: float | None = None):
     """Encode grey or BGR uint8 frames (any iterable, consumed once: a generator streams) to H.264
     (PyAV), deterministically (single thread).
 
-    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away).
+    `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away);
+    `metadata` ({"comment": text, ...}) is written as container tags.
     `lookahead_mb` caps the memory of x264's rate-control lookahead (MiB): frames so large that the
     preset's lookahead would need more get a shorter one (fewer frames; same quality settings)."""
     import itertools
@@ -327,6 +328,8 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     h, w = first.shape[:2]
     rate = Fraction(fps).limit_denominator(1001)
     with av.open(str(path), "w", format="mp4") as out:
+        if metadata:
+            out.metadata.update({str(k): str(v) for k, v in metadata.items()})
         s = out.add_stream(codec, rate=rate)
         s.width, s.height = w, h
         s.pix_fmt = "yuv420p"

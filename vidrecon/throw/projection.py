@@ -80,7 +80,8 @@ def sample_inputs(n: int, seed: int, population: str = "adult", fixed: dict | No
     r = streams(seed)
     a2 = APPENDIX2
     out = {}
-    out["vehicle_mass_kg"] = np.exp(_truncnorm(r["vehicle_mass_kg"], n, a2["vehicle_mass_log_mean"], a2["vehicle_mass_log_sd"]))
+    out["vehicle_mass_kg"] = np.exp(_truncnorm(r["vehicle_mass_kg"], n, a2["vehicle_mass_log_mean"],
+                                               a2["vehicle_mass_log_sd"]))
     out["ped_mass_kg"] = _truncnorm(r["ped_mass_kg"], n, *a2["ped_mass_kg"][population])
     lo, hi = a2["ped_height_m"][population]
     out["ped_height_m"] = lo + (hi - lo) * r["ped_height_m"].random(n)
@@ -133,7 +134,8 @@ def fall_over(v_proj, s_impact, h, k, mu, g: float = G_MPS2, dt: float = 5e-3):
     min_feet_speed_mps (< 0 means the feet would slide backwards: friction reversal the model
     ignores).
     """
-    v_proj, s_impact, h, k, mu = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (v_proj, s_impact, h, k, mu)))
+    v_proj, s_impact, h, k, mu = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (v_proj, s_impact, h, k,
+                                                                                            mu)))
     n = v_proj.size
     x, xd = s_impact.astype(float).ravel().copy(), v_proj.astype(float).ravel().copy()
     phi, phid = np.zeros(n), np.zeros(n)
@@ -255,63 +257,3 @@ def throw_distance(model: str, v_col, inp: dict, **kw) -> dict:
     if model not in MODELS:
         raise ValueError(f"model must be 'wrap' or 'forward', got {model!r}")
     return MODELS[model](v_col, inp, **kw)
-
-
-# --- sweep runner ---------------------------------------------------------------------------------------
-
-RUNNER_KEYS = {"model", "population", "n_mc", "speed_mps", "distance_m", "dt_s", *FIXABLE}
-
-
-def sweep_runner(params: dict, seed: int) -> dict:
-    """`vidrecon sweep` runner for the seed 004 models (see vidrecon.sweep).
-
-    params: model ("wrap" | "forward", default "wrap"), population ("adult"), n_mc (samples per
-    run, default 1), any of FIXABLE (held at that value; the rest drawn from Appendix 2 with the
-    run's seed), and exactly one of
-      speed_mps  -> the throw distance distribution at that collision speed: throw_mean_m,
-                    throw_sd_m, throw_p0_1_m, throw_p50_m, throw_p99_9_m (and the phase
-                    distances of the first sample);
-      distance_m -> the eq. 29 / 31 regressions of an n_mc-sample Monte Carlo (speeds uniform
-                    on the [montecarlo.<model>] range of defaults/throw.toml) evaluated at that
-                    distance: v_lower_mps, v_mean_mps, v_upper_mps and the fit coefficients.
-    """
-    unknown = sorted(k for k in params if k not in RUNNER_KEYS and not k.startswith("_"))
-    if unknown:
-        raise ValueError(f"unknown parameter(s) {unknown}; known: {sorted(RUNNER_KEYS)}")
-    model = params.get("model", "wrap")
-    if model not in MODELS:
-        raise ValueError(f"model must be 'wrap' or 'forward', got {model!r}")
-    if ("speed_mps" in params) == ("distance_m" in params):
-        raise ValueError("give exactly one of speed_mps or distance_m")
-    n = int(params.get("n_mc", 1))
-    population = params.get("population", "adult")
-    fixed = {k: params[k] for k in FIXABLE if k in params}
-    dt = float(params.get("dt_s", 5e-3))
-    if "speed_mps" in params:
-        inp = sample_inputs(n, seed, population, fixed)
-        kw = {"dt": dt} if model == "forward" else {}
-        out = throw_distance(model, np.full(n, float(params["speed_mps"])), inp, **kw)
-        s = out["S_total_m"]
-        res = {
-            "throw_mean_m": float(s.mean()),
-            "throw_sd_m": float(s.std(ddof=1)) if n > 1 else 0.0,
-            "throw_p0_1_m": float(np.quantile(s, 0.001)),
-            "throw_p50_m": float(np.quantile(s, 0.5)),
-            "throw_p99_9_m": float(np.quantile(s, 0.999)),
-        }
-        for k, v in out.items():
-            if k.startswith("S_") and k != "S_total_m":
-                res[f"first_{k}"] = float(v[0])
-        return res
-    from vidrecon.config import load_defaults
-    from vidrecon.throw import montecarlo
-
-    conf = load_defaults("throw")["montecarlo"]
-    conf["forward_dt_s"] = dt
-    result, _, _ = montecarlo.run(model, n, seed, conf, fixed, population)
-    d = float(params["distance_m"])
-    res = {f"v_{k}_mps": float(montecarlo.predict(model, c, d)) for k, c in result["fits"].items()}
-    for k, c in result["fits"].items():
-        for name, val in c.items():
-            res[f"{k}_{name}"] = float(val)
-    return res

@@ -197,3 +197,36 @@ def test_staged_run_matches_frames_in_memory(staged_run, tmp_path):
     b = _run_bytes(case.path, tmp_path / "memory", _in_memory(case, v.times_s, v.fps))
     assert "vehicle_motion.csv" in a
     _check_identical(a, b)
+
+
+def test_forward_and_backward_passes_side_by_side_match(staged_run):
+    """Picks in the middle of the clip: tracking on streamed frames runs the backward pass in a
+    thread on its own decoder; the samples equal those of one pass after the other on a list."""
+    from vidrecon import track
+    from vidrecon.case import load_case
+    from vidrecon.config import stage_config
+    from vidrecon.rundir import RunDir
+
+    case = load_case(ROOT / "samples/staged/case.json")
+    tr = RunDir(staged_run).read_tracks()
+    k = 80
+    points = []
+    for name in ("P0", "head"):
+        d = tr[name]
+        j = int(np.flatnonzero(d["frame"] == k)[0])
+        points.append({"name": name, "frame": k, "px": (d["u"][j], d["v"][j]), "target": "auto"})
+    conf = stage_config("track", case.config)
+    v = open_video(case.video, case.fps)
+    forks = []
+    orig = v.fork
+    v.fork = lambda: forks.append(1) or orig()
+    streamed = track.track_points(v.frames, points, conf)
+    assert forks, "the backward pass did not get its own decoder"
+    frames, _ = decode_all(case.video)
+    listed = track.track_points(frames, points, conf)
+    for name in ("P0", "head"):
+        a, b = streamed[name], listed[name]
+        assert a[1] == b[1]
+        assert len(a[0]) > 150 and min(s.frame for s in a[0]) < 10  # both directions tracked
+        rows = [np.array([[s.frame, s.u, s.v, s.quality, s.u_std, s.v_std, s.n_runs] for s in x[0]]) for x in (a, b)]
+        assert np.array_equal(rows[0], rows[1], equal_nan=True)

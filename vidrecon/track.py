@@ -396,8 +396,38 @@ def _step(run, img, k, lk_pred, conf, others):
     return p
 
 
+PARALLEL_MIN_FRAMES = 50  # forward and backward passes in two threads when both are at least this long
+
+
+def _pass(frames, mine, d, conf, progress):
+    """Advance the runs `mine` (all of direction d) frame by frame through the clip."""
+    n = len(frames)
+    order = range(n) if d > 0 else range(n - 1, -1, -1)
+    for k in order:
+        act = [r for r in mine if not r.done and (k - r.start) * d > 0]
+        if not act:
+            continue
+        img, prev = frames[k], frames[k - d]
+        tracking = [r for r in act if r.gap == 0]
+        lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2),
+                                                                                              np.nan)
+        lk_of = {id(r): lk[i] for i, r in enumerate(tracking)}
+        placed = {}  # run index -> list of positions found in frame k
+        for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
+            others = None
+            if r.gap:
+                others = np.array([q for (nm, q) in placed.get(r.run, []) if nm != r.name]).reshape(-1, 2)
+            p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf, others)
+            if p is not None:
+                placed.setdefault(r.run, []).append((r.name, p))
+            if progress and r.run == 0:
+                progress()
+
+
 def track_points(frames, points, conf, repeats=None, progress=None):
-    """Track several points through `frames` (list of uint8 grey images).
+    """Track several points through `frames` (sequence of uint8 grey images: a list or
+    vidrecon.video.Frames; with Frames the forward and backward passes run side by side when both
+    are long).
 
     points: list of dicts {name, frame, px, target ('auto'|'quadrant'|'texture'), radius (px or None)}.
     Returns {name: (list of Sample sorted by frame, target kind)}; frames where the point was
@@ -417,28 +447,26 @@ def track_points(frames, points, conf, repeats=None, progress=None):
             if i == 0:
                 kinds[pt["name"]] = kind
     n = len(frames)
-    for d in (+1, -1):
-        mine = [r for r in runs if r.direction == d]
-        order = range(n) if d > 0 else range(n - 1, -1, -1)
-        for k in order:
-            act = [r for r in mine if not r.done and (k - r.start) * d > 0]
-            if not act:
-                continue
-            img, prev = frames[k], frames[k - d]
-            tracking = [r for r in act if r.gap == 0]
-            lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2),
-                                                                                                  np.nan)
-            lk_of = {id(r): lk[i] for i, r in enumerate(tracking)}
-            placed = {}  # run index -> list of positions found in frame k
-            for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
-                others = None
-                if r.gap:
-                    others = np.array([q for (nm, q) in placed.get(r.run, []) if nm != r.name]).reshape(-1, 2)
-                p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf, others)
-                if p is not None:
-                    placed.setdefault(r.run, []).append((r.name, p))
-                if progress and r.run == 0:
-                    progress()
+    fwd = [r for r in runs if r.direction > 0]
+    bwd = [r for r in runs if r.direction < 0]
+    starts = [r.start for r in runs]
+    fork = getattr(frames, "fork", None)
+    if fork is not None and min(n - 1 - min(starts), max(starts)) >= PARALLEL_MIN_FRAMES:
+        # forward and backward from the picks share nothing: the backward pass runs in a thread on
+        # its own decoder (results are the same as one after the other)
+        from concurrent.futures import ThreadPoolExecutor
+
+        back = fork()
+        try:
+            with ThreadPoolExecutor(1, thread_name_prefix="vidrecon-track-back") as ex:
+                job = ex.submit(_pass, back, bwd, -1, conf, progress)
+                _pass(frames, fwd, +1, conf, progress)
+                job.result()
+        finally:
+            getattr(back, "close", lambda: None)()
+    else:
+        _pass(frames, fwd, +1, conf, progress)
+        _pass(frames, bwd, -1, conf, progress)
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
     return {pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf),
                          kinds[pt["name"]]) for pt in points}

@@ -83,6 +83,14 @@ class Frames(Sequence):
         """The frames at positions `index` of this sequence, as a new lazy sequence."""
         return Frames(self._video, [self._frame_number(j) for j in index])
 
+    def fork(self):
+        """The same sequence on its own decoder and cache (for another thread); close() it after."""
+        return Frames(self._video.fork(), self._index)
+
+    def close(self):
+        if self._video._owned:
+            self._video.close()
+
 
 class Video:
     """A clip as 8-bit grey frames decoded on demand, with per-frame times in seconds from frame 0.
@@ -100,6 +108,7 @@ class Video:
         self._reader = reader
         self._mem = frames_in_memory
         self._tee = None  # (_Tee, consumer index) for a view made by tee()
+        self._owned = False  # made by fork(): closed with its Frames
         self.frames = Frames(self)
 
     @classmethod
@@ -163,6 +172,16 @@ class Video:
     def detach(self):
         if self._tee is not None:
             self._tee[0].detach(self._tee[1])
+
+    def fork(self):
+        """The same clip on an independent decoder and cache (frames in memory are shared)."""
+        if self._mem is not None:
+            return self
+        reader = FrameReader(self.path, cache_mb=self._reader._cache_mb or CACHE_MB)
+        reader._n = len(self)
+        v = Video(self.path, self.times_s, self.fps, self.container_fps, reader)
+        v._owned = True
+        return v
 
     def clear_cache(self):
         """Drop the decoded frames kept for random access (later reads decode again)."""

@@ -213,7 +213,8 @@ class _Tee:
         self.thread = None
 
     def claim(self, i):
-        """True the first time consumer i asks for a full pass (which then comes from the tee)."""
+        """True the first time consumer i asks for a full pass (which then comes from the tee);
+        False when it asked too late (the shared pass went on without it) or again."""
         with self.lock:
             if self.claimed[i] or self.detached[i]:
                 return False
@@ -233,6 +234,12 @@ class _Tee:
                 break
 
     def _put(self, i, item):
+        if not self.claimed[i]:  # not reading yet: a full queue means it starts late, on its own decode
+            try:
+                self.queues[i].put_nowait(item)
+            except queue.Full:
+                self.detach(i)
+            return
         while not self.detached[i]:
             try:
                 self.queues[i].put(item, timeout=0.05)
@@ -411,17 +418,22 @@ class FrameReader:
         rate = self._stream.average_rate or self._stream.guessed_rate
         self.container_fps = float(rate) if rate else None
         pts, keys = [], []
-        for pkt in self._container.demux(self._stream):
-            if pkt.size == 0:
-                continue  # flush packet
-            if pkt.pts is None:
-                pts = None
-                break
-            pts.append(pkt.pts)
-            if pkt.is_keyframe:
-                keys.append(pkt.pts)
-            if progress:
-                progress(len(pts))
+        try:
+            for pkt in self._container.demux(self._stream):
+                if pkt.size == 0:
+                    continue  # flush packet
+                if pkt.pts is None:
+                    pts = None
+                    break
+                pts.append(pkt.pts)
+                if pkt.is_keyframe:
+                    keys.append(pkt.pts)
+                if progress:
+                    progress(len(pts))
+        except av.error.FFmpegError as e:  # corrupt container: one error naming the file
+            self.close()
+            raise VidreconError(f"{self.path}: corrupt video: reading its packets failed after "
+                                f"{len(pts or [])} ({e})") from None
         self._decoder = None  # live decode iterator, positioned after frame self._pos
         self._pos = None
         if pts and keys:
@@ -434,17 +446,27 @@ class FrameReader:
                 np.full(self._n, np.nan)
         else:  # no usable timestamps: decode once to count the frames (and read their times)
             self._pts = None
-            self._seek_to(None)
             times = []
-            for fr in self._decoder:
-                times.append(fr.time if fr.time is not None else
-                             (len(times) / self.container_fps if self.container_fps else np.nan))
+            try:
+                self._seek_to(None)
+                for fr in self._decoder:
+                    times.append(fr.time if fr.time is not None else
+                                 (len(times) / self.container_fps if self.container_fps else np.nan))
+            except av.error.FFmpegError as e:
+                self.close()
+                raise VidreconError(f"{self.path}: corrupt video: decoding failed after {len(times)} frame(s) "
+                                    f"({e})") from None
             self._n = len(times)
             self.times_s = np.asarray(times, float)
-        self._seek_to(None)
         if not self._n:
+            self.close()
             raise VidreconError(f"{self.path}: no frames could be decoded")
-        self._first()
+        try:
+            self._seek_to(None)
+            self._first()
+        except VidreconError:
+            self.close()
+            raise
 
     def _first(self):
         im = self.read(0)
@@ -528,40 +550,46 @@ class FrameReader:
                 return im
             if self._container is None:
                 raise VidreconError(f"{self.path}: reader is closed")
+            import av
+
             got = None
-            if self._pts is None:  # no timestamps: count decoded frames from the start
-                if self._pos is None or self._pos >= k:
-                    self._seek_to(None)
-                    self._pos = -1
-                for fr in self._decoder:
-                    self._pos += 1
-                    if self._pos == k or (keep and self._pos > k - self._cache_frames):
-                        im = fr.to_ndarray(format=fmt)
-                        got = im if self._pos == k else got
-                        if keep:
-                            self._remember((self._pos, fmt), im)
-                    if self._pos >= k:
-                        break
-            else:
-                target = self._pts[k]
-                kp = self._keys[max(bisect.bisect_right(self._keys, target) - 1, 0)]
-                # keep decoding forward unless a whole keyframe interval or more lies between the
-                # decoder position and the target (then jump to the target's keyframe)
-                if self._pos is None or self._pos >= k or self._index[kp] > self._pos + 1:
-                    self._seek_to(kp)
-                for fr in self._decoder:
-                    j = self._index.get(fr.pts)
-                    if j is None or (self._floor is not None and fr.pts < self._floor):
-                        continue  # leading frames of an open GOP that belong before the seek point
-                    self._pos = j
-                    # the frames up to k are kept: reading backwards then finds them cached
-                    if j == k or (keep and j > k - self._cache_frames):
-                        im = fr.to_ndarray(format=fmt)
-                        got = im if j == k else got
-                        if keep:
-                            self._remember((j, fmt), im)
-                    if j >= k:
-                        break
+            try:
+                if self._pts is None:  # no timestamps: count decoded frames from the start
+                    if self._pos is None or self._pos >= k:
+                        self._seek_to(None)
+                        self._pos = -1
+                    for fr in self._decoder:
+                        self._pos += 1
+                        if self._pos == k or (keep and self._pos > k - self._cache_frames):
+                            im = fr.to_ndarray(format=fmt)
+                            got = im if self._pos == k else got
+                            if keep:
+                                self._remember((self._pos, fmt), im)
+                        if self._pos >= k:
+                            break
+                else:
+                    target = self._pts[k]
+                    kp = self._keys[max(bisect.bisect_right(self._keys, target) - 1, 0)]
+                    # keep decoding forward unless a whole keyframe interval or more lies between the
+                    # decoder position and the target (then jump to the target's keyframe)
+                    if self._pos is None or self._pos >= k or self._index[kp] > self._pos + 1:
+                        self._seek_to(kp)
+                    for fr in self._decoder:
+                        j = self._index.get(fr.pts)
+                        if j is None or (self._floor is not None and fr.pts < self._floor):
+                            continue  # leading frames of an open GOP that belong before the seek point
+                        self._pos = j
+                        # the frames up to k are kept: reading backwards then finds them cached
+                        if j == k or (keep and j > k - self._cache_frames):
+                            im = fr.to_ndarray(format=fmt)
+                            got = im if j == k else got
+                            if keep:
+                                self._remember((j, fmt), im)
+                        if j >= k:
+                            break
+            except av.error.FFmpegError as e:  # corrupt stream: one error naming the file and the frame
+                self._pos = None
+                raise VidreconError(f"{self.path}: corrupt video: decoding frame {k} failed ({e})") from None
             if got is None:
                 raise VidreconError(f"{self.path}: frame {k} could not be decoded")
             return got

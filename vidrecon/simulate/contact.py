@@ -12,9 +12,12 @@ and pedestrian-ground force itself, per contact pair and per step, from a force-
 characteristic (MADYMO-style):
 
   loading    F = f_L(delta) while delta reaches a new maximum (virgin loading)
-  unloading  from the last point (delta_prev, F_prev) along the hysteresis slope S:
+  unloading  from the last point (delta_prev, F_prev) along the hysteresis slope S (or the loading
+             curve's slope at the maximum deflection where that is steeper):
              F = clamp(F_prev + S * (delta - delta_prev), f_U(delta), f_L(delta)),
              f_U = unloading_fraction * f_L (seed 000 baseline 0 %: unloading curve 0)
+  rate       F *= (1 + r * d(delta)/dt) (Hunt-Crossley form, r in s/m: rate-dependent force proportional
+             to the elastic-plastic one, no force jump at contact onset; Anderson, Long and Serre 2009)
   damping    F += c * d(delta)/dt (c in N s/m), total clipped at F >= 0 (no adhesion)
   friction   Coulomb, F_t = -mu F_n v_t / max(|v_t|, v_eps); v_eps is raised where needed so that
              the linear (stick) branch stays stable for explicit integration: mu F_n dt / (v_eps m_seg) <= alpha
@@ -46,6 +49,7 @@ class Characteristic:
     hysteresis_slope_Npm: float = 9.0e6
     damping_Nspm: float = 0.0
     source: str = ""
+    rate_spm: float = 0.0
 
     def __post_init__(self):
         x = np.asarray(self.deflection_m, float)
@@ -63,6 +67,8 @@ class Characteristic:
             raise VidreconError(f"contact characteristic '{self.name}': unloading_fraction must be in [0, 1]")
         if self.hysteresis_slope_Npm <= 0:
             raise VidreconError(f"contact characteristic '{self.name}': hysteresis_slope_Npm must be > 0")
+        if self.rate_spm < 0:
+            raise VidreconError(f"contact characteristic '{self.name}': rate_spm must be >= 0")
         if self.damping_Nspm < 0:
             raise VidreconError(f"contact characteristic '{self.name}': damping_Nspm must be >= 0")
         self.deflection_m, self.force_N = x, f
@@ -75,11 +81,12 @@ class Characteristic:
     def from_dict(cls, name, d: dict, where: str = ""):
         where = where or name
         known = {"stiffness_Npm", "deflection_m", "force_N", "unloading_fraction", "hysteresis_slope_Npm",
-                 "damping_Nspm", "source"}
+                 "damping_Nspm", "source", "rate_spm", "note"}
         bad = set(d) - known
         if bad:
             raise VidreconError(f"{where}: unknown key(s) {sorted(bad)} (known: {sorted(known)})")
-        kw = {k: d[k] for k in ("unloading_fraction", "hysteresis_slope_Npm", "damping_Nspm", "source") if k in d}
+        kw = {k: d[k] for k in ("unloading_fraction", "hysteresis_slope_Npm", "damping_Nspm", "source", "rate_spm")
+              if k in d}
         if "stiffness_Npm" in d:
             if "deflection_m" in d or "force_N" in d:
                 raise VidreconError(f"{where}: give either stiffness_Npm or deflection_m/force_N, not both")
@@ -88,10 +95,10 @@ class Characteristic:
             raise VidreconError(f"{where}: needs stiffness_Npm, or deflection_m and force_N")
         return cls(name, np.asarray(d["deflection_m"], float), np.asarray(d["force_N"], float), **kw)
 
-    def scaled(self, stiffness=1.0, hysteresis=1.0, damping=1.0, damping_add=0.0):
+    def scaled(self, stiffness=1.0, hysteresis=1.0, damping=1.0, damping_add=0.0, rate=1.0):
         return Characteristic(self.name, self.deflection_m.copy(), self.force_N * stiffness, self.unloading_fraction,
-                              self.hysteresis_slope_Npm * hysteresis, self.damping_Nspm * damping + damping_add,
-                              self.source)
+                              self.hysteresis_slope_Npm * hysteresis * stiffness,
+                              self.damping_Nspm * damping + damping_add, self.source, self.rate_spm * rate)
 
     def load(self, delta):
         """Loading force f_L(delta) (N), delta in m (extrapolated with the last slope)."""
@@ -108,7 +115,7 @@ class Characteristic:
     def to_dict(self) -> dict:
         return {"deflection_m": self.deflection_m.tolist(), "force_N": self.force_N.tolist(),
                 "unloading_fraction": self.unloading_fraction, "hysteresis_slope_Npm": self.hysteresis_slope_Npm,
-                "damping_Nspm": self.damping_Nspm, "source": self.source}
+                "damping_Nspm": self.damping_Nspm, "rate_spm": self.rate_spm, "source": self.source}
 
 
 def _pwl(x, f, q):
@@ -143,6 +150,7 @@ class CharacteristicTable:
         self.unload = np.array([c.unloading_fraction for c in chars])
         self.S = np.array([c.hysteresis_slope_Npm for c in chars])
         self.c = np.array([c.damping_Nspm for c in chars])
+        self.rate = np.array([c.rate_spm for c in chars])
         self.index = {c.name: i for i, c in enumerate(chars)}
 
 
@@ -208,12 +216,16 @@ except ImportError:  # pragma: no cover
 
 @_jit
 def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, gveh, root, cvel, scom, xipos, xmat,
-            X, F, slope_end, unload, S, C, static_cid, mu, c_cap, active, delta_prev, f_prev, delta_max, cid_state,
-            best, head_i, ground_g, mode, post_id, ant_id, dt, v_eps, alpha, xfrc, res):
-    """One step of contact forces. res (float64[16]) receives: 0 vehicle bitmask, 1 ground bitmask,
-    2 head vehicle env index (-1), 3 vehicle normal force sum, 4 ground normal force sum,
+            X, F, slope_end, unload, S, C, RATE, static_cid, mu, c_cap, active, delta_prev, f_prev, delta_max,
+            cid_state,
+            best, head_i, ground_g, mode, post_id, ant_id, dt, v_eps, alpha, f_thr, xfrc, res):
+    """One step of contact forces. res (float64[16]) receives: 0 vehicle bitmask, 1 ground bitmask
+    (segments whose normal force against the vehicle / the ground exceeds f_thr N), 2 head vehicle
+    env index (-1; head force > f_thr), 3 vehicle normal force sum, 4 ground normal force sum,
     5 max vehicle penetration, 6-8 impulse, 9-11 angular impulse about the origin, 12 head-ground
-    onset side (-1 none, 0 posterior, 1 anterior), 13 head-ground pair in contact (0/1).
+    onset side (-1 none, 0 posterior, 1 anterior), 13 head-ground pair in contact (0/1),
+    14 vehicle bitmask of geometric overlap (any penetration, force or not), 15 head-vehicle
+    normal force (N).
     Pairs are (pedestrian index p, environment group q): one contact (the deepest) per pedestrian
     segment and vehicle region / ground, so touching two geoms of one region is not counted twice."""
     P, G = active.shape
@@ -240,6 +252,7 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
             best[p, q] = i
     vmask = 0
     gmask = 0
+    omask = 0
     for p in range(P):
         for q in range(G):
             i = best[p, q]
@@ -304,7 +317,20 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
                 fh = fl
                 dmax = delta
             else:
-                fh = f_prev[p, q] + S[c_id] * (delta - delta_prev[p, q])
+                # unloading slope: the stated one, or the loading curve's slope at the maximum
+                # deflection if steeper (spring-back of a stiff part, e.g. bottoming on the engine)
+                dm = delta_max[p, q]
+                s_un = S[c_id]
+                if dm >= X[c_id, nk - 1]:
+                    s_loc = slope_end[c_id]
+                else:
+                    jj = 0
+                    while jj < nk - 2 and dm >= X[c_id, jj + 1]:
+                        jj += 1
+                    s_loc = (F[c_id, jj + 1] - F[c_id, jj]) / (X[c_id, jj + 1] - X[c_id, jj])
+                if s_loc > s_un:
+                    s_un = s_loc
+                fh = f_prev[p, q] + s_un * (delta - delta_prev[p, q])
                 if fh > fl:
                     fh = fl
                 if fh < fu:
@@ -313,7 +339,7 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
             c = C[c_id]
             if c > c_cap[p]:
                 c = c_cap[p]
-            fn = fh - c * vn
+            fn = fh * (1.0 - RATE[c_id] * vn) - c * vn
             if fn < 0.0:
                 fn = 0.0
             # friction (regularised Coulomb, stability-limited)
@@ -347,17 +373,23 @@ def _kernel(n, geom, dist, pos, frame, pidx, eidx, egroup, pbody, pmass, ebody, 
             delta_max[p, q] = dmax
             cid_state[p, q] = c_id
             if gveh[q]:
-                vmask |= 1 << p
+                omask |= 1 << p
+                if fn > f_thr:
+                    vmask |= 1 << p
+                    if p == head_i and res[2] < 0:
+                        res[2] = e
                 res[3] += fn
+                if p == head_i:
+                    res[15] += fn
                 if delta > res[5]:
                     res[5] = delta
-                if p == head_i and res[2] < 0:
-                    res[2] = e
             else:
-                gmask |= 1 << p
+                if fn > f_thr:
+                    gmask |= 1 << p
                 res[4] += fn
     res[0] = vmask
     res[1] = gmask
+    res[14] = omask
 
 
 class ContactModel:
@@ -374,7 +406,8 @@ class ContactModel:
     MODES = {"auto": 0, "posterior": 1, "anterior": 2}
 
     def __init__(self, model, ped_geom_index, env_geom_index, ped_body, ped_mass, env_body, group_is_vehicle,
-                 table: CharacteristicTable, static_cid, mu, head_ground=None, v_eps=0.05, alpha=0.3, env_group=None):
+                 table: CharacteristicTable, static_cid, mu, head_ground=None, v_eps=0.05, alpha=0.3, env_group=None,
+                 force_threshold_N=0.0):
         """Per group q (environment geoms sharing a characteristic: the ground, each vehicle region):
         group_is_vehicle[q], mu[q], static_cid[p, q]; env_group[e] = q (default: one group per geom)."""
         self.m = model
@@ -396,6 +429,9 @@ class ContactModel:
             self._hg = (int(hi), int(ge), self.MODES[mode], int(post), int(ant))
         self.v_eps = float(v_eps)
         self.alpha = float(alpha)
+        self.force_threshold_N = float(force_threshold_N)
+        self.last_overlap_mask = 0         # vehicle overlap bitmask of the last step (geometric)
+        self.last_head_vehicle_force_N = 0.0
         self.n_groups = len(self.gveh)
         self.state = PairState(len(self.pbody), self.n_groups)
         self.root = np.ascontiguousarray(model.body_rootid, np.int64)
@@ -415,22 +451,28 @@ class ContactModel:
 
     def apply(self, d, step: int = 0, record_impulse=True):
         """Add this step's contact forces to d.xfrc_applied. Returns (vehicle bitmask, ground
-        bitmask, head vehicle env index or -1, total normal force on the pedestrian from the vehicle
-        and from the ground (N), max penetration into the vehicle (m))."""
+        bitmask (segments carrying a normal force > force_threshold_N), head vehicle env index or -1,
+        total normal force on the pedestrian from the vehicle and from the ground (N), max penetration
+        into the vehicle (m))."""
         n = d.ncon
         st = self.state
         if n == 0:
             st.active[:] = False
+            self.last_overlap_mask = 0
+            self.last_head_vehicle_force_N = 0.0
             return 0, 0, -1, 0.0, 0.0, 0.0
         con = d.contact
         r = self._res
         hi, ge, mode, post, ant = self._hg
         t = self.table
         _kernel(n, con.geom, con.dist, con.pos, con.frame, self.pidx, self.eidx, self.egroup, self.pbody, self.pmass,
-                self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F, t.slope_end,
-                t.unload,
-                t.S, t.c, self.static_cid, self.mu, self.c_cap, st.active, st.delta_prev, st.f_prev, st.delta_max,
-                st.cid, self._best, hi, ge, mode, post, ant, self.dt, self.v_eps, self.alpha, d.xfrc_applied, r)
+                self.ebody, self.gveh, self.root, d.cvel, d.subtree_com, d.xipos, d.xmat, self._X, self._F,
+                t.slope_end, t.unload, t.S, t.c, t.rate, self.static_cid, self.mu, self.c_cap, st.active,
+                st.delta_prev, st.f_prev, st.delta_max,
+                st.cid, self._best, hi, ge, mode, post, ant, self.dt, self.v_eps, self.alpha, self.force_threshold_N,
+                d.xfrc_applied, r)
+        self.last_overlap_mask = int(r[14])
+        self.last_head_vehicle_force_N = float(r[15])
         if record_impulse:
             self.impulse += r[6:9]
             self.ang_impulse += r[9:12]

@@ -49,16 +49,28 @@ def display_frames(video):
     frames when the source cannot be decoded again or yields a different frame count."""
     import av
 
+    from vidrecon.errors import VidreconError
+
     errors = (OSError, ValueError, IndexError, av.error.FFmpegError)
     n = len(video)
     grey = video.frames
     src = getattr(video, "path", None)
-    colour = None
+    colour, it = None, None
     try:
-        it = _iter_bgr(Path(src)) if src is not None else iter(())
-        first = next(it, None)
+        try:  # frame 0 in colour from the video's own reader: no second decoder for a grey source
+            first = video.frame(0, "bgr24", keep=False)
+        except (AttributeError, TypeError, ValueError, VidreconError):
+            first = None
+            if src is not None:
+                it = _iter_bgr(Path(src))
+                first = next(it, None)
         if _is_colour(first) and first.shape[:2] == grey[0].shape[:2]:
+            if it is None:
+                it = _iter_bgr(Path(src))
+                next(it, None)  # frame 0 is `first`
             colour = it
+        elif it is not None:
+            it.close()  # grey source: free its decoder now (it would live through the whole pass)
     except errors:  # display only: a source that cannot be decoded again gives grey pictures
         colour = None
     if colour is None:

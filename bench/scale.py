@@ -136,9 +136,14 @@ def make_clip(period_dir: Path, n: int, work: Path) -> Path:
     if n % PERIOD:
         raise SystemExit(f"--lengths: {n} is not a multiple of {PERIOD}")
     d = work / f"{period_dir.name}_{n}"
+    d.mkdir(parents=True, exist_ok=True)
+    case = json.loads((period_dir / "case.json").read_text())
+    # the vehicle stands still for an instant at each turn: the duplicated-frame test of `motion`
+    # reads those frames as repeated ones, so re-timing is off (the footage has no dropped frames)
+    case["config"] = {"motion": {"retime": False}}
+    (d / "case.json").write_text(json.dumps(case, indent=1))
     if (d / "video.mp4").exists():
         return d
-    d.mkdir(parents=True, exist_ok=True)
     with av.open(str(period_dir / "period.mp4")) as inp:
         ist = inp.streams.video[0]
         pk = [(bytes(p), p.pts, p.dts, p.is_keyframe, p.duration) for p in inp.demux(ist) if p.size]
@@ -156,7 +161,6 @@ def make_clip(period_dir: Path, n: int, work: Path) -> Path:
                     q.stream = ost
                     out.mux(q)
     tmp.replace(d / "video.mp4")
-    (d / "case.json").write_text((period_dir / "case.json").read_text())
     return d
 
 

@@ -41,6 +41,19 @@ def load_pipeline(path) -> tuple[tuple, dict]:
     return stages, doc
 
 
+def with_comparison(stages, case) -> tuple:
+    """The stages to run: a simulation is followed by `compare` (the simulation back on the video);
+    the default chain gets `simulate`, `compare` when the case asks for a simulation (a "simulation"
+    block). A pipeline file that lists compare itself is left as it is."""
+    stages = tuple(stages)
+    if "simulate" not in stages and tuple(stages) == tuple(STAGES) and (case.raw or {}).get("simulation") is not None:
+        stages = stages + ("simulate",)
+    if "simulate" in stages and "compare" not in stages:
+        i = stages.index("simulate")
+        stages = stages[: i + 1] + ("compare",) + stages[i + 1:]
+    return stages
+
+
 # Stages that read only earlier stages' outputs plus every frame in one pass: consecutive ones
 # that do not read each other's artifacts (vidrecon.stages reads/writes) run concurrently
 # (threads: their encoders, x264 and JPEG, release the GIL) on one shared decode of the clip.
@@ -64,7 +77,8 @@ def _groups(stages):
 
 def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, video=None,
         concurrent: bool = True) -> dict:
-    """Run `stages` (registered names) in order on one case; returns {stage: path written}.
+    """Run `stages` (registered names) in order on one case (a simulation is followed by compare,
+    see with_comparison); returns {stage: path written}.
 
     The stages share one `Video` (frames decoded on demand, bounded cache); `log` and `report` run
     side by side on one decode (`concurrent=False`: one after the other). Outputs do not depend
@@ -75,7 +89,7 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
     from vidrecon.outputs import ensure_dir
 
     case = load_case(case_path)
-    stages = tuple(stages)
+    stages = with_comparison(stages, case)
     for name in stages:
         registry.get(name)
     if "motion" in stages and "speed" not in stages and not case.vehicle:
@@ -161,14 +175,25 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
         print(f"outputs: {out}/ " + " ".join(names) + f" ({rd.run_mcap.name}: open in Foxglove)")
         case_doc = json.loads(case.read_text())
         if (case_doc.get("vehicle") or {}).get("profile"):
-            sim = RunDir(registry.run_stage("simulate", load_case(case), out).parent).read_sim()
+            from vidrecon.compare import format_summary
+
+            c = load_case(case)
+            sim = RunDir(registry.run_stage("simulate", c, out).parent).read_sim()
             ev = sim["events"]
             cps = sim.get("check_points", {}).get("comparison", {})
             print("simulation (MuJoCo, driven by the fitted motion): check points "
-                  + ", ".join(f"{q} RMS {1000 * c['rms_m']:.1f} mm" for q, c in cps.items())
+                  + ", ".join(f"{q} RMS {1000 * c_['rms_m']:.1f} mm" for q, c_ in cps.items())
                   + "; after first contact: head-vehicle " + _s(ev.get("head_vehicle_contact_s"))
                   + ", head-ground " + _s(ev.get("head_ground_contact_s"))
                   + f" -> {rd.sim}, {rd.sim_mcap.name}")
+            for w in sim.get("warnings") or []:
+                print(f"simulation: warning: {w}")
+            cmp = RunDir(registry.run_stage("compare", c, out).parent).read_doc("compare")
+            print("comparison with the video (simulated vs tracked):")
+            lines = [ln for ln in format_summary(cmp).splitlines() if not ln.startswith("warning: simulation:")]
+            print("\n".join("  " + ln for ln in lines))
+            print(f"  -> {rd.compare}, {rd.compare_mp4.name}, {rd.compare_png.name}, {rd.compare_mcap.name} "
+                  "(Foxglove layout: pipelines/foxglove_compare_layout.json)")
     return 0
 
 

@@ -1,6 +1,7 @@
 """Streamed frames (vidrecon.video): lazy, bounded, exact; a `run` on streamed frames writes the same
 bytes as a run on every frame decoded into memory first."""
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -86,8 +87,9 @@ def test_tee_shares_one_decode(gop_clip):
             got[i].append(im)
 
     ts = [threading.Thread(target=consume, args=(a, 0)), threading.Thread(target=consume, args=(b, 1))]
-    for t in ts:
-        t.start()
+    ts[0].start()
+    time.sleep(0.3)  # b starts late (report draws motion.png first): it still gets the shared pass
+    ts[1].start()
     idle.detach()  # a stage that never iterates must not hold the others up
     for t in ts:
         t.join(30)

@@ -203,6 +203,7 @@ class _Tee:
     """One producer thread decodes the clip once and hands each frame to every attached consumer."""
 
     _END = object()
+    GRACE_S = 120.0  # how long the shared pass waits for a consumer that has not started reading
 
     def __init__(self, video, n, depth):
         self.video = video
@@ -234,18 +235,21 @@ class _Tee:
                 break
 
     def _put(self, i, item):
-        if not self.claimed[i]:  # not reading yet: a full queue means it starts late, on its own decode
-            try:
-                self.queues[i].put_nowait(item)
-            except queue.Full:
-                self.detach(i)
-            return
+        """Hand `item` to consumer i, waiting while its queue is full; a consumer that has not
+        started reading within GRACE_S (a stage busy with other work first, or one that never
+        reads) is left to decode on its own, so it cannot hold the others up for long."""
+        import time
+
+        t0 = None
         while not self.detached[i]:
             try:
                 self.queues[i].put(item, timeout=0.05)
                 return
             except queue.Full:
-                continue
+                if not self.claimed[i]:
+                    t0 = t0 or time.monotonic()
+                    if time.monotonic() - t0 > self.GRACE_S:
+                        self.detach(i)
 
     def _produce(self):
         v = self.video

@@ -18,6 +18,7 @@ COMMANDS = [
     "vidrecon.speed",
     "vidrecon.log",
     "vidrecon.report",
+    "vidrecon.diagnose",
     "vidrecon.compare",
     "vidrecon.pipeline",
     "vidrecon.lens",

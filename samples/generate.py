@@ -2,7 +2,8 @@
 
     python samples/generate.py staged --out samples/staged [--seed 0] [--frames 160] [--k1 -0.2]
         [--brake-after-impact-s 0.01] [--container-fps 30] [--impact-frame 37] [--extra-refs] [--auto-distortion]
-        [--debris] [--crf 16] [--tune grain] [--noise 2] [--occluder 1.3,-3,0.35,2.0] [--track-static]
+        [--debris] [--crf 16] [--tune grain] [--codec mp4v] [--noise 2] [--occluder 1.3,-3,0.35,2.0]
+        [--occluder-target 1.0,0.025] [--track-static]
     python samples/generate.py cctv --out samples/cctv [--seed 0] [--drop 12,20] [--dup 7]
 
 Each writes video.mp4 (H.264, grey), case.json (what a user would know: reference points with
@@ -79,6 +80,7 @@ class StagedSpec:
     gravity_mps2: float = 9.81
     # added later; at these defaults the output is byte-identical to earlier renders
     tune: str | None = None  # x264 tune, e.g. "grain": keeps the sensor noise that crf alone smooths away
+    codec: str | None = None  # None: H.264 (x264, crf); "mp4v": MPEG-4 Part 2 as cv2.VideoWriter writes it (crf unused)
     occluder: tuple | None = None  # (x_m, y_m, width_m, height_m): a dark post standing in front of the vehicle
     track_static: bool = False  # also list the floor and pole targets as `body: static` track points
     # effects the case does not declare (issue 12); at these defaults the output is byte-identical
@@ -88,6 +90,9 @@ class StagedSpec:
     # twin experiment: the head follows this path (JSON {"t_s", "x_m", "z_m"[, "angle_rad"]}, frame times) instead
     # of the analytic wrap model, e.g. a MuJoCo run's forehead (bench/twin.py)
     head_path: str | None = None
+    # (z_m, r_m): a static quadrant target of the vehicle markers' pattern on the occluder post (a look-alike, not
+    # in the case; truth.json "lookalike")
+    occluder_target: tuple | None = None
 
 
 # spec fields left out of truth.json while at their default (keeps older samples byte-identical)
@@ -104,6 +109,7 @@ OCCLUDER_GREY = 60.0
 # vehicle-local coordinates (a forward from the front bumper = 0, b up from the ground)
 VEH_POLY = [(0.0, 0.22), (0.03, 0.5), (-0.05, 0.66), (-0.2, 0.76), (-1.15, 0.92), (-1.2, 0.98), (-3.8, 1.0),
             (-4.15, 0.95), (-4.2, 0.55), (-4.15, 0.22)]
+VEH_GREY = 150.0
 WHEELS = [(-0.85, 0.31), (-3.45, 0.31)]
 MARKERS = {"P0": (-0.6, 0.55), "P1": (-1.5, 0.8), "P2": (-3.3, 0.82), "Q1": (-2.3, 0.42), "Q2": (-3.0, 0.6)}
 MARKER_R = 0.05
@@ -140,7 +146,7 @@ def vehicle_layer(spec, t, pose=None):
     ea = np.array([np.cos(th), 0, -np.sin(th)])
     eb = np.array([np.sin(th), 0, np.cos(th)])
     origin = np.array([x, spec.vehicle_y, z]) - PITCH_CENTRE[0] * ea - PITCH_CENTRE[1] * eb
-    shapes = [Polygon(VEH_POLY, 150.0)]
+    shapes = [Polygon(VEH_POLY, VEH_GREY)]
     for wa, wb in WHEELS:
         shapes += [Disc(wa, wb, 0.31, 35.0), Disc(wa, wb, 0.17, 120.0)]
     shapes += [Quadrant(a, b, MARKER_R, 0.0) for a, b in MARKERS.values()]
@@ -326,7 +332,11 @@ def occluder_layer(spec):
     if spec.occluder is None:
         return None
     x, y, w, h = spec.occluder
-    return Layer("occluder", np.array([x, y, 0.0]), EX.copy(), EZ.copy(), [rect(-w / 2, 0.0, w / 2, h, OCCLUDER_GREY)])
+    shapes = [rect(-w / 2, 0.0, w / 2, h, OCCLUDER_GREY)]
+    if spec.occluder_target is not None:  # on a plate of the vehicle's grey, as the markers on the vehicle side
+        z, r = spec.occluder_target[:2]
+        shapes += [Disc(0.0, z, 2.2 * r, VEH_GREY), Quadrant(0.0, z, r, 0.0)]
+    return Layer("occluder", np.array([x, y, 0.0]), EX.copy(), EZ.copy(), shapes)
 
 
 def staged_camera(spec):
@@ -358,7 +368,8 @@ def staged_camera_at(spec, cam0, t):
                         width=cam0.width, height=cam0.height)
 
 
-def render_staged(spec: StagedSpec, out: Path, progress=True):
+def render_staged(spec: StagedSpec, out: Path, progress=True, on_frames=None):
+    """Render the staged clip into `out`; `on_frames(frames)` (optional) gets the uint8 frames before encoding."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(spec.seed)
@@ -380,6 +391,10 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
     names = list(MARKERS) + ["head"] + (["debris"] if spec.debris else [])
     truth_pts = {n: {"world": [], "px": [], "visible": []} for n in names + list(refs)}
     ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)])
+    if occ is not None and spec.occluder_target is not None:
+        w = occ.world([[0.0, spec.occluder_target[0]]])[0]
+        for _ in times:
+            _add_truth(truth_pts.setdefault("lookalike", {"world": [], "px": [], "visible": []}), cam, w, True)
     cam_rot = []
     for i, t in enumerate(times):
         veh = vehicle_layer(spec, t)
@@ -404,7 +419,7 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
             for L in deb:  # in front of the vehicle side
                 render_layer_fine(img, cam, L)
         for L in front:
-            render_layer(img, cam, L)
+            render_layer_fine(img, cam, L)
         img += rng.normal(0, spec.noise_sigma, img.shape)
         frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
         # truth
@@ -432,7 +447,9 @@ def render_staged(spec: StagedSpec, out: Path, progress=True):
             _add_truth(truth_pts[n], cam, w, vis)
         if progress and (i % 20 == 0 or i == spec.frames - 1):
             print(f"rendered {i + 1}/{spec.frames} frames", file=sys.stderr)
-    _write_video(out / "video.mp4", frames, spec.container_fps or spec.fps, spec.crf, spec.tune)
+    if on_frames is not None:
+        on_frames(frames)
+    _write_video(out / "video.mp4", frames, spec.container_fps or spec.fps, spec.crf, spec.tune, spec.codec)
 
     # truth: vehicle pose and speeds
     x, z, th = staged_vehicle_pose(spec, times)
@@ -548,6 +565,9 @@ class CctvSpec:
     car_height: float = 1.45
     x_rear0: float = -9.0
     hub_height_m: float = 0.31
+    # added later; at these defaults the output is byte-identical to earlier renders
+    tune: str | None = None  # x264 tune (e.g. "grain")
+    codec: str | None = None  # None: H.264 (x264, crf); "mp4v": MPEG-4 Part 2 as cv2.VideoWriter writes it
 
 
 def cctv_camera(spec):
@@ -640,7 +660,7 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
             print(f"rendered {k + 1}/{len(src)} frames", file=sys.stderr)
     # timestamps: the recorder stamps each recorded frame with its true capture time; a
     # duplicate carries the next slot's time (the encoder repeats a frame to fill the slot)
-    _write_video(out / "video.mp4", frames, spec.fps, spec.crf)
+    _write_video(out / "video.mp4", frames, spec.fps, spec.crf, spec.tune, spec.codec)
     truth = {
         "kind": "cctv", "spec": _spec_dict(spec), "fps": spec.fps, "recorded_source_frames": src,
         "t_s": [i / spec.fps for i in src], "camera": cam.to_dict(), "speed_mps": spec.speed_mps,
@@ -665,9 +685,17 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
     case = {
         "video": "video.mp4",
         "reference_points": ref_entries,
-        "track": [{"name": "hub_front", "frame": f0, "px": _r(px), "plane": [0, 0, 1, spec.hub_height_m],
-                   "body": "vehicle",
-                   "target": "texture", "template_radius_px": 12}],
+        "track": [
+            {
+                "name": "hub_front",
+                "frame": f0,
+                "px": _r(px),
+                "plane": [0, 0, 1, spec.hub_height_m],
+                "body": "vehicle",
+                "target": "auto",
+                "template_radius_px": 12,
+            }
+        ],
         "notes": "CCTV sample: zebra-crossing stripe corners surveyed; front wheel hub tracked at hub height.",
     }
     write_bytes_atomic(out / "truth.json", dumps_json(truth).encode())
@@ -690,7 +718,8 @@ def _r(px):
 
 
 _LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "rolling_shutter_s_per_row": 0.0,
-                 "camera_motion": None, "debris_vy_mps": 0.0, "head_path": None}  # recorded only when set
+                 "camera_motion": None, "debris_vy_mps": 0.0, "head_path": None, "occluder_target": None,
+                 "codec": None}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -701,9 +730,22 @@ def _spec_dict(spec):
     }
 
 
-def _write_video(path, frames, fps, crf, tune=None):
+def _write_video(path, frames, fps, crf, tune=None, codec=None):
     tmp = path.with_name(path.name + ".part.mp4")
-    write_video(tmp, frames, fps, crf=crf, tune=tune)
+    if codec == "mp4v":  # what an OpenCV user writes: cv2.VideoWriter with fourcc mp4v, default quality
+        import cv2
+
+        h, w = frames[0].shape[:2]
+        vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h), True)
+        if not vw.isOpened():
+            raise RuntimeError("cv2.VideoWriter cannot write mp4v here")
+        for im in frames:
+            vw.write(cv2.cvtColor(im, cv2.COLOR_GRAY2BGR) if im.ndim == 2 else im)
+        vw.release()
+    elif codec is None:
+        write_video(tmp, frames, fps, crf=crf, tune=tune)
+    else:
+        raise ValueError(f"codec: {codec!r} (None for H.264 or 'mp4v')")
     tmp.replace(path)
 
 
@@ -712,10 +754,10 @@ def _common_options(spec, a):
         spec.crf = a.crf
     if a.noise is not None:
         spec.noise_sigma = a.noise
-    if a.tune and isinstance(spec, StagedSpec):
+    if a.tune:
         spec.tune = a.tune
-    elif a.tune:
-        raise SystemExit("--tune: staged only")
+    if a.codec:
+        spec.codec = a.codec
 
 
 def main(argv=None):
@@ -738,8 +780,12 @@ def main(argv=None):
     p.add_argument("--impact-frame", type=int, help="staged: frame of first contact (default 37)")
     p.add_argument("--crf", type=int, help="x264 constant rate factor (default staged 16, CCTV 20)")
     p.add_argument("--tune", help="x264 tune, e.g. grain (keeps the sensor noise)")
+    p.add_argument("--codec", choices=["mp4v"], help="MPEG-4 Part 2 via cv2.VideoWriter instead of H.264")
     p.add_argument("--noise", type=float, help="sensor noise sigma (grey levels, default 2)")
     p.add_argument("--occluder", help="staged: x,y,width,height (m) of a dark post in front of the vehicle")
+    p.add_argument(
+        "--occluder-target", help="staged: z,r (m) of a static look-alike quadrant target on the occluder post"
+    )
     p.add_argument("--track-static", action="store_true",
                    help="staged: also track the floor and pole targets (body static)")
     p.add_argument("--fps", type=float, help="staged: frame rate (default 250)")
@@ -768,6 +814,8 @@ def main(argv=None):
             spec.impact_frame = a.impact_frame
         if a.occluder:
             spec.occluder = tuple(float(x) for x in a.occluder.split(","))
+        if a.occluder_target:
+            spec.occluder_target = tuple(float(x) for x in a.occluder_target.split(","))
         spec.track_static = a.track_static
         if a.fps:
             spec.fps = a.fps

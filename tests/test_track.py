@@ -17,14 +17,38 @@ FPS = 100.0  # a slow high-speed camera: 11 px/frame vehicle motion, the head tu
 OCCLUDER = (2.25, -5.0, 0.5, 1.4)  # a person-sized post 4 m from the camera, in front of the vehicle (y = -0.85)
 
 
+def lookalike_on_post(spec, name="P0", diameters=1.5):
+    """(z_m, r_m) of a quadrant target on the occluder post that looks like the vehicle marker
+    `name` (same pattern, same size in the image) and lies `diameters` target diameters above its
+    path where the path crosses the post's centre in the image."""
+    from samples.generate import MARKER_R, MARKERS, staged_camera, vehicle_local_to_world
+
+    cam = staged_camera(spec)
+    x, y = spec.occluder[0], spec.occluder[1]
+    t = np.arange(spec.frames) / spec.fps
+    W = np.array([vehicle_local_to_world(spec, tt, MARKERS[name]) for tt in t])
+    uv = cam.project(W)
+    u_post = cam.project(np.array([[x, y, 0.7]]))[0, 0]
+    v_path = float(np.interp(u_post, uv[:, 0], uv[:, 1]))
+    d_marker = float(np.median(cam.depth(W)))
+    r_img = MARKER_R * spec.f_px / d_marker
+    zs = np.linspace(0.0, spec.occluder[3], 2001)
+    vz = cam.project(np.column_stack([np.full_like(zs, x), np.full_like(zs, y), zs]))[:, 1]
+    z = float(np.interp(v_path - 2 * r_img * diameters, vz[::-1], zs[::-1]))  # above the path (smaller v)
+    d_post = float(cam.depth(np.array([[x, y, z]]))[0])
+    return z, MARKER_R * d_post / d_marker
+
+
 @pytest.fixture(scope="session")
 def clip(tmp_path_factory):
-    """32 frames at 100 fps, head rotating from frame 2 on, the occluding post, floor and pole
+    """32 frames at 100 fps, head rotating from frame 2 on, the occluding post carrying a static
+    look-alike of P1's target 1.5 diameters off P1's path (P1 passes behind the post), floor and pole
     targets tracked as static points (s_a1, ..., s_pole4)."""
     from samples.generate import StagedSpec, render_staged
 
     out = tmp_path_factory.mktemp("track_clip")
     spec = StagedSpec(frames=FRAMES, fps=FPS, impact_frame=2, tune="grain", occluder=OCCLUDER, track_static=True)
+    spec.occluder_target = lookalike_on_post(spec, "P1")
     render_staged(spec, out, progress=False)
     case = json.loads((out / "case.json").read_text())
     truth = json.loads((out / "truth.json").read_text())
@@ -33,8 +57,10 @@ def clip(tmp_path_factory):
 
 
 def _points(case):
-    return [{"name": t["name"], "frame": t["frame"], "px": t["px"],
-             "target": t.get("target", "auto")} for t in case["track"]]
+    return [
+        {"name": t["name"], "frame": t["frame"], "px": t["px"], "target": t.get("target", "auto"), "body": t["body"]}
+        for t in case["track"]
+    ]
 
 
 @pytest.fixture(scope="session")
@@ -244,3 +270,237 @@ def test_real_cctv_footage():
     assert set(range(0, 21)) <= set(frames)  # followed while in view
     assert np.all(np.diff(uv[:, 0]) < 0)  # walking left all the time: no jump back onto the background
     assert np.abs(uv[:, 1] - 246).max() < 15
+    from vidrecon.track import LOST_REASONS
+
+    # identity across the lamp post: the head goes behind the sign at frame ~22 and is not taken back on
+    # the background or the other pedestrians standing there; every frame without a row says why
+    assert set(head.lost) == set(range(60)) - set(frames) and set(head.lost.values()) <= set(LOST_REASONS)
+    after = uv[np.array(frames) > 21]
+    assert len(after) == 0 or (after[:, 0] < 449).all()
+
+
+def _on_lookalike(clip, samples, within_px=3.0):
+    la = np.array(clip["truth"]["points"]["lookalike"]["px"][0])
+    return [x.frame for x in samples if np.hypot(x.u - la[0], x.v - la[1]) < within_px]
+
+
+def test_lookalike_is_a_real_trap(clip):
+    """The static look-alike on the post matches P1's template as well as P1 itself does, and
+    P1's predicted path passes within 2 target diameters of it while P1 is hidden."""
+    from vidrecon.track import _ncc_peak, _patch
+
+    fr, pts = clip["frames"], clip["truth"]["points"]
+    p1, la = np.array(pts["P1"]["px"]), np.array(pts["lookalike"]["px"][0])
+    vis = np.array(pts["P1"]["visible"])
+    hidden = np.flatnonzero(~vis)
+    conf = stage_config("track", {})
+    tmpl = _patch(fr[hidden[0] - 2], p1[hidden[0] - 2], conf["template_radius_px"])
+    _, score = _ncc_peak(fr[hidden[-1]], tmpl, la, 2)
+    assert score >= conf["reacquire_ncc"]  # a plain re-acquisition takes it
+    d_marker = 2 * 0.05 * clip["spec"].f_px / 8.15
+    assert np.min(np.hypot(*(p1[hidden] - la).T)) < 2 * d_marker
+
+
+def test_lookalike_not_taken(clip, tracked):
+    """No row of P1 lies on the static look-alike it passes while hidden; it resumes on its own
+    target (every row within 0.25 px of truth) or stays lost; the hidden frames say why."""
+    s, _ = tracked["P1"]
+    assert not _on_lookalike(clip, s)
+    fr, e = _errors(clip, tracked, "P1")
+    assert e.max() < 0.25
+    vis = np.array(clip["truth"]["points"]["P1"]["visible"])
+    assert set(np.flatnonzero(_fully_hidden(clip, "P1"))) <= set(s.lost)
+    assert "identity_gate" in s.lost.values()
+    print(
+        f"P1: lost {sorted(s.lost)}: {sorted(set(s.lost.values()))}; "
+        f"rows after the post: {[f for f in fr if f > np.flatnonzero(~vis)[-1]]}"
+    )
+
+
+@pytest.mark.parametrize(
+    "over",
+    [{"lookalike_ncc": 1.01}, {"gate_sigma": 1e9}, {"lookalike_ncc": 1.01, "gate_sigma": 1e9}],
+    ids=["gate+stop", "lookalike+stop", "stop-only"],
+)
+def test_lookalike_each_identity_check(clip, over):
+    """With the look-alike check or the motion gate switched off, the remaining checks still keep
+    P1 off the look-alike; with both off, the 'stopped dead while the prediction moves' check
+    cuts the segment it re-acquired on the look-alike."""
+    conf = stage_config("track", {}, {"track": over})
+    s, _ = track_points(clip["frames"], [p for p in _points(clip["case"]) if p["name"] == "P1"], conf, repeats=1)["P1"]
+    assert not _on_lookalike(clip, s)
+    if len(over) == 2:
+        assert "stopped_dead" in s.lost.values()
+
+
+def test_lookalike_declared_static(clip):
+    """The look-alike tracked as a static point: both tracks stay on their own targets."""
+    conf = stage_config("track", {})
+    la = clip["truth"]["points"]["lookalike"]["px"][0]
+    pts = [p for p in _points(clip["case"]) if p["name"] == "P1"] + [
+        {"name": "la", "frame": 0, "px": la, "body": "static"}
+    ]
+    res = track_points(clip["frames"], pts, conf, repeats=1)
+    assert not _on_lookalike(clip, res["P1"][0])
+    assert len(res["la"][0]) == FRAMES and all(np.hypot(x.u - la[0], x.v - la[1]) < 0.3 for x in res["la"][0])
+
+
+def test_every_lost_frame_has_a_reason(clip, tracked):
+    from vidrecon.track import LOST_REASONS
+
+    for n, (s, _) in tracked.items():
+        have = {x.frame for x in s}
+        assert set(s.lost) == set(range(FRAMES)) - have, n
+        assert set(s.lost.values()) <= set(LOST_REASONS), n
+
+
+def test_short_track_still_writes_report_and_mcap(tmp_path, capsys):
+    """The bundled CCTV case with a setting that loses the hub within a few frames (a too strict
+    drift check): the track stage warns with the reasons and the settings to try, motion cannot
+    fit, and run.mcap and overlay.mp4 are still written, showing the reason per lost frame."""
+    import shutil
+
+    from mcap.reader import make_reader
+
+    from tests.conftest import ROOT
+    from vidrecon.errors import VidreconError
+    from vidrecon.pipeline import run, summary
+    from vidrecon.track import LOST_REASONS, load_lost
+
+    src = ROOT / "samples/cctv"
+    (tmp_path / "video.mp4").symlink_to(src / "video.mp4")
+    shutil.copy(src / "case.json", tmp_path / "case.json")
+    edit_case(
+        tmp_path / "case.json", lambda d: d["track"][0].update(target="texture")
+    )  # as a texture feature on real footage
+    out = tmp_path / "out"
+    with pytest.raises(VidreconError, match="hub_front.*occluded"):
+        run(tmp_path / "case.json", out, {"track": {"drift_ref_ncc": 0.998, "progress": False}}, quiet=True)
+    err = capsys.readouterr().err
+    assert "WARNING track: hub_front has rows in only" in err and "occluded" in err and "drift_ref_ncc" in err
+    n_rows = len(load_tracks(out).get("hub_front", {"frame": []})["frame"])
+    lost = load_lost(out)["hub_front"]
+    assert n_rows < 10 and n_rows + len(lost) == 40 and set(lost.values()) <= set(LOST_REASONS)
+    assert (out / "overlay.mp4").stat().st_size > 0 and not (out / "motion.json").exists()
+    with open(out / "run.mcap", "rb") as fh:
+        r = make_reader(fh)
+        topics = {c.topic for c in r.get_summary().channels.values()}
+        msgs = [json.loads(m.data) for _, c, m in r.iter_messages(topics=["/tracks/hub_front/lost"])]
+    assert "/tracks/hub_front/lost" in topics and len(msgs) == len(lost) and msgs[0]["reason"] in LOST_REASONS
+    s = summary(out)
+    assert "tracked hub_front" in s and "occluded" in s
+
+
+@pytest.fixture(scope="session", params=["mp4v", "crf28"])
+def cctv_hubs(request, tmp_path_factory):
+    """Rendered CCTV (car at 50 km/h, 25 fps, sigma 2 noise) coded with mp4v (cv2.VideoWriter) or
+    x264 crf 28; both wheel hubs picked mid-track with a human-sized pick error (0.5 px)."""
+    from samples.generate import CctvSpec, render_cctv
+
+    codec = request.param
+    out = tmp_path_factory.mktemp(f"cctv_{codec}")
+    spec = CctvSpec(frames=30, x_rear0=-5.0, seed=3, codec="mp4v" if codec == "mp4v" else None,
+                    crf=28 if codec == "crf28" else 20)
+    render_cctv(spec, out, progress=False)
+    truth = json.loads((out / "truth.json").read_text())
+    rng = np.random.default_rng(11)
+    pts = []
+    for n in ("hub_front", "hub_rear"):
+        px = np.array(truth["points"][n]["px"])
+        inside = [k for k, p in enumerate(px) if 40 < p[0] < spec.width - 40]
+        f0 = inside[len(inside) // 2]
+        pts.append(
+            {"name": n, "frame": f0, "px": (px[f0] + rng.normal(0, 0.5, 2)).tolist(), "body": "vehicle", "radius": 12}
+        )
+    return {
+        "codec": codec,
+        "truth": truth,
+        "frames": open_video(out / "video.mp4", 25.0).frames,
+        "points": pts,
+        "spec": spec,
+    }
+
+
+def _hub_errors(h, res, n):
+    s, kind = res[n]
+    px = np.array(h["truth"]["points"][n]["px"])
+    tyre_px = 0.31 * h["spec"].f_px / 12.0  # the whole wheel in view (~26 px radius at ~12 m)
+    in_view = (px[:, 0] > tyre_px) & (px[:, 0] < h["spec"].width - tyre_px)
+    f = np.array([x.frame for x in s], int)
+    e = np.hypot(*(np.array([[x.u, x.v] for x in s]) - px[f]).T)
+    return kind, e[in_view[f]], in_view[f].sum() / in_view.sum()
+
+
+def test_rendered_cctv_hubs_centre_model(cctv_hubs):
+    """Wheel hubs (dark hub disc in a light rim in a dark tyre) are recognised as circle targets and
+    tracked at their radial-symmetry centre: <= 0.3 px RMS, >= 90 % of the frames with the wheel in
+    view; the texture model (no centre) keeps the pick error."""
+    conf = stage_config("track", {})
+    auto = track_points(cctv_hubs["frames"], cctv_hubs["points"], conf)
+    tex = track_points(cctv_hubs["frames"], [dict(p, target="texture") for p in cctv_hubs["points"]], conf)
+    for n in ("hub_front", "hub_rear"):
+        kind, e, cover = _hub_errors(cctv_hubs, auto, n)
+        _, et, _ = _hub_errors(cctv_hubs, tex, n)
+        rms, rms_t = float(np.sqrt(np.mean(e**2))), float(np.sqrt(np.mean(et**2)))
+        print(
+            f"{cctv_hubs['codec']} {n}: circle {rms:.3f} px RMS (max {e.max():.3f}), coverage {cover:.0%}; "
+            f"texture {rms_t:.3f} px"
+        )
+        assert kind == "circle" and rms <= 0.3 and cover >= 0.9
+        assert set(auto[n][0].lost.values()) <= {"outside_image"}
+
+
+def test_blob_centre_model():
+    """A plain dark blob (an unmarked head) moving at sub-pixel steps under sigma = 2 noise:
+    target 'blob' follows the centre of the blob (LoG extremum), not the pick."""
+    import cv2
+
+    S, n, size = 8, 20, 160
+    rng = np.random.default_rng(4)
+    g = (np.arange(size * S) + 0.5) / S - 0.5
+    X, Y = np.meshgrid(g, g)
+    centres = np.array([[40.3 + 3.37 * k, 70.6 + 0.41 * k] for k in range(n)])
+    frames = []
+    for c in centres:
+        fine = np.where((X - c[0]) ** 2 / 36 + (Y - c[1]) ** 2 / 49 < 1, 60.0, 150.0).astype(np.float32)
+        img = cv2.resize(fine, (size, size), interpolation=cv2.INTER_AREA) + rng.normal(0, 2, (size, size))
+        frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    conf = stage_config("track", {})
+    pick = (centres[0] + [1.2, -0.9]).tolist()
+    for target, limit in (("blob", 0.15), ("texture", None)):
+        s, kind = track_points(frames, [{"name": "b", "frame": 0, "px": pick, "target": target}], conf, repeats=1)["b"]
+        e = np.hypot(*(np.array([[x.u, x.v] for x in s]) - centres[[x.frame for x in s]]).T)
+        print(f"{target}: {np.sqrt(np.mean(e**2)):.3f} px RMS over {len(s)} frames")
+        assert len(s) == n
+        if limit:
+            assert kind == "blob" and np.sqrt(np.mean(e**2)) <= limit
+        else:
+            assert np.sqrt(np.mean(e**2)) > 1.0  # the texture model keeps the 1.5 px pick error
+
+
+def test_real_cctv_dublin_car_followed():
+    """Real street CCTV (SafeCross Dublin, 384x330, 30 fps, 217 frames): the rear of the dark car
+    in the queue, picked in frame 0, is followed while it pulls away (v falls by > 15 px) and
+    cyclists ride past in front of it: rows in >= 90 % of the frames, every missing frame with a
+    reason, and no row further than 2.5 px from a smooth (quintic) motion through all rows (a jump
+    onto a cyclist or the background would be tens of px)."""
+    from pathlib import Path
+
+    from vidrecon.config import load_defaults
+    from vidrecon.track import LOST_REASONS
+
+    v = open_video(Path(__file__).parent / "data/safecross-dublin/example.mp4")
+    conf = load_defaults("track")
+    conf["progress"] = False
+    s, kind = track_points(
+        v.frames, [{"name": "car", "frame": 0, "px": (183, 154), "body": "vehicle", "radius": 10}], conf
+    )["car"]
+    fr = np.array([x.frame for x in s])
+    uv = np.array([[x.u, x.v] for x in s])
+    assert len(v) == 217 and len(s) >= 0.9 * len(v)
+    assert set(s.lost) == set(range(len(v))) - set(fr) and set(s.lost.values()) <= set(LOST_REASONS)
+    assert uv[0, 1] - uv[-1, 1] > 15
+    r = np.hypot(*[uv[:, j] - np.polyval(np.polyfit(fr, uv[:, j], 5), fr) for j in (0, 1)])
+    print(f"Dublin car: {kind}, {len(s)}/{len(v)} frames, lost {sorted(set(s.lost.values()))}, "
+          f"off a smooth motion by max {r.max():.2f} px (RMS {np.sqrt(np.mean(r ** 2)):.2f})")
+    assert r.max() < 2.5

@@ -6,6 +6,8 @@ Topics (log time = video time, ns from the first frame, so the file is determini
   /camera/annotations      foxglove.ImageAnnotations: tracked points (green), the fitted
                            reference-point motion reprojected into the image (magenta), names
   /tracks/<name>           JSON per frame: t_s, frame, u_px, v_px, x_m, y_m, z_m, quality
+  /tracks/<name>/lost      JSON per frame without a position: t_s, frame, reason (tracks_lost.csv); the
+                           image annotations mark the point in red with the reason where it was last seen
   /motion/fit              JSON per frame: measured and fitted x_m, z_m, pitch_deg and the
                            fitted speed, for a Foxglove Plot panel (measured vs fit)
   /world/points            foxglove.SceneUpdate: reference points and tracked points in 3-D
@@ -31,6 +33,7 @@ from vidrecon.video import open_video
 GREEN = (0.1, 0.9, 0.2, 1.0)
 MAGENTA = (1.0, 0.1, 0.9, 1.0)
 YELLOW = (1.0, 0.85, 0.1, 1.0)
+RED = (1.0, 0.2, 0.2, 1.0)
 
 
 def _ts(t):
@@ -53,6 +56,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     from vidrecon.camera import Camera
     from vidrecon.curves import CurveFunction
     from vidrecon.rundir import RunDir
+    from vidrecon.track import last_seen
 
     case = load_case(case_path)
     conf = conf or stage_config("log", case.config)
@@ -61,10 +65,14 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     calib = rd.read_calibration()
     cam = Camera.from_dict(calib["camera"])
     tracks = rd.read_tracks()
+    lost = rd.read_tracks_lost()
+    gone = last_seen(tracks, lost)
     motion_path = rd.motion
     motion = rd.read_motion() if motion_path.exists() else None
     video = video or open_video(case.video, case.fps)
     inputs = {"case": case.path, "video": case.video, "calibration": rd.calibration, "tracks": rd.tracks}
+    if rd.tracks_lost.exists():
+        inputs["tracks_lost"] = rd.tracks_lost
     if motion:
         inputs["motion"] = motion_path
     prov = provenance(inputs)
@@ -107,6 +115,10 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             ch_tr = {n: mcapio.json_channel(f"/tracks/{n}", "TrackSample", track_props, ctx,
                                             "a tracked point: OpenCV px and world m on its plane")
                      for n in tracks}
+            ch_lost = {n: mcapio.json_channel(f"/tracks/{n}/lost", "TrackLost",
+                                              {"t_s": N, "frame": mcapio.INT, "reason": mcapio.STR}, ctx,
+                                              "a frame without a position for the point, and why (tracks_lost.csv)")
+                       for n in lost}
             ch_fit = mcapio.json_channel("/motion/fit", "MotionFit", {"t_s": N, "frame": mcapio.INT, "x_m": N, "z_m": N,
                                                                       "x_fit_m": N, "z_fit_m": N, "speed_fit_mps": N,
                                                                       "pitch_fit_deg": N}, ctx,
@@ -145,6 +157,12 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                     spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=d["x"][j], y=d["y"][j], z=d["z"][j]),
                                                              orientation=Quaternion(x=0, y=0, z=0, w=1)),
                                                    size=Vector3(x=0.04, y=0.04, z=0.04), color=col(GREEN)))
+                for n, u, v, why in gone.get(i, []):
+                    ch_lost[n].log({"t_s": t, "frame": i, "reason": why}, log_time=ns)
+                    if u is not None:
+                        texts.append(TextAnnotation(timestamp=stamp, position=Point2(x=u + 0.5 + 8, y=v + 0.5 + 14),
+                                                    text=f"{n} lost: {why}", font_size=12.0, text_color=col(RED),
+                                                    background_color=Color(r=0, g=0, b=0, a=0.5)))
                 points = [PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.Points, points=pts,
                                            outline_color=col(GREEN), fill_color=col(GREEN), thickness=6.0)]
                 if i in fit_px:

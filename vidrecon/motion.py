@@ -55,7 +55,7 @@ __all__ = ["main", "CurveFunction", "curve_doc", "evaluate_curve", "target_kinds
 
 
 def target_kinds(out_dir, case) -> dict:
-    """Target kind per tracked point (quadrant/texture) from tracks.csv's `target` column, else the case."""
+    """Target kind per tracked point (quadrant/circle/blob/texture) from tracks.csv's `target` column, else the case."""
     kinds = {t.name: t.target for t in case.track}
     kinds.update(RunDir(out_dir).read_track_targets())
     return kinds
@@ -121,7 +121,7 @@ def along_track(case, geo, ref, conf, timing):
                           f"{path.heading_change_deg:.1f} deg; {m.fit.label}, {len(t)} frames) {where}",
             "uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                             "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
-                            "texture_target": geo.is_texture(ref)},
+                            "centre_sigma_px": conf["centre_sigma_px"], "texture_target": geo.is_texture(ref)},
             "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
 
 
@@ -305,6 +305,7 @@ def _vehicle(case, geo, tr, ref, conf, timing):
         "speed_definition": definition,
         "speed_uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                               "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
+                              "centre_sigma_px": conf["centre_sigma_px"],
                               "texture_targets": [n for n in [ref] if geo.is_texture(n)]},
         "speed_series": {"definition": f"dX/dt of {ref} ({mx.fit.label}) at each tracked frame, m/s, 95 % interval",
                          **{("speed_mps" if k == "value" else k): v_ for k, v_ in series.items()}},

@@ -75,10 +75,19 @@ def _groups(stages):
     return out
 
 
-def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, video=None,
+# stages whose failure still lets the later ones run (they draw what there is), with the artifact they would write
+OPTIONAL = {"motion": "motion", "speed": "speed"}
+
+
+def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, keep_going=True, video=None,
         concurrent: bool = True) -> dict:
     """Run `stages` (registered names) in order on one case (a simulation is followed by compare,
     see with_comparison); returns {stage: path written}.
+
+    When `keep_going` and an OPTIONAL stage (motion, speed) fails with a VidreconError (e.g. a point
+    tracked in too few frames), its stale output is removed, the error is printed as a WARNING,
+    the later stages (log, report) still run so run.mcap and overlay.mp4 show what happened, and
+    the error is raised at the end, with the tracking summary (lost frames by reason).
 
     The stages share one `Video` (frames decoded on demand, bounded cache); `log` and `report` run
     side by side on one decode (`concurrent=False`: one after the other). Outputs do not depend
@@ -86,6 +95,7 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
     import contextlib
     from concurrent.futures import ThreadPoolExecutor
 
+    from vidrecon.errors import VidreconError
     from vidrecon.outputs import ensure_dir
 
     case = load_case(case_path)
@@ -97,7 +107,8 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
         i = stages.index("motion") + 1
         stages = stages[:i] + ("speed",) + stages[i:]
     out_dir = ensure_dir(out_dir)
-    written = {}
+    written, failed = {}, None
+    rd = RunDir(out_dir)
 
     def one(name, v):
         t0 = time.perf_counter()
@@ -117,7 +128,19 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
             if video is not None and group[0] in CONCURRENT:
                 video.clear_cache()  # one sequential pass from here: the random-access cache is not needed
             if len(group) == 1 or not concurrent or video is None:
-                done = [one(name, video) for name in group]
+                done = []
+                for name in group:
+                    try:
+                        done.append((name, one(name, video)))
+                    except VidreconError as e:
+                        if not (keep_going and name in OPTIONAL and name != stages[-1]):
+                            raise
+                        stale = rd.path(OPTIONAL[name])
+                        if stale.exists():
+                            stale.unlink()
+                        print(f"WARNING [{name}] failed: {e}; the later stages still run to show the tracking",
+                              file=sys.stderr)
+                        failed = failed or (name, e)
             else:
                 views = video.tee(len(group))
                 with ThreadPoolExecutor(len(group), thread_name_prefix="vidrecon-stage") as ex:
@@ -126,26 +149,41 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
                 for e in errors:
                     if e is not None:
                         raise e
-                done = [f.result() for f in futures]
-            for name, (path, dt) in zip(group, done):
+                done = [(name, f.result()) for name, f in zip(group, futures)]
+            for name, (path, dt) in done:
                 written[name] = path
                 if not quiet:
                     print(f"[{name}] {dt:.1f} s -> {path}", file=sys.stderr)
+    if failed:
+        done = ", ".join(str(p) for p in written.values())
+        why = ""
+        if rd.tracks.exists():
+            from vidrecon.track import tracking_summary
+
+            why = "; " + "; ".join(tracking_summary(out_dir).splitlines())
+        raise VidreconError(f"{failed[0]}: {failed[1]}{why} (written anyway: {done})")
     return written
 
 
 def summary(out_dir) -> str:
+    from vidrecon.track import tracking_summary
+
     rd = RunDir(out_dir)
     cal = rd.read_calibration()
-    mo = rd.read_motion()
     from vidrecon.motion import speed_label
 
-    lo, hi = mo["speed_ci95_mps"]
     lines = [f"calibration: {cal['method']}, RMS {cal['rms_px']:.3f} px over {len(cal['reference_points'])} "
-             "reference points",
-             f"{speed_label(mo)}: {mo['speed_mps']:.3f} m/s = {mo['speed_kmh']:.2f} km/h, 95% [{lo:.3f}, {hi:.3f}] m/s "
-             f"({mo['speed_definition']})"]
-    for w in cal["warnings"] + mo.get("warnings", []):
+             "reference points"]
+    if rd.tracks.exists():
+        lines.append(tracking_summary(out_dir))
+    warnings = list(cal["warnings"])
+    if rd.motion.exists():
+        mo = rd.read_motion()
+        lo, hi = mo["speed_ci95_mps"]
+        lines.append(f"{speed_label(mo)}: {mo['speed_mps']:.3f} m/s = {mo['speed_kmh']:.2f} km/h, "
+                     f"95% [{lo:.3f}, {hi:.3f}] m/s ({mo['speed_definition']})")
+        warnings += mo.get("warnings", [])
+    for w in warnings:
         lines.append(f"warning: {w}")
     return "\n".join(lines)
 
@@ -210,7 +248,14 @@ def register(sub):
         override = {k: dict(v) for k, v in override.items()}
         for k, v in load_override(args).items():
             override.setdefault(k, {}).update(v)
-        run(args.case, args.out, override, stages)
+        from vidrecon.errors import VidreconError
+
+        try:
+            run(args.case, args.out, override, stages)
+        except VidreconError:
+            if RunDir(args.out).calibration.exists():
+                print(summary(args.out))  # what was measured, with the lost-frame reasons
+            raise
         print(summary(args.out))
         print(f"outputs in {args.out}")
         return 0

@@ -34,8 +34,10 @@ def _fits(motion):
     return {k: CurveFunction(c) for k, c in motion.get("curves", {}).items()}
 
 
-def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, preset=OVERLAY_PRESET,
+def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, lost=None, preset=OVERLAY_PRESET,
             lookahead_mb=OVERLAY_LOOKAHEAD_MB):
+    """Tracked points (green), the fitted reference point (magenta) and lost points (red: name
+    and reason at the last position seen) drawn on every frame, encoded as they are drawn."""
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = None
@@ -49,7 +51,9 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
         for j, f in enumerate(d["frame"]):
             by_frame.setdefault(int(f), []).append((n, d["u"][j], d["v"][j]))
     from vidrecon.colour import display_frames
+    from vidrecon.track import last_seen
 
+    gone = last_seen(tracks, lost or {})
     s = 1 << SHIFT
 
     def drawn():  # one frame at a time, straight into the encoder
@@ -61,6 +65,23 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
                 cv2.circle(im, c, 2 * s, (60, 230, 60), 1, cv2.LINE_AA, SHIFT)
                 cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1,
                             cv2.LINE_AA)
+            for k, (n, u, v, why) in enumerate(gone.get(i, [])):
+                if u is not None:
+                    cv2.drawMarker(im, (int(round(u)), int(round(v))), (40, 40, 230), cv2.MARKER_TILTED_CROSS, 10, 1)
+                    cv2.putText(
+                        im,
+                        f"{n}: {why}",
+                        (int(u) + 8, int(v) + 14),
+                        cv2.FONT_HERSHEY_SIMPLEX,
+                        0.4,
+                        (40, 40, 230),
+                        1,
+                        cv2.LINE_AA,
+                    )
+                cv2.putText(
+                    im, f"lost {n}: {why}", (12, 44 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 230), 1,
+                    cv2.LINE_AA,
+                )
             if fit_px is not None:
                 c = (int(round(fit_px[i, 0] * s)), int(round(fit_px[i, 1] * s)))
                 cv2.circle(im, c, 7 * s, (230, 40, 230), 1, cv2.LINE_AA, SHIFT)
@@ -163,7 +184,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     if not conf["overlay"]:
         return rd.motion_png
     video = video or open_video(case.video, case.fps)
-    return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None, comment)
+    return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None, comment,
+                   rd.read_tracks_lost())
 
 
 def register(sub):

@@ -26,6 +26,7 @@ ARTIFACTS = {
     "calibration": "calibration.json",
     "tracks": "tracks.csv",
     "tracks_meta": "tracks.meta.json",
+    "tracks_lost": "tracks_lost.csv",
     "motion": "motion.json",
     "vehicle_motion": "vehicle_motion.csv",
     "vehicle_motion_meta": "vehicle_motion.meta.json",
@@ -48,8 +49,27 @@ ARTIFACTS = {
 # CSV artifact -> its JSON sidecar artifact (provenance, column documentation, settings)
 SIDECARS = {"tracks": "tracks_meta", "vehicle_motion": "vehicle_motion_meta"}
 
-# tracks.csv columns, in order (u_std, v_std, n_runs from repeated tracking; target quadrant|texture)
-TRACK_COLUMNS = ["name", "frame", "t", "u", "v", "x", "y", "z", "quality", "u_std", "v_std", "n_runs", "target"]
+# tracks.csv columns, in order (u_std, v_std, n_runs from repeated tracking; target quadrant|circle|blob|texture;
+# segment: index of the run of consecutive frames)
+TRACK_COLUMNS = [
+    "name",
+    "frame",
+    "t",
+    "u",
+    "v",
+    "x",
+    "y",
+    "z",
+    "quality",
+    "u_std",
+    "v_std",
+    "n_runs",
+    "target",
+    "segment",
+]
+# tracks_lost.csv: one row per frame without a row in tracks.csv, with the reason (vidrecon.track.LOST_REASONS);
+# documented in tracks.meta.json ("lost_frames")
+LOST_COLUMNS = ["name", "frame", "t", "reason"]
 VEHICLE_MOTION_COLUMNS = ["t_s", "x_m", "z_m", "pitch_rad"]
 
 
@@ -149,13 +169,27 @@ class RunDir:
         for n, rs in out.items():
             d = {k: np.array([float(r[k]) for r in rs]) for k in rs[0] if k not in ("name", "target")}
             d["frame"] = d["frame"].astype(int)
-            if "n_runs" in d:
-                d["n_runs"] = d["n_runs"].astype(int)
+            for k in ("n_runs", "segment"):
+                if k in d:
+                    d[k] = d[k].astype(int)
             res[n] = d
         return res
 
+    def write_tracks_lost(self, rows) -> Path:
+        """tracks_lost.csv (plain CSV, columns LOST_COLUMNS; documented in tracks.meta.json)."""
+        return write_csv_atomic(self.tracks_lost, LOST_COLUMNS, rows)
+
+    def read_tracks_lost(self) -> dict:
+        """tracks_lost.csv -> {name: {frame: reason}} ({} when the run has none: older runs)."""
+        if not self.tracks_lost.exists():
+            return {}
+        out = {}
+        for r in _read_csv(self.tracks_lost):
+            out.setdefault(r["name"], {})[int(r["frame"])] = r["reason"]
+        return out
+
     def read_track_targets(self) -> dict:
-        """{name: target kind (quadrant|texture)} from tracks.csv's `target` column ({} without it)."""
+        """{name: target kind (quadrant|circle|blob|texture)} from tracks.csv's `target` column ({} without it)."""
         if not self.tracks.exists():
             return {}
         out = {}

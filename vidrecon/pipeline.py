@@ -54,18 +54,47 @@ def with_comparison(stages, case) -> tuple:
     return stages
 
 
+# Stages that read only earlier stages' outputs plus every frame in one pass: consecutive ones
+# that do not read each other's artifacts (vidrecon.stages reads/writes) run concurrently
+# (threads: their encoders, x264 and JPEG, release the GIL) on one shared decode of the clip.
+CONCURRENT = frozenset({"log", "report"})
+
+
+def _groups(stages):
+    out = []
+    for name in stages:
+        st = registry.get(name)
+        if out and name in CONCURRENT and out[-1][-1] in CONCURRENT:
+            group = [registry.get(n) for n in out[-1]]
+            wrote = {a for g in group for a in g.writes}
+            needs = {a for g in group for a in g.reads + g.optional_reads}
+            if not (set(st.reads + st.optional_reads) & wrote or set(st.writes) & needs):
+                out[-1].append(name)
+                continue
+        out.append([name])
+    return out
+
+
 # stages whose failure still lets the later ones run (they draw what there is), with the artifact they would write
 OPTIONAL = {"motion": "motion", "speed": "speed"}
 
 
-def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, keep_going=True) -> dict:
+def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=False, keep_going=True, video=None,
+        concurrent: bool = True) -> dict:
     """Run `stages` (registered names) in order on one case (a simulation is followed by compare,
     see with_comparison); returns {stage: path written}.
 
     When `keep_going` and an OPTIONAL stage (motion, speed) fails with a VidreconError (e.g. a point
     tracked in too few frames), its stale output is removed, the error is printed as a WARNING,
     the later stages (log, report) still run so run.mcap and overlay.mp4 show what happened, and
-    the error is raised at the end, with the tracking summary (lost frames by reason)."""
+    the error is raised at the end, with the tracking summary (lost frames by reason).
+
+    The stages share one `Video` (frames decoded on demand, bounded cache); `log` and `report` run
+    side by side on one decode (`concurrent=False`: one after the other). Outputs do not depend
+    on either. `video` replaces the case's video file (e.g. `Video.from_frames`)."""
+    import contextlib
+    from concurrent.futures import ThreadPoolExecutor
+
     from vidrecon.errors import VidreconError
     from vidrecon.outputs import ensure_dir
 
@@ -78,24 +107,53 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
         i = stages.index("motion") + 1
         stages = stages[:i] + ("speed",) + stages[i:]
     out_dir = ensure_dir(out_dir)
-    video = open_video(case.video, case.fps) if any("video" in registry.get(n).kwargs for n in stages) else None
     written, failed = {}, None
     rd = RunDir(out_dir)
-    for name in stages:
+
+    def one(name, v):
         t0 = time.perf_counter()
         try:
-            written[name] = registry.run_stage(name, case, out_dir, override, video=video)
-        except VidreconError as e:
-            if not (keep_going and name in OPTIONAL and name != stages[-1]):
-                raise
-            stale = rd.path(OPTIONAL[name])
-            if stale.exists():
-                stale.unlink()
-            print(f"WARNING [{name}] failed: {e}; the later stages still run to show the tracking", file=sys.stderr)
-            failed = failed or (name, e)
-            continue
-        if not quiet:
-            print(f"[{name}] {time.perf_counter() - t0:.1f} s -> {written[name]}", file=sys.stderr)
+            return registry.run_stage(name, case, out_dir, override, video=v), time.perf_counter() - t0
+        finally:
+            if v is not None:
+                v.detach()  # a view of a shared pass: the others need not wait for this stage
+
+    need_video = any("video" in registry.get(n).kwargs for n in stages)
+    if video is None and need_video:
+        opened = open_video(case.video, case.fps)
+    else:
+        opened = contextlib.nullcontext(video)
+    with opened as video:
+        for group in _groups(stages):
+            if video is not None and group[0] in CONCURRENT:
+                video.clear_cache()  # one sequential pass from here: the random-access cache is not needed
+            if len(group) == 1 or not concurrent or video is None:
+                done = []
+                for name in group:
+                    try:
+                        done.append((name, one(name, video)))
+                    except VidreconError as e:
+                        if not (keep_going and name in OPTIONAL and name != stages[-1]):
+                            raise
+                        stale = rd.path(OPTIONAL[name])
+                        if stale.exists():
+                            stale.unlink()
+                        print(f"WARNING [{name}] failed: {e}; the later stages still run to show the tracking",
+                              file=sys.stderr)
+                        failed = failed or (name, e)
+            else:
+                views = video.tee(len(group))
+                with ThreadPoolExecutor(len(group), thread_name_prefix="vidrecon-stage") as ex:
+                    futures = [ex.submit(one, name, v) for name, v in zip(group, views)]
+                    errors = [f.exception() for f in futures]
+                for e in errors:
+                    if e is not None:
+                        raise e
+                done = [(name, f.result()) for name, f in zip(group, futures)]
+            for name, (path, dt) in done:
+                written[name] = path
+                if not quiet:
+                    print(f"[{name}] {dt:.1f} s -> {path}", file=sys.stderr)
     if failed:
         done = ", ".join(str(p) for p in written.values())
         why = ""

@@ -21,6 +21,10 @@ from vidrecon.outputs import atomic_path, provenance
 from vidrecon.video import open_video, write_video
 
 SHIFT = 4  # cv2 drawing with 1/16 px precision
+# overlay.mp4 encoding: x264 preset, and a cap on the memory of its lookahead (MiB; medium's 40
+# frames fit up to 1280x720, 1920x1080 gets 19): a 1080p run stays under ~600 MiB (docs/performance.md)
+OVERLAY_PRESET = "medium"
+OVERLAY_LOOKAHEAD_MB = 140
 
 
 def _fits(motion):
@@ -30,9 +34,10 @@ def _fits(motion):
     return {k: CurveFunction(c) for k, c in motion.get("curves", {}).items()}
 
 
-def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, lost=None):
+def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, lost=None, preset=OVERLAY_PRESET,
+            lookahead_mb=OVERLAY_LOOKAHEAD_MB):
     """Tracked points (green), the fitted reference point (magenta) and lost points (red: name
-    and reason at the last position seen) drawn on every frame."""
+    and reason at the last position seen) drawn on every frame, encoded as they are drawn."""
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = None
@@ -49,40 +54,44 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
     from vidrecon.track import last_seen
 
     gone = last_seen(tracks, lost or {})
-    frames = []
     s = 1 << SHIFT
-    for i, img in display_frames(video):
-        im = img.copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-        for n, u, v in by_frame.get(i, []):
-            c = (int(round(u * s)), int(round(v * s)))
-            cv2.drawMarker(im, (int(round(u)), int(round(v))), (60, 230, 60), cv2.MARKER_CROSS, 14, 1)
-            cv2.circle(im, c, 2 * s, (60, 230, 60), 1, cv2.LINE_AA, SHIFT)
-            cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1, cv2.LINE_AA)
-        for k, (n, u, v, why) in enumerate(gone.get(i, [])):
-            if u is not None:
-                cv2.drawMarker(im, (int(round(u)), int(round(v))), (40, 40, 230), cv2.MARKER_TILTED_CROSS, 10, 1)
+
+    def drawn():  # one frame at a time, straight into the encoder
+        for i, img in display_frames(video):
+            im = img.copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+            for n, u, v in by_frame.get(i, []):
+                c = (int(round(u * s)), int(round(v * s)))
+                cv2.drawMarker(im, (int(round(u)), int(round(v))), (60, 230, 60), cv2.MARKER_CROSS, 14, 1)
+                cv2.circle(im, c, 2 * s, (60, 230, 60), 1, cv2.LINE_AA, SHIFT)
+                cv2.putText(im, n, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (60, 230, 60), 1,
+                            cv2.LINE_AA)
+            for k, (n, u, v, why) in enumerate(gone.get(i, [])):
+                if u is not None:
+                    cv2.drawMarker(im, (int(round(u)), int(round(v))), (40, 40, 230), cv2.MARKER_TILTED_CROSS, 10, 1)
+                    cv2.putText(
+                        im,
+                        f"{n}: {why}",
+                        (int(u) + 8, int(v) + 14),
+                        cv2.FONT_HERSHEY_SIMPLEX,
+                        0.4,
+                        (40, 40, 230),
+                        1,
+                        cv2.LINE_AA,
+                    )
                 cv2.putText(
-                    im,
-                    f"{n}: {why}",
-                    (int(u) + 8, int(v) + 14),
-                    cv2.FONT_HERSHEY_SIMPLEX,
-                    0.4,
-                    (40, 40, 230),
-                    1,
+                    im, f"lost {n}: {why}", (12, 44 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 230), 1,
                     cv2.LINE_AA,
                 )
-            cv2.putText(
-                im, f"lost {n}: {why}", (12, 44 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 230), 1, cv2.LINE_AA
-            )
-        if fit_px is not None:
-            c = (int(round(fit_px[i, 0] * s)), int(round(fit_px[i, 1] * s)))
-            cv2.circle(im, c, 7 * s, (230, 40, 230), 1, cv2.LINE_AA, SHIFT)
-        cv2.putText(im, f"frame {i}  t = {video.times_s[i] * 1000:.1f} ms", (12, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
-                    (255, 255, 255), 1, cv2.LINE_AA)
-        frames.append(im)
+            if fit_px is not None:
+                c = (int(round(fit_px[i, 0] * s)), int(round(fit_px[i, 1] * s)))
+                cv2.circle(im, c, 7 * s, (230, 40, 230), 1, cv2.LINE_AA, SHIFT)
+            cv2.putText(im, f"frame {i}  t = {video.times_s[i] * 1000:.1f} ms", (12, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+            yield im
+
     with atomic_path(path) as tmp:
-        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20,
-                    metadata={"comment": comment} if comment else None)
+        write_video(tmp, drawn(), fps_out or min(video.fps, 50.0), crf=20,
+                    metadata={"comment": comment} if comment else None, preset=preset, lookahead_mb=lookahead_mb)
     return path
 
 

@@ -117,3 +117,116 @@ def test_profile_errors_name_the_joint(tmp_path):
         stage.run_scenario(
             raw, None, {"pedestrian.joints": str(bad), "sim.progress": False, "sim.duration_after_contact_s": 0.01}
         )
+
+
+# Anderson (1999, thesis Table G.2, eq. 4.4), as tabulated by Falisse et al. (2019) (3dpredictsim
+# PassiveMomentsData.m): tau = k1 exp(k2 (q - th2)) + k3 exp(k4 (q - th1)), q in the source's
+# convention (knee_angle = -flexion, hip_flexion, ankle_angle = dorsiflexion, lumbar_extension =
+# -flexion), for 75 kg / 1.75 m. Written out here from the publication, NOT read from the model's file.
+ANDERSON = {
+    "knee": ((-6.09, 33.94, 11.03, -11.33), (-2.4, 0.13), -1),
+    "hip_flex": ((-2.44, 5.05, 1.51, -21.88), (-0.6981, 1.81), 1),
+    "ankle_flex": ((-2.03, 38.11, 0.18, -12.12), (-0.74, 0.52), 1),
+    "lumbar_flex": ((-0.35, 30.72, 0.25, -20.36), (-math.radians(30.0), 0.17), -1),
+}
+
+
+def _published_slope(joint, theta_rad, scale):
+    """d tau / d theta of the published curve at vidrecon angle theta (source angle q = sign theta)."""
+    (k1, k2, k3, k4), (th1, th2), s = ANDERSON[joint]
+    q = s * theta_rad
+    return scale * (k1 * k2 * math.exp(k2 * (q - th2)) + k3 * k4 * math.exp(k4 * (q - th1)))
+
+
+def _built_joints(stops):
+    from vidrecon.simulate import run as stage
+    from vidrecon.simulate import scenario as sc
+
+    raw = sc.load_scenario_file(ROOT / "pipelines/shang2020_test01.toml")
+    res, conf = stage.prepare(raw, {"pedestrian.joint_stops": stops})
+    w, _, _ = stage.build_world(res, conf)
+    P = res["pedestrian"]
+    return jt.build(w, P["joints_data"], P["mass_kg"], P["height_m"], stops=stops), P
+
+
+@pytest.mark.parametrize(
+    "joint,side",
+    [("knee_l", "lo"), ("knee_l", "hi"), ("hip_flex_l", "hi"), ("ankle_flex_r", "hi"), ("lumbar_flex", "lo")],
+)
+def test_drop_against_published_stop_returns_the_published_stiffness(joint, side):
+    """joint_stops = "published": a segment (no gravity, undamped) enters its stop at 0.2 rad/s, its
+    inertia large enough to carry it past the first 0.15 deg beyond the limit against the curve's
+    moment there; the stiffness identified from its motion (torque = I dw/dt, fitted against the
+    angle over those 0.15 deg, quadratic, slope at the limit) is the slope of Anderson's published
+    curve at the limit, computed here from the published coefficients, within 10 %."""
+    js, P = _built_joints("published")
+    j = js.names.index(joint)
+    scale = (P["mass_kg"] / 75.0) * (P["height_m"] / 1.75)
+    base = joint[:-2] if joint.endswith(("_l", "_r")) else joint
+    lim = js.lo[j] if side == "lo" else js.hi[j]
+    k_pub = abs(_published_slope(base, lim, scale))
+    assert js.source["stop_kind"][joint] == "published curve"
+    # the built set reports the published stiffness and adds no linear stop on top of the curve
+    reported = js.k_report_lo[j] if side == "lo" else js.k_report_hi[j]
+    assert reported == pytest.approx(k_pub, rel=1e-6)
+    assert (js.k_lo[j] if side == "lo" else js.k_hi[j]) == 0.0
+    # single-hinge drop with this joint's characteristic (its row of the built set, stop damping off)
+    dt, w_in, win = 0.00025, 0.2, math.radians(0.15)
+    (k1, k2, k3, k4), (th1, th2), sg = ANDERSON[base]
+    q = sg * lim
+    tau_lim = scale * abs(k1 * math.exp(k2 * (q - th2)) + k3 * math.exp(k4 * (q - th1)))
+    inertia = max(0.05, 4.0 * (tau_lim * win + 0.5 * k_pub * win**2) / w_in**2)
+    xml = f"""<mujoco><option timestep="{dt}" integrator="Euler" gravity="0 0 0"/>
+<worldbody><body><joint name="j" type="hinge" axis="0 1 0" limited="false"/>
+<inertial pos="0 0 -0.2" mass="1" diaginertia="{inertia} {inertia} {inertia}"/></body></worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    M = np.zeros((1, 1))
+    mujoco.mj_fullM(m, d, M)
+    ieff = float(M[0, 0])
+    one = jt.JointSet(
+        ["j"], np.array([0]), np.array([0]), js.lo[j:j + 1].copy(), js.hi[j:j + 1].copy(), js.pk[j:j + 1].copy(),
+        js.pth[j:j + 1].copy(), js.psign[j:j + 1].copy(), js.k_lo[j:j + 1].copy(), js.k_hi[j:j + 1].copy(),
+        np.zeros(1), np.zeros(1), np.array([ieff]),
+    )
+    direction = -1.0 if side == "lo" else 1.0
+    d.qpos[0] = lim
+    d.qvel[0] = direction * w_in
+    th, tau = [], []
+    for _ in range(20000):
+        mujoco.mj_step1(m, d)
+        jt.apply(one, d, record=True)
+        th0, w0 = float(d.qpos[0]), float(d.qvel[0])
+        mujoco.mj_step2(m, d)
+        th.append(th0)
+        tau.append(ieff * (float(d.qvel[0]) - w0) / dt)
+        if d.qvel[0] * direction < 0:  # rebounded
+            break
+    th, tau = np.asarray(th), np.asarray(tau)
+    beyond = direction * (th - lim)
+    sel = (beyond > 0) & (beyond < win)
+    assert sel.sum() > 10
+    c = np.polyfit(th[sel] - lim, tau[sel], 2)
+    k_id = abs(c[1])
+    assert k_id == pytest.approx(k_pub, rel=0.10)
+    assert one.max_beyond[0] > 0  # it went into the stop and came back out
+
+
+def test_published_stops_keep_the_rigid_ones_where_no_curve_is_published():
+    js, P = _built_joints("published")
+    j = js.names.index("neck_low_flex")
+    prof = jt.load_profile("default")
+    scale = (P["mass_kg"] / 75.0) * (P["height_m"] / 1.75)
+    assert js.source["stop_kind"]["neck_low_flex"] == "linear (profile [stop])"
+    assert js.k_hi[j] == pytest.approx(min(prof["stop"]["neck_low_flex"][1] * scale, 1e30), rel=1e-9)
+
+
+def test_unknown_stop_mode_is_an_error_naming_the_key():
+    from vidrecon.errors import VidreconError
+    from vidrecon.simulate import run as stage
+    from vidrecon.simulate import scenario as sc
+
+    raw = sc.load_scenario_file(ROOT / "pipelines/shang2020_test01.toml")
+    with pytest.raises(VidreconError, match=r"pedestrian.joint_stops: 'soft'"):
+        stage.prepare(raw, {"pedestrian.joint_stops": "soft"})

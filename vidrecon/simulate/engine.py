@@ -130,7 +130,8 @@ def simulate(world: World, motion, scn: dict, conf: dict, progress: bool = True)
     root_v = v_init[pd.start:pd.start + 3].copy()
     cm = contact_model_for(world, scn)
     P = scn["pedestrian"]
-    js = jt.build(world, scn["pedestrian"]["joints_data"], P["mass_kg"], P["height_m"], P["joint_stop_stiffness_scale"])
+    js = jt.build(world, scn["pedestrian"]["joints_data"], P["mass_kg"], P["height_m"], P["joint_stop_stiffness_scale"],
+                 stops=P["joint_stops"])
     release_at_start = scn["pedestrian"]["release"] == "start"
     held = not release_at_start
     k0 = 0 if release_at_start else None

@@ -72,7 +72,9 @@ class JointSet:
                 nm: round(float(c) / n, 4) for nm, c in zip(self.names, self.n_at_limit)
             },
             "stop_stiffness_Nmprad": {
-                nm: [round(float(a), 2), round(float(b), 2)] for nm, a, b in zip(self.names, self.k_lo, self.k_hi)
+                nm: [round(float(a), 2), round(float(b), 2)]
+                for nm, a, b in zip(self.names, getattr(self, "k_report_lo", self.k_lo),
+                                    getattr(self, "k_report_hi", self.k_hi))
             },
             "effective_inertia_kgm2": {nm: float(f"{v:.5g}") for nm, v in zip(self.names, self.i_eff)},
             "stiffness_capped": self.capped,
@@ -103,8 +105,28 @@ def passive_torque(k, th, sign, theta):
     return sign * (k[0] * math.exp(min(k[1] * (q - th[1]), 50.0)) + k[2] * math.exp(min(k[3] * (q - th[0]), 50.0)))
 
 
-def build(world, profile: dict, mass_kg: float, height_m: float, stiffness_scale: float = 1.0) -> JointSet:
-    """Joint arrays for the world's pedestrian from a joint profile (calib/joints/*.toml)."""
+def passive_slope(k, th, sign, theta):
+    """Slope d tau / d theta (N m/rad) of the published passive curve at vidrecon angle theta (rad),
+    unscaled (the sign convention cancels: d(s f(s theta))/d theta = f'(s theta))."""
+    q = sign * theta
+    return k[0] * k[1] * math.exp(min(k[1] * (q - th[1]), 50.0)) + k[2] * k[3] * math.exp(min(k[3] * (q - th[0]), 50.0))
+
+
+STOP_MODES = ("rigid", "published")
+
+
+def build(world, profile: dict, mass_kg: float, height_m: float, stiffness_scale: float = 1.0,
+          stops: str = "rigid") -> JointSet:
+    """Joint arrays for the world's pedestrian from a joint profile (calib/joints/*.toml).
+
+    stops = "rigid": outside the range a linear stop of the profile's [stop] stiffness acts on top of
+    the passive curve. "published": for joints with a published passive curve the stop IS that
+    curve continued beyond the range (its stiffness at the limit = the curve's slope there, growing
+    exponentially beyond), plus the stop damping C = 2 zeta sqrt(K_limit I_eff); joints without a
+    curve keep the [stop] stiffness."""
+    if stops not in STOP_MODES:
+        raise VidreconError(f"pedestrian.joint_stops: '{stops}' (known: {', '.join(STOP_MODES)})")
+    stop_mode = stops
     from vidrecon.simulate.pedestrian import JOINTS
 
     m, d = world.model, world.data
@@ -126,6 +148,8 @@ def build(world, profile: dict, mass_kg: float, height_m: float, stiffness_scale
     stops = profile["stop"]
     capped = {}
     ieff = np.zeros(J)
+    kinds = {}
+    c_k_lo, c_k_hi = np.zeros(J), np.zeros(J)  # stiffness that sets the stop damping (and is reported)
     for j, nm in enumerate(names):
         jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, nm)
         qadr[j], dadr[j] = m.jnt_qposadr[jid], m.jnt_dofadr[jid]
@@ -142,12 +166,24 @@ def build(world, profile: dict, mass_kg: float, height_m: float, stiffness_scale
             ps[j] = float(p["sign"])
         ieff[j] = 1.0 / Minv[dadr[j], dadr[j]]
         kmax = (float(profile["omega_dt_max"]) / dt) ** 2 * ieff[j]
-        for arr, v, side in ((klo, a, "lower"), (khi, b, "upper")):
+        if stop_mode == "published" and p is not None:
+            # the published curve is the stop: no linear term; its slope at the limit (scaled) is
+            # the stop stiffness (damping, report)
+            kinds[nm] = "published curve"
+            klo[j], khi[j] = 0.0, 0.0
+            c_k_lo[j] = abs(passive_slope(pk[j], pth[j], ps[j], lo[j])) * stiffness_scale
+            c_k_hi[j] = abs(passive_slope(pk[j], pth[j], ps[j], hi[j])) * stiffness_scale
+            if stiffness_scale != 1.0:
+                pk[j] *= np.array([stiffness_scale, 1.0, stiffness_scale, 1.0])
+            continue
+        kinds[nm] = "linear (profile [stop])"
+        for arr, carr, v, side in ((klo, c_k_lo, a, "lower"), (khi, c_k_hi, b, "upper")):
             k = float(v) * scale * stiffness_scale
             if k > kmax:
                 capped[f"{nm}.{side}"] = {"stated_Nmprad": round(k, 2), "used_Nmprad": round(kmax, 2)}
                 k = kmax
             arr[j] = k
+            carr[j] = k
     z = float(profile["zeta"])
     js = JointSet(
         names,
@@ -160,8 +196,8 @@ def build(world, profile: dict, mass_kg: float, height_m: float, stiffness_scale
         ps,
         klo,
         khi,
-        2 * z * np.sqrt(klo * ieff),
-        2 * z * np.sqrt(khi * ieff),
+        2 * z * np.sqrt(c_k_lo * ieff),
+        2 * z * np.sqrt(c_k_hi * ieff),
         ieff,
         source={
             "profile": profile.get("name"),
@@ -170,9 +206,12 @@ def build(world, profile: dict, mass_kg: float, height_m: float, stiffness_scale
             "omega_dt_max": profile["omega_dt_max"],
             "scale_mH": round(scale, 5),
             "stiffness_scale": stiffness_scale,
+            "stops": stop_mode,
+            "stop_kind": kinds,
         },
         capped=capped,
     )
+    js.k_report_lo, js.k_report_hi = c_k_lo, c_k_hi
     return js
 
 

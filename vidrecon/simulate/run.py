@@ -248,6 +248,7 @@ def simulate_doc(res, conf, w, table, motion_info, prov_inputs, extra=None, prog
                        "joint_damping_scale": P["joint_damping_scale"],
                        "joint_friction_scale": P["joint_friction_scale"],
                        "joints": P["joints"], "joint_stop_stiffness_scale": P["joint_stop_stiffness_scale"],
+                       "joint_stops": P["joint_stops"],
                        "segment_mass_kg": {n: _r(s["mass"], 4) for n, s in pm["segments"].items()},
                        "hip_joint_centre_height_m": _r(pm["hip_joint_height_m"]),
                        "ankle_height_m": _r(pm["ankle_height_m"]),

@@ -269,6 +269,8 @@ def resolve(scn: dict) -> dict:
     P["joints_data"] = jt.load_profile(P["joints"], base)
     if P["joint_stop_stiffness_scale"] <= 0:
         raise VidreconError("pedestrian.joint_stop_stiffness_scale: must be > 0")
+    if P["joint_stops"] not in jt.STOP_MODES:
+        raise VidreconError(f"pedestrian.joint_stops: '{P['joint_stops']}' (known: {', '.join(jt.STOP_MODES)})")
     for a in ("joint_angles_deg", "joint_offsets_deg"):
         for j in P[a]:
             if j not in ped.JOINTS:

@@ -4,9 +4,14 @@
     python bench/interval_coverage.py --kind cctv-dd --seeds 20    # CCTV with 1-2 duplicated and 1-2 dropped frames
     python bench/interval_coverage.py --kind staged --seeds 20 --frames 60
                                       # staged 250 fps, odd seeds brake 10 ms after impact
+    python bench/interval_coverage.py --kind cctv --seeds 10 --recode hevc
+                                      # the same renders re-encoded (samples/recode.py: mjpeg, hevc,
+                                      # vp9, gamma, soft): footage unlike the generator's own noise
 
 Each seed renders a fresh clip (new sensor noise, new reference/track picks), runs calibrate ->
-track -> motion and compares speed_at_impact_mps with the truth. Prints one line per seed and the
+track -> motion and compares speed_at_impact_mps with the truth. With --recode the render is first
+re-encoded through another codec or a photometric change, so the noise the tool meets is not the
+Gaussian noise the generator adds. Prints one line per seed and the
 coverage: the fraction of seeds whose 95 % interval contains the true speed.
 """
 from __future__ import annotations
@@ -23,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from samples.generate import CctvSpec, StagedSpec, render_cctv, render_staged  # noqa: E402
+from vidrecon.errors import VidreconError  # noqa: E402
 from vidrecon.pipeline import run  # noqa: E402
 
 
@@ -41,12 +47,16 @@ def render(kind, seed, frames, out):
     render_cctv(spec, out, progress=False)
 
 
-def one(kind, seed, frames, work: Path, override=None, reuse=False):
-    out = work / f"{kind}_{seed}"
+def one(kind, seed, frames, work: Path, override=None, reuse=False, recode=None):
+    out = work / f"{kind}_{seed}" if not recode else work / f"{kind}_{seed}_{recode}"
     if reuse and (out / "out/tracks.csv").exists():
         run(out / "case.json", out / "out", override=override, stages=("motion",), quiet=True)
     else:
         render(kind, seed, frames, out)
+        if recode:
+            from samples.recode import recode_case
+
+            recode_case(out, recode, seed=seed)
         run(out / "case.json", out / "out", override=override, stages=("calibrate", "track", "motion"), quiet=True)
     m = json.loads((out / "out/motion.json").read_text())
     t = json.loads((out / "truth.json").read_text())
@@ -91,30 +101,42 @@ def main(argv=None):
     p.add_argument("--frames", type=int)
     p.add_argument("--work", help="keep renders here (default: a temporary folder)")
     p.add_argument("--json", help="write per-seed results to this file")
+    p.add_argument("--recode", help="re-encode each render first (samples/recode.py variant: mjpeg, hevc, vp9, "
+                   "gamma, soft)")
     p.add_argument("--reuse", action="store_true",
                    help="with --work: re-run only the motion stage on earlier renders/tracks")
     a = p.parse_args(argv)
-    rows = []
+    rows, failed = [], []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.work or tmp)
         for s in range(a.first_seed, a.first_seed + a.seeds):
-            r = one(a.kind, s, a.frames, work, reuse=a.reuse)
+            try:
+                r = one(a.kind, s, a.frames, work, reuse=a.reuse, recode=a.recode)
+            except VidreconError as e:  # a clip the tool cannot measure counts as a miss, with its reason
+                print(f"seed {s:3d}: FAILED: {e}", flush=True)
+                failed.append({"seed": s, "error": str(e)})
+                continue
             rows.append(r)
             print(f"seed {s:3d}: {r['v']:.4f} m/s vs {r['truth']:.4f} ({r['err_pct']:+.3f} %), 95% "
                   f"+-{r['half_pct']:.3f} %, z {r['z']:+.2f} (tracking+pick {r['z_track']:+.2f}, calibration+plane "
                   f"{r['z_geometry']:+.2f}), {'covered' if r['covered'] else 'MISSED'} [{r['model']}] {r['timing']}",
                   flush=True)
-    cov = np.mean([r["covered"] for r in rows])
+    if not rows:
+        print(f"{a.kind}: every seed failed: {failed}")
+        return 1
+    cov = sum(r["covered"] for r in rows) / (len(rows) + len(failed))
     err = np.array([r["err_pct"] for r in rows])
     z = np.array([r["z"] for r in rows])
-    print(f"{a.kind}: coverage {100 * cov:.0f} % ({sum(r['covered'] for r in rows)}/{len(rows)}) of the 95 % interval; "
+    label = a.kind + (f" recoded {a.recode}" if a.recode else "")
+    n_cov, n_all = sum(r["covered"] for r in rows), len(rows) + len(failed)
+    print(f"{label}: coverage {100 * cov:.0f} % ({n_cov}/{n_all}, {len(failed)} failed) of the 95 % interval; "
           f"speed error mean {err.mean():+.3f} %, max |err| {np.abs(err).max():.3f} %, RMS z "
           f"{np.sqrt(np.mean(z**2)):.2f} (1 = calibrated; tracking+pick part "
           f"{np.sqrt(np.mean([r['z_track'] ** 2 for r in rows])):.2f}, calibration+plane part "
           f"{np.sqrt(np.mean([r['z_geometry'] ** 2 for r in rows])):.2f}), mean half-width "
           f"{np.mean([r['half_pct'] for r in rows]):.3f} %")
     if a.json:
-        Path(a.json).write_text(json.dumps(rows, indent=1))
+        Path(a.json).write_text(json.dumps(rows + failed, indent=1))
     return 0
 
 

@@ -244,22 +244,25 @@ def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None)
     target is found near p; else ('circle', radial-symmetry centre) when the feature within the
     template radius is radially symmetric (a wheel hub or rim, a round marker); else ('texture', p).
 
-    A quadrant target is a strong saddle that is also point-symmetric about it; real-world
+    A quadrant target is a strong saddle that is also point-symmetric about it and not a circle (a
+    hub under heavy compression can show a weak saddle-like spot, yet its gradients stay radial); real-world
     features (a head, a wheel, a kerb) often have a saddle-like spot but are not symmetric. A
     circle needs `circle_min_radial` of its gradient energy pointing along the radius and point
     symmetry `circle_min_symmetry` (a hub in the CCTV sample: 0.95 and 0.99). Blobs (an unmarked
     head) are not chosen automatically: set target = "blob" (real heads are rarely round enough)."""
+    r = int(template_radius or conf["template_radius_px"])
+    qc, sc = radial_center(img, p, r, 0.0, max_shift=conf["circle_pick_search_px"])
+    circle = qc is not None and sc >= conf["circle_min_radial"] and point_symmetry(img, qc, r) >= conf["circle_min_symmetry"]
     q, s = locate_saddle(img, p, conf, sigma, radius)
     if (
-        q is not None
+        not circle  # an X-corner's gradients run across the radius (share ~0.3): a radial feature is no X-corner
+        and q is not None
         and s >= conf["saddle_min_strength"]
         and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]
     ):
         return "quadrant", q
-    r = int(template_radius or conf["template_radius_px"])
-    q, sc = radial_center(img, p, r, 0.0, max_shift=conf["circle_pick_search_px"])
-    if q is not None and sc >= conf["circle_min_radial"] and point_symmetry(img, q, r) >= conf["circle_min_symmetry"]:
-        return "circle", q
+    if circle:
+        return "circle", qc
     return "texture", np.asarray(p, float)
 
 

@@ -252,7 +252,8 @@ def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None)
     head) are not chosen automatically: set target = "blob" (real heads are rarely round enough)."""
     r = int(template_radius or conf["template_radius_px"])
     qc, sc = radial_center(img, p, r, 0.0, max_shift=conf["circle_pick_search_px"])
-    circle = qc is not None and sc >= conf["circle_min_radial"] and point_symmetry(img, qc, r) >= conf["circle_min_symmetry"]
+    circle = (qc is not None and sc >= conf["circle_min_radial"]
+              and point_symmetry(img, qc, r) >= conf["circle_min_symmetry"])
     q, s = locate_saddle(img, p, conf, sigma, radius)
     if (
         not circle  # an X-corner's gradients run across the radius (share ~0.3): a radial feature is no X-corner

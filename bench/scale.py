@@ -138,10 +138,7 @@ def make_clip(period_dir: Path, n: int, work: Path) -> Path:
     d = work / f"{period_dir.name}_{n}"
     d.mkdir(parents=True, exist_ok=True)
     case = json.loads((period_dir / "case.json").read_text())
-    # the vehicle stands still for an instant at each turn: the duplicated-frame test of `motion`
-    # reads those frames as repeated ones, so re-timing is off (the footage has no dropped frames)
-    case["config"] = {"motion": {"retime": False}}
-    (d / "case.json").write_text(json.dumps(case, indent=1))
+    (d / "case.json").write_text(json.dumps(case, indent=1))  # default settings (re-timing on)
     if (d / "video.mp4").exists():
         return d
     with av.open(str(period_dir / "period.mp4")) as inp:

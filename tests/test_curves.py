@@ -144,3 +144,91 @@ def test_duplicate_detection_needs_motion_around():
     assert detect_duplicates(d) == [4, 9]
     still = np.array([np.nan] + [0.2] * 11)  # a static scene is not a string of duplicates
     assert detect_duplicates(still) == []
+
+
+def test_long_track_noise_without_dense_covariances(monkeypatch):
+    """Above DENSE_MAX_SAMPLES the std of G @ y comes from the covariances' structure (banded HAC,
+    AR(1) and exponential-kernel recursions) without forming them: the same numbers as the dense
+    matrices, on an irregularly sampled track with a slow tracking error."""
+    import vidrecon.curves as cv
+
+    rng = np.random.default_rng(5)
+    n = 300
+    t = np.cumsum(rng.choice([1, 1, 1, 2], n)) / FPS  # a few dropped frames: irregular spacing
+    y = 2.0 * t + rng.normal(0, 1e-3, n) + 1e-3 * np.sin(40 * t)
+    fit = fit_polynomial(t, y, np.ones(n), 3)
+    J = 1.0 + 0.3 * np.cos(t)
+    G = np.vstack([fit.influence(t[::7], 1), rng.normal(0, 1, (5, n))])
+    dense = noise_covariance(fit, lags=12)
+    dense.add_slow(J, 0.2, t, 0.03)
+    assert dense.dense and dense.S_hac.shape == (n, n)
+    monkeypatch.setattr(cv, "DENSE_MAX_SAMPLES", 10)
+    monkeypatch.setattr(cv, "_ROW_BLOCK", 4)  # several row blocks
+    lean = noise_covariance(fit, lags=12)
+    lean.add_slow(J, 0.2, t, 0.03)
+    assert not lean.dense and not hasattr(lean, "S_hac")
+    for part in (0, 1):
+        assert np.allclose(lean.std(G, parts=True)[part], dense.std(G, parts=True)[part], rtol=1e-10, atol=0)
+
+
+def test_vectorized_smoothing_spline_is_scipys():
+    """vidrecon.curves.make_smoothing_spline gives SciPy's spline bit for bit (knots and
+    coefficients), for one series and for many at once (the influence matrix), irregular x."""
+    from scipy.interpolate import make_smoothing_spline as scipy_spline
+
+    from vidrecon.curves import make_smoothing_spline
+
+    rng = np.random.default_rng(2)
+    for n in (5, 6, 40, 333):
+        x = np.cumsum(rng.uniform(0.5, 2.0, n))
+        w = rng.uniform(0.2, 3.0, n)
+        for y in (np.sin(x) + rng.normal(0, 0.1, n), np.eye(n)):
+            for lam in (0.0, 1e-3, 2.5):
+                a, b = make_smoothing_spline(x, y, w, lam=lam), scipy_spline(x, y, w, lam=lam)
+                assert np.array_equal(a.t, b.t) and np.array_equal(a.c, b.c) and a.k == b.k
+
+
+def test_long_track_spline_influence_from_the_banded_system(monkeypatch):
+    """Above DENSE_MAX_SAMPLES a smoothing spline's influence rows (values and derivatives, also
+    just outside the data) and its effective degrees of freedom come from the banded system: the
+    same numbers as the dense n x n operator."""
+    import vidrecon.curves as cv
+
+    rng = np.random.default_rng(8)
+    n = 240
+    t = np.cumsum(rng.choice([1, 1, 2], n)) / FPS
+    y = np.sin(9 * t) + rng.normal(0, 0.01, n)
+    w = rng.uniform(0.5, 2.0, n)
+    te = np.concatenate([t[::5], [t[0] - 0.5 / FPS, t[-1] + 0.5 / FPS]])
+    dense = cv.fit_spline(t, y, w, 1e-6)
+    want = {o: dense.influence(te, o) for o in (0, 1, 2)}
+    edf = cv.spline_edf(dense)
+    monkeypatch.setattr(cv, "DENSE_MAX_SAMPLES", 50)
+    lean = cv.fit_spline(t, y, w, 1e-6)
+    for o in (0, 1, 2):
+        got = lean.influence(te, o)
+        assert got.shape == (len(te), n)
+        assert np.allclose(got, want[o], rtol=0, atol=1e-9 * np.abs(want[o]).max()), o
+        assert np.allclose(got @ y, lean(te, o), rtol=1e-7, atol=1e-9 * np.abs(lean(te, o)).max())
+    assert "I" not in lean.spline_cache  # no n x n operator was built
+    assert cv.spline_edf(lean) == pytest.approx(edf, rel=1e-9)
+
+
+def test_long_track_noise_evenly_spaced(monkeypatch):
+    """Evenly spaced samples take the constant-coefficient filter for the slow tracking error:
+    the same numbers as the dense matrices again."""
+    import vidrecon.curves as cv
+
+    n = 300
+    J = 1.0 + 0.3 * np.cos(np.arange(n) / 50)
+    te = np.arange(n) / FPS
+    fe = fit_polynomial(te, 2.0 * te + 1e-3 * np.sin(40 * te), np.ones(n), 3)
+    Ge = fe.influence(te[::9], 1)
+    dense_e = noise_covariance(fe, lags=12)
+    dense_e.add_slow(J, 0.2, te, 0.03)
+    monkeypatch.setattr(cv, "DENSE_MAX_SAMPLES", 10)
+    lean_e = noise_covariance(fe, lags=12)
+    lean_e.add_slow(J, 0.2, te, 0.03)
+    assert dense_e.dense and not lean_e.dense
+    assert np.allclose(lean_e.std(Ge, parts=True)[1], dense_e.std(Ge, parts=True)[1], rtol=1e-10, atol=0)
+    assert np.allclose(lean_e.std(Ge), dense_e.std(Ge), rtol=1e-10, atol=0)

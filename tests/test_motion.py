@@ -157,3 +157,35 @@ def test_gravity_check_passes_and_braking_speed_with_right_fps(gravity_sample):
     assert abs(v / vt - 1) <= 0.005
     fb = m["free_bodies"]["debris"]["curves"]["z"]
     assert fb["model"] == "free_flight"
+
+
+def test_long_track_path_gives_the_dense_results(staged_run, tmp_path, monkeypatch):
+    """A track longer than DENSE_MAX_SAMPLES never forms n x n matrices (structured noise
+    covariances, banded spline influence, draws back-projected when read, influence rows in
+    blocks): on the staged sample with the limit lowered, motion.json's numbers are the dense ones."""
+    import vidrecon.curves as cv
+    import vidrecon.uncertainty as un
+    from tests.conftest import ROOT
+
+    out = tmp_path / "out"
+    out.mkdir()
+    for f in ("calibration.json", "tracks.csv", "tracks.meta.json", "tracks_lost.csv"):
+        if (staged_run / f).exists():
+            shutil.copy(staged_run / f, out / f)
+    dense = _motion(staged_run)
+    monkeypatch.setattr(cv, "DENSE_MAX_SAMPLES", 20)
+    monkeypatch.setattr(un, "DENSE_MAX_SAMPLES", 20)
+    monkeypatch.setattr(cv, "_ROW_BLOCK", 32)
+    lean = json.loads(motion(None, ROOT / "samples/staged/case.json", out).read_text())
+    for k in ("speed_mps", "speed_ci95_mps"):
+        assert np.allclose(lean[k], dense[k], rtol=1e-9, atol=0), k
+    for k in ("speed_mps", "std", "ci95_lo", "ci95_hi"):
+        assert np.allclose(lean["speed_series"][k], dense["speed_series"][k], rtol=1e-7, atol=1e-12), k
+    for k, u in dense["speed_uncertainty"].items():
+        if isinstance(u, float):
+            assert lean["speed_uncertainty"][k] == pytest.approx(u, rel=1e-7, abs=1e-12), k
+    for c in ("x", "z", "pitch"):
+        a, b = lean["curves"][c]["selection"]["scores"], dense["curves"][c]["selection"]["scores"]
+        assert [r["label"] for r in a] == [r["label"] for r in b]
+        assert np.allclose([r["n_params"] for r in a], [r["n_params"] for r in b], rtol=1e-6)
+        assert lean["curves"][c]["label"] == dense["curves"][c]["label"]

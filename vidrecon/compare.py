@@ -656,25 +656,36 @@ class Comparison:
 # pictures
 
 
-def _read_bgr(path, n: int | None = None):
-    """Frames of the source in colour (BGR) via PyAV, or a folder of images; None if undecodable."""
-    p = Path(path)
-    if p.is_dir():
-        return None
+def _iter_bgr(path, n: int):
+    """The source's first n frames in colour (BGR) via PyAV, one at a time; ends early (the caller
+    draws the rest in grey) when the file cannot be decoded further."""
     try:
         import av
 
-        out = []
-        with av.open(str(p)) as c:
+        with av.open(str(path)) as c:
             s = c.streams.video[0]
             s.thread_type = "NONE"
+            k = 0
             for fr in c.decode(s):
-                out.append(fr.to_ndarray(format="bgr24"))
-                if n and len(out) >= n:
+                if k >= n:
                     break
-        return out
+                yield fr.to_ndarray(format="bgr24")
+                k += 1
     except Exception:  # noqa: BLE001 - grey fallback is fine for a picture
-        return None
+        return
+
+
+def _source_is_colour(video) -> bool:
+    """True when the source file (not a folder of images) has colour: its middle frame's channels
+    differ (read from the video's own reader: one seek, not a decode of the clip)."""
+    p = getattr(video, "path", None)
+    if p is None or Path(p).is_dir():
+        return False
+    try:
+        mid = video.frame(len(video) // 2, "bgr24", keep=False)
+    except Exception:  # noqa: BLE001 - grey fallback is fine for a picture
+        return False
+    return _is_colour([mid])
 
 
 def _is_colour(frames_bgr) -> bool:
@@ -744,24 +755,31 @@ def draw_frame(img_bgr, cmp: Comparison, i: int, t: float, fit_px, sim_px: dict,
 
 
 def write_video_overlay(cmp: Comparison, video, path, conf):
+    """compare.mp4: each frame drawn and encoded in turn (no list of frames: memory does not grow
+    with the clip)."""
     from vidrecon.video import write_video
 
     n = len(video)
-    bgr = _read_bgr(video.path, n)
-    colour = bgr is not None and len(bgr) == n and _is_colour(bgr)
+    colour = _source_is_colour(video)
     fit_W = cmp.fitted_reference(video.times_s)
     fit_px = project_world(cmp.cam, fit_W) if fit_W is not None else None
     sim_px = {}
     for name in cmp.counterparts():
         W = cmp.sim_point(name, video.times_s)
         sim_px[name] = project_world(cmp.cam, W)
-    frames = []
-    for i in range(n):
-        base = bgr[i] if colour else cv2.cvtColor(video.frames[i], cv2.COLOR_GRAY2BGR)
-        frames.append(draw_frame(base, cmp, i, float(video.times_s[i]), fit_px, sim_px, int(conf["ellipsoid_samples"])))
+
+    def drawn():
+        src = _iter_bgr(video.path, n) if colour else None
+        for i in range(n):
+            base = next(src, None) if src is not None else None
+            if base is None:
+                src = None
+                base = cv2.cvtColor(video.frames[i], cv2.COLOR_GRAY2BGR)
+            yield draw_frame(base, cmp, i, float(video.times_s[i]), fit_px, sim_px, int(conf["ellipsoid_samples"]))
+
     fps = conf["video_fps"] or min(video.fps, 50.0)
     with atomic_path(path) as tmp:
-        write_video(tmp, frames, fps, crf=int(conf["crf"]))
+        write_video(tmp, drawn(), fps, crf=int(conf["crf"]))
     return path, colour
 
 

@@ -109,10 +109,142 @@ def fit_polynomial(t, y, w, degree, domain=None) -> Fit:
                {"degree": degree, "coef": coef.tolist(), "domain_s": [t0, t1]}, ev, lambda tt, o: basis(tt, o) @ M)
 
 
+def _divided_diff_coeffs(xw):
+    """1 / prod_(k != i) (x_i - x_k) for each window (last axis) of xw: scipy's
+    _coeff_of_divided_diff for many windows at once, multiplying in the same order (same bits)."""
+    m = xw.shape[-1]
+    res = np.empty_like(xw)
+    for i in range(m):
+        pp = np.ones(xw.shape[:-1])
+        for k in range(m):
+            if k != i:
+                pp = pp * (xw[..., i] - xw[..., k])
+        res[..., i] = 1.0 / pp
+    return res
+
+
+def make_smoothing_spline(x, y, w=None, lam=None, _system=False):
+    """scipy.interpolate.make_smoothing_spline (SciPy 1.17, lam given, axis 0) with its per-sample
+    Python loops vectorized: the same operations in the same order, so the same bits (tested
+    against SciPy in tests/test_curves.py), ~100x faster on a 3000-sample track."""
+    from numpy.lib.stride_tricks import sliding_window_view
+    from scipy.interpolate import BSpline
+    from scipy.linalg import solve_banded
+
+    if lam is None or np.ndim(lam) != 0:
+        from scipy.interpolate import make_smoothing_spline as scipy_spline
+
+        return scipy_spline(x, y, w, lam=lam)
+    x = np.ascontiguousarray(x, dtype=float)
+    y = np.ascontiguousarray(y, dtype=float)
+    if np.any(x[1:] - x[:-1] <= 0):
+        raise ValueError("``x`` should be an ascending array")
+    if x.ndim != 1 or x.shape[0] != y.shape[0]:
+        raise ValueError(f"``x`` should be 1D and {x.shape = } == {y.shape = }")
+    w = np.ones(len(x)) if w is None else np.ascontiguousarray(w)
+    if np.any(w <= 0):
+        raise ValueError("Invalid vector of weights")
+    t = np.r_[[x[0]] * 3, x, [x[-1]] * 3]
+    n = x.shape[0]
+    if n <= 4:
+        raise ValueError("``x`` and ``y`` length must be at least 5")
+    y_shape1 = y.shape[1:]
+    if y_shape1 != ():
+        y = y.reshape((n, -1))
+    X_bspl = BSpline.design_matrix(x, t, 3)
+    X = np.zeros((5, n))
+    for i in range(1, 4):
+        X[i, 2: -2] = X_bspl[i: i - 4, 3: -3][np.diag_indices(n - 4)]
+    X[1, 1] = X_bspl[0, 0]
+    X[2, :2] = ((x[2] + x[1] - 2 * x[0]) * X_bspl[0, 0], X_bspl[1, 1] + X_bspl[1, 2])
+    X[3, :2] = ((x[2] - x[0]) * X_bspl[1, 1], X_bspl[2, 2])
+    X[1, -2:] = (X_bspl[-3, -3], (x[-1] - x[-3]) * X_bspl[-2, -2])
+    X[2, -2:] = (X_bspl[-2, -3] + X_bspl[-2, -2], (2 * x[-1] - x[-2] - x[-3]) * X_bspl[-1, -1])
+    X[3, -2] = X_bspl[-1, -1]
+    wE = np.zeros((5, n))
+    wE[2:, 0] = _divided_diff_coeffs(x[:3]) / w[:3]
+    wE[1:, 1] = _divided_diff_coeffs(x[:4]) / w[:4]
+    xw, ww = sliding_window_view(x, 5), sliding_window_view(w, 5)  # window j-2..j+2 for j = 2..n-3
+    wE[:, 2:n - 2] = ((x[4:] - x[:-4])[:, None] * _divided_diff_coeffs(xw) / ww).T
+    wE[:-1, -2] = -_divided_diff_coeffs(x[-4:]) / w[-4:]
+    wE[:-2, -1] = _divided_diff_coeffs(x[-3:]) / w[-3:]
+    wE *= 6
+    if lam < 0.0:
+        raise ValueError("Regularization parameter should be non-negative")
+    if _system:  # the banded system (5, n) and the knots, for SplineInfluence
+        return X + lam * wE, t
+    c = solve_banded((2, 2), X + lam * wE, y)
+    c = c.reshape((c.shape[0], *y_shape1))
+    c0, c1 = c[0:1, ...], c[1:2, ...]
+    cm0, cm1 = c[-1:-2:-1, ...], c[-2:-3:-1, ...]
+    c_ = np.r_[c0 * (t[5] + t[4] - 2 * t[3]) + c1,
+               c0 * (t[5] - t[3]) + c1,
+               c[1: -1, ...],
+               cm0 * (t[-4] - t[-6]) + cm1,
+               cm0 * (2 * t[-4] - t[-5] - t[-6]) + cm1]
+    return BSpline.construct_fast(np.asarray(t), np.asarray(c_), 3, axis=0)
+
+
+class SplineInfluence:
+    """Rows of a smoothing spline's influence matrix (d^order fit / d y at given points) from its
+    banded system, without the n x n operator: G = B_d(x) T M^-1, B_d the B-spline basis (of the
+    derivative), T natural -> B-spline coefficients, M the banded (5-diagonal) system; G^T comes
+    from one banded solve with M^T per block of rows. Memory rows x n, time ~n per row."""
+
+    def __init__(self, x, w, lam):
+        import scipy.sparse as sp
+
+        ab, t = make_smoothing_spline(x, np.zeros(len(x)), w, lam=lam, _system=True)
+        n = len(x)
+        abT = np.zeros_like(ab)  # band storage of M^T: abT[r, j] = ab[4 - r, j + r - 2]
+        for r in range(5):
+            sh = r - 2
+            lo, hi = max(0, -sh), min(n, n - sh)
+            abT[r, lo:hi] = ab[4 - r, lo + sh:hi + sh]
+        self.abT, self.t, self.n, self.x = abT, t, n, np.asarray(x, float)
+        rows, cols, vals = [], [], []
+
+        def put(i, j, v):
+            rows.append(i), cols.append(j), vals.append(v)
+
+        put(0, 0, t[5] + t[4] - 2 * t[3]), put(0, 1, 1.0)
+        put(1, 0, t[5] - t[3]), put(1, 1, 1.0)
+        for j in range(1, n - 1):
+            put(j + 1, j, 1.0)
+        put(n, n - 1, t[-4] - t[-6]), put(n, n - 2, 1.0)
+        put(n + 1, n - 1, 2 * t[-4] - t[-5] - t[-6]), put(n + 1, n - 2, 1.0)
+        self.T = sp.csr_array((vals, (rows, cols)), shape=(n + 2, n))
+
+    def basis(self, xx, order):
+        """Sparse (len(xx), n + 2): the order-th derivative of each cubic B-spline at xx."""
+        import scipy.sparse as sp
+        from scipy.interpolate import BSpline
+
+        t, k, D = self.t, 3, None
+        for _ in range(order):  # d/dx sum c_i B_i,k = sum k (c_(i+1) - c_i) / (t_(i+k+1) - t_(i+1)) B_i,k-1
+            m = len(t) - k - 1
+            den = t[k + 1:k + m] - t[1:m]
+            a = np.where(den > 0, k / np.where(den > 0, den, 1.0), 0.0)
+            Dk = sp.diags_array([-a, a], offsets=[0, 1], shape=(m - 1, m))
+            D = Dk if D is None else Dk @ D
+            t, k = t[1:-1], k - 1
+        B = BSpline.design_matrix(np.asarray(xx, float), t, k, extrapolate=True)
+        return B if D is None else B @ D
+
+    def rows(self, xx, order=0):
+        from scipy.linalg import solve_banded
+
+        R = (self.basis(xx, order) @ self.T).toarray()  # (len(xx), n) in the natural-spline basis
+        return solve_banded((2, 2), self.abT, R.T).T
+
+    def trace(self, block=256):
+        """Trace of the (order 0) influence at the data points: the effective degrees of freedom."""
+        x = self.x
+        return float(sum(np.trace(self.rows(x[i:i + block])[:, i:i + block]) for i in range(0, len(x), block)))
+
+
 def fit_spline(t, y, w, lam_rel, domain=None) -> Fit:
     """Cubic smoothing spline with penalty lam = lam_rel * n on the domain scaled to [0, 1]."""
-    from scipy.interpolate import make_smoothing_spline
-
     t0, t1 = _domain(t, domain)
     L = t1 - t0
     u = (t - t0) / L
@@ -125,6 +257,10 @@ def fit_spline(t, y, w, lam_rel, domain=None) -> Fit:
         return (spl.derivative(order) if order else spl)((tt - t0) / L) / L**order
 
     def G(tt, order):
+        if len(t) > DENSE_MAX_SAMPLES:  # a long track: influence rows from the banded system
+            if "op" not in cache:
+                cache["op"] = SplineInfluence(u, wn, lam)
+            return cache["op"].rows((tt - t0) / L, order) / L**order
         if "I" not in cache:
             cache["I"] = make_smoothing_spline(u, np.eye(len(t)), wn, lam=lam)
         sI = cache["I"]
@@ -133,10 +269,15 @@ def fit_spline(t, y, w, lam_rel, domain=None) -> Fit:
     fit = Fit("smoothing_spline", "smoothing_spline", 0.0, t, y, w,
               {"degree": 3, "lam_rel": lam_rel, "knots_s": (t0 + spl.t * L).tolist(), "coef": spl.c.tolist(),
                "domain_s": [t0, t1]}, ev, G)
+    fit.spline_cache = cache
     return fit
 
 
 def spline_edf(fit: Fit) -> float:
+    """Effective degrees of freedom of a smoothing-spline fit: the trace of its influence matrix."""
+    if len(fit.t) > DENSE_MAX_SAMPLES:
+        fit.influence(fit.t[:1], 0)  # builds the banded operator
+        return fit.spline_cache["op"].trace()
     return float(np.trace(fit.influence(fit.t, 0)))
 
 
@@ -446,28 +587,84 @@ def select(t, y, w, candidates: list[Candidate], block=0, k=5, fixed: str | None
 
 
 # --------------------------------------------------------------------------------------------
+# Up to this many samples the noise covariances are dense n x n matrices; above it (long clips)
+# they are never formed: G Sigma G^T is computed from their structure (banded Toeplitz, AR(1) and
+# exponential-kernel recursions) in blocks of rows, so memory and time grow ~linearly with the
+# samples instead of as n^2 and n^3. The two give the same numbers up to rounding; the dense path
+# is kept below the limit so the results of short clips keep their bytes.
+DENSE_MAX_SAMPLES = 600
+_ROW_BLOCK = 256
+
+
 class Noise:
     """Noise covariance of a coordinate's samples under two serial-correlation models; the
     standard deviation of a linear functional is the larger of the two (conservative)."""
 
-    def __init__(self, sigmas, R_hac, rho1, info):
-        self.sig, self.R_hac, self.rho1, self.info = sigmas, R_hac, rho1, info
-        n = len(sigmas)
-        idx = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
-        self.S_hac = R_hac * np.outer(sigmas, sigmas)
-        self.S_ar1 = (rho1**idx) * np.outer(sigmas, sigmas)
+    def __init__(self, sigmas, rho, rho1, info):
+        """sigmas per sample; rho: the tapered autocorrelation per lag (length n, 0 beyond the
+        HAC lags); rho1: the AR(1) coefficient."""
+        self.sig, self.rho, self.rho1, self.info = np.asarray(sigmas, float), np.asarray(rho, float), rho1, info
+        n = len(self.sig)
+        self.dense = n <= DENSE_MAX_SAMPLES
         self.S_slow = None
+        self._slow = []  # structured: (J, t, correlation time) terms of the slow tracking error
+        if self.dense:
+            idx = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+            self.S_hac = self.rho[idx] * np.outer(self.sig, self.sig)
+            self.S_ar1 = (rho1**idx) * np.outer(self.sig, self.sig)
 
-    def add_slow(self, S):
-        """Add the covariance of a slowly varying tracking error that fits absorb (not seen in residuals)."""
-        self.S_slow = S if self.S_slow is None else self.S_slow + S
+    def add_slow(self, J, scale, t, tau_s):
+        """Add the covariance of a slowly varying tracking error that fits absorb (not seen in
+        residuals): (J J^T) * exp(-|t_i - t_j| / tau_s) * scale^2, J the per-sample sensitivity."""
+        J, t = np.asarray(J, float), np.asarray(t, float)
+        if self.dense:
+            K = np.exp(-np.abs(np.subtract.outer(t, t)) / tau_s)
+            S = np.outer(J, J) * K * scale**2
+            self.S_slow = S if self.S_slow is None else self.S_slow + S
+        else:
+            self._slow.append((J * scale, t, float(tau_s)))
+
+    def _quad(self, G):
+        """(HAC, AR(1), slow) quadratic forms diag(G S G^T) without forming S (rows in blocks)."""
+        from scipy.signal import lfilter
+
+        lags = np.flatnonzero(self.rho[1:]) + 1
+        out = []
+        for i in range(0, len(G), _ROW_BLOCK):
+            H = G[i:i + _ROW_BLOCK] * self.sig[None, :]
+            hh = np.einsum("ij,ij->i", H, H)
+            hac = self.rho[0] * hh
+            for lag in lags:
+                hac = hac + 2.0 * self.rho[lag] * np.einsum("ij,ij->i", H[:, :-lag], H[:, lag:])
+            f = lfilter([1.0], [1.0, -self.rho1], H, axis=1)  # f_j = h_j + rho1 f_(j-1)
+            ar1 = 2.0 * np.einsum("ij,ij->i", H, f) - hh
+            slow = np.zeros(len(H))
+            for J, t, tau in self._slow:
+                Hs = G[i:i + _ROW_BLOCK] * J[None, :]
+                a = np.exp(-np.diff(t) / tau)
+                if len(a) and np.ptp(a) <= 1e-12 * a[0]:  # evenly spaced: one constant-coefficient filter
+                    f = lfilter([1.0], [1.0, -a[0]], Hs, axis=1)
+                    q = np.einsum("ij,ij->i", Hs, f)
+                else:
+                    acc = Hs[:, 0].copy()
+                    q = Hs[:, 0] * acc
+                    for j in range(1, Hs.shape[1]):  # f_j = h_j + exp(-(t_j - t_(j-1)) / tau) f_(j-1)
+                        acc = Hs[:, j] + a[j - 1] * acc
+                        q += Hs[:, j] * acc
+                slow += 2.0 * q - np.einsum("ij,ij->i", Hs, Hs)
+            out.append((hac, ar1, slow))
+        return [np.sqrt(np.clip(np.concatenate([o[k] for o in out]), 0, None)) for k in range(3)]
 
     def std(self, G, parts=False):
         """Standard deviation of G @ y: the residual-based part expanded by t(0.975, dof)/1.96 for the
         estimated noise level, in quadrature with the slow tracking error when given."""
         G = np.atleast_2d(G)
-        a = np.maximum(linear_std(G, self.S_hac), linear_std(G, self.S_ar1)) * self.info["t_factor"]
-        b = linear_std(G, self.S_slow) if self.S_slow is not None else np.zeros_like(a)
+        if self.dense:
+            a = np.maximum(linear_std(G, self.S_hac), linear_std(G, self.S_ar1)) * self.info["t_factor"]
+            b = linear_std(G, self.S_slow) if self.S_slow is not None else np.zeros_like(a)
+        else:
+            hac, ar1, b = self._quad(G)
+            a = np.maximum(hac, ar1) * self.info["t_factor"]
         return (a, b) if parts else np.hypot(a, b)
 
 
@@ -501,7 +698,6 @@ def noise_covariance(fit: Fit, track_sigma=None, lags=0) -> Noise:
     taper = 1.0 - np.arange(L + 1) / (L + 1)
     rho = np.zeros(n)
     rho[: L + 1] = acf_c * taper
-    idx = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
     r1 = float(np.clip(acf[1], 0.0, 0.95)) if L >= 1 else 0.0
     # residual autocorrelation is biased low (Marriott & Pope 1954; fitted parameters absorb more)
     rho1 = float(min(0.95, r1 + (1 + 3 * r1 + fit.n_params) / n))
@@ -517,7 +713,7 @@ def noise_covariance(fit: Fit, track_sigma=None, lags=0) -> Noise:
                      "std scaled by t(0.975, effective dof) / 1.96"}
     if chi2 is not None:
         info["reduced_chi2"] = chi2
-    return Noise(sig, rho[idx], rho1, info)
+    return Noise(sig, rho, rho1, info)
 
 
 def linear_std(G, Sigma):

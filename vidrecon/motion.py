@@ -359,7 +359,14 @@ def _check_points(case, geo, tr, ref, mx, mz, mp, t0):
     return out
 
 
+MAX_TABLE_ROWS = 10_000_000  # vehicle_motion.csv: more rows than this is a time base gone wrong, not a clip
+
+
 def _motion_table(mx, mz, mp, t, step):
+    rows = (t[-1] - t[0]) / step if step > 0 else np.inf
+    if not rows <= MAX_TABLE_ROWS:
+        raise VidreconError(f"vehicle_motion.csv: {t[-1] - t[0]:.4g} s at table_step_s {step:g} would be {rows:.3g} "
+                            f"rows (more than {MAX_TABLE_ROWS}): check the case's fps and table_step_s")
     ts = np.arange(t[0], t[-1] + 1e-12, step)
     x = mx.fit(ts)
     z = mz.fit(ts)
@@ -425,7 +432,12 @@ def _gravity(geo, n, d, conf, timing):
     if ratio > 0:
         res["implied_fps_if_scale_right"] = fps / np.sqrt(ratio)
         res["implied_scale_factor_if_fps_right"] = 1.0 / ratio
-    if flagged:
+    if flagged and ratio <= 0:  # no frame rate or scale makes a body fall upwards (or not at all)
+        msg = (f"gravity check failed for '{n}': g_measured = {g:.4g} m/s^2 = {ratio:.4g} x {g0:g} (95% [{lo:.4g}, "
+               f"{hi:.4g}]): the body does not accelerate downwards; no time base or scale explains it (not in free "
+               "flight, or tracked on the wrong plane?)")
+        res["message"] = msg
+    elif flagged:
         msg = (f"gravity check failed for '{n}': g_measured = {g:.4g} m/s^2 = {ratio:.4g} x {g0:g} (95% [{lo:.4g}, "
                f"{hi:.4g}]). Time base or scale is wrong: with the scale right the true frame rate is "
                f"{fps / np.sqrt(ratio):.4g} fps (timestamps used: {fps:.4g} fps) -- set \"fps\" in the case; with the "

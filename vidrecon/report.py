@@ -22,9 +22,22 @@ from vidrecon.video import open_video, write_video
 
 SHIFT = 4  # cv2 drawing with 1/16 px precision
 # overlay.mp4 encoding: x264 preset, and a cap on the memory of its lookahead (MiB; medium's 40
-# frames fit up to 1280x720, 1920x1080 gets 19): a 1080p run stays under ~600 MiB (docs/performance.md)
-OVERLAY_PRESET = "medium"
+# frames fit up to 1280x720). "auto": medium for frames up to OVERLAY_MEDIUM_MAX_PX (1280x720, the
+# bundled samples' size: their overlay keeps its bytes), veryfast for larger ones -- x264 costs
+# ~60 ms per 1920x1080 frame at medium, ~25 ms at veryfast (one thread; the file is no larger at
+# crf 20), and its lookahead (10 frames) and single reference frame need less memory
+# (docs/performance.md).
+OVERLAY_PRESET = "auto"
+OVERLAY_MEDIUM_MAX_PX = 1280 * 720
+OVERLAY_LARGE_PRESET = "veryfast"
 OVERLAY_LOOKAHEAD_MB = 140
+
+
+def overlay_preset(width: int, height: int, preset: str = OVERLAY_PRESET) -> str:
+    """The x264 preset of overlay.mp4 for frames of width x height px ("auto": see OVERLAY_PRESET)."""
+    if preset != "auto":
+        return preset
+    return "medium" if width * height <= OVERLAY_MEDIUM_MAX_PX else OVERLAY_LARGE_PRESET
 
 
 def _fits(motion):
@@ -91,7 +104,8 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
 
     with atomic_path(path) as tmp:
         write_video(tmp, drawn(), fps_out or min(video.fps, 50.0), crf=20,
-                    metadata={"comment": comment} if comment else None, preset=preset, lookahead_mb=lookahead_mb)
+                    metadata={"comment": comment} if comment else None, preset=overlay_preset(*video.size, preset),
+                    lookahead_mb=lookahead_mb)
     return path
 
 

@@ -11,6 +11,18 @@ kept and hidden gaps are re-timed. A track broken by such frames (the tracker's 
 prediction fails across them) is tracked again on the de-duplicated frames with a search window
 wide enough for a doubled step.
 
+A repeated frame is told from a vehicle that stops by how abrupt it is: a duplicate is one (or
+`MAX_DUP_RUN`) frame(s) without motion between frames that move at the local pace on both sides
+(`FLANK` x the local median); a vehicle slowing to a stop, standing, or turning back slows down
+over several frames first, which no real vehicle can do within one frame interval. Re-timing
+from the displacement is only done where the local motion per frame is at least `min_step_px`
+(below it a drop cannot be told from tracking noise: those gaps keep their timestamps), the local
+step per frame comes from a smooth fit of the distance where that fit follows the data and from
+the running median of the steps where it does not (a vehicle going back and forth), and no gap
+is re-timed by more than `MAX_MISSING_PER_GAP` missing frames (a larger multiple is reported as
+irregular and keeps its timestamps), so the re-timed clock stays within a bounded factor of the
+recorded one.
+
 Shared by the motion and speed stages (`prepare_timing`); times in s, positions in px and m.
 """
 from __future__ import annotations
@@ -47,12 +59,46 @@ def image_differences(frames, uv_by_frame, margin=40):
     return d
 
 
+MAX_DUP_RUN = 2  # at most this many repeated frames in a row (a longer still run is the scene standing still)
+FLANK = 0.5  # the frames either side of a repeated one move at least this x the local median
+MAX_MISSING_PER_GAP = 10  # a gap re-timed by more missing frames than this is irregular, not re-timed
+
+
+def _runs(ks):
+    """Sorted indices grouped into runs of consecutive ones."""
+    runs = []
+    for k in ks:
+        if runs and k == runs[-1][-1] + 1:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    return runs
+
+
+def abrupt_runs(low, pace, limit=FLANK, max_run=MAX_DUP_RUN):
+    """Indices k of `low` (sorted) that are a repeated-frame candidate: in a run of at most
+    `max_run` consecutive candidates whose neighbours just outside the run both move at
+    `limit` x the local pace or more (`pace(j)` gives the neighbour's ratio to the local pace, nan
+    when unknown; a run at the end of the data needs its one known neighbour)."""
+    out = []
+    for r in _runs(low):
+        if len(r) > max_run:
+            continue
+        flanks = [pace(r[0] - 1), pace(r[-1] + 1)]
+        known = [f for f in flanks if np.isfinite(f)]
+        if known and all(f >= limit for f in known):
+            out += r
+    return out
+
+
 def detect_duplicates(d, ratio=0.25, window=5, floor=0.05):
     """Frames k whose difference to frame k-1 is below ratio x the local median (k-window..k+window,
-    k excluded) -- near-identical images amid motion. A static scene (local median below `floor`
-    grey levels) is never flagged."""
+    k excluded) -- near-identical images amid motion -- and abruptly so (`abrupt_runs`: at most
+    MAX_DUP_RUN such frames in a row, the frames either side differing from their predecessors by
+    at least FLANK x the local median; a vehicle slowing to a stop or turning back is not a
+    repeated frame). A static scene (local median below `floor` grey levels) is never flagged."""
     n = len(d)
-    out = []
+    low, meds = [], {}
     for k in range(1, n):
         if not np.isfinite(d[k]):
             continue
@@ -61,7 +107,12 @@ def detect_duplicates(d, ratio=0.25, window=5, floor=0.05):
             continue
         med = float(np.median(nb))
         if med > floor and d[k] < ratio * med:
-            out.append(k)
+            low.append(k)
+            meds[k] = med
+    out = []
+    for r in _runs(low):  # each run judged against its own local median
+        med = float(np.median([meds[k] for k in r]))
+        out += abrupt_runs(r, lambda j, med=med: d[j] / med if 1 <= j < n and np.isfinite(d[j]) else np.nan)
     return out
 
 
@@ -70,21 +121,34 @@ def _running_median(x, w):
     return np.array([np.median(x[max(0, i - w): i + w + 1]) for i in range(len(x))])
 
 
-def retime_samples(s, stamps, dt_n, tol=0.3, iterations=3):
+def retime_samples(s, stamps, dt_n, tol=0.3, iterations=3, tested=None):
     """Re-time samples of a track from their displacements.
 
     s (m) along the track and stamps (s) per sample (duplicates removed), dt_n the nominal frame
-    interval. Returns (t_new, slots per gap, multiples per gap (float), events) where events lists
-    the gaps whose slot count differs from the timestamps or is not near an integer multiple."""
+    interval; `tested` (bool per gap, default all) marks the gaps whose motion is large enough to
+    count frame intervals in (the others keep their timestamp slots). Returns (t_new, slots per
+    gap, multiples per gap (float), events) where events lists the gaps whose slot count differs
+    from the timestamps or is not near an integer multiple. A gap without motion (0 slots: a
+    repeated frame) is only one when it is abrupt (`abrupt_runs`: its multiple is within `tol` of
+    0 and the gaps either side are whole steps, 1 - tol or more); a stop keeps its timestamps.
+    A multiple above the timestamp slots + MAX_MISSING_PER_GAP is irregular, not re-timed."""
     s, stamps = np.asarray(s, float), np.asarray(stamps, float)
     ds, dtau = np.abs(np.diff(s)), np.diff(stamps)
     n_st = np.maximum(np.rint(dtau / dt_n).astype(int), 1)
-    step = _running_median(ds / n_st, 4)
+    tested = np.ones(len(ds), bool) if tested is None else np.asarray(tested, bool)
+    step = step_local = _running_median(ds / n_st, 4)
     slots = n_st.copy()
     m = ds / np.maximum(step, 1e-12)
     for _ in range(iterations):
         m = ds / np.maximum(step, 1e-12)
-        slots = np.maximum(np.rint(m).astype(int), 0)
+        slots = np.maximum(np.rint(np.minimum(m, 1e9)).astype(int), 0)
+        keep_st = ~tested | (m > n_st + MAX_MISSING_PER_GAP + tol)
+        zero = np.flatnonzero((slots == 0) & ~keep_st)
+        # a repeated frame: no motion (within tol) between gaps of whole steps (1 - tol or more)
+        dup = set(abrupt_runs([i for i in zero if m[i] <= tol],
+                              lambda j: m[j] if 0 <= j < len(m) and not keep_st[j] else np.nan, 1.0 - tol))
+        keep_st[[i for i in zero if i not in dup]] = True  # motion stopped, not a repeated frame
+        slots[keep_st] = n_st[keep_st]
         # local step per slot from a smooth fit of s against the slot count
         k = np.concatenate([[0], np.cumsum(slots)]).astype(float)
         keep = np.concatenate([[True], slots > 0])
@@ -95,9 +159,16 @@ def retime_samples(s, stamps, dt_n, tol=0.3, iterations=3):
             P = Polynomial.fit(k[keep], np.sign(s[-1] - s[0]) * s[keep], deg)
             mid = 0.5 * (k[:-1] + k[1:])
             step = np.abs(P.deriv()(mid))
+            # where the smooth fit does not follow the local steps (e.g. motion back and forth) within
+            # half the tolerance, the running median of the steps is the local step
+            off = ~(np.abs(step - step_local) <= 0.5 * tol * step_local)
+            if off.any():
+                step = np.where(off, step_local, step)
     t = np.concatenate([[stamps[0]], stamps[0] + np.cumsum(dtau + (slots - n_st) * dt_n)])
     events = []
     for i in range(len(ds)):
+        if not tested[i]:
+            continue
         frac = abs(m[i] - slots[i])
         if slots[i] != n_st[i] or frac > tol:
             events.append({"gap": i, "multiple": float(m[i]), "slots": int(slots[i]), "timestamp_slots": int(n_st[i]),
@@ -243,7 +314,13 @@ def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
             report["drop_test"] = (f"skipped: {ref} moves {px_step:.2f} px per frame (< min_step_px "
                                    f"{conf['min_step_px']})")
             break
-        t_new, slots, mult, events = retime_samples(s, stamps[fr], dt_n, conf["drop_tolerance"])
+        # a gap is tested where the point moves min_step_px or more per frame interval locally
+        n_st_px = np.maximum(np.rint(np.diff(stamps[fr]) / dt_n), 1)
+        local_px = _running_median(np.linalg.norm(np.diff(uv, axis=0), axis=1) / n_st_px, 2)
+        tested = local_px >= conf["min_step_px"]
+        if not tested.all():
+            report["drop_test_untested_gaps"] = int((~tested).sum())
+        t_new, slots, mult, events = retime_samples(s, stamps[fr], dt_n, conf["drop_tolerance"], tested=tested)
         still = [int(fr[e["gap"] + 1]) for e in events if e["slots"] == 0]
         if still:
             dups = sorted(set(dups) | set(still))

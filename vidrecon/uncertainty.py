@@ -17,9 +17,11 @@ World frame: X along travel, Z up, Y lateral, metres; t in s.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
-from vidrecon.curves import Z95, curve_doc, model_spread, noise_covariance, select
+from vidrecon.curves import DENSE_MAX_SAMPLES, Z95, curve_doc, model_spread, noise_covariance, select
 from vidrecon.errors import VidreconError
 
 
@@ -117,9 +119,19 @@ class Geometry:
     def is_texture(self, name):
         return self.kinds.get(name, "texture") not in ("quadrant", "circle", "blob")  # those have a centre model
 
+    @property
+    def long(self):
+        """A long track (more samples than DENSE_MAX_SAMPLES): draws are computed when read."""
+        return max((len(d["frame"]) for d in self.tr.values()), default=0) > DENSE_MAX_SAMPLES
+
     def draws(self, source):
-        """List of {name: world (n,3)} for source calibration | jackknife | pick | plane."""
+        """List of {name: world (n,3)} for source calibration | jackknife | pick | plane. For a
+        long track each draw is a mapping that back-projects a point when it is read (the same
+        numbers; memory does not hold every point's world track in every draw)."""
         if source in self._cache:
+            return self._cache[source]
+        if self.long:
+            self._cache[source] = self._lazy_draws(source)
             return self._cache[source]
         names = list(self.nominal())
         out = []
@@ -170,6 +182,50 @@ class Geometry:
         self._cache[source] = out
         return out
 
+    def _lazy_draws(self, source):
+        """draws(source) as _Draw mappings: the same random numbers, drawn in the same order."""
+        names = list(self.nominal())
+        if source == "calibration":
+            return [_Draw(self, {n: ("cam", c) for n in names}) for c in self.cams]
+        if source == "jackknife":
+            return [_Draw(self, {n: ("cam", c) for n in names}) for c in jackknife_cameras(self.calib)]
+        out = []
+        if source == "pick":
+            sigs = {n: float(self.conf["pick_sigma_px"]) if self.is_texture(n)
+                    else float(self.conf.get("centre_sigma_px", 0.0)) if self.kinds.get(n) in ("circle", "blob")
+                    else 0.0 for n in names}
+            tex = [n for n in names if sigs[n] > 0]
+            if tex:
+                rng = np.random.default_rng(self.seed + 1)
+                R = self.cam.R
+                f = 0.5 * (self.cam.fx + self.cam.fy)
+                for _ in range(self.n_mc):
+                    how = {}
+                    for n in tex:
+                        W = self.nominal()[n]
+                        tp = self.case.track_point(n)
+                        fr = self.tr[n]["frame"]
+                        i = int(np.argmin(np.abs(fr - tp.frame)))
+                        depth = float(self.cam.depth(W[i][None])[0])
+                        du, dv = rng.normal(0.0, sigs[n], 2)
+                        how[n] = ("offset", depth / f * (du * R[0] + dv * R[1]))
+                    out.append(_Draw(self, how))
+        elif source == "plane":
+            sig = float(self.conf["plane_sigma_m"])
+            if sig > 0:
+                rng = np.random.default_rng(self.seed + 2)
+                keys = {}
+                for n in names:
+                    keys.setdefault(tuple(np.round(self.plane(n), 9)), []).append(n)
+                for _ in range(self.n_mc):
+                    how = {}
+                    for _, ns in keys.items():
+                        sh = rng.normal(0.0, sig)
+                        for n in ns:
+                            how[n] = ("shift", sh)
+                    out.append(_Draw(self, how))
+        return out
+
     def pixel_jacobians(self, extract, names, h=1e-3):
         """d quantity / d(u or v) of each named point, per sample: one array per (point, axis)."""
         nom = self.nominal()
@@ -205,6 +261,30 @@ class Geometry:
         return sig if np.all(sig > 0) else None
 
 
+class _Draw(Mapping):
+    """One Monte Carlo draw of every point's world track, back-projected when read (not kept)."""
+
+    def __init__(self, geo, how):
+        self.geo, self.how = geo, how
+
+    def __getitem__(self, name):
+        g = self.geo
+        kind, v = self.how.get(name, ("nominal", None))
+        if kind == "cam":
+            return g.world(name, cam=v)
+        if kind == "offset":
+            return g.world(name, uv=g.cam.project(g.nominal()[name] + v))
+        if kind == "shift":
+            return g.world(name, plane_shift=v)
+        return g.nominal()[name]
+
+    def __iter__(self):
+        return iter(self.geo.nominal())
+
+    def __len__(self):
+        return len(self.geo.nominal())
+
+
 class Measured:
     """A coordinate y(t) = extract(world tracks), fitted with model selection."""
 
@@ -225,9 +305,8 @@ class Measured:
         sb, tau = float(conf["track_bias_px"]), float(conf["track_bias_frames"])
         if sb > 0 and tau > 0 and len(self.t) > 1:
             dt = float(np.median(np.diff(self.t)))
-            K = np.exp(-np.abs(np.subtract.outer(self.t, self.t)) / (tau * dt))
             for J in geo.pixel_jacobians(extract, names):
-                self.noise.add_slow(np.outer(J, J) * K * sb**2)
+                self.noise.add_slow(J, sb, self.t, tau * dt)
             self.noise_info["slow_tracking_error"] = {"sigma_px": sb, "correlation_frames": tau,
                                                       "model": "exponential (Ornstein-Uhlenbeck) per point and image "
                                                                "axis"}
@@ -242,25 +321,40 @@ class Measured:
         for src in ("calibration", "pick", "plane"):
             ds = self.geo.draws(src)
             if len(ds) > 1:
-                Q = np.array([G @ self.extract(d) for d in ds])
+                Q = self._propagate(G, src, ds)
                 comp[src] = Q.std(axis=0) * (tf if src == "calibration" else 1.0)
             else:
                 comp[src] = np.zeros_like(q)
         jk = self.geo.draws("jackknife")
         if len(jk) > 2:  # the calibration part is the larger of the covariance and the jackknife estimate
-            Q = np.array([G @ self.extract(d) for d in jk])
+            Q = self._propagate(G, "jackknife", jk)
             self.jackknife_std = np.sqrt((len(jk) - 1) * Q.var(axis=0))
             comp["calibration"] = np.maximum(comp["calibration"], self.jackknife_std)
         comp["model_selection"] = model_spread(self.sel, t_eval, order)
         total = np.sqrt(sum(c**2 for c in comp.values()))
         return q, total, comp
 
+    def _propagate(self, G, src, ds):
+        """G @ (the quantity in each draw), one row per draw. A long track (the noise model's
+        structured path) keeps the draws' quantities as one matrix and multiplies once."""
+        if self.noise.dense:
+            return np.array([G @ self.extract(d) for d in ds])
+        cache = self.__dict__.setdefault("_draw_values", {})
+        if src not in cache:
+            cache[src] = np.column_stack([self.extract(d) for d in ds])
+        return (G @ cache[src]).T
+
     def curve_doc(self, unit, scale=1.0, shift=0.0):
         return curve_doc(self.fit, unit, scale, shift, self.sel, self.noise_info)
 
 
 def derivative_series(m: Measured, frames, t, order=1):
-    q, tot, comp = m.std_components(t, order)
+    t = np.asarray(t, float)
+    if len(t) <= DENSE_MAX_SAMPLES:
+        q, tot, comp = m.std_components(t, order)
+    else:  # a long track: the influence matrix a block of rows at a time (memory linear in the samples)
+        parts = [m.std_components(t[i:i + 256], order) for i in range(0, len(t), 256)]
+        q, tot = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     return {"frame": [int(f) for f in frames], "t_s": [float(x) for x in t], "value": q.tolist(),
             "ci95_lo": (q - Z95 * tot).tolist(), "ci95_hi": (q + Z95 * tot).tolist(), "std": tot.tolist()}
 

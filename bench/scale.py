@@ -14,8 +14,8 @@ resolution and cached in --work (1280x720 at f = 1100 px, 1920x1080 at f = 1650 
 
 Per clip, side by side in this run (the machine may be shared: compare ratios, not seconds):
   run    `python -m vidrecon run case.json` in a child process: wall time, and peak memory =
-         the highest sum of VmRSS over the process and its children (polled every 20 ms;
-         ru_maxrss of the child from wait4 agrees within the polling error);
+         the highest sum of VmRSS over the process and its children (polled every 20 ms), with
+         the kernel's VmHWM (high-water mark) of the largest process beside it (no polling error);
   plain  a plain OpenCV loop in a child process: cv2.VideoCapture decode, grey, per point
          calcOpticalFlowPyrLK from the previous frame plus an NCC re-centring on the first
          template (what a short script would do; no repeats, intervals, MCAP or overlay).
@@ -23,6 +23,9 @@ Printed: wall s, ms/frame and its ratio to the 100-frame clip's, peak MiB and it
 100-frame clip's, run/plain wall ratio, the run's stage times, and the tracking error of the
 vehicle markers against truth (RMS px), so a fast run that tracks badly shows.
 Results also go to --work/results.json (with --keep, added to the clips measured before).
+Figures measured with it, and what they mean for issue 15's targets: docs/performance.md.
+The case runs with default settings (re-timing on: the turns of the back-and-forth motion are
+stops, not duplicated frames; vidrecon/timing.py).
 """
 from __future__ import annotations
 
@@ -163,14 +166,16 @@ def make_clip(period_dir: Path, n: int, work: Path) -> Path:
 
 # --- measuring a child process -----------------------------------------------------------------
 def _rss_tree_kb(pid):
-    """Sum of VmRSS (kB) of pid and all its descendants."""
-    total, todo = 0, [pid]
+    """(sum of VmRSS, largest VmHWM) in kB over pid and all its descendants."""
+    total, hwm, todo = 0, 0, [pid]
     while todo:
         p = todo.pop()
         try:
             with open(f"/proc/{p}/status") as fh:
                 for line in fh:
-                    if line.startswith("VmRSS:"):
+                    if line.startswith("VmHWM:"):
+                        hwm = max(hwm, int(line.split()[1]))
+                    elif line.startswith("VmRSS:"):
                         total += int(line.split()[1])
                         break
             for tid in os.listdir(f"/proc/{p}/task"):
@@ -178,16 +183,20 @@ def _rss_tree_kb(pid):
                     todo += [int(c) for c in fh.read().split()]
         except (FileNotFoundError, ProcessLookupError, PermissionError):
             continue
-    return total
+    return total, hwm
 
 
 def measure(cmd, env=None, cwd=None):
-    """Run cmd; (wall s, peak MiB of the process tree, ru_maxrss MiB, returncode, stderr text)."""
+    """Run cmd; (wall s, peak MiB of the process tree, VmHWM MiB, returncode, stderr text).
+    VmHWM is the kernel's high-water mark of the largest process's resident memory (no polling
+    error; read until the process exits). ru_maxrss from wait4 is not used: it also counts this
+    bench process's own memory at the fork before exec (Linux keeps the larger high-water mark
+    across execve), which here is the rendered clip, not the child's."""
     import threading
 
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    peak = 0
+    peak = hwm = 0
     chunks = []
     reader = threading.Thread(target=lambda: chunks.append(p.stderr.read()), daemon=True)
     reader.start()
@@ -195,12 +204,13 @@ def measure(cmd, env=None, cwd=None):
         pid, status, ru = os.wait4(p.pid, os.WNOHANG)
         if pid:
             break
-        peak = max(peak, _rss_tree_kb(p.pid))
+        rss, h = _rss_tree_kb(p.pid)
+        peak, hwm = max(peak, rss), max(hwm, h)
         time.sleep(0.02)
     wall = time.perf_counter() - t0
     reader.join(10)
     p.returncode = os.waitstatus_to_exitcode(status)
-    return wall, peak / 1024, ru.ru_maxrss / 1024, p.returncode, "".join(chunks)
+    return wall, peak / 1024, hwm / 1024, p.returncode, "".join(chunks)
 
 
 # --- the plain OpenCV loop (child) ---------------------------------------------------------------
@@ -300,13 +310,13 @@ def main(argv=None):
             if rc:
                 raise SystemExit(f"vidrecon run failed on {case}:\n{err[-3000:]}")
             rms, cover = _track_error_px(clip, pdir)
-            r = {"res": res, "frames": n, "run_s": rw, "run_peak_mib": rm, "run_maxrss_mib": rr, "plain_s": pw,
+            r = {"res": res, "frames": n, "run_s": rw, "run_peak_mib": rm, "run_hwm_mib": rr, "plain_s": pw,
                  "plain_peak_mib": pm, "stages_s": _stage_times(err), "marker_rms_px": rms, "marker_coverage": cover,
                  "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
             results[(res, n)] = r
             store.write_text(json.dumps(sorted(results.values(), key=lambda r: (r["res"], r["frames"])), indent=1))
             print(f"{res}p {n:5d} frames: run {rw:7.1f} s ({1000 * rw / n:6.1f} ms/frame), peak {rm:6.0f} MiB "
-                  f"(ru_maxrss {rr:.0f}) | plain {pw:6.1f} s, {pm:5.0f} MiB | markers {rms:.3f} px RMS, "
+                  f"(VmHWM {rr:.0f}) | plain {pw:6.1f} s, {pm:5.0f} MiB | markers {rms:.3f} px RMS, "
                   f"{100 * cover:.1f} % found", flush=True)
     results = sorted(results.values(), key=lambda r: (r["res"], r["frames"]))
     print()

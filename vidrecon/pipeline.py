@@ -125,8 +125,10 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
         opened = contextlib.nullcontext(video)
     with opened as video:
         for group in _groups(stages):
-            if video is not None and group[0] in CONCURRENT:
-                video.clear_cache()  # one sequential pass from here: the random-access cache is not needed
+            if video is not None:
+                # each stage reads its own frames: what the one before cached is dropped and the freed
+                # heap handed back (a sequential pass, log + report, needs no random-access cache at all)
+                video.clear_cache()
             if len(group) == 1 or not concurrent or video is None:
                 done = []
                 for name in group:

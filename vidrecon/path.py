@@ -19,7 +19,7 @@ class PathDistance:
 
         W0 = np.asarray(W0, float)
         c = W0.mean(0)
-        _, _, vt = np.linalg.svd(W0 - c)
+        _, _, vt = np.linalg.svd(W0 - c, full_matrices=False)  # (n, 3): no n x n U
         u = vt[0] if vt[0] @ (W0[-1] - W0[0]) >= 0 else -vt[0]
         self.u, self.v, self.origin = u, vt[1], W0[0]
         p, w = (W0 - W0[0]) @ u, (W0 - W0[0]) @ self.v

@@ -194,7 +194,7 @@ class Timing:
 
 def principal_s(P):
     c = P.mean(0)
-    _, _, vt = np.linalg.svd(P - c)
+    _, _, vt = np.linalg.svd(P - c, full_matrices=False)  # (n, 3): no n x n U
     u = vt[0] if vt[0] @ (P[-1] - P[0]) >= 0 else -vt[0]
     return (P - P[0]) @ u, u
 

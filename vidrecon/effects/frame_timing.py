@@ -30,7 +30,7 @@ NAME = "frame_timing"
 def along_track_m(W):
     """Displacement (m) of world positions W (n, 3) along their principal direction from the first."""
     c = W.mean(0)
-    _, _, vt = np.linalg.svd(W - c)
+    _, _, vt = np.linalg.svd(W - c, full_matrices=False)  # (n, 3): no n x n U
     u = vt[0] if vt[0] @ (W[-1] - W[0]) >= 0 else -vt[0]
     return (W - W[0]) @ u
 

@@ -87,7 +87,9 @@ def dublin(src: Path, out: Path):
     refs = [
         {
             "name": f"rail{int(r[4])}_{i}",
-            "world": [float(r[5]), float(r[6]), 0.0],
+            # SafeCross's ground frame is left-handed with Z up (calibrate refuses it as given: the
+            # camera would sit 7.5 m below the ground); Y negated, as calibrate's message says
+            "world": [float(r[5]), -float(r[6]), 0.0],
             "frame": int(r[1]),
             "px": [float(r[2]), float(r[3])],
         }
@@ -170,7 +172,10 @@ def boards(src: Path, out: Path, board=(9, 6), square=0.025):
             if not q.exists():
                 q.symlink_to(p.resolve())
         refs = [
-            {"name": f"c{i}", "world": objp[i].tolist(), "frame": 0, "px": c[i].tolist(), "refine": False}
+            # OpenCV's board frame has the camera on its -Z side; as a case's reference points it is
+            # given right-handed with the camera on +Z (y negated), as calibrate asks
+            {"name": f"c{i}", "world": [float(objp[i][0]), -float(objp[i][1]), 0.0], "frame": 0, "px": c[i].tolist(),
+             "refine": False}
             for i in range(len(c))
         ]
         case = {

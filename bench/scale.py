@@ -18,9 +18,12 @@ Per clip, side by side in this run (the machine may be shared: compare ratios, n
          the kernel's VmHWM (high-water mark) of the largest process beside it (no polling error);
   plain  a plain OpenCV loop in a child process: cv2.VideoCapture decode, grey, per point
          calcOpticalFlowPyrLK from the previous frame plus an NCC re-centring on the first
-         template (what a short script would do; no repeats, intervals, MCAP or overlay).
+         template (what a short script would do; no repeats, intervals, MCAP or overlay);
+  encode the overlay's encoder alone in a child process: decode every frame and encode it with
+         x264 at overlay.mp4's settings, nothing drawn (the floor the overlay sets under `run`).
 Printed: wall s, ms/frame and its ratio to the 100-frame clip's, peak MiB and its ratio to the
-100-frame clip's, run/plain wall ratio, the run's stage times, and the tracking error of the
+100-frame clip's, run/plain wall ratio, the encoder-alone time and its ratio to the plain loop's,
+the run's stage times, and the tracking error of the
 vehicle markers against truth (RMS px), so a fast run that tracks badly shows.
 Results also go to --work/results.json (with --keep, added to the clips measured before).
 Figures measured with it, and what they mean for issue 15's targets: docs/performance.md.
@@ -255,6 +258,36 @@ def plain_loop(case_path):
     return k
 
 
+# --- the overlay encoder alone (child) -------------------------------------------------------------
+def encode_loop(case_path):
+    """What writing overlay.mp4 costs at the least: decode every frame (PyAV), grey to BGR, and
+    encode it with x264 at the overlay's settings for this frame size (vidrecon.report: preset,
+    threads, crf 20, lookahead cap); nothing drawn, no MCAP. Not a pass criterion: it shows the
+    floor under `run` that the overlay alone sets, beside the plain loop."""
+    import av
+    import cv2
+
+    from vidrecon.report import OVERLAY_LOOKAHEAD_MB, overlay_preset, overlay_threads
+    from vidrecon.video import write_video
+
+    case_path = Path(case_path)
+    case = json.loads(case_path.read_text())
+
+    def frames():
+        with av.open(str(case_path.parent / case["video"])) as c:
+            st = c.streams.video[0]
+            st.thread_type = "AUTO"
+            for fr in c.decode(st):
+                yield cv2.cvtColor(fr.to_ndarray(format="gray"), cv2.COLOR_GRAY2BGR)
+
+    with av.open(str(case_path.parent / case["video"])) as c:
+        w, h = c.streams.video[0].width, c.streams.video[0].height
+    out = case_path.parent / "encode_only.mp4"
+    write_video(out, frames(), 50.0, crf=20, preset=overlay_preset(w, h), lookahead_mb=OVERLAY_LOOKAHEAD_MB,
+                threads=overlay_threads(w, h))
+    out.unlink()
+
+
 # --- the bench -----------------------------------------------------------------------------------
 def _stage_times(stderr):
     return {m.group(1): float(m.group(2)) for m in re.finditer(r"^\[(\w+)\] ([0-9.]+) s", stderr, re.MULTILINE)}
@@ -288,9 +321,13 @@ def main(argv=None):
                                                           "split over several invocations; each clip's run and plain "
                                                           "loop are still measured side by side)")
     ap.add_argument("--plain", help=argparse.SUPPRESS)  # child mode: the plain OpenCV loop on this case
+    ap.add_argument("--encode", help=argparse.SUPPRESS)  # child mode: the overlay encoder alone on this case
     a = ap.parse_args(argv)
     if a.plain:
         plain_loop(a.plain)
+        return 0
+    if a.encode:
+        encode_loop(a.encode)
         return 0
     work = Path(a.work)
     lengths = [int(x) for x in a.lengths.split(",")]
@@ -305,23 +342,28 @@ def main(argv=None):
             pw, pm, _, rc, err = measure([sys.executable, __file__, "--plain", str(case)], env)
             if rc:
                 raise SystemExit(f"plain loop failed on {case}:\n{err[-2000:]}")
+            ew, _, _, rc, err = measure([sys.executable, __file__, "--encode", str(case)], env)
+            if rc:
+                raise SystemExit(f"encode loop failed on {case}:\n{err[-2000:]}")
             cmd = [sys.executable, "-m", "vidrecon", "run", str(case), "--out", str(clip / "out")]
             rw, rm, rr, rc, err = measure(cmd, env, cwd=str(ROOT))
             if rc:
                 raise SystemExit(f"vidrecon run failed on {case}:\n{err[-3000:]}")
             rms, cover = _track_error_px(clip, pdir)
             r = {"res": res, "frames": n, "run_s": rw, "run_peak_mib": rm, "run_hwm_mib": rr, "plain_s": pw,
-                 "plain_peak_mib": pm, "stages_s": _stage_times(err), "marker_rms_px": rms, "marker_coverage": cover,
+                 "plain_peak_mib": pm, "encode_s": ew, "stages_s": _stage_times(err), "marker_rms_px": rms,
+                 "marker_coverage": cover,
                  "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
             results[(res, n)] = r
             store.write_text(json.dumps(sorted(results.values(), key=lambda r: (r["res"], r["frames"])), indent=1))
             print(f"{res}p {n:5d} frames: run {rw:7.1f} s ({1000 * rw / n:6.1f} ms/frame), peak {rm:6.0f} MiB "
-                  f"(VmHWM {rr:.0f}) | plain {pw:6.1f} s, {pm:5.0f} MiB | markers {rms:.3f} px RMS, "
+                  f"(VmHWM {rr:.0f}) | plain {pw:6.1f} s, {pm:5.0f} MiB | overlay encoder alone {ew:6.1f} s | "
+                  f"markers {rms:.3f} px RMS, "
                   f"{100 * cover:.1f} % found", flush=True)
     results = sorted(results.values(), key=lambda r: (r["res"], r["frames"]))
     print()
     hdr = (f"{'clip':>12} {'run s':>8} {'ms/frame':>9} {'x100':>6} {'peak MiB':>9} {'x100':>6} {'plain s':>8} "
-           f"{'run/plain':>9}  stages (s)")
+           f"{'run/plain':>9} {'enc s':>6} {'enc/plain':>9}  stages (s)")
     print(hdr)
     for r in results:
         base = min((b for b in results if b["res"] == r["res"]), key=lambda b: b["frames"])
@@ -329,7 +371,8 @@ def main(argv=None):
         st = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_s"].items())
         print(f"{r['res']:>5}p {r['frames']:>5} {r['run_s']:8.1f} {1000 * per:9.1f} {per / per0:6.2f} "
               f"{r['run_peak_mib']:9.0f} {r['run_peak_mib'] / base['run_peak_mib']:6.2f} {r['plain_s']:8.1f} "
-              f"{r['run_s'] / r['plain_s']:9.2f}  {st}")
+              f"{r['run_s'] / r['plain_s']:9.2f} {r.get('encode_s', float('nan')):6.1f} "
+              f"{r.get('encode_s', float('nan')) / r['plain_s']:9.2f}  {st}")
     print(f"\n-> {store}")
     return 0
 

@@ -26,10 +26,12 @@ SHIFT = 4  # cv2 drawing with 1/16 px precision
 # bundled samples' size: their overlay keeps its bytes), veryfast for larger ones -- x264 costs
 # ~60 ms per 1920x1080 frame at medium, ~25 ms at veryfast (one thread; the file is no larger at
 # crf 20), and its lookahead (10 frames) and single reference frame need less memory
-# (docs/performance.md).
+# (docs/performance.md). Larger frames are also encoded on OVERLAY_LARGE_THREADS x264 frame threads
+# (a fixed count: the same bytes on any machine; 15 instead of 25 ms a 1080p frame on two cores).
 OVERLAY_PRESET = "auto"
 OVERLAY_MEDIUM_MAX_PX = 1280 * 720
 OVERLAY_LARGE_PRESET = "veryfast"
+OVERLAY_LARGE_THREADS = 2
 OVERLAY_LOOKAHEAD_MB = 140
 
 
@@ -38,6 +40,11 @@ def overlay_preset(width: int, height: int, preset: str = OVERLAY_PRESET) -> str
     if preset != "auto":
         return preset
     return "medium" if width * height <= OVERLAY_MEDIUM_MAX_PX else OVERLAY_LARGE_PRESET
+
+
+def overlay_threads(width: int, height: int, preset: str = OVERLAY_PRESET) -> int:
+    """x264 threads of overlay.mp4 ("auto": one up to OVERLAY_MEDIUM_MAX_PX, OVERLAY_LARGE_THREADS above)."""
+    return 1 if preset != "auto" or width * height <= OVERLAY_MEDIUM_MAX_PX else OVERLAY_LARGE_THREADS
 
 
 def _fits(motion):
@@ -105,7 +112,7 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
     with atomic_path(path) as tmp:
         write_video(tmp, drawn(), fps_out or min(video.fps, 50.0), crf=20,
                     metadata={"comment": comment} if comment else None, preset=overlay_preset(*video.size, preset),
-                    lookahead_mb=lookahead_mb)
+                    lookahead_mb=lookahead_mb, threads=overlay_threads(*video.size, preset))
     return path
 
 

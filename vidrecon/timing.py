@@ -235,7 +235,20 @@ def _step_px(d):
 
 def _find_duplicates(video, d, conf):
     uvf = {int(f): (u, v) for f, u, v in zip(d["frame"], d["u"], d["v"])}
-    diffs = image_differences(video.frames, uvf, margin=int(max(40, 1.5 * _step_px(d))))
+    margin = int(max(40, 1.5 * _step_px(d)))
+    # the differences of one track are needed by motion and again by diagnose's re-runs: kept on
+    # the run's shared Video (a pass over the clip), keyed by the exact positions and margin
+    import hashlib
+
+    key = ("image_differences", margin, hashlib.sha256(np.array(
+        [(f, *uvf[f]) for f in sorted(uvf)], float).tobytes()).hexdigest())
+    memo = getattr(video, "memo", None)
+    if memo is not None and key in memo:
+        diffs = memo[key].copy()
+    else:
+        diffs = image_differences(video.frames, uvf, margin=margin)
+        if memo is not None:
+            memo[key] = diffs.copy()
     return detect_duplicates(diffs, conf["dup_ratio"])
 
 

@@ -46,6 +46,56 @@ def _trim_heap():
         pass
 
 
+# 8-bit pixel formats whose plane 0 is the luma, one byte per pixel (swscale's grey is a per-level
+# map of it: a range expansion for limited-range video, the identity for full range)
+LUMA_FORMATS = frozenset({"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "yuv440p",
+                          "yuvj440p", "yuv411p", "yuv410p", "nv12", "nv21", "gray"})
+
+
+_IDENTITY = np.arange(256, dtype=np.uint8)
+
+
+def _luma(fr) -> np.ndarray:
+    """Plane 0 of a decoded frame as an (H, W) uint8 view (no copy)."""
+    p = fr.planes[0]
+    return np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, : fr.width]
+
+
+def luma_lut(fr):
+    """The grey levels swscale's `to_ndarray(format="gray")` gives for each luma level of frames
+    like `fr` (same pixel format, range, colour space and size), as a (256,) uint8 table, or None
+    when that conversion is not a per-level map of plane 0 or does not reproduce `fr` bit for bit.
+    Found by converting a synthetic frame of the same kind whose luma runs through every level at
+    every column phase, then checked on `fr` itself."""
+    import av
+
+    name = fr.format.name
+    if name not in LUMA_FORMATS or fr.width < 16 or fr.height < 2:
+        return None
+    try:
+        syn = av.VideoFrame(fr.width, fr.height, name)
+        for attr in ("color_range", "colorspace"):
+            setattr(syn, attr, getattr(fr, attr))
+        for k, plane in enumerate(syn.planes):
+            rows, stride = plane.height, plane.line_size
+            if k == 0:
+                buf = ((np.arange(rows)[:, None] * 7 + np.arange(stride)[None, :]) % 256).astype(np.uint8)
+            else:
+                buf = np.full((rows, stride), 128, np.uint8)
+            plane.update(buf.tobytes())
+        y = _luma(syn)
+        g = syn.to_ndarray(format="gray")
+        lut = np.zeros(256, np.uint8)
+        lut[y.ravel()] = g.ravel()
+        if not np.array_equal(lut[y], g) or len(np.unique(y)) != 256:
+            return None
+        if not np.array_equal(lut[_luma(fr)], fr.to_ndarray(format="gray")):
+            return None
+        return lut
+    except (ValueError, TypeError, AttributeError, av.error.FFmpegError):
+        return None
+
+
 class Frames(Sequence):
     """Lazy, read-only sequence of a clip's frames (or of a subset of them, by frame number):
     `frames[k]` decodes on demand (cached), iteration is one sequential decode pass."""
@@ -109,6 +159,7 @@ class Video:
         self._mem = frames_in_memory
         self._tee = None  # (_Tee, consumer index) for a view made by tee()
         self._owned = False  # made by fork(): closed with its Frames
+        self.memo = {}  # results of whole-clip passes the stages of a run share (e.g. timing's image differences)
         self.frames = Frames(self)
 
     @classmethod
@@ -181,6 +232,7 @@ class Video:
         reader._n = len(self)
         v = Video(self.path, self.times_s, self.fps, self.container_fps, reader)
         v._owned = True
+        v.memo = self.memo
         return v
 
     def clear_cache(self):
@@ -335,9 +387,11 @@ def x264_lookahead(preset: str, width: int, height: int, budget_mb: float | None
 
 
 def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
-                metadata: dict | None = None, preset: str = "medium", lookahead_mb: float | None = None):
+                metadata: dict | None = None, preset: str = "medium", lookahead_mb: float | None = None,
+                threads: int = 1):
     """Encode grey or BGR uint8 frames (any iterable, consumed once: a generator streams) to H.264
-    (PyAV), deterministically (single thread).
+    (PyAV), deterministically: x264 with a fixed number of `threads` (its frame threads give the
+    same bytes on every run and machine for a given count; another count gives other bytes).
 
     `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away);
     `metadata` ({"comment": text, ...}) is written as container tags.
@@ -363,8 +417,9 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
         s = out.add_stream(codec, rate=rate)
         s.width, s.height = w, h
         s.pix_fmt = "yuv420p"
-        s.thread_count = 1
-        opts = {"crf": str(crf), "preset": preset, "threads": "1"}
+        threads = max(1, int(threads))
+        s.thread_count = threads
+        opts = {"crf": str(crf), "preset": preset, "threads": str(threads)}
         if tune:
             opts["tune"] = tune
         la = x264_lookahead(preset, w, h, lookahead_mb) if codec == "libx264" else None
@@ -402,6 +457,7 @@ class FrameReader:
         self._cache_mb = None if cache_frames else float(cache_mb)
         self._files = None
         self._container = None
+        self._luts = {}  # (format, range, colour space, size) -> luma_lut or None
         self.container_fps = None
         if self.path.is_dir():
             self._files = _image_files(self.path)
@@ -528,6 +584,23 @@ class FrameReader:
         self._pos = None
         self._floor = key_pts
 
+    def _array(self, fr, fmt):
+        """A decoded frame as an array: grey from the luma plane by swscale's own table (luma_lut;
+        the same bytes as `to_ndarray(format="gray")`: ~1.0 against 2.5 ms a 1080p frame), else by swscale."""
+        if fmt == "gray":
+            key = (fr.format.name, fr.color_range, fr.colorspace, fr.width, fr.height)
+            if key not in self._luts:
+                lut = luma_lut(fr)
+                self._luts[key] = _IDENTITY if lut is not None and np.array_equal(lut, _IDENTITY) else lut
+            lut = self._luts[key]
+            if lut is not None:
+                if lut is _IDENTITY:  # full-range luma: grey is plane 0 itself
+                    return _luma(fr).copy()
+                import cv2
+
+                return cv2.LUT(_luma(fr), lut)
+        return fr.to_ndarray(format=fmt)
+
     def read(self, k: int, fmt: str = "gray", keep: bool = True):
         """Frame k as (H, W) uint8 grey (fmt="gray") or (H, W, 3) uint8 BGR (fmt="bgr24").
         The array may be shared with other callers: do not modify it. `keep=False`: neither k
@@ -565,7 +638,7 @@ class FrameReader:
                     for fr in self._decoder:
                         self._pos += 1
                         if self._pos == k or (keep and self._pos > k - self._cache_frames):
-                            im = fr.to_ndarray(format=fmt)
+                            im = self._array(fr, fmt)
                             got = im if self._pos == k else got
                             if keep:
                                 self._remember((self._pos, fmt), im)
@@ -585,7 +658,7 @@ class FrameReader:
                         self._pos = j
                         # the frames up to k are kept: reading backwards then finds them cached
                         if j == k or (keep and j > k - self._cache_frames):
-                            im = fr.to_ndarray(format=fmt)
+                            im = self._array(fr, fmt)
                             got = im if j == k else got
                             if keep:
                                 self._remember((j, fmt), im)

@@ -1,0 +1,117 @@
+"""Grey frames from the luma plane (vidrecon.video.luma_lut): the same bytes as swscale's
+`to_ndarray(format="gray")` for every pixel format and range the reader meets, or swscale itself."""
+from fractions import Fraction
+
+import av
+import numpy as np
+import pytest
+
+from vidrecon.video import _luma, luma_lut, open_video, write_video
+
+# (codec, pixel format, container): limited and full range, 4:2:0 / 4:2:2 / 4:4:4, grey, 10 bit
+ENCODINGS = [
+    ("libx264", "yuv420p", "mp4"),
+    ("libx264", "yuv444p", "mp4"),
+    ("mjpeg", "yuvj420p", "mov"),
+    ("ffv1", "gray", "mkv"),
+    ("ffv1", "yuv422p", "mkv"),
+    ("mpeg4", "yuv420p", "avi"),
+    ("libx264", "yuv420p10le", "mp4"),
+]
+
+
+def _clip(path, codec, pix, n=6, w=70, h=46):
+    """Noise plus a ramp through every grey level, odd width (row padding in the planes)."""
+    rng = np.random.default_rng(3)
+    with av.open(str(path), "w") as out:
+        s = out.add_stream(codec, rate=Fraction(25))
+        s.width, s.height, s.pix_fmt = w, h, pix
+        if codec == "mjpeg":
+            s.options = {"qscale": "4"}
+        for i in range(n):
+            im = rng.integers(0, 256, (h, w, 3), np.uint8)
+            im[:4] = np.linspace(0, 255, w).astype(np.uint8)[None, :, None]
+            for p in s.encode(av.VideoFrame.from_ndarray(im, format="bgr24")):
+                out.mux(p)
+        for p in s.encode():
+            out.mux(p)
+    return path
+
+
+@pytest.mark.parametrize("codec,pix,ext", ENCODINGS, ids=[e[1] + "-" + e[0] for e in ENCODINGS])
+def test_grey_frames_are_swscale_bytes(tmp_path, codec, pix, ext):
+    path = _clip(tmp_path / f"c.{ext}", codec, pix)
+    with av.open(str(path)) as c:
+        ref = [fr.to_ndarray(format="gray") for fr in c.decode(c.streams.video[0])]
+    with av.open(str(path)) as c:
+        fr = next(iter(c.decode(c.streams.video[0])))
+        lut = luma_lut(fr)
+        if pix.endswith("10le"):
+            assert lut is None  # two bytes per luma sample: swscale converts
+        else:
+            assert lut is not None and np.array_equal(lut[_luma(fr)], ref[0])
+            if pix.startswith("yuvj") or pix == "gray":
+                assert np.array_equal(lut, np.arange(256))  # full range: grey is the luma
+            else:
+                assert lut[16] == 0 and lut[235] == 255  # limited range expanded
+    v = open_video(path, fps=25.0)
+    assert len(v) == len(ref)
+    for k in range(len(ref)):
+        got = v.frames[k]
+        assert got.dtype == np.uint8 and got.shape == ref[k].shape and got.flags.writeable
+        assert np.array_equal(got, ref[k]), k
+    v.close()
+
+
+def test_lut_follows_the_declared_range(tmp_path):
+    """The table is swscale's for the frame's own range: the same stream declared full range gets
+    the identity (swscale then copies the luma), and it reproduces that frame."""
+    path = _clip(tmp_path / "c.mp4", "libx264", "yuv420p")
+    with av.open(str(path)) as c:
+        fr = next(iter(c.decode(c.streams.video[0])))
+        fr.color_range = 2  # claims full range: swscale now copies the luma, the synthetic agrees
+        lut = luma_lut(fr)
+        assert lut is not None and np.array_equal(lut, np.arange(256))
+        assert np.array_equal(lut[_luma(fr)], fr.to_ndarray(format="gray"))
+
+
+def test_write_video_threads_are_reproducible(tmp_path):
+    """x264 frame threads: a fixed count gives the same bytes every time (overlay.mp4 above 720p)."""
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (96, 128, 3), np.uint8) for _ in range(30)]
+    a = write_video(tmp_path / "a.mp4", iter(frames), 25, crf=20, preset="veryfast", threads=2).read_bytes()
+    b = write_video(tmp_path / "b.mp4", iter(frames), 25, crf=20, preset="veryfast", threads=2).read_bytes()
+    assert a == b
+
+
+def test_overlay_threads():
+    from vidrecon.report import OVERLAY_LARGE_THREADS, overlay_preset, overlay_threads
+
+    assert overlay_threads(1280, 720) == 1 and overlay_preset(1280, 720) == "medium"  # the samples' bytes
+    assert overlay_threads(1920, 1080) == OVERLAY_LARGE_THREADS == 2 and overlay_preset(1920, 1080) == "veryfast"
+    assert overlay_threads(1920, 1080, "medium") == 1
+
+
+def test_image_differences_shared_by_the_stages_of_a_run(tmp_path, monkeypatch):
+    """motion and diagnose's re-runs ask for the same track's image differences: one pass over the
+    clip per track and margin on the run's shared Video, the same values every time."""
+    from vidrecon import timing
+
+    path = _clip(tmp_path / "c.mp4", "libx264", "yuv420p", n=12)
+    v = open_video(path, fps=25.0)
+    calls = []
+    real = timing.image_differences
+    monkeypatch.setattr(timing, "image_differences", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
+    d = {"frame": np.arange(12), "u": np.linspace(20, 40, 12), "v": np.full(12, 23.0)}
+    conf = {"dup_ratio": 0.25}
+    a = timing._find_duplicates(v, d, conf)
+    b = timing._find_duplicates(v, d, conf)
+    assert a == b and len(calls) == 1
+    d2 = dict(d, u=d["u"] + 0.5)  # another track: computed anew
+    timing._find_duplicates(v, d2, conf)
+    assert len(calls) == 2
+    f = v.fork()  # a second decoder of the same run shares the results
+    timing._find_duplicates(f, d, conf)
+    assert len(calls) == 2
+    f.close()
+    v.close()

@@ -73,43 +73,66 @@ class Context:
         calibration pick) and the case's `body: static` track points. {name: track dict}."""
         if "static" in self.cache:
             return self.cache["static"]
-        from vidrecon.track import track_points
-
         out = {
             f"track:{tp.name}": self.tracks[tp.name]
             for tp in self.case.track
             if tp.body == "static" and tp.name in self.tracks and len(self.tracks[tp.name]["frame"]) >= 3
         }
-        refs = [r for r in self.calib.get("reference_points", []) if r.get("used", True)]
-        frame_of = {r.name: r.frame for r in self.case.reference_points}
-        pts = [
-            {
-                "name": f"ref:{r['name']}",
-                "frame": int(frame_of.get(r["name"], 0)),
-                "px": np.asarray(r["px_used"], float),
-                "target": "auto",
-                "radius": None,
-            }
-            for r in refs
-        ]
+        pts = reference_points_to_track(self.case, self.calib)
         if pts and self.conf["track_reference_points"]:
-            tconf = stage_config("track", self.case.config)
-            tconf["progress"] = False
-            tconf["repeats"] = 1
-            try:
-                res = track_points(self.video.frames, pts, tconf)
-            except (VidreconError, ValueError) as e:
-                res = {}
-                self.cache["static_warning"] = f"tracking the reference points failed: {e}"
-            for p in pts:
-                samples = res.get(p["name"], ([], None))[0]
-                if len(samples) >= 3:
-                    fr = np.array([s.frame for s in samples])
-                    out[p["name"]] = {
-                        "frame": fr,
-                        "t": np.asarray(self.video.times_s, float)[fr],
-                        "u": np.array([s.u for s in samples]),
-                        "v": np.array([s.v for s in samples]),
-                    }
+            res = track_reference_points(self.video, pts, reference_track_conf(self.case))
+            if "error" in res:
+                self.cache["static_warning"] = f"tracking the reference points failed: {res['error']}"
+            for name, (fr, u, v) in res.get("tracks", {}).items():
+                if len(fr) >= 3:
+                    out[name] = {"frame": fr, "t": np.asarray(self.video.times_s, float)[fr], "u": u, "v": v}
         self.cache["static"] = out
         return out
+
+
+# --------------------------------------------------------------------------------------------
+# the reference points followed through the clip (static points of the diagnosis)
+# --------------------------------------------------------------------------------------------
+def reference_points_to_track(case, calib) -> list:
+    """The calibration's used reference points as track_points inputs, from their pick frames."""
+    frame_of = {r.name: r.frame for r in case.reference_points}
+    return [
+        {
+            "name": f"ref:{r['name']}",
+            "frame": int(frame_of.get(r["name"], 0)),
+            "px": np.asarray(r["px_used"], float),
+            "target": "auto",
+            "radius": None,
+        }
+        for r in calib.get("reference_points", [])
+        if r.get("used", True)
+    ]
+
+
+def reference_track_conf(case) -> dict:
+    """Tracking settings for the reference points: the case's, one run, no progress lines."""
+    tconf = stage_config("track", case.config)
+    tconf["progress"] = False
+    tconf["repeats"] = 1
+    return tconf
+
+
+def track_reference_points(video, pts, tconf) -> dict:
+    """{"tracks": {name: (frames, u, v) arrays}} of the reference points followed through `video`
+    (vidrecon.track.track_points), or {"error": why} when tracking them fails."""
+    from vidrecon.track import track_points
+
+    try:
+        res = track_points(video.frames, pts, tconf)
+    except (VidreconError, ValueError) as e:
+        return {"error": str(e)}
+    out = {}
+    for p in pts:
+        samples = res.get(p["name"], ([], None))[0]
+        out[p["name"]] = (
+            np.array([s.frame for s in samples], dtype=int),
+            np.array([s.u for s in samples], float),
+            np.array([s.v for s in samples], float),
+        )
+    return {"tracks": out}
+

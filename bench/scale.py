@@ -267,7 +267,7 @@ def encode_loop(case_path):
     import av
     import cv2
 
-    from vidrecon.report import OVERLAY_LOOKAHEAD_MB, overlay_preset, overlay_threads
+    from vidrecon.report import OVERLAY_LOOKAHEAD_MB, overlay_encoding
     from vidrecon.video import write_video
 
     case_path = Path(case_path)
@@ -281,10 +281,10 @@ def encode_loop(case_path):
                 yield cv2.cvtColor(fr.to_ndarray(format="gray"), cv2.COLOR_GRAY2BGR)
 
     with av.open(str(case_path.parent / case["video"])) as c:
-        w, h = c.streams.video[0].width, c.streams.video[0].height
+        st = c.streams.video[0]
+        w, h, n = st.width, st.height, sum(1 for pk in c.demux(st) if pk.size)
     out = case_path.parent / "encode_only.mp4"
-    write_video(out, frames(), 50.0, crf=20, preset=overlay_preset(w, h), lookahead_mb=OVERLAY_LOOKAHEAD_MB,
-                threads=overlay_threads(w, h))
+    write_video(out, frames(), 50.0, crf=20, lookahead_mb=OVERLAY_LOOKAHEAD_MB, **overlay_encoding(w, h, n))
     out.unlink()
 
 

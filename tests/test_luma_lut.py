@@ -84,12 +84,45 @@ def test_write_video_threads_are_reproducible(tmp_path):
     assert a == b
 
 
-def test_overlay_threads():
-    from vidrecon.report import OVERLAY_LARGE_THREADS, overlay_preset, overlay_threads
+def test_overlay_encoding_by_clip_size():
+    from vidrecon.report import OVERLAY_LARGE_THREADS, OVERLAY_MEDIUM_MAX_FRAMES, overlay_encoding
 
-    assert overlay_threads(1280, 720) == 1 and overlay_preset(1280, 720) == "medium"  # the samples' bytes
-    assert overlay_threads(1920, 1080) == OVERLAY_LARGE_THREADS == 2 and overlay_preset(1920, 1080) == "veryfast"
-    assert overlay_threads(1920, 1080, "medium") == 1
+    small = {"preset": "medium", "threads": 1, "convert": "swscale"}
+    large = {"preset": "veryfast", "threads": OVERLAY_LARGE_THREADS, "convert": "opencv"}
+    # the samples (1280x720, 160 and 40 frames): medium, one thread, swscale -- their overlay keeps its bytes
+    assert overlay_encoding(1280, 720, 160) == overlay_encoding(1280, 720, 40) == small
+    assert overlay_encoding(1280, 720, OVERLAY_MEDIUM_MAX_FRAMES + 1) == large  # a long 720p clip
+    assert overlay_encoding(1920, 1080, 50) == overlay_encoding(1920, 1080) == large
+    assert OVERLAY_LARGE_THREADS == 2  # fixed: the same bytes on every machine
+    assert overlay_encoding(1920, 1080, 3000, "slow") == {"preset": "slow", "threads": 1, "convert": "swscale"}
+
+
+def test_opencv_conversion_keeps_the_picture(tmp_path):
+    """convert="opencv" (large overlays): decoded back, the frames are those swscale's conversion
+    gives within a grey level or two on a smooth colour image with a drawn marker."""
+    import cv2
+
+    w, h = 128, 96
+    yy, xx = np.mgrid[0:h, 0:w]
+    frames = []
+    for i in range(8):
+        im = np.dstack([(xx * 2 + i) % 256, (yy * 2) % 256, np.full_like(xx, 90)]).astype(np.uint8)
+        cv2.circle(im, (w // 2, h // 2), 10, (60, 230, 60), 1, cv2.LINE_AA)
+        frames.append(im)
+    a = write_video(tmp_path / "a.mp4", iter(frames), 25, crf=0, preset="veryfast", convert="opencv")
+    b = write_video(tmp_path / "b.mp4", iter(frames), 25, crf=0, preset="veryfast", convert="swscale")
+
+    def back(p):
+        with av.open(str(p)) as c:
+            return [fr.to_ndarray(format="bgr24").astype(int) for fr in c.decode(c.streams.video[0])]
+
+    da, db = back(a), back(b)
+    assert len(da) == len(db) == 8
+    for x, y, ref in zip(da, db, frames):
+        assert np.abs(x - ref).mean() <= np.abs(y - ref).mean() + 0.5  # as close to the drawn frame
+        assert np.median(np.abs(x - y)) <= 2
+    with pytest.raises(ValueError, match="convert"):
+        write_video(tmp_path / "c.mp4", iter(frames), 25, convert="libyuv")
 
 
 def test_image_differences_shared_by_the_stages_of_a_run(tmp_path, monkeypatch):
@@ -115,3 +148,20 @@ def test_image_differences_shared_by_the_stages_of_a_run(tmp_path, monkeypatch):
     assert len(calls) == 2
     f.close()
     v.close()
+
+
+def test_odd_frame_sizes_are_encoded(tmp_path):
+    """A clip of odd width and height (crops, some camera exports) still gets its video: the last
+    column and row are repeated once, the picture is unchanged."""
+    yy, xx = np.mgrid[0:95, 0:127]
+    frames = [np.dstack([2 * xx + i, 2 * yy, 255 - 2 * xx]).astype(np.uint8) for i in range(3)]
+    out = write_video(tmp_path / "odd.mp4", iter(frames), 25, crf=0, preset="veryfast")
+    with av.open(str(out)) as c:
+        got = [fr.to_ndarray(format="bgr24") for fr in c.decode(c.streams.video[0])]
+    assert len(got) == 3 and got[0].shape == (96, 128, 3)
+    assert np.abs(got[1][:95, :127].astype(int) - frames[1]).mean() < 2.5
+    assert np.array_equal(got[1][95, :127], got[1][94, :127])  # the repeated row
+    g = [np.zeros((95, 127), np.uint8)] * 2
+    write_video(tmp_path / "odd_grey.mp4", iter(g), 25)
+    with pytest.raises(Exception, match="frame of 126x95"):
+        write_video(tmp_path / "mixed.mp4", iter([frames[0], frames[1][:, :126]]), 25)

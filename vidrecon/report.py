@@ -21,30 +21,31 @@ from vidrecon.outputs import atomic_path, provenance
 from vidrecon.video import open_video, write_video
 
 SHIFT = 4  # cv2 drawing with 1/16 px precision
-# overlay.mp4 encoding: x264 preset, and a cap on the memory of its lookahead (MiB; medium's 40
-# frames fit up to 1280x720). "auto": medium for frames up to OVERLAY_MEDIUM_MAX_PX (1280x720, the
-# bundled samples' size: their overlay keeps its bytes), veryfast for larger ones -- x264 costs
-# ~60 ms per 1920x1080 frame at medium, ~25 ms at veryfast (one thread; the file is no larger at
-# crf 20), and its lookahead (10 frames) and single reference frame need less memory
-# (docs/performance.md). Larger frames are also encoded on OVERLAY_LARGE_THREADS x264 frame threads
-# (a fixed count: the same bytes on any machine; 15 instead of 25 ms a 1080p frame on two cores).
+# overlay.mp4 encoding (docs/performance.md). "auto": a short clip of small frames (up to
+# OVERLAY_MEDIUM_MAX_FRAMES frames of up to OVERLAY_MEDIUM_MAX_PX, e.g. the bundled samples, whose
+# overlay keeps its bytes) is encoded at x264 medium on one thread with FFmpeg's (swscale) colour
+# conversion; anything larger or longer at veryfast on OVERLAY_LARGE_THREADS x264 frame threads with
+# OpenCV's conversion. Measured per 1920x1080 frame: medium ~60 ms, veryfast ~25 ms on one thread and
+# ~15 ms on two (the file is no larger at crf 20; a fixed thread count gives the same bytes on any
+# machine), conversion ~7 ms (swscale) against ~1 ms (OpenCV); veryfast's lookahead (10 frames) and
+# single reference frame also need less memory. OVERLAY_LOOKAHEAD_MB caps the lookahead's memory
+# (MiB; medium's 40 frames fit up to 1280x720).
 OVERLAY_PRESET = "auto"
 OVERLAY_MEDIUM_MAX_PX = 1280 * 720
+OVERLAY_MEDIUM_MAX_FRAMES = 400
 OVERLAY_LARGE_PRESET = "veryfast"
 OVERLAY_LARGE_THREADS = 2
 OVERLAY_LOOKAHEAD_MB = 140
 
 
-def overlay_preset(width: int, height: int, preset: str = OVERLAY_PRESET) -> str:
-    """The x264 preset of overlay.mp4 for frames of width x height px ("auto": see OVERLAY_PRESET)."""
-    if preset != "auto":
-        return preset
-    return "medium" if width * height <= OVERLAY_MEDIUM_MAX_PX else OVERLAY_LARGE_PRESET
-
-
-def overlay_threads(width: int, height: int, preset: str = OVERLAY_PRESET) -> int:
-    """x264 threads of overlay.mp4 ("auto": one up to OVERLAY_MEDIUM_MAX_PX, OVERLAY_LARGE_THREADS above)."""
-    return 1 if preset != "auto" or width * height <= OVERLAY_MEDIUM_MAX_PX else OVERLAY_LARGE_THREADS
+def overlay_encoding(width: int, height: int, n_frames: int | None = None, preset: str = OVERLAY_PRESET) -> dict:
+    """x264 preset, threads and BGR -> YUV conversion (write_video's `convert`) of overlay.mp4 for
+    a clip of n_frames frames of width x height px ("auto": see OVERLAY_PRESET; n_frames None:
+    by the frame size alone). Another preset: that preset, one thread, swscale."""
+    small = width * height <= OVERLAY_MEDIUM_MAX_PX and (n_frames is None or n_frames <= OVERLAY_MEDIUM_MAX_FRAMES)
+    if preset != "auto" or small:
+        return {"preset": "medium" if preset == "auto" else preset, "threads": 1, "convert": "swscale"}
+    return {"preset": OVERLAY_LARGE_PRESET, "threads": OVERLAY_LARGE_THREADS, "convert": "opencv"}
 
 
 def _fits(motion):
@@ -111,8 +112,8 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
 
     with atomic_path(path) as tmp:
         write_video(tmp, drawn(), fps_out or min(video.fps, 50.0), crf=20,
-                    metadata={"comment": comment} if comment else None, preset=overlay_preset(*video.size, preset),
-                    lookahead_mb=lookahead_mb, threads=overlay_threads(*video.size, preset))
+                    metadata={"comment": comment} if comment else None, lookahead_mb=lookahead_mb,
+                    **overlay_encoding(*video.size, len(video), preset))
     return path
 
 

@@ -388,7 +388,7 @@ def x264_lookahead(preset: str, width: int, height: int, budget_mb: float | None
 
 def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
                 metadata: dict | None = None, preset: str = "medium", lookahead_mb: float | None = None,
-                threads: int = 1):
+                threads: int = 1, convert: str = "swscale"):
     """Encode grey or BGR uint8 frames (any iterable, consumed once: a generator streams) to H.264
     (PyAV), deterministically: x264 with a fixed number of `threads` (its frame threads give the
     same bytes on every run and machine for a given count; another count gives other bytes).
@@ -396,7 +396,11 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     `tune` is passed to x264 (e.g. "grain" keeps sensor noise that plain crf smooths away);
     `metadata` ({"comment": text, ...}) is written as container tags.
     `lookahead_mb` caps the memory of x264's rate-control lookahead (MiB): frames so large that the
-    preset's lookahead would need more get a shorter one (fewer frames; same quality settings)."""
+    preset's lookahead would need more get a shorter one (fewer frames; same quality settings).
+    `convert`: how BGR frames become YUV 4:2:0: "swscale" (FFmpeg's, in the encoder) or "opencv"
+    (cv2 BGR2YUV_I420, BT.601 limited range like swscale's, 2x2 chroma average: ~1 instead of
+    ~7 ms a 1080p frame, within 1 level of swscale on smooth images). An odd width or height is
+    made even by repeating the last column or row (x264 encodes 4:2:0 only at even sizes)."""
     import itertools
     from fractions import Fraction
 
@@ -409,7 +413,10 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     except StopIteration:
         raise VidreconError(f"{path}: no frames to write") from None
     frames = itertools.chain([first], it)
-    h, w = first.shape[:2]
+    h0, w0 = first.shape[:2]
+    # YUV 4:2:0 needs even sizes: an odd width or height gets its last column/row repeated once
+    pad_b, pad_r = h0 % 2, w0 % 2
+    h, w = h0 + pad_b, w0 + pad_r
     rate = Fraction(fps).limit_denominator(1001)
     with av.open(str(path), "w", format="mp4") as out:
         if metadata:
@@ -426,9 +433,21 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
         if la is not None:
             opts["rc-lookahead"] = str(la)
         s.options = opts
+        if convert not in ("swscale", "opencv"):
+            raise ValueError(f"convert must be 'swscale' or 'opencv', not {convert!r}")
+        cv_yuv = convert == "opencv"
+        import cv2
+
         for im in frames:
-            fmt = "gray" if im.ndim == 2 else "bgr24"
-            vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format=fmt)
+            if im.shape[:2] != (h0, w0):
+                raise VidreconError(f"{path}: frame of {im.shape[1]}x{im.shape[0]} px in a video of {w0}x{h0} px")
+            if pad_b or pad_r:
+                im = cv2.copyMakeBorder(im, 0, pad_b, 0, pad_r, cv2.BORDER_REPLICATE)
+            if cv_yuv and im.ndim == 3:
+                vf = av.VideoFrame.from_ndarray(cv2.cvtColor(im, cv2.COLOR_BGR2YUV_I420), format="yuv420p")
+            else:
+                fmt = "gray" if im.ndim == 2 else "bgr24"
+                vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format=fmt)
             for pkt in s.encode(vf):
                 out.mux(pkt)
         for pkt in s.encode():

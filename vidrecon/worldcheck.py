@@ -144,7 +144,8 @@ def check(cam, world, px, case, conf) -> tuple[list, dict]:
             raise VidreconError(
                 f"reference_points: {where}: a coplanar ground survey in a left-handed frame (e.g. Y pointing away "
                 "from the camera with X along travel and Z up) is fitted exactly by a camera mirrored through the "
-                "ground. Fix: " + FLIP_Y)
+                "ground; so are a calibration board's object points as OpenCV states them (board in z = 0, camera on "
+                "-Z). Fix: " + FLIP_Y)
         if up_img > 0:
             raise VidreconError(
                 f"reference_points: {where}, and world Z points down in the image: the survey's Z axis points "

@@ -75,7 +75,8 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
     "video": {"type": "string", "minLength": 1,
               "description": "video file or folder of numbered images, relative to the case file"},
     "fps": _num("frame rate (frames/s); without it the container's timestamps are used (give it for high-speed "
-                "footage in a nominal 25/30 fps container, and for a folder of images)", exclusiveMinimum=0),
+                "footage in a nominal 25/30 fps container, for a folder of images, and for a file whose packets share "
+                "timestamps, e.g. all 0: frames are then evenly spaced at this rate)", exclusiveMinimum=0),
     "camera": {
         "description": "known intrinsics (inline), or the path of a camera profile JSON (`calib/NAME.json`, relative "
                        "to the case file or the project); without it the focal length is estimated",

@@ -173,6 +173,11 @@ class Video:
         return len(self.times_s)
 
     @property
+    def rotation_deg(self) -> int:
+        """Display rotation (deg) the file asks players to apply; frames here are as stored."""
+        return int(getattr(self._reader, "rotation_deg", 0) or 0) if self._reader is not None else 0
+
+    @property
     def size(self):
         """(width, height) px."""
         if self._mem is not None:
@@ -354,7 +359,9 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
     if np.any(~np.isfinite(t)):
         if fps is None and container_fps is None:
             reader.close()
-            raise VidreconError(f"{path}: frames carry no timestamps and no frame rate: set 'fps' in the case file")
+            why = reader.timestamp_problem or "frames carry no timestamps and no frame rate"
+            raise VidreconError(f"{path}: {why}: the frame times cannot be read from the file; set 'fps' in the "
+                                "case file (frames are then taken as evenly spaced at that rate)")
         t = np.arange(n) / (fps or container_fps)
     t = t - t[0]
     if fps is not None:
@@ -477,6 +484,8 @@ class FrameReader:
         self._files = None
         self._container = None
         self._luts = {}  # (format, range, colour space, size) -> luma_lut or None
+        self.timestamp_problem = None  # why the file's frame times are not used (then: the case's fps)
+        self.rotation_deg = 0  # display rotation the file asks players for (frames are read as stored)
         self.container_fps = None
         if self.path.is_dir():
             self._files = _image_files(self.path)
@@ -515,6 +524,11 @@ class FrameReader:
                                 f"{len(pts or [])} ({e})") from None
         self._decoder = None  # live decode iterator, positioned after frame self._pos
         self._pos = None
+        if pts and len(set(pts)) < len(pts):
+            # packets sharing a timestamp (broken exports, e.g. every pts 0): they cannot index the
+            # frames, and the rate the container derives from them is not the camera's either
+            self.timestamp_problem = (f"{len(pts)} video packets carry only {len(set(pts))} distinct timestamp(s)")
+            pts, self.container_fps = None, None
         if pts and keys:
             self._pts = sorted(pts)
             self._index = {p: k for k, p in enumerate(self._pts)}
@@ -537,6 +551,9 @@ class FrameReader:
                                     f"({e})") from None
             self._n = len(times)
             self.times_s = np.asarray(times, float)
+            if self.timestamp_problem or (len(times) > 1 and not np.all(np.diff(self.times_s) > 0)):
+                self.timestamp_problem = self.timestamp_problem or "the decoded frames' times do not increase"
+                self.times_s = np.full(self._n, np.nan)
         if not self._n:
             self.close()
             raise VidreconError(f"{self.path}: no frames could be decoded")
@@ -595,7 +612,15 @@ class FrameReader:
             self._bytes -= self._cache.popitem(last=False)[1].nbytes
 
     def _seek_to(self, key_pts):
-        if key_pts is None:
+        if key_pts is None and self.timestamp_problem:
+            # broken timestamps: seeking to 0 may land past the first packets; read the file afresh
+            import av
+
+            self._container.close()
+            self._container = av.open(str(self.path))
+            self._stream = self._container.streams.video[0]
+            self._stream.thread_type = "AUTO"
+        elif key_pts is None:
             self._container.seek(0)
         else:
             self._container.seek(key_pts, stream=self._stream, backward=True, any_frame=False)
@@ -606,6 +631,9 @@ class FrameReader:
     def _array(self, fr, fmt):
         """A decoded frame as an array: grey from the luma plane by swscale's own table (luma_lut;
         the same bytes as `to_ndarray(format="gray")`: ~1.0 against 2.5 ms a 1080p frame), else by swscale."""
+        rot = getattr(fr, "rotation", 0)
+        if rot:
+            self.rotation_deg = int(rot)
         if fmt == "gray":
             key = (fr.format.name, fr.color_range, fr.colorspace, fr.width, fr.height)
             if key not in self._luts:

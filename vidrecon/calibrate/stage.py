@@ -193,6 +193,11 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                                                 b in zip(on, back)}
     else:
         warns += geometry_warnings(cam, world, px, names, info, conf)
+    if getattr(video, "rotation_deg", 0):
+        warns.append(f"{case.video}: the file asks players to rotate it by {video.rotation_deg} deg (display "
+                     "matrix, e.g. a phone held upright); vidrecon measures the frames as stored, unrotated: pixel "
+                     "picks must be in stored-frame coordinates (as `vidrecon pick` shows them), not read off a "
+                     "player that rotates the picture")
     if "f" in free and np.isfinite(cov).all():
         f_std = float(np.sqrt(max(cov[free.index("f"), free.index("f")], 0)))
         if 100 * f_std / cam.fx > conf["focal_std_warn_pct"]:

@@ -130,57 +130,11 @@ class Geometry:
         numbers; memory does not hold every point's world track in every draw)."""
         if source in self._cache:
             return self._cache[source]
-        if self.long:
-            self._cache[source] = self._lazy_draws(source)
-            return self._cache[source]
-        names = list(self.nominal())
-        out = []
-        if source == "calibration":
-            for c in self.cams:
-                out.append({n: self.world(n, cam=c) for n in names})
-        elif source == "jackknife":
-            for c in jackknife_cameras(self.calib):
-                out.append({n: self.world(n, cam=c) for n in names})
-        elif source == "pick":
-            # texture targets carry the pick error; circle and blob targets the offset of their centre model
-            # from the intended point (an ellipse's centre is not the image of the circle's centre; rims, blur)
-            sigs = {n: float(self.conf["pick_sigma_px"]) if self.is_texture(n)
-                    else float(self.conf.get("centre_sigma_px", 0.0)) if self.kinds.get(n) in ("circle", "blob")
-                    else 0.0 for n in names}
-            tex = [n for n in names if sigs[n] > 0]
-            if tex:
-                rng = np.random.default_rng(self.seed + 1)
-                R = self.cam.R
-                f = 0.5 * (self.cam.fx + self.cam.fy)
-                for _ in range(self.n_mc):
-                    d = dict(self.nominal())
-                    for n in tex:
-                        W = self.nominal()[n]
-                        tp = self.case.track_point(n)
-                        fr = self.tr[n]["frame"]
-                        i = int(np.argmin(np.abs(fr - tp.frame)))
-                        depth = float(self.cam.depth(W[i][None])[0])
-                        du, dv = rng.normal(0.0, sigs[n], 2)
-                        off = depth / f * (du * R[0] + dv * R[1])  # world offset of the picked point
-                        uv = self.cam.project(W + off)
-                        d[n] = self.world(n, uv=uv)
-                    out.append(d)
-        elif source == "plane":
-            sig = float(self.conf["plane_sigma_m"])
-            if sig > 0:
-                rng = np.random.default_rng(self.seed + 2)
-                keys = {}
-                for n in names:
-                    keys.setdefault(tuple(np.round(self.plane(n), 9)), []).append(n)
-                for _ in range(self.n_mc):
-                    d = {}
-                    for _, ns in keys.items():
-                        s = rng.normal(0.0, sig)
-                        for n in ns:
-                            d[n] = self.world(n, plane_shift=s)
-                    out.append(d)
-        self._cache[source] = out
-        return out
+        draws = self._lazy_draws(source)
+        if not self.long:  # a short track: every draw back-projected once and kept
+            draws = [{n: d[n] for n in d.order} for d in draws]
+        self._cache[source] = draws
+        return draws
 
     def _lazy_draws(self, source):
         """draws(source) as _Draw mappings: the same random numbers, drawn in the same order."""
@@ -223,7 +177,7 @@ class Geometry:
                         sh = rng.normal(0.0, sig)
                         for n in ns:
                             how[n] = ("shift", sh)
-                    out.append(_Draw(self, how))
+                    out.append(_Draw(self, how, order=list(how)))
         return out
 
     def pixel_jacobians(self, extract, names, h=1e-3):
@@ -264,8 +218,9 @@ class Geometry:
 class _Draw(Mapping):
     """One Monte Carlo draw of every point's world track, back-projected when read (not kept)."""
 
-    def __init__(self, geo, how):
+    def __init__(self, geo, how, order=None):
         self.geo, self.how = geo, how
+        self.order = list(geo.nominal()) if order is None else order  # key order when materialised
 
     def __getitem__(self, name):
         g = self.geo

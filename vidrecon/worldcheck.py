@@ -46,6 +46,18 @@ def _plane(world):
     return (n if n[2] >= 0 else -n), c, rms, s
 
 
+def dlt11(world, px):
+    """Direct linear transform: 3x4 projection matrix (up to scale and sign) from >= 6 non-coplanar
+    world points (n, 3) and their pixels (n, 2), by SVD of the 2n x 12 system."""
+    X = np.column_stack([world, np.ones(len(world))])
+    rows = []
+    for Xi, (u, v) in zip(X, px):
+        rows.append(np.concatenate([Xi, np.zeros(4), -u * Xi]))
+        rows.append(np.concatenate([np.zeros(4), Xi, -v * Xi]))
+    _, _, vt = np.linalg.svd(np.asarray(rows))
+    return vt[-1].reshape(3, 4)
+
+
 def dlt_handedness(world, px):
     """sign(det M) of the DLT projection matrix with the points in front of the camera (+1 right-
     handed, -1 mirrored), and the DLT's RMS reprojection error (px); (0, inf) when undetermined."""
@@ -59,12 +71,7 @@ def dlt_handedness(world, px):
         return 0, float("inf")
     Wn, Pn = (world - cw) / sw, (px - cp) / sp
     X = np.column_stack([Wn, np.ones(len(Wn))])
-    rows = []
-    for Xi, (u, v) in zip(X, Pn):
-        rows.append(np.concatenate([Xi, np.zeros(4), -u * Xi]))
-        rows.append(np.concatenate([np.zeros(4), Xi, -v * Xi]))
-    _, _, vt = np.linalg.svd(np.asarray(rows))
-    P = vt[-1].reshape(3, 4)
+    P = dlt11(Wn, Pn)
     w = X @ P[2]
     if np.median(w) < 0:
         P, w = -P, -w

@@ -13,6 +13,7 @@ from vidrecon import frontal
 from vidrecon.calibrate.refine import POSE, jacobian, pack_camera, refine, refine_pycolmap
 from vidrecon.camera import Camera
 from vidrecon.errors import VidreconError
+from vidrecon.worldcheck import dlt11
 
 METHODS = ("auto", "scale_bar", "two_pair", "homography", "pnp", "dlt")
 
@@ -84,17 +85,6 @@ def focal_from_homography(H, cx, cy):
     if w <= 0:
         return None
     return float(1 / np.sqrt(w))
-
-
-def dlt11(world, px):
-    """Direct linear transform: 3x4 projection matrix from >= 6 non-coplanar points."""
-    X = np.column_stack([world, np.ones(len(world))])
-    rows = []
-    for Xi, (u, v) in zip(X, px):
-        rows.append(np.concatenate([Xi, np.zeros(4), -u * Xi]))
-        rows.append(np.concatenate([np.zeros(4), Xi, -v * Xi]))
-    _, _, vt = np.linalg.svd(np.asarray(rows))
-    return vt[-1].reshape(3, 4)
 
 
 def _decompose(P):

@@ -135,3 +135,83 @@ def test_display_rotation_is_reported_and_warned(tmp_path):
     plain = open_video(src / "video.mp4")
     assert plain.rotation_deg == 0
     plain.close()
+
+
+def _deep_folder(tmp_path, frames, encode, ext=".tif"):
+    """Write 8-bit frames as 16-bit (or float) images through `encode(uint8) -> array`."""
+    import cv2
+
+    d = tmp_path / "deep"
+    d.mkdir()
+    for k, f in enumerate(frames):
+        assert cv2.imwrite(str(d / f"img_{k:04d}{ext}"), encode(f))
+    return d
+
+
+def _grey_frames(n=5):
+    rng = np.random.default_rng(7)
+    frames = [(rng.random((24, 32)) * 255).astype(np.uint8) for _ in range(n)]
+    frames[2][0, 0] = 255  # a full-scale sample somewhere in the sequence
+    return frames
+
+
+@pytest.mark.parametrize("name, encode, bits", [
+    # a 12-bit high-speed camera exported right-aligned: OpenCV alone would keep 16 grey levels
+    ("12-bit right-aligned", lambda f: (f.astype(np.uint16) << 4) | (f.astype(np.uint16) >> 4), 12),
+    # left-aligned (MSB) or a true 16-bit image: OpenCV's own top-8-bits reduction gives the same
+    ("16-bit left-aligned", lambda f: (f.astype(np.uint16) << 8) | f.astype(np.uint16), 16),
+    # 8-bit data in 16-bit files: OpenCV alone reads them black
+    ("8-bit in 16-bit files", lambda f: f.astype(np.uint16), 8),
+])
+def test_16bit_image_folders_read_as_the_8bit_data(tmp_path, name, encode, bits):
+    from vidrecon.video import open_video
+
+    frames = _grey_frames()
+    folder = _deep_folder(tmp_path, frames, encode)
+    v = open_video(folder, fps=1000.0)
+    assert v.bit_depth == bits, name
+    for k, f in enumerate(frames):
+        assert np.array_equal(v.frames[k], f), f"{name}: frame {k}"
+    bgr = FrameReader(folder).read(1, fmt="bgr24")  # the overlay's colour frames
+    assert bgr.shape == (24, 32, 3) and all(np.array_equal(bgr[..., c], frames[1]) for c in range(3))
+
+
+def test_16bit_colour_png_and_float_tiff_folders(tmp_path):
+    import cv2
+
+    frames = _grey_frames(3)
+    rgb = _deep_folder(tmp_path, frames, lambda f: np.dstack([(f.astype(np.uint16) << 4)] * 3), ext=".png")
+    r = FrameReader(rgb)
+    assert r.bit_depth == 12
+    assert np.abs(r.read(0).astype(int) - frames[0]).max() <= 1  # v * 16 * 255 / 4095
+    d = tmp_path / "float"
+    d.mkdir()
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(d / f"f_{k}.tif"), f.astype(np.float32) / 255.0)
+    assert np.array_equal(FrameReader(d).read(2), frames[2])
+    cv2.imwrite(str(d / "f_9.tif"), np.full((24, 32), 3.0, np.float32))
+    with pytest.raises(VidreconError, match=r"f_9\.tif: floating-point image with values above 1"):
+        FrameReader(d).read(3)
+
+
+def test_8bit_image_files_are_read_as_opencv_reads_them(tmp_path):
+    """8-bit files keep OpenCV's own reading (a JPEG's grey comes from libjpeg's grey decoding)."""
+    import cv2
+
+    from vidrecon.video import read_image
+
+    src = sorted((__import__("pathlib").Path(__file__).parent / "data/opencv-left").glob("*.jpg"))[0]
+    assert np.array_equal(read_image(src), cv2.imread(str(src), cv2.IMREAD_GRAYSCALE))
+    assert np.array_equal(read_image(src, "bgr24"), cv2.imread(str(src), cv2.IMREAD_COLOR))
+
+
+def test_lens_board_photo_in_16bit_finds_the_same_corners(tmp_path):
+    import cv2
+
+    from vidrecon.lens import read_gray
+
+    src = sorted((__import__("pathlib").Path(__file__).parent / "data/opencv-left").glob("*.jpg"))[0]
+    g = cv2.imread(str(src), cv2.IMREAD_GRAYSCALE)
+    p = tmp_path / "board16.tif"
+    cv2.imwrite(str(p), (g.astype(np.uint16) << 4) | (g.astype(np.uint16) >> 4))
+    assert np.array_equal(read_gray(p), g)

@@ -504,3 +504,31 @@ def test_real_cctv_dublin_car_followed():
     print(f"Dublin car: {kind}, {len(s)}/{len(v)} frames, lost {sorted(set(s.lost.values()))}, "
           f"off a smooth motion by max {r.max():.2f} px (RMS {np.sqrt(np.mean(r ** 2)):.2f})")
     assert r.max() < 2.5
+
+
+def test_flat_pick_is_refused_not_tracked_everywhere():
+    """NCC with a flat template is 1 at every position: a pick on a black (or saturated) frame must
+    stop with an error naming the point and frame, not "track" it (it used to run for tens of
+    minutes in the candidates' de-duplication and then follow noise)."""
+    from vidrecon.errors import VidreconError
+
+    conf = stage_config("track")
+    rng = np.random.default_rng(0)
+    frames = [np.zeros((120, 160), np.uint8)] + [(rng.random((120, 160)) * 255).astype(np.uint8) for _ in range(3)]
+    pts = [{"name": "P0", "frame": 0, "px": [80.0, 60.0], "target": "auto", "body": "vehicle"}]
+    with pytest.raises(VidreconError, match=r"track P0: the image around its pick \(frame 0.*flat .*black"):
+        track_points(frames, pts, conf, repeats=1)
+    frames[0][:] = 255
+    with pytest.raises(VidreconError, match=r"saturated"):
+        track_points(frames, pts, conf, repeats=1)
+
+
+def test_wide_search_on_a_flat_frame_is_bounded():
+    from vidrecon.track import MAX_NCC_CANDIDATES, _ncc_candidates
+
+    flat = np.zeros((400, 400), np.uint8)
+    tmpl = np.zeros((25, 25), np.float32)  # every position scores 1 (and is a local maximum)
+    found = _ncc_candidates(flat, tmpl, np.array([200.0, 200.0]), 150, 0.5)
+    assert len(found) == MAX_NCC_CANDIDATES and all(score == 1.0 for _, score in found)
+    xy = np.array([p for p, _ in found])  # ties kept in raster order: the first row of the window
+    assert np.all(xy[:, 1] == xy[0, 1]) and np.array_equal(np.diff(xy[:, 0]), np.ones(len(xy) - 1))

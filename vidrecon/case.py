@@ -73,7 +73,8 @@ _PLANE = _arr("[a, b, c, d] with a*x + b*y + c*z = d (world metres; the normal [
 SCHEMA = _obj("One video and what the user knows about it. World frame: X along vehicle travel, Z up, Y lateral, "
               "right-handed, metres; times in seconds.", {
     "video": {"type": "string", "minLength": 1,
-              "description": "video file or folder of numbered images, relative to the case file"},
+              "description": "video file or folder of numbered images (PNG, TIFF, JPEG, BMP, PGM; 16-bit files are "
+                             "scaled to 8-bit grey by their data's bit depth, e.g. 12-bit), relative to the case file"},
     "fps": _num("frame rate (frames/s); without it the container's timestamps are used (give it for high-speed "
                 "footage in a nominal 25/30 fps container, for a folder of images, and for a file whose packets share "
                 "timestamps, e.g. all 0: frames are then evenly spaced at this rate)", exclusiveMinimum=0),

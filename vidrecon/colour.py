@@ -25,15 +25,14 @@ def _is_colour(img) -> bool:
 
 def _iter_bgr(path: Path):
     if path.is_dir():
-        import cv2
 
-        from vidrecon.video import IMAGE_EXT
+        from vidrecon.video import IMAGE_EXT, read_image
 
         def natural(p):  # as vidrecon.video orders a folder of numbered images
             return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
 
         for f in sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXT), key=natural):
-            yield cv2.imread(str(f), cv2.IMREAD_COLOR)
+            yield read_image(f, "bgr24")
         return
     import av
 

@@ -81,10 +81,9 @@ def read_gray(path) -> np.ndarray:
     path = Path(path)
     if not path.exists():
         raise VidreconError(f"{path}: image not found")
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise VidreconError(f"{path}: not a readable image (OpenCV could not decode it)")
-    return img
+    from vidrecon.video import read_image
+
+    return read_image(path, "gray")  # 16-bit photos scaled by their own bit depth
 
 
 def _min_spacing_px(corners: np.ndarray, cols: int, rows: int) -> float:

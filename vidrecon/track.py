@@ -119,6 +119,10 @@ def _patch(img, p, r):
     return cv2.getRectSubPix(img, (2 * r + 1, 2 * r + 1), (float(p[0]), float(p[1])), patchType=cv2.CV_32F)
 
 
+MIN_TEMPLATE_STD = 0.5  # grey levels: a pick's template flatter than this cannot be tracked
+MAX_NCC_CANDIDATES = 64  # local NCC maxima kept per template in a wide search
+
+
 def _ncc_map(img, tmpl, centre, search):
     """NCC of `tmpl` over centres within `search` px of `centre`: (map, x0 + r, y0 + r) or None
     when the window does not fit in the image (map[i, j] is the score at centre (x0 + r + j, y0 + r + i))."""
@@ -166,6 +170,9 @@ def _ncc_candidates(img, tmpl, centre, search, above):
         return []
     res, ox, oy = m
     peaks = np.argwhere((res >= above) & (res >= cv2.dilate(res, np.ones((3, 3), np.uint8))))
+    if len(peaks) > MAX_NCC_CANDIDATES:  # a flat or periodic image: keep the best (ties in raster order)
+        order = np.lexsort((peaks[:, 1], peaks[:, 0], -res[peaks[:, 0], peaks[:, 1]]))
+        peaks = peaks[np.sort(order[:MAX_NCC_CANDIDATES])]
     if not len(peaks):
         _, _, _, (j, i) = cv2.minMaxLoc(res)
         peaks = np.array([[i, j]])
@@ -330,6 +337,15 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
     else:
         kind, p = classify_target(img0, p, conf, sigma, srad, r)
     ref = _patch(img0, p, r)
+    if run == 0 and float(ref.std()) < MIN_TEMPLATE_STD:
+        # NCC with a flat template is 1 everywhere: it would "find" the point anywhere
+        lv = float(ref.mean())
+        why = "black" if lv < 16 else "saturated" if lv > 239 else "uniform"
+        raise VidreconError(
+            f"track {name}: the image around its pick (frame {start_frame}, px {np.round(px, 1).tolist()}, "
+            f"{2 * r + 1} px template) is flat (grey {lv:.0f} +- {float(ref.std()):.2f}, {why}): nothing to "
+            "track there. Check that the frame shows the target (not a black, blank or over-exposed frame; "
+            "16-bit image files are read by their bit depth) and that the pick is on it")
     if kind == "quadrant":
         sym = point_symmetry(img0, p, conf["symmetry_radius_px"])
     elif kind == "circle":

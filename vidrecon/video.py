@@ -36,6 +36,73 @@ def _image_files(path: Path):
     return files
 
 
+IMAGE_BIT_DEPTHS = (8, 10, 12, 14, 16)
+
+
+def image_bit_depth(im: np.ndarray) -> int:
+    """Effective bit depth of an image's integer samples: the smallest of 8, 10, 12, 14, 16 bits that
+    holds its largest value (a 12-bit high-speed camera's data written right-aligned into 16-bit TIFFs
+    is 12; left-aligned, or a true 16-bit image, 16)."""
+    m = int(im.max()) if im.size else 0
+    return next((b for b in IMAGE_BIT_DEPTHS if m < 2**b), 16)
+
+
+def read_image(path, fmt: str = "gray", bits: int | None = None) -> np.ndarray:
+    """One image file as uint8 grey (H, W) (fmt="gray") or BGR (H, W, 3) (fmt="bgr24").
+
+    8-bit files are read as OpenCV reads them (IMREAD_GRAYSCALE / IMREAD_COLOR). Deeper files (16-bit
+    TIFF or PNG from a 10-16 bit camera) are scaled by 255 / (2^bits - 1) and clipped, `bits` = the
+    sequence's effective depth (sequence_bit_depth; default: this image's own, image_bit_depth):
+    OpenCV's own reduction keeps the top 8 of 16 bits, which leaves 12-bit data written right-aligned
+    into 16-bit files 16 grey levels (and 8-bit data in 16-bit files black). Floating-point images must
+    lie in [0, 1]."""
+    import cv2
+
+    path = Path(path)
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if bits != 0 else None
+    if bits == 0 or (raw is not None and raw.dtype == np.uint8):  # 8-bit files: as OpenCV reads them
+        im = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if fmt == "gray" else cv2.IMREAD_COLOR)
+        if im is None:
+            raise VidreconError(f"{path}: not a readable image")
+        return im
+    if raw is None:
+        raise VidreconError(f"{path}: not a readable image")
+    if raw.ndim == 3 and raw.shape[2] == 4:
+        raw = raw[..., :3]  # alpha is not an image
+    if raw.dtype.kind == "f":
+        if raw.size and float(np.nanmax(raw)) > 1.0:
+            raise VidreconError(f"{path}: floating-point image with values above 1 (export it as 8- or 16-bit)")
+        scale = 255.0
+    elif raw.dtype.kind in "ui":
+        scale = 255.0 / (2 ** (bits or image_bit_depth(raw)) - 1)
+    else:
+        raise VidreconError(f"{path}: unsupported image sample type {raw.dtype}")
+    im = np.clip(np.rint(np.nan_to_num(raw.astype(np.float32)) * scale), 0, 255).astype(np.uint8)
+    if fmt == "gray" and im.ndim == 3:
+        return cv2.cvtColor(im, cv2.COLOR_BGR2GRAY)
+    if fmt != "gray" and im.ndim == 2:
+        return cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
+    return im
+
+
+def sequence_bit_depth(files) -> int:
+    """Bit depth for read_image over a folder of images, from its first, middle and last file: 0 for
+    8-bit files (read as OpenCV reads them), else the largest effective depth of their samples (8-16;
+    one scale for the whole sequence, so that grey levels do not change from frame to frame)."""
+    import cv2
+
+    depth = 0
+    for f in dict.fromkeys((files[0], files[len(files) // 2], files[-1])):
+        raw = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        if raw is None:
+            raise VidreconError(f"{f}: not a readable image")
+        if raw.dtype.kind in "ui" and raw.dtype != np.uint8:
+            depth = max(depth, image_bit_depth(raw[..., :3] if raw.ndim == 3 else raw))
+        elif raw.dtype.kind == "f":
+            depth = max(depth, 8)  # floating point in [0, 1]: scaled by 255 in read_image
+    return depth
+
+
 def _trim_heap():
     """Return freed heap memory to the OS (glibc keeps freed frame-sized blocks otherwise)."""
     try:
@@ -176,6 +243,12 @@ class Video:
     def rotation_deg(self) -> int:
         """Display rotation (deg) the file asks players to apply; frames here are as stored."""
         return int(getattr(self._reader, "rotation_deg", 0) or 0) if self._reader is not None else 0
+
+    @property
+    def bit_depth(self) -> int:
+        """Effective bit depth of an image folder's samples (8 for 8-bit files and for videos: their
+        grey is 8-bit); 16-bit files' data are scaled to 8-bit grey by 255 / (2^bit_depth - 1)."""
+        return int(getattr(self._reader, "bit_depth", 8) or 8) if self._reader is not None else 8
 
     @property
     def size(self):
@@ -487,9 +560,14 @@ class FrameReader:
         self.timestamp_problem = None  # why the file's frame times are not used (then: the case's fps)
         self.rotation_deg = 0  # display rotation the file asks players for (frames are read as stored)
         self.container_fps = None
+        self.bit_depth = 8  # sample depth of an image folder's data (16-bit files are scaled to 8-bit grey)
+        self.deep_files = False  # an image folder of 16-bit files
         if self.path.is_dir():
             self._files = _image_files(self.path)
             self._n = len(self._files)
+            self._read_bits = sequence_bit_depth(self._files)  # 0: 8-bit files; else their data's depth
+            self.bit_depth = self._read_bits or 8
+            self.deep_files = self._read_bits > 0
             self.times_s = np.full(self._n, np.nan)
             self._first()
             return
@@ -664,11 +742,7 @@ class FrameReader:
                 self._cache.move_to_end(key)
                 return self._cache[key]
             if self._files is not None:
-                import cv2
-
-                im = cv2.imread(str(self._files[k]), cv2.IMREAD_GRAYSCALE if fmt == "gray" else cv2.IMREAD_COLOR)
-                if im is None:
-                    raise VidreconError(f"{self._files[k]}: not a readable image")
+                im = read_image(self._files[k], fmt, bits=self._read_bits)
                 if keep:
                     self._remember(key, im)
                 return im

@@ -198,6 +198,10 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                      "matrix, e.g. a phone held upright); vidrecon measures the frames as stored, unrotated: pixel "
                      "picks must be in stored-frame coordinates (as `vidrecon pick` shows them), not read off a "
                      "player that rotates the picture")
+    if getattr(video, "bit_depth", 8) > 8:
+        b = video.bit_depth
+        warns.append(f"{case.video}: {b}-bit image data (16-bit files); vidrecon reads it as 8-bit grey scaled by "
+                     f"255/{2**b - 1} (one scale for the whole sequence; samples above {2**b - 1} saturate)")
     if "f" in free and np.isfinite(cov).all():
         f_std = float(np.sqrt(max(cov[free.index("f"), free.index("f")], 0)))
         if 100 * f_std / cam.fx > conf["focal_std_warn_pct"]:

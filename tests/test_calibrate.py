@@ -1,5 +1,6 @@
 """Calibration from reference points: accuracy against truth and clear degenerate-input errors."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -156,3 +157,28 @@ def test_report_has_pattern_and_plane_errors(staged_run):
 
     text = format_report(c)
     assert "mm/px" in text and "calibration alone" in text and "g4" in text
+
+
+def test_unresolved_saddle_keeps_the_click_not_an_edge():
+    """A quadrant target too foreshortened to resolve (the staged sample's far floor target g4,
+    2-3 px tall): its saddle iteration does not settle, and cornerSubPix locks onto an edge ~1 px
+    off; refine_point keeps the click. Well-resolved targets still converge to their saddle."""
+    from vidrecon.subpixel import refine_point, saddle_iterate, smooth
+    from vidrecon.video import FrameReader
+
+    root = Path(__file__).resolve().parents[1] / "samples/staged"
+    case = json.loads((root / "case.json").read_text())
+    truth = json.loads((root / "truth.json").read_text())["points"]
+    img = FrameReader(root / "video.mp4").read(0)
+    b = smooth(img)
+    refs = {r["name"]: r for r in case["reference_points"]}
+    g4 = refs["g4"]
+    assert saddle_iterate(b, g4["px"])[2] != "converged"
+    q, how = refine_point(img, g4["px"], b)
+    assert how == "pick" and np.allclose(q, g4["px"])
+    for name in ("a2", "pole1", "g1"):
+        r = refs[name]
+        fr = FrameReader(root / "video.mp4").read(r["frame"])
+        q, how = refine_point(fr, r["px"], smooth(fr))
+        assert how == "saddle", name
+        assert np.hypot(*(q - truth[name]["px"][r["frame"]])) < 0.15, name

@@ -38,29 +38,38 @@ def saddle_refine(blurred, p, radius: float = 3.0, step: float = 0.5, iters: int
 
     Returns (p_refined, strength) or (None, 0.0) when there is no saddle (not an X-corner) or it
     runs away by more than `max_shift` px. `strength` = sqrt(-det(H)) in grey levels/px^2."""
+    q, strength, _ = saddle_iterate(blurred, p, radius, step, iters, max_shift)
+    return q, strength
+
+
+def saddle_iterate(blurred, p, radius: float = 3.0, step: float = 0.5, iters: int = 8, max_shift: float = 3.0):
+    """saddle_refine with how it ended: (p_refined or None, strength, status), status one of
+    'converged' (step < 1e-4 px), 'not_converged' (still moving after `iters` steps; p_refined is
+    the last estimate), 'no_saddle' (no saddle at the start), 'degenerated' (the quadric stopped
+    being a saddle after at least one step), 'ran_away' (beyond `max_shift`), 'edge'."""
     dx, dy, w, pinv = _grid(radius, step)
     p0 = np.asarray(p, float)
     q = p0.copy()
     h, wd = blurred.shape[:2]
     strength = 0.0
-    for _ in range(iters):
+    for it in range(iters):
         if not (radius + 2 <= q[0] < wd - radius - 2 and radius + 2 <= q[1] < h - radius - 2):
-            return None, 0.0
+            return None, 0.0, "edge"
         mx = (q[0] + dx).astype(np.float32).reshape(1, -1)
         my = (q[1] + dy).astype(np.float32).reshape(1, -1)
         vals = cv2.remap(blurred, mx, my, cv2.INTER_CUBIC).ravel() * w
         a, b, c, d, e, _ = (pinv @ vals).tolist()
         det = 4 * a * c - b * b  # det of the Hessian [[2a, b], [b, 2c]]
         if det >= 0:
-            return None, 0.0
+            return None, 0.0, ("degenerated" if it else "no_saddle")
         strength = math.sqrt(-det)
         su, sv = -(2 * c * d - b * e) / det, -(2 * a * e - b * d) / det  # -H^-1 [d, e]
         q = q + (su, sv)
         if math.hypot(q[0] - p0[0], q[1] - p0[1]) > max_shift:
-            return None, 0.0
+            return None, 0.0, "ran_away"
         if math.hypot(su, sv) < 1e-4:
-            break
-    return q, strength
+            return q, strength, "converged"
+    return q, strength, "not_converged"
 
 
 def corner_refine(img, p, win: int = 5, max_shift: float = 2.0):
@@ -85,16 +94,20 @@ def corner_refine(img, p, win: int = 5, max_shift: float = 2.0):
 def refine_point(img, p, blurred=None, kind: str = "auto"):
     """Best sub-pixel location of a picked target near `p`.
 
-    kind: 'quadrant' (saddle only), 'corner' (cornerSubPix only), 'auto' (saddle if one is
-    found, else an L-corner if the structure is strong, else the pick unchanged).
+    kind: 'quadrant' (saddle only), 'corner' (cornerSubPix only), 'auto' (saddle if its iteration
+    converges, the pick unchanged if a saddle was found but did not settle, else an L-corner if the
+    structure is strong, else the pick unchanged).
     Returns (p, method) with method in {'saddle', 'corner', 'pick'}."""
     p = np.asarray(p, float)
     if kind in ("auto", "quadrant"):
         b = blurred if blurred is not None else smooth(img)
-        q, s = saddle_refine(b, p)
-        if q is not None and s > 2.0:
+        q, s, status = saddle_iterate(b, p)
+        if status == "converged" and s > 2.0:
             return q, "saddle"
-        if kind == "quadrant":
+        if kind == "quadrant" or status in ("not_converged", "degenerated"):
+            # a saddle that drifts without settling, or stops being one, is an X too small or too
+            # foreshortened to resolve (cornerSubPix then locks onto one of its edges, ~1 px off):
+            # the click is the better estimate
             return p, "pick"
     if kind in ("auto", "corner"):
         q, lam = corner_refine(img, p)

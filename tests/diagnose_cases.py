@@ -42,7 +42,7 @@ def prepare(case_root: Path, name: str) -> tuple[Path, dict]:
 
         d = twin_case(case_root / TWIN_NAME)
         conf = stage_config("diagnose")
-        conf["simulation_parameters"] = [{k: TWIN[k] for k in ("key", "lo", "hi", "declared")}]
+        conf["sim_parameters"]["simulation_parameters"] = [{k: TWIN[k] for k in ("key", "lo", "hi", "declared")}]
         return d, json.loads(Path(diagnose(conf, d / "case.json", d / "out")).read_text())
     from vidrecon.pipeline import run
 

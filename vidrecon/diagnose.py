@@ -42,26 +42,14 @@ from vidrecon import mcapio, stages
 from vidrecon.case import load_case
 from vidrecon.commands import stage_command
 from vidrecon.config import stage_config
-from vidrecon.effects import (
-    Finding,
-    camera_motion,
-    frame_timing,
-    lens_distortion,
-    out_of_plane,
-    param,
-    rms,
-    rolling_shutter,
-    unexplained,
-    vehicle_braking,
-)
+from vidrecon import effects
+from vidrecon.effects import LEVELS, ballistic, rms, unexplained
 from vidrecon.effects.ballistic import flights
-from vidrecon.effects.context import Context
+from vidrecon.effects.context import Context, State
 from vidrecon.effects.frame_timing import along_track_m
-from vidrecon.effects.sim_parameters import NAME, fit_parameter
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import atomic_path, dumps_json, provenance, read_json, write_bytes_atomic
 from vidrecon.rundir import TRACK_COLUMNS, RunDir
-from vidrecon.timing import prepare_timing
 
 
 # --------------------------------------------------------------------------------------------
@@ -271,17 +259,62 @@ def _static_declared_rms(static):
 
 
 # --------------------------------------------------------------------------------------------
-def _claimed(items):
-    out = []
-    for f in items if isinstance(items, list) else [items]:
-        if f is not None:
-            out.append(f)
-    return out
+def _declared_run(ctx0, work, video):
+    """diagnose/declared/: the declared model's folder and motion run. A lens that calibrate chose
+    itself (the case states none) is an effect found, not the declared model: the declared folder is
+    calibrated with the ideal lens. Returns (context of the declared model, its motion doc)."""
+    decl = work / "declared"
+    decl.mkdir(parents=True)
+    sel = (ctx0.calib.get("notes") or {}).get("distortion_selection") or {}
+    auto_lens = sel.get("chosen", "none") != "none"
+    case_decl = _write_case(ctx0, decl, {"distortion": "none"} if auto_lens else {})
+    if auto_lens:
+        with _Quiet():
+            stages.get("calibrate")(stage_config("calibrate", ctx0.case.config), case_decl, decl, video=video)
+    else:
+        _copy_calibration(RunDir(ctx0.out_dir), decl)
+    cam = RunDir(decl).camera() if auto_lens else ctx0.cam
+    _write_tracks(ctx0, decl, ctx0.tracks, cam, "none (declared model)")
+    ctx0.cache["static_rms_px"] = _static_declared_rms(ctx0.static_tracks())
+    ctx_d = ctx0
+    if auto_lens:
+        ctx_d = Context(ctx0.conf, case_decl, decl, video)
+        ctx_d.cache["static"], ctx_d.cache["static_rms_px"] = ctx0.cache["static"], ctx0.cache["static_rms_px"]
+    return ctx_d, _motion(ctx0, case_decl, decl, declared_motion_conf(ctx0.motion_conf), video)
+
+
+def _rerun_level(ctx, state, folder: Path, names, rerun):
+    """The folder of the next level: the case with the level's edits (calibrate re-run when an
+    effect asks, else the calibration kept), the corrected tracks; returns its Context."""
+    case_l = _write_case(ctx, folder, state.edits)
+    if state.recalibrate:
+        with _Quiet():
+            stages.get("calibrate")(stage_config("calibrate", ctx.case.config), case_l, folder, video=state.video)
+        rerun.append("calibrate")
+    else:
+        _copy_calibration(ctx.rd, folder)
+    _write_tracks(ctx, folder, state.tracks, RunDir(folder).camera(), ", ".join(names))
+    new = Context(ctx.conf, case_l, folder, state.video)
+    static = state.static if state.static_touched else ctx.cache.get("static")
+    if static is not None:
+        new.cache["static"] = static
+        new.cache["static_rms_px"] = (state.static_after if state.static_after is not None
+                                      else _static_declared_rms(static) if state.static_touched
+                                      else ctx.cache.get("static_rms_px"))
+    if state.keep_flights:
+        # the free bodies keep the fits that explained them (their tracks are corrected for the
+        # vehicle's sake; the body's own residual is the alternative's)
+        new.cache["flights"] = ctx.cache.get("flights", {})
+    return new
 
 
 def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
     """Run the diagnosis; returns (document, findings). `series` (a dict), if given, receives the
-    per-sample residuals before/after: {(level, name): {"before": ..., "after": ...}} (residual_series)."""
+    per-sample residuals before/after: {(level, name): {"before": ..., "after": ...}} (residual_series).
+
+    The effects are the plugins of vidrecon.effects (registry()); they are tried level by level
+    (LEVELS: image, timing, motion, then the final motion run, then simulation), each on the data
+    corrected for the effects claimed above it (apply(finding, state))."""
     out_dir = Path(out_dir)
     work = out_dir / "diagnose"
     if work.exists():
@@ -290,137 +323,53 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
     video = ctx0.video
     tested, claimed, rerun = [], [], []
     # --- declared model: its motion run ------------------------------------------------------
-    decl = work / "declared"
-    decl.mkdir(parents=True)
-    case_decl = _write_case(ctx0, decl, {})
-    _copy_calibration(RunDir(out_dir), decl)
-    _write_tracks(ctx0, decl, ctx0.tracks, ctx0.cam, "none (declared model)")
-    ctx0.cache["static_rms_px"] = _static_declared_rms(ctx0.static_tracks())
-    m_decl = _motion(ctx0, case_decl, decl, declared_motion_conf(ctx0.motion_conf), video)
-    before = level_residuals(ctx0, motion_doc=m_decl)
-    series_before = residual_series(ctx0) if series is not None else {}
+    ctx_d, m_decl = _declared_run(ctx0, work, video)
+    before = level_residuals(ctx_d, motion_doc=m_decl)
+    series_before = residual_series(ctx_d) if series is not None else {}
 
-    # --- image level -------------------------------------------------------------------------
-    found = _claimed(camera_motion.detect(ctx0, conf)) + _claimed(lens_distortion.detect(ctx0, conf))
-    tested += found
-    img = [f for f in found if f.claimed]
-    claimed += img
-    ctx = ctx0
-    static_after = None
-    img = [f for f in img if f.rerun]  # an effect calibrate applied already needs no re-run
-    if img:
-        edits, tracks = {}, {k: dict(v) for k, v in ctx0.tracks.items()}
-        static = {k: dict(v) for k, v in ctx0.static_tracks().items()}
-        for f in img:
-            if f.name == "camera_motion":
-                rot = f.apply["rotations"]
-                for d in list(tracks.values()) + list(static.values()):
-                    uv = camera_motion.stabilize(ctx0.cam, rot, d["frame"], np.column_stack([d["u"], d["v"]]))
-                    d["u"], d["v"] = uv[:, 0], uv[:, 1]
-                picks = {}
-                for r in ctx0.case.reference_points:
-                    if r.px is not None and r.frame in rot:
-                        picks[r.name] = camera_motion.stabilize(ctx0.cam, rot, [r.frame], r.px[None])[0]
-                edits["reference_px"] = picks
-                static_after = f.evidence["residual_after"]["static_points_rms_px"]
-            if f.name == "lens_distortion" and "distortion" in f.apply:
-                edits["distortion"] = f.apply["distortion"]
-        stage1 = work / "image"
-        case1 = _write_case(ctx0, stage1, edits)
-        with _Quiet():
-            stages.get("calibrate")(stage_config("calibrate", ctx0.case.config), case1, stage1, video=video)
-        rerun.append("calibrate")
-        cam1 = RunDir(stage1).camera()
-        _write_tracks(ctx0, stage1, tracks, cam1, ", ".join(f.name for f in img))
-        ctx = Context(conf, case1, stage1, video)
-        ctx.cache["static"] = static
-        ctx.cache["static_rms_px"] = static_after if static_after is not None else _static_declared_rms(static)
-
-    # --- timing / free bodies -------------------------------------------------------------------
-    found = []
-    for mod in (frame_timing, rolling_shutter, out_of_plane):
-        found += _claimed(mod.detect(ctx, conf))
-    tested += found
-    tim = [f for f in found if f.claimed]
-    claimed += tim
-    flight_alt = {}
-    timed = video  # the clip with the clock of the re-runs (the diagnosed fps; re-timed for the effects)
-    if tim:
-        edits = {}
-        tracks = {k: dict(v) for k, v in ctx.tracks.items()}
-        for f in tim:
-            if f.name == "frame_timing" and "fps" in f.apply:
-                # the clock the re-run case (with this fps) gives: the container's timestamps rescaled,
-                # t = 0 at the first frame, as open_video would make it
-                edits["fps"] = f.apply["fps"]
-                video = timed = video.with_clock(video.clock.with_fps(f.apply["fps"]))
-                for d in tracks.values():
-                    d["t"] = timed.clock.times(d["frame"])
-            if f.name == "frame_timing" and f.apply.get("retime"):
-                timing = prepare_timing(
-                    ctx.case, tracks, ctx.cam, dict(ctx.motion_conf, retime=True), video, ctx.vehicle_ref, ctx.kinds
-                )
-                tracks = timing.tracks
-                timed = video.with_clock(timing.clock)
-            if f.name == "rolling_shutter":
-                for d in tracks.values():
-                    d["u"], d["v"] = rolling_shutter.correct_track(d, f.apply["s_per_row"])
-            body = f.params.get("body") if isinstance(f.params, dict) else None
-            if body:
-                flight_alt[body] = {"frame_timing": "time", "rolling_shutter": "rolling", "out_of_plane": "depth"}[
-                    f.name
-                ]
-        stage2 = work / "timing"
-        case2 = _write_case(ctx, stage2, edits) if edits else _write_case(ctx, stage2, {})
-        _copy_calibration(ctx.rd, stage2)
-        _write_tracks(ctx, stage2, tracks, ctx.cam, ", ".join(f.name for f in tim))
-        keep_static = ctx.cache.get("static"), ctx.cache.get("static_rms_px")
-        ctx_prev = ctx
-        ctx = Context(conf, case2, stage2, timed)
-        ctx.cache["static"], ctx.cache["static_rms_px"] = keep_static
-        # the free bodies keep the fits that explained them (their tracks are corrected for the
-        # vehicle's sake; the body's own residual is the alternative's)
-        ctx.cache["flights"] = ctx_prev.cache.get("flights", {})
-
-    # --- motion level ----------------------------------------------------------------------------
-    found = _claimed(vehicle_braking.detect(ctx, conf))
-    tested += found
-    mot = [f for f in found if f.claimed]
-    claimed += mot
-    braking = bool(mot)
-
-    # --- final run with every effect -------------------------------------------------------------
-    final = work / "final"
-    case_f = _write_case(ctx, final, {})
-    _copy_calibration(ctx.rd, final)
-    _write_tracks(ctx, final, ctx.tracks, ctx.cam, ", ".join(f.name for f in claimed) or "none")
-    m_final = _motion(ctx, case_f, final, declared_motion_conf(ctx.motion_conf, braking=braking), ctx.video)
-    if claimed:
+    ctx, state = ctx0, State(video)
+    m_final = case_f = None
+    for level in LEVELS:
+        if level == "simulation":
+            case_f, m_final = _final_run(ctx, work / "final", claimed, state)
+            ctx.cache["final_run"] = (case_f, work / "final", m_final)
+        found = []
+        for name, mod in effects.at_level(level).items():
+            found += [(mod, f) for f in effects.as_list(mod.detect(ctx, effects.settings(conf, name)))]
+        for _, f in found:
+            ballistic.widen(f)  # an ambiguous finding's parameters span its competing explanations
+        tested += [f for _, f in found]
+        mine = [(mod, f) for mod, f in found if f.claimed]
+        claimed += [f for _, f in mine]
+        state.begin(ctx)
+        for mod, f in mine:
+            mod.apply(f, state)
+            rerun += f.rerun
+        if state.changed and level != "simulation":
+            ctx = _rerun_level(ctx, state, work / level, [f.name for _, f in mine], rerun)
+    braking = bool(state.motion.get("braking"))
+    if any(f.level != "simulation" for f in claimed):
         rerun.append("motion")
-    b_after = mot[0].evidence["residual_after"]["vehicle_x_rms_mm"] if mot else None
-    if mot and not ctx.case.vehicle:
-        b_after = mot[0].evidence["residual_after"].get("track_rms_mm")
-    after = level_residuals(ctx, braking=b_after, flight_alt=flight_alt, static_after=static_after, motion_doc=m_final)
+    after = level_residuals(ctx, braking=state.after.get(("motion", "vehicle_x_rms_mm" if ctx.case.vehicle
+                                                              else "track_rms_mm")),
+                            flight_alt=state.flight_alt, static_after=state.static_after, motion_doc=m_final)
+    # a level the declared model's residuals do not cover (simulation): its effects' own residuals
+    for f in tested:
+        lvl = f.level
+        if lvl in ("image", "timing", "motion") or "residual_before" not in f.evidence:
+            continue
+        before.setdefault(lvl, {"unit": f.evidence.get("level_unit", "?")}).update(f.evidence["residual_before"])
+        if f.claimed:
+            after.setdefault(lvl, {"unit": f.evidence.get("level_unit", "?")}).update(f.evidence["residual_after"])
+    # an effect applied before diagnose (calibrate chose the lens): the declared residual is its "before"
     if series is not None:
-        series_after = residual_series(ctx, flight_alt=flight_alt, braking=braking)
+        series_after = residual_series(ctx, flight_alt=state.flight_alt, braking=braking)
         for k in sorted(set(series_before) | set(series_after)):
             series[k] = {"before": series_before.get(k), "after": series_after.get(k)}
 
-    # --- simulation level (opt-in: a few MuJoCo runs per parameter) ---------------------------------
-    if conf["simulation_parameters"] and "speed_at_impact_mps" in m_final:
-        sim_found = _simulation_level(ctx, case_f, final, conf)
-        tested += sim_found
-        claimed += [f for f in sim_found if f.claimed]
-        for f in sim_found:
-            before.setdefault("simulation", {"unit": "mm"})["forehead_rms_mm"] = f.evidence["residual_before"][
-                "forehead_rms_mm"]
-            if f.claimed:
-                after.setdefault("simulation", {"unit": "mm"})["forehead_rms_mm"] = f.evidence["residual_after"][
-                    "forehead_rms_mm"]
-                rerun.append("simulate")
-
     # --- what is left: unexplained structure --------------------------------------------------------
-    left = unexplained.detect(ctx, conf, braking=braking, flight_alt=flight_alt)
+    left = unexplained.detect(ctx, effects.settings(conf, "unexplained"), braking=braking,
+                              flight_alt=state.flight_alt)
     tested += left
     claimed += [f for f in left if f.claimed]
 
@@ -435,7 +384,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
         ),
         "settings": conf,
         "declared_model": {
-            "lens": declared_lens(ctx0.case.camera, ctx0.cam.dist),
+            "lens": declared_lens(ctx0.case.camera, ctx_d.cam.dist),
             "frame_times": f"nominal ({ctx0.fps_used:.4g} fps)",
             "shutter": "global",
             "camera": "static",
@@ -471,39 +420,39 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
         "outputs": {"declared": "diagnose/declared/", "final": "diagnose/final/"},
         "summary": summary_line(claimed, before, after, m_decl, m_final),
     }
+    if "final_mps" in doc["speed"]:
+        _average_speed(doc["speed"], ballistic.speed_factors(claimed), ctx.fps_used)
     if ctx0.cache.get("static_warning"):
         doc["warnings"] = [ctx0.cache["static_warning"]]
     return doc, claimed
 
 
-def _simulation_level(ctx, case_path, run_dir, conf):
-    """Fit each listed scenario parameter to the tracked forehead (vidrecon.effects.sim_parameters)."""
-    if not any(t.body == "pedestrian_head" for t in ctx.case.track) or not (ctx.case.vehicle or {}).get("profile"):
-        return []
-    out = []
-    for item in conf["simulation_parameters"]:
-        try:
-            r = fit_parameter(case_path, run_dir, item["key"], (float(item["lo"]), float(item["hi"])),
-                              float(item.get("declared", 0.0)), max_sims=int(conf["simulation_max_runs"]),
-                              threshold=conf["bic_threshold"])
-        except (VidreconError, KeyError, ValueError) as e:
-            out.append(Finding(NAME, "simulation", {"key": item.get("key")}, {"status": f"not fitted: {e}"},
-                               claimed=False))
-            continue
-        if "status" in r:
-            continue
-        lo, hi = r["ci95"]
-        p = param(r["value"], ((hi - lo) / 3.92) if lo is not None else np.inf, "as the scenario key",
-                  key=r["parameter"], declared=r["declared"], bounds=r["bounds"])
-        if lo is not None:
-            p["ci95"] = [lo, hi]
-        ok = bool(r["test"]["passed"] and lo is not None and not (lo <= r["declared"] <= hi))
-        ev = {"signature": "the simulated forehead departs from the tracked one", "test": r["test"],
-              "simulations": r["simulations"], "evaluations": r["evaluations"],
-              "residual_before": {"forehead_rms_mm": r["forehead_rms_mm_before"]},
-              "residual_after": {"forehead_rms_mm": r["forehead_rms_mm_after"]}, "level_unit": "mm"}
-        out.append(Finding(NAME, "simulation", {"parameter": p}, ev, claimed=ok, rerun=["simulate"]))
-    return out
+def _average_speed(sp, factors, fps_final):
+    """An ambiguous finding whose alternatives imply other frame rates: the final speed's interval
+    spans them (model average with BIC weights plus the spread; the speed scales with the rate)."""
+    if len(factors) < 2:
+        return
+    v, (lo, hi) = sp["final_mps"], sp["final_ci95_mps"]
+    sd = (hi - lo) / 3.92
+    rows = [(w, v * (fps_final if best else fps) / fps_final, sd * (fps_final if best else fps) / fps_final)
+            for w, fps, best in factors]
+    m = sum(w * x for w, x, _ in rows)
+    s = float(np.sqrt(sum(w * (e * e + (x - m) ** 2) for w, x, e in rows)))
+    sp["final_ci95_this_model_mps"] = [lo, hi]
+    sp["final_ci95_mps"] = [min(lo, m - 1.96 * s), max(hi, m + 1.96 * s)]
+    sp["model_averaged"] = {"mean_mps": m, "std_mps": s, "alternatives": [
+        {"weight": w, "speed_mps": x} for w, x, _ in rows],
+        "note": "the finding is ambiguous: the interval spans the competing explanations (BIC weights)"}
+
+
+def _final_run(ctx, final: Path, claimed, state):
+    """diagnose/final/: the motion run with every effect claimed above the simulation level."""
+    case_f = _write_case(ctx, final, {})
+    _copy_calibration(ctx.rd, final)
+    _write_tracks(ctx, final, ctx.tracks, ctx.cam, ", ".join(f.name for f in claimed) or "none")
+    mconf = declared_motion_conf(ctx.motion_conf, braking=bool(state.motion.get("braking")))
+    m_final = _motion(ctx, case_f, final, mconf, ctx.video)
+    return case_f, m_final
 
 
 def summary_line(claimed, before, after, m_decl, m_final) -> str:

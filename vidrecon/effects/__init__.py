@@ -1,6 +1,12 @@
 """Effects the declared model may lack (issue 12, `vidrecon diagnose`).
 
-One module per effect. Each states
+One module per effect, a plugin: a module of this package with a `LEVEL` (one of LEVELS) is an
+effect (`registry()` finds it; no list of names to edit). Each declares
+  LEVEL      the level it is tried at,
+  detect(ctx, conf) -> Finding | [Finding] | None   (conf: `settings(diagnose conf, name)`),
+  apply(finding, state)   what a claimed finding changes for the later levels
+             (vidrecon.effects.context.State: tracks, case edits, clock, re-runs),
+and its settings table `[<module name>]` in vidrecon/defaults/diagnose.toml. Each states
   SIGNATURE  the residual pattern of the declared model that points to it,
   PARAMS     the parameters it adds (with units),
   a fit      `detect(ctx, conf) -> Finding | None` fitting those parameters to the residual data,
@@ -28,8 +34,10 @@ import numpy as np
 
 from vidrecon.curves import Z95, lag1, n_effective  # noqa: F401 (the effects use them)
 
-# effects in the order diagnose tries them (image level first: they change every later level)
-ORDER = ("camera_motion", "lens_distortion", "frame_timing", "rolling_shutter", "out_of_plane", "vehicle_braking")
+from vidrecon.errors import VidreconError
+
+# the levels diagnose tries the effects at, in this order (image first: it changes every later level)
+LEVELS = ("image", "timing", "motion", "simulation")
 
 
 @dataclass
@@ -85,3 +93,45 @@ def lsq_covariance(J, r, rho=0.0):
     s2 = float(r @ r) / max(1, n - p)
     infl = (1 + np.clip(rho, 0, 0.95)) / (1 - np.clip(rho, 0, 0.95))
     return np.linalg.pinv(J.T @ J) * s2 * infl
+
+
+def registry(path=None) -> dict:
+    """{module name: module} of every effect plugin in this package (a module with a LEVEL),
+    ordered by level (LEVELS), then by name. `path`: the package folders to search (default the
+    package's __path__; a test adds a folder with a toy effect)."""
+    # lazy imports: the effect modules import this one (Finding, earns, param)
+    import importlib
+    import pkgutil
+
+    found = []
+    for m in sorted(pkgutil.iter_modules(list(path or __path__)), key=lambda m: m.name):
+        mod = importlib.import_module(f"{__name__}.{m.name}")
+        level = getattr(mod, "LEVEL", None)
+        if level is None:
+            continue  # a helper module (context, ballistic, unexplained), not an effect
+        if level not in LEVELS or not all(callable(getattr(mod, f, None)) for f in ("detect", "apply")):
+            raise VidreconError(f"{mod.__file__}: an effect needs LEVEL in {LEVELS}, detect(ctx, conf) and "
+                                f"apply(finding, state) (LEVEL is {level!r})")
+        found.append((LEVELS.index(level), m.name, mod))
+    return {name: mod for _, name, mod in sorted(found, key=lambda x: x[:2])}
+
+
+def at_level(level, path=None) -> dict:
+    """{name: module} of the effects tried at `level`."""
+    return {n: m for n, m in registry(path).items() if m.LEVEL == level}
+
+
+def settings(conf: dict, name: str) -> dict:
+    """The settings effect `name` sees: the diagnose config's common keys (bic_threshold, g_mps2,
+    ...) with its own table [name] on top; an effect without its table is an error naming it."""
+    if not isinstance(conf.get(name), dict):
+        raise VidreconError(f"vidrecon/defaults/diagnose.toml: no [{name}] table: every effect has its settings "
+                            f"table (docs/diagnose.md, adding an effect)")
+    return {**{k: v for k, v in conf.items() if not isinstance(v, dict)}, **conf[name]}
+
+
+def as_list(found) -> list:
+    """detect's answer as a list of Findings (None: nothing tested)."""
+    if found is None:
+        return []
+    return [f for f in (found if isinstance(found, list) else [found]) if f is not None]

@@ -165,29 +165,132 @@ def flights(ctx):
     return out
 
 
+# the effect each free-flight alternative stands for
+EFFECT_OF = {"depth": "out_of_plane", "time": "frame_timing", "rolling": "rolling_shutter"}
+
+
+def weigh(ctx, cmp_) -> None:
+    """Add to each alternative of `cmp_` the rest of the evidence the case holds, in BIC units
+    (-2 ln of a prior odds), and whether it may be named at all:
+      depth    a nominal focal length (calibration notes focal_nominal: a scale-only method with no
+               known intrinsics) leaves the depth unidentifiable: not admissible; otherwise its
+               offset and normal velocity pay (offset / offset_prior_m)^2 + (velocity / velocity_prior_mps)^2
+               ([out_of_plane]: an offset of 0.7 m from a declared plane is implausible);
+      rolling  a read-out time (|r| x rows) longer than max_readout_frames frame periods is
+               impossible ([rolling_shutter]): not admissible;
+      time     the container's timestamps: a container rate that differs from the declared one and
+               lies inside the fitted rate's interval (within 3 sigma) earns container_agrees_bic
+               ([frame_timing]).
+    score = bic + prior_bic; the weights are exp(-score / 2) over the admissible alternatives that
+    earn their place."""
+    conf = ctx.conf
+    notes = cmp_.setdefault("evidence_notes", [])
+    cal_notes = ctx.calib.get("notes") or {}
+    fps_used, container = float(ctx.fps_used), ctx.clock.container_fps
+    for alt in ALTERNATIVES:
+        r = cmp_[alt]
+        r.update(prior_bic=0.0, admissible=True, why=[])
+        if alt == "depth":
+            (o, _), (v, _) = r["fitted"]["offset_m"], r["fitted"]["velocity_mps"]
+            c = conf["out_of_plane"]
+            r["prior_bic"] = float((o / c["offset_prior_m"]) ** 2 + (v / c["velocity_prior_mps"]) ** 2)
+            r["why"].append(f"offset {o:+.3f} m, normal velocity {v:+.3f} m/s: prior "
+                            f"{r['prior_bic']:.1f} (sigma {c['offset_prior_m']} m, {c['velocity_prior_mps']} m/s)")
+            if cal_notes.get("focal_nominal"):
+                r["admissible"] = False
+                r["why"].append("the focal length is nominal (not calibrated): the depth of a point off its "
+                                "plane is unidentifiable, so out_of_plane cannot be told from a wrong perspective")
+        elif alt == "rolling":
+            rs, _ = r["fitted"]["s_per_row"]
+            frames = abs(rs) * ctx.size[1] / max(ctx.dt_frame, 1e-12)
+            if frames > conf["rolling_shutter"]["max_readout_frames"]:
+                r["admissible"] = False
+                r["why"].append(f"a read-out of {frames:.2f} frame periods is longer than the frame "
+                                f"(limit {conf['rolling_shutter']['max_readout_frames']})")
+        elif alt == "time":
+            c, sc = r["fitted"]["time_factor"]
+            fps, sf = fps_used / c, fps_used * sc / c**2
+            if container and abs(container - fps_used) > 0.005 * fps_used:
+                agrees = abs(fps - container) <= 3 * max(sf, 1e-9) + 0.005 * container
+                if agrees:
+                    r["prior_bic"] = -float(conf["frame_timing"]["container_agrees_bic"])
+                    r["container_agrees_fps"] = float(container)
+                r["why"].append(f"the container's timestamps say {container:.4g} fps, the case declares "
+                                f"{fps_used:.4g}; the fitted rate {fps:.4g} +/- {sf:.2g} "
+                                + ("agrees with the container" if agrees else "agrees with neither"))
+        r["score"] = float(r["bic"] + r["prior_bic"])
+        notes += [f"{EFFECT_OF[alt]}: {w}" for w in r["why"]]
+    ok = [a for a in ALTERNATIVES if cmp_[a]["earns"] and cmp_[a]["admissible"]]
+    if ok:
+        s0 = min(cmp_[a]["score"] for a in ok)
+        w = {a: np.exp(-0.5 * (cmp_[a]["score"] - s0)) for a in ok}
+        tot = sum(w.values())
+        for a in ALTERNATIVES:
+            cmp_[a]["weight"] = float(w.get(a, 0.0) / tot)
+
+
 def best_alternative(ctx, threshold):
-    """{body: (comparison, best alternative name or None)}: the alternative with the lowest BIC
-    among those that earn their place."""
+    """{body: (comparison, best alternative name or None)}: the admissible alternative with the
+    lowest score (BIC + the case's other evidence, `weigh`) among those that earn their place."""
     res = {}
     for n, ff in flights(ctx).items():
         if not ff.ok:
             res[n] = ({"status": ff.status}, None)
             continue
         cmp_ = ff.compare(threshold)
-        ok = [a for a in ALTERNATIVES if cmp_[a]["earns"]]
-        best = min(ok, key=lambda a: cmp_[a]["bic"]) if ok else None
+        weigh(ctx, cmp_)
+        ok = [a for a in ALTERNATIVES if cmp_[a]["earns"] and cmp_[a]["admissible"]]
+        best = min(ok, key=lambda a: cmp_[a]["score"]) if ok else None
         res[n] = (cmp_, best)
     return res
 
 
-def runner_up(cmp_, best):
-    """The next-best earning alternative and its BIC margin over the best ({} when none): a small
-    margin (< 6, "strong" evidence) means the two effects are hard to tell apart on this body."""
-    ok = sorted((cmp_[a]["bic"], a) for a in ALTERNATIVES if a in cmp_ and cmp_[a]["earns"] and a != best)
+def runner_up(cmp_, best, margin=6.0):
+    """The next-best admissible earning alternative and its score margin over the best ({} when
+    none): a margin below `margin` ("strong" evidence: 6) means the two effects are hard to tell
+    apart on this body: the finding is `ambiguous`."""
+    ok = sorted((cmp_[a]["score"], a) for a in ALTERNATIVES
+                if a in cmp_ and cmp_[a]["earns"] and cmp_[a].get("admissible", True) and a != best)
     if best is None or not ok:
         return {}
-    m = float(ok[0][0] - cmp_[best]["bic"])
-    return {"runner_up": ok[0][1], "bic_margin": m, "ambiguous": bool(m < 6.0)}
+    m = float(ok[0][0] - cmp_[best]["score"])
+    return {"runner_up": ok[0][1], "runner_up_effect": EFFECT_OF[ok[0][1]], "bic_margin": m,
+            "ambiguous": bool(m < margin)}
+
+
+def alternatives_table(cmp_, fps_used) -> list:
+    """The competing explanations of one body for diagnosis.json: effect, BIC, prior, score,
+    weight, admissible (and why), and the frame rate each implies (the declared one unless it is
+    the time alternative): what the speed scales with."""
+    out = []
+    for a in ALTERNATIVES:
+        r = cmp_[a]
+        fps = fps_used / r["fitted"]["time_factor"][0] if a == "time" else fps_used
+        out.append({"effect": EFFECT_OF[a], "alternative": a, "bic": r["bic"], "delta_bic": r["delta_bic"],
+                    "prior_bic": r.get("prior_bic", 0.0), "score": r.get("score", r["bic"]),
+                    "weight": r.get("weight", 0.0), "earns": r["earns"], "admissible": r.get("admissible", True),
+                    "why": r.get("why", []), "fps_implied": float(fps),
+                    "params": {k: {"value": v[0], "std": v[1]} for k, v in r["fitted"].items()}})
+    return out
+
+
+def averaged(table, name, value, std, declared=0.0):
+    """Model average of parameter `name` over the alternatives of `table` (BIC weights): the ones
+    without it hold it at its declared value (std 0). Returns (mean, std including the spread
+    between the alternatives)."""
+    m = v = 0.0
+    rows = []
+    for r in table:
+        p = r["params"].get(name)
+        x, s = (p["value"], p["std"]) if p is not None else (declared, 0.0)
+        if r["alternative"] == "time" and name == "fps":
+            x, s = r["fps_implied"], std
+        rows.append((r["weight"], x, s))
+    for w, x, _ in rows:
+        m += w * x
+    for w, x, s in rows:
+        v += w * (s * s + (x - m) ** 2)
+    return float(m), float(np.sqrt(v))
 
 
 def alternative_evidence(signature, criterion, name, cmp_, best, alternative, threshold, claimed, ff):
@@ -197,10 +300,13 @@ def alternative_evidence(signature, criterion, name, cmp_, best, alternative, th
         "signature": signature,
         "test": {
             "criterion": criterion,
-            "alternatives": {a: {k: v for k, v in r.items() if k != "fitted"} for a, r in cmp_.items()},
+            "alternatives": {a: {k: v for k, v in r.items() if k != "fitted"} for a, r in cmp_.items()
+                             if a != "evidence_notes"},
             "threshold": threshold,
             "best": best,
             "passed": bool(claimed),
+            "other_evidence": cmp_.get("evidence_notes", []),
+            "alternatives_table": alternatives_table(cmp_, 1.0 / ff.dt_frame),
             **runner_up(cmp_, best),
         },
         "residual_before": {
@@ -215,4 +321,41 @@ def alternative_evidence(signature, criterion, name, cmp_, best, alternative, th
     }
 
 
-__all__ = ["FreeFlight", "alternative_evidence", "best_alternative", "flights", "n_effective", "param", "runner_up"]
+def widen(finding) -> None:
+    """An ambiguous finding (its test's `ambiguous`): each of its fitted parameters gets the model
+    average over the competing alternatives (BIC weights; an alternative without the parameter
+    holds it at its declared value) and its 95 % interval is widened to cover that average's
+    (spread between the alternatives included). The narrow fit is kept as `ci95_this_model`."""
+    test = finding.evidence.get("test", {})
+    table = test.get("alternatives_table")
+    if not table or not test.get("ambiguous"):
+        return
+    fps_used = next(r["fps_implied"] for r in table if r["alternative"] != "time")
+    declared = {"time_factor": 1.0, "fps_true": fps_used}
+    for k, p in finding.params.items():
+        if not (isinstance(p, dict) and "ci95" in p and "value" in p):
+            continue
+        name = "fps" if k == "fps_true" else k
+        if k != "fps_true" and not any(k in r["params"] for r in table):
+            continue
+        m, sd = averaged(table, name, p["value"], p.get("std", 0.0), declared.get(k, 0.0))
+        lo, hi = p["ci95"]
+        p["ci95_this_model"] = [lo, hi]
+        p["ci95"] = [min(lo, m - 1.96 * sd), max(hi, m + 1.96 * sd)]
+        p["model_averaged"] = {"mean": m, "std": sd, "over": [r["effect"] for r in table if r["weight"] > 0]}
+
+
+def speed_factors(findings) -> list:
+    """(weight, fps implied, is the one named) of the alternatives of every ambiguous free-flight finding: the speed
+    under each scales with its frame rate (the declared rate for depth and rolling shutter)."""
+    out = []
+    for f in findings:
+        test = f.evidence.get("test", {})
+        if test.get("ambiguous") and test.get("alternatives_table"):
+            out += [(r["weight"], r["fps_implied"], r["alternative"] == test.get("best"))
+                    for r in test["alternatives_table"] if r["weight"] > 0]
+    return out
+
+
+__all__ = ["EFFECT_OF", "FreeFlight", "alternative_evidence", "alternatives_table", "averaged", "best_alternative",
+           "flights", "n_effective", "param", "runner_up", "speed_factors", "weigh", "widen"]

@@ -23,6 +23,7 @@ import numpy as np
 from vidrecon.effects import Finding, earns, lag1, param, rms
 
 NAME = "camera_motion"
+LEVEL = "image"
 
 
 def _rays(cam, uv):
@@ -165,7 +166,7 @@ def detect(ctx, conf):
     }
     fi = Finding(
         NAME,
-        "image",
+        LEVEL,
         params,
         evidence,
         claimed=bool(ok and sig),
@@ -194,3 +195,18 @@ def _cam_to_world(cam, ray_cam):
     """A world point on the camera ray `ray_cam` (camera coordinates, any depth > 0)."""
     Xc = np.asarray(ray_cam, float) / ray_cam[2] * 10.0
     return (cam.R.T @ (Xc - cam.tvec))[None]
+
+
+def apply(finding, state):
+    """Every tracked pixel, static point and reference pick mapped to the first frame's camera;
+    calibrate re-runs on the moved picks."""
+    ctx, rot = state.ctx, finding.apply["rotations"]
+    for d in list(state.tracks.values()) + list(state.static.values()):
+        uv = stabilize(ctx.cam, rot, d["frame"], np.column_stack([d["u"], d["v"]]))
+        d["u"], d["v"] = uv[:, 0], uv[:, 1]
+    picks = state.edits.setdefault("reference_px", {})
+    for r in ctx.case.reference_points:
+        if r.px is not None and r.frame in rot:
+            picks[r.name] = stabilize(ctx.cam, rot, [r.frame], r.px[None])[0]
+    state.static_after = finding.evidence["residual_after"]["static_points_rms_px"]
+    state.recalibrate = state.changed = True

@@ -133,3 +133,46 @@ def track_reference_points(video, pts, tconf) -> dict:
         )
     return {"tracks": out}
 
+
+
+# --------------------------------------------------------------------------------------------
+# what the effects claimed so far change (each effect's apply(finding, state) fills it)
+# --------------------------------------------------------------------------------------------
+class State:
+    """The corrections of the effects claimed so far, for the levels after them and the final run.
+
+    Per level (`begin(ctx)` resets these; diagnose re-runs the level when `changed`):
+      tracks       {name: track dict} of ctx, copied: apply corrects u, v, t in place
+      static       the static points' tracks, copied (camera motion maps them too)
+      edits        changes to the case file: "distortion", "fps", "reference_px" {name: px}
+      recalibrate  calibrate must re-run on the edited case (else the calibration is kept)
+      changed      the tracks or the case changed: the next level reads a re-run folder
+      keep_flights the free bodies keep the flight fits that explained them
+    Over the whole diagnosis:
+      video        the clip with the clock of the re-runs (diagnosed fps, re-timed)
+      flight_alt   {free body: the flight alternative that explains it ("time", "rolling", "depth")}
+      static_after RMS (px) of the static points after the image-level corrections, or None
+      motion       motion-config changes for the final run (e.g. {"braking": True})
+      after        {(level, key): residual after} an effect measured itself (e.g. the braking fit's)
+    """
+
+    def __init__(self, video):
+        self.video = video
+        self.flight_alt, self.static_after, self.motion, self.after = {}, None, {}, {}
+        self.ctx = None
+
+    def begin(self, ctx):
+        self.ctx = ctx
+        self.tracks = {k: dict(v) for k, v in ctx.tracks.items()}
+        self._static = None
+        self.edits, self.recalibrate, self.changed, self.keep_flights = {}, False, False, False
+
+    @property
+    def static(self) -> dict:
+        if self._static is None:
+            self._static = {k: dict(v) for k, v in self.ctx.static_tracks().items()}
+        return self._static
+
+    @property
+    def static_touched(self) -> bool:
+        return self._static is not None

@@ -26,6 +26,7 @@ from vidrecon.effects.ballistic import alternative_evidence, best_alternative, f
 from vidrecon.timing import prepare_timing
 
 NAME = "frame_timing"
+LEVEL = "timing"
 
 
 def along_track_m(W):
@@ -143,3 +144,26 @@ def wrong_rate(ctx, conf):
 def detect(ctx, conf):
     """Drops/duplicates first; a wrong rate from free bodies (both may be claimed: two findings)."""
     return [f for f in (drops_and_duplicates(ctx, conf), wrong_rate(ctx, conf)) if f is not None]
+
+
+def apply(finding, state):
+    """A diagnosed rate: the case's fps set to it (the container's rate when the fall agrees with
+    it; the container's timestamps rescaled, t = 0 at the first frame, as open_video makes it); drops/duplicates: the tracks re-timed (prepare_timing)."""
+    ctx = state.ctx
+    agree = finding.evidence.get("test", {}).get("alternatives", {}).get("time", {}).get("container_agrees_fps")
+    if "fps" in finding.apply and agree:  # the container's rate, which the fall confirms
+        finding.apply["fps"] = finding.params["fps_applied"] = agree
+        finding.params["fps_applied_from"] = "the container's timestamps (the free body's fall agrees)"
+    if "fps" in finding.apply:
+        state.edits["fps"] = finding.apply["fps"]
+        state.video = state.video.with_clock(state.video.clock.with_fps(finding.apply["fps"]))
+        for d in state.tracks.values():
+            d["t"] = state.video.clock.times(d["frame"])
+        state.flight_alt[finding.params["body"]] = "time"
+        state.keep_flights = True
+    if finding.apply.get("retime"):
+        timing = prepare_timing(ctx.case, state.tracks, ctx.cam, dict(ctx.motion_conf, retime=True), state.video,
+                                ctx.vehicle_ref, ctx.kinds)
+        state.tracks = timing.tracks
+        state.video = state.video.with_clock(timing.clock)
+    state.changed = True

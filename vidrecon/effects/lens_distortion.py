@@ -24,6 +24,7 @@ from vidrecon.camera import Camera
 from vidrecon.effects import Finding, param
 
 NAME = "lens_distortion"
+LEVEL = "image"
 
 
 def detect(ctx, conf):
@@ -111,3 +112,11 @@ def _auto_selected(ctx, cal, sel, conf):
         "level_unit": "px",
     }
     return Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=[], apply={})
+
+
+def apply(finding, state):
+    """The case's lens becomes the chosen model; calibrate re-runs (nothing when calibrate chose
+    the lens itself: the finding's apply is empty)."""
+    if "distortion" in finding.apply:
+        state.edits["distortion"] = finding.apply["distortion"]
+        state.recalibrate = state.changed = True

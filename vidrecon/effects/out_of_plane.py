@@ -20,6 +20,7 @@ from vidrecon.effects import Finding, param, significant
 from vidrecon.effects.ballistic import alternative_evidence, best_alternative, flights
 
 NAME = "out_of_plane"
+LEVEL = "timing"
 
 
 def detect(ctx, conf):
@@ -45,7 +46,13 @@ def detect(ctx, conf):
             "alternatives, one of them outside its 95 % interval of 0",
             name, cmp_, best, "depth", conf["bic_threshold"], claimed, ff,
         )
-        f = Finding(NAME, "motion", params, evidence, claimed=bool(claimed), rerun=[], apply={})
+        f = Finding(NAME, LEVEL, params, evidence, claimed=bool(claimed), rerun=[], apply={})
         if out is None or (f.claimed and not out.claimed):
             out = f
     return out
+
+
+def apply(finding, state):
+    """The body's residual is its 3-D flight's; the vehicle's tracks are unchanged (no re-run)."""
+    state.flight_alt[finding.params["body"]] = "depth"
+    state.keep_flights = True

@@ -21,6 +21,7 @@ from vidrecon.effects import Finding, param, significant
 from vidrecon.effects.ballistic import alternative_evidence, best_alternative, flights
 
 NAME = "rolling_shutter"
+LEVEL = "timing"
 
 
 def detect(ctx, conf):
@@ -44,7 +45,7 @@ def detect(ctx, conf):
             "alternatives, r outside its 95 % interval of 0",
             name, cmp_, best, "rolling", conf["bic_threshold"], claimed, ff,
         )
-        f = Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=["motion"], apply={"s_per_row": r})
+        f = Finding(NAME, LEVEL, params, evidence, claimed=bool(claimed), rerun=["motion"], apply={"s_per_row": r})
         if out is None or (f.claimed and not out.claimed):
             out = f
     return out
@@ -68,3 +69,11 @@ def _rate(t, y, half=3):
         deg = min(2, len(tt) - 1)
         out[i] = np.polyfit(tt, y[a:b], deg)[-2] if deg >= 1 else 0.0
     return out
+
+
+def apply(finding, state):
+    """Every tracked pixel moved to where its point was at the frame's time (row 0)."""
+    for d in state.tracks.values():
+        d["u"], d["v"] = correct_track(d, finding.apply["s_per_row"])
+    state.flight_alt[finding.params["body"]] = "rolling"
+    state.changed = state.keep_flights = True

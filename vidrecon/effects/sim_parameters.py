@@ -23,11 +23,13 @@ from scipy.optimize import minimize_scalar
 
 from vidrecon.case import load_case
 from vidrecon.clock import Clock
-from vidrecon.effects import earns, lag1, rms
+from vidrecon.effects import Finding, earns, lag1, param, rms
+from vidrecon.errors import VidreconError
 from vidrecon.rundir import RunDir
 from vidrecon.simulate.casefile import run_case
 
 NAME = "simulation_parameter"
+LEVEL = "simulation"
 FAST = {"duration_after_contact_s": 0.3, "write_mcap": False, "progress": False, "stop_at_rest": False}
 
 
@@ -138,4 +140,42 @@ def sim_forehead_path(sim: dict, fps: float, frames: int) -> dict:
     return out
 
 
-__all__ = ["fit_parameter", "forehead_residual_mm", "forehead_series", "sim_forehead_path", "simulate"]
+def detect(ctx, conf):
+    """Each listed scenario parameter fitted to the tracked forehead (opt-in: simulation_parameters).
+    Reads the final run of the diagnosis (ctx.cache["final_run"]: (case path, run folder, motion doc))."""
+    case_path, run_dir, m_final = ctx.cache.get("final_run", (None, None, {}))
+    if not conf["simulation_parameters"] or "speed_at_impact_mps" not in m_final:
+        return []
+    if not any(t.body == "pedestrian_head" for t in ctx.case.track) or not (ctx.case.vehicle or {}).get("profile"):
+        return []
+    out = []
+    for item in conf["simulation_parameters"]:
+        try:
+            r = fit_parameter(case_path, run_dir, item["key"], (float(item["lo"]), float(item["hi"])),
+                              float(item.get("declared", 0.0)), max_sims=int(conf["simulation_max_runs"]),
+                              threshold=conf["bic_threshold"])
+        except (VidreconError, KeyError, ValueError) as e:
+            out.append(Finding(NAME, LEVEL, {"key": item.get("key")}, {"status": f"not fitted: {e}"}, claimed=False))
+            continue
+        if "status" in r:
+            continue
+        lo, hi = r["ci95"]
+        p = param(r["value"], ((hi - lo) / 3.92) if lo is not None else np.inf, "as the scenario key",
+                  key=r["parameter"], declared=r["declared"], bounds=r["bounds"])
+        if lo is not None:
+            p["ci95"] = [lo, hi]
+        ok = bool(r["test"]["passed"] and lo is not None and not (lo <= r["declared"] <= hi))
+        ev = {"signature": "the simulated forehead departs from the tracked one", "test": r["test"],
+              "simulations": r["simulations"], "evaluations": r["evaluations"],
+              "residual_before": {"forehead_rms_mm": r["forehead_rms_mm_before"]},
+              "residual_after": {"forehead_rms_mm": r["forehead_rms_mm_after"]}, "level_unit": "mm"}
+        out.append(Finding(NAME, LEVEL, {"parameter": p}, ev, claimed=ok, rerun=["simulate"]))
+    return out
+
+
+def apply(finding, state):
+    """Nothing later depends on it: the fitted parameter is reported (the simulate stage re-ran)."""
+
+
+__all__ = ["apply", "detect", "fit_parameter", "forehead_residual_mm", "forehead_series", "sim_forehead_path",
+           "simulate"]

@@ -23,6 +23,7 @@ from vidrecon.curves import fit_onset, fit_polynomial
 from vidrecon.effects import Finding, earns, lag1, lsq_covariance, param, rms
 
 NAME = "vehicle_braking"
+LEVEL = "motion"
 
 
 def detect(ctx, conf, times=None):
@@ -104,5 +105,13 @@ def detect(ctx, conf, times=None):
         "level_unit": "mm",
     }
     return Finding(
-        NAME, "motion", params, evidence, claimed=claimed, rerun=["motion"], apply={"candidates_x": ["braking"]}
+        NAME, LEVEL, params, evidence, claimed=claimed, rerun=["motion"], apply={"candidates_x": ["braking"]}
     )
+
+
+def apply(finding, state):
+    """The final motion run fits X (a CCTV track) with the braking model; its residual is the fit's."""
+    state.motion["braking"] = True
+    key = "vehicle_x_rms_mm" if state.ctx.case.vehicle else "track_rms_mm"
+    v = finding.evidence["residual_after"].get(key, finding.evidence["residual_after"].get("vehicle_x_rms_mm"))
+    state.after[("motion", key)] = v

@@ -422,9 +422,28 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
     }
     if "final_mps" in doc["speed"]:
         _average_speed(doc["speed"], ballistic.speed_factors(claimed), ctx.fps_used)
+        doc["speed"]["headline"] = _headline(doc["speed"], claimed, ctx0.rd)
     if ctx0.cache.get("static_warning"):
         doc["warnings"] = [ctx0.cache["static_warning"]]
     return doc, claimed
+
+
+def _headline(sp, claimed, rd):
+    """Which speed the run states, and why: with an effect found (not only `unexplained`), the
+    final one (the declared model corrected for it); else motion.json's (the motion stage's own
+    model selection), with both numbers recorded."""
+    mo = read_json(rd.motion) if rd.exists("motion") else {}
+    v_m = mo.get("speed_at_impact_mps", mo.get("speed_mps"))
+    named = [f.name for f in claimed if f.name != "unexplained"]
+    if named or v_m is None:
+        return {"mps": sp["final_mps"], "ci95_mps": sp["final_ci95_mps"], "motion_json_mps": v_m,
+                "source": "diagnosis final" + (f" (corrected for {', '.join(named)})" if named else ""),
+                "why": "effects the declared model lacks were found: the corrected speed is the result"
+                if named else "no motion.json in the run folder"}
+    return {"mps": float(v_m), "ci95_mps": mo.get("speed_ci95_mps"), "motion_json_mps": v_m,
+            "source": "motion.json",
+            "why": "no effect found: the motion stage's speed (its own model selection) stands; diagnose's "
+                   "final speed is the declared model's polynomials, for comparison"}
 
 
 def _average_speed(sp, factors, fps_final):
@@ -678,6 +697,21 @@ def format_report(doc) -> str:
             ps = (f"{p['shape']} in {p['series']}, {p['size_rms']:.3g} {p['unit']} RMS "
                   + ", ".join(f"{k} {v:.4g}" for k, v in p["shape_params"].items()))
         L.append(f"  {e['name']}: {ps}" + (f"; residual {rr}" if rr else ""))
+    sp = doc.get("speed", {})
+    if "final_mps" in sp:
+        lo, hi = sp["final_ci95_mps"]
+        L.append(f"  speed before -> after: {sp['declared_mps']:.4f} -> {sp['final_mps']:.4f} m/s, 95% [{lo:.4f}, "
+                 f"{hi:.4f}]" + (" (widened over the competing explanations)" if "model_averaged" in sp else ""))
+        h = sp.get("headline")
+        if h and h.get("motion_json_mps") is not None and h["source"] != "motion.json":
+            L.append(f"  headline speed: {h['mps']:.4f} m/s from the {h['source']} -- not motion.json's "
+                     f"{h['motion_json_mps']:.4f} m/s: {h['why']}")
+    for e in doc["effects"]:
+        t = e["evidence"].get("test", {})
+        if t.get("ambiguous"):
+            L.append(f"  {e['name']} is ambiguous: {t['runner_up_effect']} is {t['bic_margin']:.1f} BIC behind")
+        for note in t.get("other_evidence", []) if e["name"] != "unexplained" else []:
+            L.append(f"  evidence: {note}")
     L.append(f"  stages re-run: {', '.join(doc['stages_rerun']) or 'none'}")
     return "\n".join(L)
 

@@ -148,7 +148,8 @@ def detect(ctx, conf):
 
 def apply(finding, state):
     """A diagnosed rate: the case's fps set to it (the container's rate when the fall agrees with
-    it; the container's timestamps rescaled, t = 0 at the first frame, as open_video makes it); drops/duplicates: the tracks re-timed (prepare_timing)."""
+    it; the container's timestamps rescaled, t = 0 at the first frame, as open_video makes it);
+    drops/duplicates: the tracks re-timed (prepare_timing)."""
     ctx = state.ctx
     agree = finding.evidence.get("test", {}).get("alternatives", {}).get("time", {}).get("container_agrees_fps")
     if "fps" in finding.apply and agree:  # the container's rate, which the fall confirms

@@ -9,7 +9,10 @@ PARAMS     the shape, the series it is in, its size (RMS of the shape component,
 TEST       dBIC (vidrecon.effects) of the shape against a constant: k = 1 (trend), 2 (step: time and
            height), 3 (periodic: frequency, amplitude, phase), and the shape's RMS above the
            level's floor (unexplained_floor_px / unexplained_floor_mm): noise-sized structure is
-           not reported. Nothing is re-fitted and no degree is raised: the residual stays visible.
+           not reported. A series whose RMS exceeds unexplained_excess_ratio x its floor is reported
+           even when no shape earns its place ("excess (<best shape>-like ...)", with its peak): a
+           residual many times the floor never ends as "no effect found". Nothing is re-fitted and
+           no degree is raised: the residual stays visible.
 """
 
 from __future__ import annotations
@@ -144,7 +147,18 @@ def detect(ctx, conf, braking=False, flight_alt=None):
     thr = conf["unexplained_bic_threshold"]
     for label, unit, t, r in _series(ctx, braking, flight_alt):
         floor = conf["unexplained_floor_px"] if unit == "px" else conf["unexplained_floor_mm"]
-        cands = [s for s in shapes(t, r, thr) if s[2] and s[3] > floor]
+        sh = shapes(t, r, thr)
+        cands = [s for s in sh if s[2] and s[3] > floor]
+        size_all = rms(np.asarray(r, float) - np.mean(r)) if len(r) else 0.0
+        if not cands and sh and size_all > conf["unexplained_excess_ratio"] * floor:
+            # many times the floor, yet no trend, step or periodic shape earns its place: never "no
+            # effect found" -- reported with the shape that fits it best and where it is largest
+            shape, d, _, _, p = max(sh, key=lambda s: s[1])
+            rr = np.abs(np.asarray(r, float) - np.mean(r))
+            k = int(np.argmax(rr))
+            p = dict(p, best_shape_delta_bic=float(d), peak_at_s=float(np.asarray(t, float)[k]),
+                     peak=float(rr[k]), excess_over_floor=float(size_all / floor))
+            cands = [(f"excess ({shape}-like, no shape earns its place)", d, True, size_all, p)]
         if not cands:
             continue
         shape, d, _, size, p = max(cands, key=lambda s: s[1])
@@ -159,6 +173,7 @@ def detect(ctx, conf, braking=False, flight_alt=None):
                     "unit": unit,
                     "shape_params": p,
                     "common_to_all_points": label.startswith("static points"),
+                    "level": "image" if unit == "px" else "motion",
                 },
                 {
                     "signature": f"{shape} left in the residual of {label}",

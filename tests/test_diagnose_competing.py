@@ -1,0 +1,128 @@
+"""Competing explanations weighed honestly (issue 22): a free body whose fall is off can be a wrong
+frame rate, a body off its plane or a rolling shutter; diagnose uses the rest of the case (the
+container's timestamps, a nominal focal length, plausible parameter sizes), lists the alternatives
+with their BIC, and widens an ambiguous finding's intervals over them."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import toss_case  # noqa: E402
+
+from vidrecon.camera import Camera  # noqa: E402
+from vidrecon.config import load_defaults  # noqa: E402
+from vidrecon.effects import Finding, ballistic, unexplained  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def toss(tmp_path_factory):
+    from vidrecon.diagnose import main as diagnose
+
+    case = toss_case.build(tmp_path_factory.mktemp("toss"))
+    return json.loads(Path(diagnose(None, case, case.parent / "out")).read_text())
+
+
+def test_ball_toss_declared_25_fps_is_frame_timing(toss):
+    """The clip is 30 fps (its container says so), the case declares 25, the calibration is a scale
+    bar (nominal focal length, a camera looking down by 8 deg): before the weighing diagnose named
+    out_of_plane with a 1.56 m offset, 12.8 BIC ahead of the frame rate."""
+    named = [e["name"] for e in toss["effects"]]
+    assert named[0] == "frame_timing" and set(named) <= {"frame_timing", "unexplained"}, named
+    # what the rate leaves (the frontal camera's wrong perspective, 0.7 px against 0.15 px of noise)
+    # is reported, with its level, not absorbed
+    assert all(e["params"]["level"] == "image" for e in toss["effects"] if e["name"] == "unexplained")
+    ft = toss["effects"][0]
+    assert ft["params"]["fps_applied"] == 30.0 and "container" in ft["params"]["fps_applied_from"]
+    lo, hi = ft["params"]["fps_true"]["ci95"]
+    assert lo <= 30.0 <= hi
+    table = {r["effect"]: r for r in ft["evidence"]["test"]["alternatives_table"]}
+    assert set(table) == {"frame_timing", "out_of_plane", "rolling_shutter"}
+    assert all(np.isfinite(r["bic"]) for r in table.values())
+    oop = table["out_of_plane"]
+    assert not oop["admissible"] and any("nominal" in w for w in oop["why"])
+    assert oop["prior_bic"] > 10  # a 1.5 m offset from the declared plane is implausible anyway
+    assert table["frame_timing"]["prior_bic"] < 0  # the container agrees with the fall
+    sp = toss["speed"]
+    truth = toss_case.CART_MPS
+    assert abs(sp["final_mps"] - truth) < 0.01 * truth, sp
+    assert sp["final_ci95_mps"][0] <= truth <= sp["final_ci95_mps"][1]
+    assert sp["declared_mps"] < 0.85 * truth  # 25 / 30 of it
+    assert sp["headline"]["mps"] == sp["final_mps"] and "frame_timing" in sp["headline"]["source"]
+
+
+def _finding(margin):
+    table = [
+        {"effect": "frame_timing", "alternative": "time", "weight": 0.7, "fps_implied": 30.0,
+         "params": {"time_factor": {"value": 0.8333, "std": 0.002}}},
+        {"effect": "out_of_plane", "alternative": "depth", "weight": 0.3, "fps_implied": 25.0,
+         "params": {"offset_m": {"value": 0.4, "std": 0.02}, "velocity_mps": {"value": 0.1, "std": 0.01}}},
+    ]
+    p = {"fps_true": {"value": 30.0, "std": 0.1, "ci95": [29.8, 30.2]},
+         "time_factor": {"value": 0.8333, "std": 0.002, "ci95": [0.8294, 0.8372]}}
+    ev = {"test": {"alternatives_table": table, "ambiguous": margin < 6, "best": "time", "bic_margin": margin}}
+    return Finding("frame_timing", "timing", p, ev)
+
+
+def test_an_ambiguous_finding_spans_its_alternatives():
+    f = _finding(1.7)
+    ballistic.widen(f)
+    lo, hi = f.params["fps_true"]["ci95"]
+    assert lo < 25.5 and hi >= 30.2  # 30 % weight on "the declared 25 fps is right"
+    assert f.params["fps_true"]["ci95_this_model"] == [29.8, 30.2]
+    assert f.params["time_factor"]["ci95"][1] > 0.95  # spans the declared factor 1
+    clear = _finding(20.0)
+    ballistic.widen(clear)
+    assert clear.params["fps_true"]["ci95"] == [29.8, 30.2]  # a clear winner keeps its interval
+
+
+def test_ambiguous_speed_interval_spans_the_frame_rates():
+    from vidrecon.diagnose import _average_speed
+
+    sp = {"final_mps": 1.5, "final_ci95_mps": [1.49, 1.51]}
+    _average_speed(sp, ballistic.speed_factors([_finding(1.7)]), 30.0)
+    lo, hi = sp["final_ci95_mps"]
+    assert lo < 1.25 * 1.01 and hi >= 1.51  # the speed if the 25 fps were right is inside
+    assert sp["final_ci95_this_model_mps"] == [1.49, 1.51]
+
+
+@pytest.mark.parametrize("r_true", [-1.2e-5, 1.2e-5])
+def test_rolling_shutter_either_direction(r_true):
+    """A free body seen row by row, bottom to top (r < 0) or top to bottom: the rolling alternative
+    recovers r with its sign (the generator cannot render r < 0; this projects the flight itself)."""
+    cam = Camera.look_at(1100, 1100, 639.5, 359.5, [0, -9, 1.2], [0, 0, 1.2], width=1280, height=720)
+    t = np.arange(60) / 100.0
+    rng = np.random.default_rng(3)
+    P = lambda tau: np.column_stack([-0.5 + 1.5 * tau, np.zeros_like(tau), 0.5 + 5 * tau - 4.905 * tau**2])  # noqa
+    uv = cam.project(P(t))
+    for _ in range(5):  # row v is exposed r v later
+        uv = cam.project(P(t + r_true * uv[:, 1]))
+    uv = uv + rng.normal(0, 0.05, uv.shape)
+    track = {"t": t, "u": uv[:, 0], "v": uv[:, 1], "frame": np.arange(60)}
+    conf = load_defaults("diagnose")
+    ff = ballistic.FreeFlight("ball", track, np.array([0, 1, 0, 0.0]), cam, 9.81, 0.01, 720, conf)
+    assert ff.ok, ff.status
+    cmp_ = ff.compare(10.0)
+    r, sr = cmp_["rolling"]["fitted"]["s_per_row"]
+    assert np.sign(r) == np.sign(r_true) and abs(r - r_true) < 4 * sr + 0.1 * abs(r_true)
+    assert cmp_["rolling"]["earns"]
+
+
+def test_a_large_shapeless_residual_is_unexplained(monkeypatch):
+    """Many times the floor with no trend, step or period (a burst of shake after an impact): it
+    ends as `unexplained` with its level, never as "no effect found"."""
+    rng = np.random.default_rng(0)
+    t = np.arange(80) / 25.0
+    r = np.where(t > 1.6, rng.normal(0, 1.5, 80), rng.normal(0, 0.02, 80))  # px
+    monkeypatch.setattr(unexplained, "_series", lambda *a: [("static points, common u (frame mean)", "px", t, r)])
+    conf = {**load_defaults("diagnose"), **load_defaults("diagnose")["unexplained"]}
+    (f,) = unexplained.detect(None, conf)
+    assert f.claimed and f.params["level"] == "image" and f.params["unit"] == "px"
+    assert f.params["size_rms"] > 5 * conf["unexplained_floor_px"]
+    quiet = rng.normal(0, 0.02, 80)
+    monkeypatch.setattr(unexplained, "_series", lambda *a: [("static points, common u (frame mean)", "px", t, quiet)])
+    assert unexplained.detect(None, conf) == []

@@ -126,3 +126,33 @@ def test_a_large_shapeless_residual_is_unexplained(monkeypatch):
     quiet = rng.normal(0, 0.02, 80)
     monkeypatch.setattr(unexplained, "_series", lambda *a: [("static points, common u (frame mean)", "px", t, quiet)])
     assert unexplained.detect(None, conf) == []
+
+
+def test_translating_camera_pose_per_frame():
+    """A camera moving 0.25 m/s sideways (and turning a little), seen through 8 surveyed points:
+    fit_poses recovers its centre frame by frame (parallax included); with 3 points, or all on one
+    line, the pose is reported undetermined with the reason."""
+    from vidrecon.effects.camera_motion import camera_centres, fit_poses
+
+    rng = np.random.default_rng(2)
+    world = {f"ref:p{i}": w for i, w in enumerate(np.array(
+        [[0, 0, 0], [2, 0, 0], [4, 0, 0], [0, 2, 0], [4, 2, 0], [1, 1, 1.5], [3, 1, 2.0], [2, 3, 1.0]], float))}
+    frames = np.arange(25)
+    cams = [Camera.look_at(900, 900, 639.5, 359.5, [2 + 0.25 * k / 25, -8, 2], [2, 1, 0.5 + 0.002 * k],
+                           width=1280, height=720) for k in frames]
+    static = {n: {"frame": frames, "u": np.empty(25), "v": np.empty(25)} for n in world}
+    for k, c in enumerate(cams):
+        for n, w in world.items():
+            static[n]["u"][k], static[n]["v"][k] = c.project(w[None])[0] + rng.normal(0, 0.1, 2)
+    fp = fit_poses(cams[0], static, world, frames)
+    assert not fp["undetermined"]
+    C = camera_centres(fp["poses"])
+    err = [np.linalg.norm(C[k] - cams[k].position) for k in frames]
+    assert max(err) < 0.02, max(err)
+    assert np.linalg.norm(C[24] - C[0]) == pytest.approx(0.24, abs=0.02)
+    three = {n: static[n] for n in list(world)[:3]}  # three points on the line y = 0, z = 0
+    fp3 = fit_poses(cams[0], three, world, frames)
+    assert fp3["undetermined"] == list(frames) and "needs 4" in fp3["why"][0]
+    line = {n: static[n] for n in list(world)[:3]}
+    fpl = fit_poses(cams[0], line, world, frames, min_points=3)
+    assert "line" in fpl["why"][0]

@@ -17,6 +17,8 @@ APPLY      every tracked pixel is mapped to the first frame's camera (u' = K R_k
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 
@@ -173,7 +175,39 @@ def detect(ctx, conf):
         rerun=["calibrate", "motion"],
         apply={"rotations": {int(k): W[i] for i, k in enumerate(frames)}},
     )
+    if conf.get("camera_translation", True):
+        _with_translation(ctx, conf, static, frames, fi)
     return fi
+
+
+def _with_translation(ctx, conf, static, frames, fi):
+    """The translating camera (per-frame pose from the reference points, parallax included) replaces
+    the rotation model when it earns its place over it and its centre moves by more than
+    camera_translation_min_m; where the pose is not determined the evidence says why (what is left
+    in the static points is then reported `unexplained` with its shape)."""
+    tt = translation_test(ctx, conf, static, frames)
+    ev = {k: v for k, v in tt.items() if k not in ("fp", "centres")}
+    fi.evidence["translation_test"] = ev
+    if "status" in tt:
+        return
+    moved = tt["max_centre_move_m"] > conf["camera_translation_min_m"] and tt["max_centre_move_z"] > conf[
+        "camera_motion_z"]
+    if not (tt["earns"] and moved):
+        return
+    fp, C = tt["fp"], tt["centres"]
+    c0 = C[tt["frames"][0]]
+    fi.params.update({
+        "form": "rotation and translation (per-frame pose from the reference points)",
+        "pose_frames": tt["frames"],
+        "centre_move_m": [[float(x) for x in (C[k] - c0)] for k in tt["frames"]],
+        "max_centre_move_m": tt["max_centre_move_m"],
+        "undetermined_frames": fp["undetermined"],
+    })
+    fi.evidence["residual_after"] = {"static_points_rms_px": tt["rms_px"]}
+    fi.evidence["test"]["passed"] = True
+    fi.evidence["test"]["translation"] = f"dBIC {tt['delta_bic_vs_rotation']:.1f} over the rotation model"
+    fi.claimed = True
+    fi.apply = {"poses": fp["poses"]}
 
 
 def stabilize(cam, rotations, frames, uv):
@@ -198,9 +232,17 @@ def _cam_to_world(cam, ray_cam):
 
 
 def apply(finding, state):
-    """Every tracked pixel, static point and reference pick mapped to the first frame's camera;
-    calibrate re-runs on the moved picks."""
-    ctx, rot = state.ctx, finding.apply["rotations"]
+    """Every tracked pixel, static point and reference pick mapped to the calibrated camera
+    (rotation: u' = K R_k^T K^-1 u; translation: back-projected with frame k's pose onto the
+    point's plane -- reference points: their world position -- and projected with the calibrated
+    camera); calibrate re-runs on the moved picks."""
+    ctx = state.ctx
+    if "poses" in finding.apply:
+        _apply_poses(finding.apply["poses"], state)
+        state.static_after = finding.evidence["residual_after"]["static_points_rms_px"]
+        state.recalibrate = state.changed = True
+        return
+    rot = finding.apply["rotations"]
     for d in list(state.tracks.values()) + list(state.static.values()):
         uv = stabilize(ctx.cam, rot, d["frame"], np.column_stack([d["u"], d["v"]]))
         d["u"], d["v"] = uv[:, 0], uv[:, 1]
@@ -210,3 +252,120 @@ def apply(finding, state):
             picks[r.name] = stabilize(ctx.cam, rot, [r.frame], r.px[None])[0]
     state.static_after = finding.evidence["residual_after"]["static_points_rms_px"]
     state.recalibrate = state.changed = True
+
+
+# --------------------------------------------------------------------------------------------
+# a camera that also translates (hand-held, vehicle-mounted): per-frame pose from known points
+# --------------------------------------------------------------------------------------------
+def _K(cam):
+    return np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1.0]])
+
+
+def fit_poses(cam, static, world_of, frames, min_points=4):
+    """Per-frame camera pose from the static points whose world coordinates are known
+    (`world_of` {static name: world xyz, m}; the reference points): cv2.solvePnP with the calibrated
+    intrinsics and lens, initialised from the previous frame's pose (parallax included: the camera
+    may translate). A frame with fewer than `min_points` such points, or with them on a line, is
+    left undetermined. Returns {"poses": {frame: (rvec, tvec)}, "std": {frame: (6,) std of rvec,
+    tvec}, "residual_px": (n, 2), "undetermined": [frames], "why": {frame: reason}}."""
+    names = [n for n in static if n in world_of]
+    K, dist = _K(cam), np.asarray(cam.dist, float)
+    rv, tv = np.asarray(cam.rvec, float).copy(), np.asarray(cam.tvec, float).copy()
+    poses, stds, res, und, why = {}, {}, [], [], {}
+    for k in np.asarray(frames, int):
+        W, uv = [], []
+        for n in names:
+            d = static[n]
+            i = np.flatnonzero(np.asarray(d["frame"]) == k)
+            if len(i):
+                W.append(world_of[n])
+                uv.append([d["u"][i[0]], d["v"][i[0]]])
+        W, uv = np.asarray(W, float).reshape(-1, 3), np.asarray(uv, float).reshape(-1, 2)
+        if len(W) < min_points:
+            und.append(int(k))
+            why[int(k)] = f"{len(W)} points with known world coordinates (needs {min_points})"
+            continue
+        sv = np.linalg.svd(W - W.mean(0), compute_uv=False)
+        if sv[1] < 1e-3 * max(sv[0], 1e-12):
+            und.append(int(k))
+            why[int(k)] = "the points lie on a line: the pose is not determined"
+            continue
+        ok, r1, t1 = cv2.solvePnP(W, uv, K, dist, rv.reshape(3, 1), tv.reshape(3, 1), useExtrinsicGuess=True,
+                                  flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            und.append(int(k))
+            why[int(k)] = "solvePnP did not converge"
+            continue
+        rv, tv = r1.ravel(), t1.ravel()
+        proj, J = cv2.projectPoints(W, rv, tv, K, dist)
+        r = proj.reshape(-1, 2) - uv
+        res.append(r)
+        J = J[:, :6]
+        s2 = float(np.sum(r * r)) / max(1, r.size - 6)
+        stds[int(k)] = np.sqrt(np.clip(np.diag(np.linalg.pinv(J.T @ J)) * max(s2, 1e-12), 0, None))
+        poses[int(k)] = (rv.copy(), tv.copy())
+    return {"poses": poses, "std": stds, "residual_px": np.concatenate(res) if res else np.zeros((0, 2)),
+            "undetermined": und, "why": why}
+
+
+def camera_centres(poses) -> dict:
+    """{frame: camera centre in world (m)} of poses {frame: (rvec, tvec)}: C = -R^T t."""
+    return {k: -cv2.Rodrigues(np.asarray(r, float))[0].T @ np.asarray(t, float) for k, (r, t) in poses.items()}
+
+
+def translation_test(ctx, conf, static, frames):
+    """The translating-camera model against the rotation-only one on the reference points tracked
+    through the clip: dBIC with k = 3 more per determined frame, and a camera centre moving by more
+    than camera_motion_z of its standard deviations. {} when fewer than 3 frames are determined."""
+    world_of = {f"ref:{r['name']}": np.asarray(r["world"], float)
+                for r in ctx.calib.get("reference_points", []) if r.get("used", True)}
+    sub = {n: d for n, d in static.items() if n in world_of}
+    if len(sub) < 3:
+        return {"status": f"{len(sub)} tracked points with known world coordinates: no pose per frame"}
+    fp = fit_poses(ctx.cam, sub, world_of, frames)
+    det = sorted(fp["poses"])
+    if len(det) < 3:
+        return {"status": "the pose is determined in fewer than 3 frames", "undetermined": fp["undetermined"],
+                "why": {str(k): v for k, v in list(fp["why"].items())[:5]}}
+    _, _, _, after_rot, rho, _ = fit_rotations(ctx.cam, sub, np.asarray(det))
+    r1 = fp["residual_px"]
+    dbic, ne, ok = earns(float(np.sum(after_rot**2)), float(np.sum(r1**2)), r1.size, 3 * (len(det) - 1),
+                         lag1(r1[:, 0]), conf["bic_threshold"])
+    C = camera_centres(fp["poses"])
+    c0 = C[det[0]]
+    move = np.array([np.linalg.norm(C[k] - c0) for k in det])
+    sd = np.array([np.linalg.norm(fp["std"][k][3:]) + np.linalg.norm(fp["std"][det[0]][3:]) for k in det])
+    return {"max_centre_move_z": float(np.max(move / np.maximum(sd, 1e-12))),"fp": fp, "frames": det, "delta_bic_vs_rotation": dbic, "n_eff": ne, "earns": ok,
+            "max_centre_move_m": float(move.max()), "rms_px": rms(r1), "rotation_rms_px": rms(after_rot),
+            "centres": C}
+
+
+def _apply_poses(poses, state):
+    ctx = state.ctx
+    cam = ctx.cam
+    world_of = {r["name"]: np.asarray(r["world"], float) for r in ctx.calib.get("reference_points", [])}
+
+    def cam_at(k):
+        rv, tv = poses[k]
+        return replace(cam, rvec=np.asarray(rv, float), tvec=np.asarray(tv, float))
+
+    planes = {tp.name: tp.plane for tp in ctx.case.track}
+    for group, items in (("track", state.tracks.items()), ("static", state.static.items())):
+        for name, d in items:
+            base = name.split(":", 1)[1] if ":" in name else name
+            u, v = np.array(d["u"], float), np.array(d["v"], float)
+            for i, k in enumerate(np.asarray(d["frame"], int)):
+                if int(k) not in poses:
+                    continue
+                if name.startswith("ref:") and base in world_of:
+                    X = world_of[base][None]
+                elif base in planes:
+                    X = cam_at(int(k)).backproject_to_plane(np.array([[u[i], v[i]]]), planes[base])
+                else:
+                    continue
+                u[i], v[i] = cam.project(X)[0]
+            d["u"], d["v"] = u, v
+    picks = state.edits.setdefault("reference_px", {})
+    for r in ctx.case.reference_points:
+        if r.px is not None and r.frame in poses and r.name in world_of:
+            picks[r.name] = cam.project(world_of[r.name][None])[0]

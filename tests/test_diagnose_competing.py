@@ -156,3 +156,25 @@ def test_translating_camera_pose_per_frame():
     line = {n: static[n] for n in list(world)[:3]}
     fpl = fit_poses(cams[0], line, world, frames, min_points=3)
     assert "line" in fpl["why"][0]
+
+
+def test_translating_camera_is_found(tmp_path):
+    """The cart case filmed by a camera walking sideways at 0.25 m/s (not declared; intrinsics and
+    six surveyed points given): camera_motion is named in its translating form, the centre's path
+    is the truth's, and the speed comes back from 1.25 (the camera's motion subtracted) to 1.5 m/s."""
+    from vidrecon.diagnose import main as diagnose
+
+    case = toss_case.build(tmp_path / "walk", declared_fps=30.0, camera_mps=0.25)
+    diag = json.loads(Path(diagnose(None, case, case.parent / "out")).read_text())
+    named = [e["name"] for e in diag["effects"] if e["name"] != "unexplained"]
+    assert named == ["camera_motion"], diag["summary"]
+    cm = diag["effects"][0]
+    assert cm["params"]["form"].startswith("rotation and translation")
+    move = np.array(cm["params"]["centre_move_m"])
+    t = np.array(cm["params"]["pose_frames"]) / toss_case.FPS_TRUE
+    assert np.abs(move[:, 0] - 0.25 * t).max() < 0.02 and np.abs(move[:, 1:]).max() < 0.03
+    ev = cm["evidence"]
+    assert ev["residual_after"]["static_points_rms_px"] < ev["residual_before"]["static_points_rms_px"] / 3
+    sp, truth = diag["speed"], toss_case.CART_MPS
+    assert sp["declared_mps"] < 0.9 * truth
+    assert abs(sp["final_mps"] - truth) < 0.01 * truth and sp["final_ci95_mps"][0] <= truth <= sp["final_ci95_mps"][1]

@@ -688,6 +688,11 @@ def format_report(doc) -> str:
             for k, v in e["params"].items()
             if isinstance(v, dict) and "ci95" in v
         )
+        scalars = [f"{k} {v:.5g}" for k, v in e["params"].items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool) and k != "size_rms"]
+        scalars += [f"{k}: {v}" for k, v in e["params"].items() if k in ("form", "fps_applied_from", "direction")]
+        if scalars and e["name"] != "unexplained":
+            ps = ", ".join([x for x in [ps] if x] + scalars)
         rb, ra = e["evidence"].get("residual_before", {}), e["evidence"].get("residual_after", {})
         rr = "; ".join(
             f"{k} {rb[k]:.4g} -> {ra.get(k, float('nan')):.4g}" for k in rb if isinstance(rb[k], (int, float))

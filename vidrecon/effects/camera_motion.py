@@ -196,7 +196,16 @@ def _with_translation(ctx, conf, static, frames, fi):
         return
     fp, C = tt["fp"], tt["centres"]
     c0 = C[tt["frames"][0]]
+    R0 = cv2.Rodrigues(np.asarray(fp["poses"][tt["frames"][0]][0], float))[0]
+    rel = np.array([cv2.Rodrigues(cv2.Rodrigues(np.asarray(fp["poses"][k][0], float))[0] @ R0.T)[0].ravel()
+                    for k in tt["frames"]])  # camera rotation relative to the first frame (camera axes)
+    sr = np.array([fp["std"][k][:3] for k in tt["frames"]])
     fi.params.update({
+        "frames": [int(k) for k in tt["frames"]],
+        "tilt_rad": [param(w, s, "rad") for w, s in zip(rel[:, 0], sr[:, 0])],
+        "pan_rad": [param(w, s, "rad") for w, s in zip(rel[:, 1], sr[:, 1])],
+        "roll_rad": [param(w, s, "rad") for w, s in zip(rel[:, 2], sr[:, 2])],
+        "max_rotation_mrad": float(1000 * np.linalg.norm(rel, axis=1).max()),
         "form": "rotation and translation (per-frame pose from the reference points)",
         "pose_frames": tt["frames"],
         "centre_move_m": [[float(x) for x in (C[k] - c0)] for k in tt["frames"]],
@@ -327,17 +336,23 @@ def translation_test(ctx, conf, static, frames):
     if len(det) < 3:
         return {"status": "the pose is determined in fewer than 3 frames", "undetermined": fp["undetermined"],
                 "why": {str(k): v for k, v in list(fp["why"].items())[:5]}}
-    _, _, _, after_rot, rho, _ = fit_rotations(ctx.cam, sub, np.asarray(det))
+    keep = {}
+    for n, d in sub.items():  # the rotation model on the same observations (the determined frames)
+        m = np.isin(np.asarray(d["frame"], int), det)
+        keep[n] = {k: np.asarray(d[k])[m] for k in ("frame", "u", "v")}
+    _, _, _, after_rot, _, _ = fit_rotations(ctx.cam, {n: d for n, d in keep.items() if len(d["frame"])},
+                                             np.asarray(det))
     r1 = fp["residual_px"]
     dbic, ne, ok = earns(float(np.sum(after_rot**2)), float(np.sum(r1**2)), r1.size, 3 * (len(det) - 1),
                          lag1(r1[:, 0]), conf["bic_threshold"])
     C = camera_centres(fp["poses"])
     c0 = C[det[0]]
     move = np.array([np.linalg.norm(C[k] - c0) for k in det])
-    sd = np.array([np.linalg.norm(fp["std"][k][3:]) + np.linalg.norm(fp["std"][det[0]][3:]) for k in det])
-    return {"max_centre_move_z": float(np.max(move / np.maximum(sd, 1e-12))),"fp": fp, "frames": det, "delta_bic_vs_rotation": dbic, "n_eff": ne, "earns": ok,
-            "max_centre_move_m": float(move.max()), "rms_px": rms(r1), "rotation_rms_px": rms(after_rot),
-            "centres": C}
+    s0 = np.linalg.norm(fp["std"][det[0]][3:])
+    sd = np.array([np.linalg.norm(fp["std"][k][3:]) + s0 for k in det])
+    return {"max_centre_move_z": float(np.max(move / np.maximum(sd, 1e-12))), "fp": fp, "frames": det,
+            "delta_bic_vs_rotation": dbic, "n_eff": ne, "earns": ok, "max_centre_move_m": float(move.max()),
+            "rms_px": rms(r1), "rotation_rms_px": rms(after_rot), "centres": C}
 
 
 def _apply_poses(poses, state):

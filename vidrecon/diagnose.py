@@ -327,7 +327,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
     before = level_residuals(ctx_d, motion_doc=m_decl)
     series_before = residual_series(ctx_d) if series is not None else {}
 
-    ctx, state = ctx0, State(video)
+    ctx, state = ctx0, State(video, read_json(ctx0.rd.motion) if ctx0.rd.exists("motion") else {})
     m_final = case_f = None
     for level in LEVELS:
         if level == "simulation":
@@ -336,6 +336,9 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
         found = []
         for name, mod in effects.at_level(level).items():
             found += [(mod, f) for f in effects.as_list(mod.detect(ctx, effects.settings(conf, name)))]
+        for name, mod in effects.at_level(level).items():
+            if hasattr(mod, "applied_before"):  # what an earlier stage applied on its own counts as found
+                mod.applied_before([f for m, f in found if m is mod], state)
         for _, f in found:
             ballistic.widen(f)  # an ambiguous finding's parameters span its competing explanations
         tested += [f for _, f in found]

@@ -154,10 +154,12 @@ class State:
       static_after RMS (px) of the static points after the image-level corrections, or None
       motion       motion-config changes for the final run (e.g. {"braking": True})
       after        {(level, key): residual after} an effect measured itself (e.g. the braking fit's)
+      run_motion   the run's own motion.json ({} if none): what the motion stage applied on its own
     """
 
-    def __init__(self, video):
+    def __init__(self, video, run_motion=None):
         self.video = video
+        self.run_motion = run_motion or {}
         self.flight_alt, self.static_after, self.motion, self.after = {}, None, {}, {}
         self.ctx = None
 

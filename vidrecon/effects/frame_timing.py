@@ -168,3 +168,18 @@ def apply(finding, state):
         state.tracks = timing.tracks
         state.video = state.video.with_clock(timing.clock)
     state.changed = True
+
+
+def applied_before(found, state):
+    """Drops/duplicates the motion stage re-timed on its own (the run's motion.json: timing.retimed,
+    retime = true) count as found even when their dBIC falls short: the run's speed includes them.
+    "before" stays the nominal frame times (the declared model)."""
+    rep = (state.run_motion or {}).get("timing") or {}
+    if not rep.get("retimed"):
+        return
+    for f in found:
+        if f.apply.get("retime") and not f.claimed:
+            f.claimed = True
+            f.evidence.setdefault("test", {})["applied_by"] = (
+                f"motion (retime = true) re-timed the clip on its own ({rep.get('summary')}): the run's speed "
+                "includes it, so it is an effect found")

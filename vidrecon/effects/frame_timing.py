@@ -160,8 +160,9 @@ def apply(finding, state):
         state.video = state.video.with_clock(state.video.clock.with_fps(finding.apply["fps"]))
         for d in state.tracks.values():
             d["t"] = state.video.clock.times(d["frame"])
-        state.flight_alt[finding.params["body"]] = "time"
-        state.keep_flights = True
+        if isinstance(finding.params.get("body"), str):  # a free body's fall gave the rate
+            state.flight_alt[finding.params["body"]] = "time"
+            state.keep_flights = True
     if finding.apply.get("retime"):
         timing = prepare_timing(ctx.case, state.tracks, ctx.cam, dict(ctx.motion_conf, retime=True), state.video,
                                 ctx.vehicle_ref, ctx.kinds)

@@ -704,7 +704,11 @@ def format_report(doc) -> str:
             p = e["params"]
             ps = (f"{p['shape']} in {p['series']}, {p['size_rms']:.3g} {p['unit']} RMS "
                   + ", ".join(f"{k} {v:.4g}" for k, v in p["shape_params"].items()))
-        L.append(f"  {e['name']}: {ps}" + (f"; residual {rr}" if rr else ""))
+        if e["name"] == "frame_timing" and not ps:  # drops / duplicates: where
+            dr = e["params"].get("dropped") or []
+            ps = ", ".join([f"dropped {x['missing_frames']} between frames {x['between_frames']}" for x in dr]
+                           + [f"duplicated frame {k}" for k in e["params"].get("duplicated_frames") or []])
+        L.append(f"  {e['name']}: " + "; ".join(x for x in (ps, f"residual {rr}" if rr else "") if x))
     sp = doc.get("speed", {})
     if "final_mps" in sp:
         lo, hi = sp["final_ci95_mps"]

@@ -58,8 +58,12 @@ def test_auto_distortion_finds_the_lens(k1, expect, known):
     assert info["method"] == ("pnp" if known else "dlt")
     # both criteria are reported for every model fitted
     fitted = [c for c in sel["candidates"] if "rss_px2" in c]
-    assert [c["model"] for c in fitted] == ["none", "k1", "k1k2"] and all("bic" in c for c in fitted)
-    assert all("p_value" in c for c in fitted[1:])
+    # forward selection: every single coefficient is tried first, then each one added to the one chosen
+    one = {"k1", "k2", "k3", "p1", "p2"}
+    assert fitted[0]["model"] == "none" and one <= {c["model"] for c in fitted} and all("bic" in c for c in fitted)
+    assert all("p_value" in c for c in fitted if c.get("step"))
+    if expect == "k1":
+        assert {"k1k2", "k1k3", "k1p1", "k1p2"} <= {c["model"] for c in fitted}
 
 
 def test_too_few_points_skip_richer_lens_models():

@@ -5,6 +5,8 @@ vidrecon.frontal. World metres, pixels in the OpenCV convention.
 """
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 from scipy import stats
@@ -25,10 +27,34 @@ DISTORTION_MODELS = {"none": [], "k1": ["k1"], "k1k2": ["k1", "k2"], "k1k2k3": [
                      "full": ["k1", "k2", "p1", "p2", "k3"]}
 
 
-AUTO_CANDIDATES = ("none", "k1", "k1k2")
+LENS_TERMS = ("k1", "k2", "k3", "p1", "p2")  # the coefficients the forward selection may add, in name order
 
 
-AUTO_MIN_POINTS = {"none": 0, "k1": 6, "k1k2": 8}
+AUTO_CANDIDATES = ("none", "k1", "k1k2")  # the nested sequence pycolmap can refine (radial k1, then k2)
+
+
+def min_points_for(n_terms: int) -> int:
+    """Reference points needed before a lens with `n_terms` coefficients is fitted: 6 for one, +2 per term."""
+    return 0 if n_terms == 0 else 4 + 2 * n_terms
+
+
+AUTO_MIN_POINTS = {"none": 0, "k1": min_points_for(1), "k1k2": min_points_for(2)}
+
+
+def model_name(terms) -> str:
+    """Name of a lens model from its coefficients: "none", or their names in LENS_TERMS order ("k2", "k1k2p1")."""
+    return "".join(t for t in LENS_TERMS if t in set(terms)) or "none"
+
+
+def model_terms(name: str) -> list:
+    """Coefficients of lens model `name` (a DISTORTION_MODELS key or a name like "k2p1"); raises for other names."""
+    if name in DISTORTION_MODELS:
+        return list(DISTORTION_MODELS[name])
+    terms = re.findall(r"k1|k2|k3|p1|p2", name)
+    if not terms or "".join(terms) != name or len(set(terms)) != len(terms):
+        raise VidreconError(f"calibration.distortion: unknown model '{name}' (auto, {', '.join(DISTORTION_MODELS)}, "
+                            "or coefficient names joined, e.g. k2 or k1k2p1)")
+    return [t for t in ("k1", "k2", "p1", "p2", "k3") if t in terms]
 
 
 FRONTAL_ASSUMPTION = ("fronto-parallel: the plane {plane} is assumed perpendicular to the optical axis, so image and "
@@ -162,63 +188,99 @@ def _radial_reach(cam, px):
     return float(r.max() / (0.5 * np.hypot(cam.width, cam.height)))
 
 
+def _lens_row(fit, model, n_free, n_obs, n_pts):
+    rss = float(np.sum(fit[1] ** 2))
+    rss_eff = max(rss, n_obs * 1e-12)
+    return {"model": model, "parameters": n_free, "rms_px": float(np.sqrt(rss / n_pts)), "rss_px2": rss,
+            "bic": float(n_obs * np.log(rss_eff / n_obs) + n_free * np.log(n_obs))}
+
+
+def _ftest(row, vs, dp, n_obs):
+    """F statistic and p-value of `row` (richer by dp parameters) against `vs` on the reprojection RSS."""
+    dof = n_obs - row["parameters"]
+    rss_eff = max(row["rss_px2"], n_obs * 1e-12)
+    F = ((vs["rss_px2"] - row["rss_px2"]) / dp) / (rss_eff / dof)
+    return float(F), float(stats.f.sf(F, dp, dof))
+
+
 def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", alpha=0.01, min_reach=0.4,
-                      bic_margin=2.0):
-    """Fit each candidate lens model (none, k1, k1k2) and choose one by sequential F-tests at
-    level `alpha` (default) or by BIC (a richer model must lower it by more than `bic_margin`).
-    Returns (chosen, fits {model: refine tuple}, table)."""
-    n_obs = 2 * len(world)
-    reach = _radial_reach(cam0, px)
-    fits, table = {}, []
-    start = cam0
-    for model in AUTO_CANDIDATES:
-        free = base_free + DISTORTION_MODELS[model]
-        row = {"model": model, "parameters": len(free)}
-        if model != "none" and (len(world) < AUTO_MIN_POINTS[model] or n_obs - len(free) < 4):
-            row["skipped"] = f"needs at least {AUTO_MIN_POINTS[model]} points"
-            table.append(row)
-            continue
-        if model != "none" and reach < min_reach:
-            row["skipped"] = (f"the points reach only {100 * reach:.0f} % of the half-diagonal from the image centre: "
-                              "distortion is not observable")
-            table.append(row)
-            continue
-        fit = refiner(start, world, px, free)
-        start = fit[0]
-        rss = float(np.sum(fit[1] ** 2))
-        rss_eff = max(rss, n_obs * 1e-12)
-        row.update({"rms_px": float(np.sqrt(rss / len(world))), "rss_px2": rss,
-                    "bic": float(n_obs * np.log(rss_eff / n_obs) + len(free) * np.log(n_obs))})
-        prev = [m for m in fits]
-        if prev:
-            p_prev = table[[r["model"] for r in table].index(prev[-1])]
-            dp = len(free) - p_prev["parameters"]
-            dof = n_obs - len(free)
-            F = ((p_prev["rss_px2"] - rss) / dp) / (rss_eff / dof)
-            row["f_test_vs"] = prev[-1]
-            row["f_statistic"] = float(F)
-            row["p_value"] = float(stats.f.sf(F, dp, dof))
-        fits[model] = fit
-        table.append(row)
-    done = [r for r in table if "rss_px2" in r]
-    if criterion == "ftest":
-        chosen = "none"
-        for r in done[1:]:
-            if r["p_value"] < alpha:
-                chosen = r["model"]
-            else:
-                break
-    elif criterion == "bic":
-        # a richer model must lower BIC by more than `bic_margin` (2: "positive evidence", Kass & Raftery 1995)
-        chosen, best = "none", done[0]["bic"]
-        for r in done[1:]:
-            if r["bic"] < best - bic_margin:
-                chosen, best = r["model"], r["bic"]
-    else:
+                      bic_margin=2.0, terms=LENS_TERMS):
+    """Choose the lens model coefficient by coefficient: forward selection over `terms` (k1, k2, k3,
+    p1, p2), each step adding the coefficient that lowers the reprojection RSS most, kept when it
+    earns its place on its own -- an F-test (1 parameter) against the model without it at level
+    alpha / (coefficients still untried) (Bonferroni over the candidates of the step), or by BIC
+    (lower by more than `bic_margin`) -- then backward elimination: a chosen coefficient whose
+    removal the same test does not reject (at alpha) is dropped. `terms` = AUTO_CANDIDATES's
+    nested k1, k2 (pycolmap): k1 first, then k2. Returns (chosen, fits {model: refine tuple}, table:
+    one row per model fitted, with its step, F-test against the model it extends and p-value)."""
+    if criterion not in ("ftest", "bic"):
         raise VidreconError(f"config.calibrate.distortion_criterion: '{criterion}' (bic, ftest)")
+    n_obs, n_pts = 2 * len(world), len(world)
+    reach = _radial_reach(cam0, px)
+    nested = tuple(terms) == ("k1", "k2")
+    fits, table = {}, []
+
+    def fit(terms_, start):
+        m = model_name(terms_)
+        if m not in fits:
+            free = base_free + model_terms(m)
+            fits[m] = refiner(start, world, px, free)
+            table.append(_lens_row(fits[m], m, len(free), n_obs, n_pts))
+        return fits[m], next(r for r in table if r["model"] == m)
+
+    def better(row, vs, dp, level):
+        if criterion == "bic":
+            return row["bic"] < vs["bic"] - bic_margin
+        return _ftest(row, vs, dp, n_obs)[1] < level
+
+    _, cur_row = fit([], cam0)
+    chosen = []
+    step = 0
+    while True:
+        left = [t for t in terms if t not in chosen][: 1 if nested else None]
+        if not left:
+            break
+        n_new = len(chosen) + 1
+        need = min_points_for(n_new)
+        why = None
+        if n_pts < need or n_obs - (len(base_free) + n_new) < 4:
+            why = f"needs at least {need} points"
+        elif reach < min_reach:
+            why = (f"the points reach only {100 * reach:.0f} % of the half-diagonal from the image centre: "
+                   "distortion is not observable")
+        if why:
+            table += [{"model": model_name(chosen + [t]), "parameters": len(base_free) + n_new, "step": step + 1,
+                       "skipped": why} for t in left]
+            break
+        step += 1
+        tried = []
+        for t in left:
+            _, row = fit(chosen + [t], fits[model_name(chosen)][0])
+            F, p = _ftest(row, cur_row, 1, n_obs)
+            row.update({"step": step, "f_test_vs": cur_row["model"], "f_statistic": F, "p_value": p,
+                        "bonferroni_alpha": alpha / len(left)})
+            tried.append((row["rss_px2"], t, row))
+        _, t_best, row_best = min(tried, key=lambda x: x[0])
+        if not better(row_best, cur_row, 1, alpha / len(left)):
+            break
+        chosen.append(t_best)
+        cur_row = row_best
+    # backward: every chosen coefficient must still earn its place given the others
+    while len(chosen) > 1 and not nested:
+        worst = None
+        for t in chosen:
+            _, row = fit([c for c in chosen if c != t], fits[model_name(chosen)][0])
+            F, p = _ftest(cur_row, row, 1, n_obs)
+            if not better(cur_row, row, 1, alpha) and (worst is None or p > worst[0]):
+                worst = (p, t, row)
+        if worst is None:
+            break
+        chosen.remove(worst[1])
+        cur_row = next(r for r in table if r["model"] == model_name(chosen))
+    chosen_name = model_name(chosen)
     for r in table:
-        r["chosen"] = r["model"] == chosen
-    return chosen, fits, table
+        r["chosen"] = r["model"] == chosen_name
+    return chosen_name, fits, table
 
 
 def solve(world, px, size, known: Camera | None, method="auto", distortion="none", fix_principal_point=True,
@@ -244,16 +306,16 @@ def solve(world, px, size, known: Camera | None, method="auto", distortion="none
         raise VidreconError(f"calibration.refine: unknown refiner '{refine_with}' (scipy, pycolmap)")
     info["refined_with"] = refine_with
     if distortion == "auto":
-        chosen, fits, table = select_distortion(cam0, world, px, base_free, refiner, criterion, alpha)
+        terms = ("k1", "k2") if refine_with == "pycolmap" else LENS_TERMS  # pycolmap: radial k1, k2 only
+        chosen, fits, table = select_distortion(cam0, world, px, base_free, refiner, criterion, alpha, terms=terms)
         info["distortion_selection"] = {"criterion": criterion, "alpha": alpha if criterion == "ftest" else None,
+                                        "method": "forward selection over " + ", ".join(terms)
+                                        + " then backward elimination" * (len(terms) > 2),
                                         "chosen": chosen, "candidates": table}
         info["distortion_model"] = chosen
         cam, res, cov, free, sigma = fits[chosen]
     else:
-        if distortion not in DISTORTION_MODELS:
-            raise VidreconError(f"calibration.distortion: unknown model '{distortion}' "
-                                f"(auto, {', '.join(DISTORTION_MODELS)})")
-        free = base_free + DISTORTION_MODELS[distortion]
+        free = base_free + model_terms(distortion)
         if 2 * len(world) <= len(free):
             raise VidreconError(f"reference_points: {len(world)} points are too few to solve {len(free)} camera "
                                 f"parameters ({', '.join(free)}); add points or give more intrinsics")

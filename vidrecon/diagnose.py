@@ -298,6 +298,8 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
     ctx0.cache["static_rms_px"] = _static_declared_rms(ctx0.static_tracks())
     m_decl = _motion(ctx0, case_decl, decl, declared_motion_conf(ctx0.motion_conf), video)
     before = level_residuals(ctx0, motion_doc=m_decl)
+    # before = the declared lens (the ideal one when calibrate chose a lens itself)
+    before["image"]["reference_points_rms_px"] = lens_distortion.declared_rms_px(ctx0.calib)
     series_before = residual_series(ctx0) if series is not None else {}
 
     # --- image level -------------------------------------------------------------------------

@@ -540,6 +540,9 @@ def _inside(img, p, r):
     return r <= p[0] <= w - 1 - r and r <= p[1] <= h - 1 - r
 
 
+TIMING_MULTIPLES = (2.0, 0.0, 3.0, 4.0, 5.0, 6.0)  # steps per frame tried when a fast point is not found
+
+
 def _step(run, img, k, lk_pred, conf, others):
     """Advance `run` to frame k. `lk_pred` (2,) or NaN; `others`: positions in frame k that this
     point cannot be at (other tracked points found in that frame, reference points).
@@ -576,8 +579,9 @@ def _step(run, img, k, lk_pred, conf, others):
         m, why = _measure(run, img, pred, search, wide, np.full(2, np.nan), conf, (others, sigma))
     timing = False
     if m is None and not lost and run.steps >= 2 and np.abs(run.vel).max() > conf["search_px"]:
-        # CCTV drops and repeats frames: try "the point moved twice as far" and "it did not move"
-        for mult in (2.0, 0.0):
+        # CCTV drops and repeats frames: try "the point moved twice as far", "it did not move", then
+        # runs of 2-5 dropped frames (3-6 steps in one frame interval), nearest first
+        for mult in TIMING_MULTIPLES:
             m2, _ = _measure(
                 run, img, run.pos + run.vel * mult, conf["search_px"], False, np.full(2, np.nan), conf, (others, None)
             )

@@ -1,29 +1,75 @@
-"""Effect `lens_distortion`: the lens bends straight lines and the case states an ideal lens (or
-none was fitted).
+"""Effect `lens_distortion`: the lens bends the image and the case states another lens (an ideal
+one, a lens model without the coefficients the data need, or none at all: calibrate chose it).
 
 SIGNATURE  reference-point residuals of the calibration grow with the distance from the image
-           centre, along the radius (calibrate's residual pattern: correlation with r^2).
-PARAMS     radial terms k1 (and k2 when it earns its place too), OpenCV model, dimensionless.
-FIT        the calibration re-solved from the same picks with the lens terms free
-           (vidrecon.calibrate.solve, distortion "auto": none -> k1 -> k1k2).
-TEST       calibrate's sequential F-test on the reprojection sums of squares at level
-           lens_alpha (picks are independent, so the F-test is exact for Gaussian pick noise),
-           the points reaching >= 40 % of the half-diagonal, and k1 outside its 95 % interval of 0.
-APPLY      the case's lens becomes "estimate k1[k2]"; calibrate and motion re-run. A case that
-           states no lens at all lets calibrate choose one ("auto", the same F-test): when it chose
-           a distortion model the effect is named here with calibrate's table as its evidence and
-           nothing is re-run (calibrate applied it already).
+           centre (radial: k1 k2 k3) or skew across it (tangential: p1 p2).
+PARAMS     the coefficients chosen (any of k1, k2, k3, p1, p2; OpenCV model, dimensionless).
+FIT        the calibration re-solved from the same picks with the lens chosen coefficient by
+           coefficient (vidrecon.calibrate.solve.select_distortion: forward selection, each
+           coefficient kept only when it earns its place on its own, then backward elimination).
+TEST       the chosen lens is not the declared one and an F-test of the chosen against the
+           declared lens on the reprojection sums of squares rejects the declared one at lens_alpha
+           (picks are independent, so the F-test is exact for Gaussian pick noise); distortion is
+           only tested where it is identifiable (>= 6 points reaching >= 40 % of the half-diagonal:
+           otherwise the finding says it is not).
+APPLY      the case's lens becomes the chosen model; calibrate and motion re-run. A case that states
+           no lens model lets calibrate choose one itself (distortion "auto", the same selection):
+           the effect is then named with calibrate's table as its evidence and the ideal lens's
+           residual as "before" (the declared model); nothing is re-run (calibrate applied it).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 
-from vidrecon.calibrate.solve import solve
+from vidrecon.calibrate.solve import LENS_TERMS, min_points_for, model_name, model_terms, solve
 from vidrecon.camera import Camera
 from vidrecon.effects import Finding, param
 
 NAME = "lens_distortion"
+UNIT = "1 (OpenCV distortion coefficient)"
+DIST_INDEX = {"k1": 0, "k2": 1, "p1": 2, "p2": 3, "k3": 4}
+
+
+def declared_rms_px(cal) -> float:
+    """Reference-point RMS (px) of the lens the case declares: the ideal lens's when calibrate chose
+    a lens itself (the case stated none), else the calibration's own."""
+    sel = (cal.get("notes") or {}).get("distortion_selection") or {}
+    rows = {r["model"]: r for r in sel.get("candidates", []) if "rms_px" in r}
+    if sel.get("chosen", "none") != "none" and "none" in rows:
+        return float(rows["none"]["rms_px"])
+    return float(cal["rms_px"])
+
+
+def _not_identifiable(why, n):
+    return Finding(NAME, "image", {}, {"status": f"not identifiable: {why}", "reference_points": n,
+                                       "test": {"passed": False, "criterion": "lens identifiability"}},
+                   claimed=False)
+
+
+def _coefficients(cam, names, cov):
+    cov = np.asarray(cov, float)
+    out = {}
+    for k in LENS_TERMS:
+        if k in names:
+            i = names.index(k)
+            out[k] = param(cam.dist[DIST_INDEX[k]], np.sqrt(max(cov[i, i], 0.0)), UNIT)
+    return out
+
+
+def _evidence(cal, candidates, chosen, declared, before, after, test, passed, **extra):
+    patt = cal.get("residual_pattern", {})
+    return {
+        "signature": "radial (k1 k2 k3) or tangential (p1 p2) trend of the reference-point residuals",
+        "radial_correlation_r2": patt.get("radial_correlation"),
+        "radial_rms_px": patt.get("radial_rms_px"),
+        "test": {"criterion": test, "candidates": candidates, "chosen": chosen, "declared": declared,
+                 "passed": bool(passed), **extra},
+        "residual_before": {"reference_points_rms_px": float(before)},
+        "residual_after": {"reference_points_rms_px": float(after)},
+        "level_unit": "px",
+    }
 
 
 def detect(ctx, conf):
@@ -33,81 +79,69 @@ def detect(ctx, conf):
         return None
     sel_auto = (cal.get("notes") or {}).get("distortion_selection")
     if sel_auto and sel_auto.get("chosen", "none") != "none":
-        return _auto_selected(ctx, cal, sel_auto, conf)
-    if any(k in free for k in ("k1", "k2", "k3", "p1", "p2")) or np.any(np.asarray(cal["camera"]["dist"], float) != 0):
-        return None  # the case declared a lens (its model or its coefficients): nothing to add here
+        return _auto_selected(cal, sel_auto)
+    declared_terms = [k for k in LENS_TERMS if k in free]
+    if not declared_terms and np.any(np.asarray(cal["camera"]["dist"], float) != 0):
+        return None  # the case fixed its lens's coefficients: a lens known from elsewhere is not re-fitted here
     refs = [r for r in cal["reference_points"] if r.get("used", True)]
-    if len(refs) < 6:
-        return None
+    if len(refs) < min_points_for(1):
+        return _not_identifiable(f"{len(refs)} reference points (a lens coefficient needs {min_points_for(1)})",
+                                 len(refs))
     world = np.array([r["world"] for r in refs], float)
     px = np.array([r["px_used"] for r in refs], float)
     c = ctx.cam
     known = None if ("f" in free or "fx" in free) else Camera(c.fx, c.fy, c.cx, c.cy, width=c.width, height=c.height)
+    fix_pp = "cx" not in free
     try:
-        cam1, _, info = solve(
-            world, px, ctx.size, known, cal["method"], "auto", "cx" not in free, "scipy", "ftest", conf["lens_alpha"]
-        )
+        cam1, _, info = solve(world, px, ctx.size, known, cal["method"], "auto", fix_pp, "scipy", "ftest",
+                              conf["lens_alpha"])
+        declared = model_name(declared_terms)
+        cam0, res0, info0 = solve(world, px, ctx.size, known, cal["method"], declared, fix_pp)
     except Exception as e:  # noqa: BLE001 -- a failed re-solve is no evidence for the effect
         return Finding(NAME, "image", {}, {"status": f"re-solve failed: {e}"}, claimed=False)
     sel = info["distortion_selection"]
-    rows = {r["model"]: r for r in sel["candidates"]}
     chosen = sel["chosen"]
-    names = info["free_parameters"]
-    cov = np.asarray(info["covariance"], float)
-    params = {}
-    for k in ("k1", "k2"):
-        if k in names:
-            i = names.index(k)
-            params[k] = param(cam1.dist[["k1", "k2"].index(k)], np.sqrt(max(cov[i, i], 0)), "1 (OpenCV radial term)")
-    claimed = chosen != "none" and "k1" in params and not (params["k1"]["ci95"][0] <= 0 <= params["k1"]["ci95"][1])
-    before = rows.get("none", {}).get("rms_px", cal["rms_px"])
-    after = rows.get(chosen, {}).get("rms_px", before)
-    patt = cal.get("residual_pattern", {})
-    evidence = {
-        "signature": "radial trend of the reference-point residuals",
-        "radial_correlation_r2": patt.get("radial_correlation"),
-        "radial_rms_px": patt.get("radial_rms_px"),
-        "test": {
-            "criterion": f"sequential F-test on the reprojection RSS at alpha {conf['lens_alpha']}",
-            "candidates": sel["candidates"],
-            "chosen": chosen,
-            "passed": bool(claimed),
-        },
-        "residual_before": {"reference_points_rms_px": float(before)},
-        "residual_after": {"reference_points_rms_px": float(after)},
-        "level_unit": "px",
-    }
-    return Finding(
-        NAME,
-        "image",
-        params,
-        evidence,
-        claimed=bool(claimed),
-        rerun=["calibrate", "motion"],
-        apply={"distortion": chosen},
+    skipped = [r for r in sel["candidates"] if "skipped" in r and r.get("step") == 1]
+    if chosen == "none" and skipped:
+        return _not_identifiable(skipped[0]["skipped"], len(refs))
+    rows = {r["model"]: r for r in sel["candidates"] if "rss_px2" in r}
+    n_obs = 2 * len(refs)
+    rss0 = float(np.sum(res0**2))
+    rss1 = rows[chosen]["rss_px2"] if chosen in rows else rss0
+    p0, p1 = len(info0["free_parameters"]), len(info["free_parameters"])
+    other = set(model_terms(chosen)) != set(declared_terms)
+    if other and p1 > p0 and rss1 < rss0:
+        F = ((rss0 - rss1) / (p1 - p0)) / (max(rss1, 1e-12) / (n_obs - p1))
+        p_value = float(stats.f.sf(F, p1 - p0, n_obs - p1))
+    else:
+        F, p_value = None, 1.0
+    claimed = other and p_value < conf["lens_alpha"]
+    params = _coefficients(cam1, info["free_parameters"], info["covariance"]) if chosen != "none" else {}
+    before = float(np.sqrt(rss0 / len(refs)))
+    after = float(np.sqrt(rss1 / len(refs))) if claimed else before
+    evidence = _evidence(
+        cal, sel["candidates"], chosen, declared, before, after,
+        f"coefficient-by-coefficient selection (F-tests at alpha {conf['lens_alpha']}, Bonferroni per step), then "
+        "an F-test of the chosen against the declared lens", claimed,
+        f_statistic=F, p_value=p_value,
     )
+    return Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=["calibrate", "motion"],
+                   apply={"distortion": chosen})
 
 
-def _auto_selected(ctx, cal, sel, conf):
-    """The lens calibrate chose itself (case without a lens model): name it with its evidence."""
-    rows = {r["model"]: r for r in sel["candidates"]}
+def _auto_selected(cal, sel):
+    """The lens calibrate chose itself (case without a lens model): named, the ideal lens as "before"."""
+    rows = {r["model"]: r for r in sel["candidates"] if "rms_px" in r}
     chosen = sel["chosen"]
     std = cal.get("parameter_std", {})
     dist = np.asarray(cal["camera"]["dist"], float)
-    params = {k: param(dist[i], std.get(k, 0.0), "1 (OpenCV radial term)")
-              for i, k in enumerate(("k1", "k2")) if k in std}
-    claimed = "k1" in params and not (params["k1"]["ci95"][0] <= 0 <= params["k1"]["ci95"][1])
+    params = {k: param(dist[DIST_INDEX[k]], std.get(k, 0.0), UNIT) for k in model_terms(chosen)}
     before = rows.get("none", {}).get("rms_px", cal["rms_px"])
     after = rows.get(chosen, {}).get("rms_px", cal["rms_px"])
-    patt = cal.get("residual_pattern", {})
-    evidence = {
-        "signature": "radial trend of the reference-point residuals",
-        "radial_correlation_r2": patt.get("radial_correlation"),
-        "test": {"criterion": f"calibrate's lens selection ({sel.get('criterion')}, alpha {sel.get('alpha')})",
-                 "candidates": sel["candidates"], "chosen": chosen, "passed": bool(claimed),
-                 "applied_by": "calibrate (the case states no lens model: distortion auto)"},
-        "residual_before": {"reference_points_rms_px": float(before)},
-        "residual_after": {"reference_points_rms_px": float(after)},
-        "level_unit": "px",
-    }
-    return Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=[], apply={})
+    evidence = _evidence(
+        cal, sel["candidates"], chosen, "none (the case states no lens model)", before, after,
+        f"calibrate's lens selection ({sel.get('criterion')}, alpha {sel.get('alpha')}, "
+        f"{sel.get('method', 'sequential')})", True,
+        applied_by="calibrate (the case states no lens model: distortion auto)",
+    )
+    return Finding(NAME, "image", params, evidence, claimed=True, rerun=[], apply={})

@@ -49,6 +49,7 @@ class StagedSpec:
     f_px: float = 1100.0
     k1: float = 0.0
     k2: float = 0.0
+    p1: float = 0.0  # tangential term (OpenCV p1)
     speed_mps: float = 8.4  # ~30 km/h as Shang 2020
     impact_frame: int = 37
     brake_after_impact_s: float | None = None  # braking onset relative to impact (s)
@@ -341,7 +342,8 @@ def occluder_layer(spec):
 
 def staged_camera(spec):
     return RenderCamera.look_at(spec.f_px, spec.f_px, (spec.width - 1) / 2, (spec.height - 1) / 2, spec.camera_pos,
-                          spec.camera_target, dist=[spec.k1, spec.k2, 0, 0, 0], width=spec.width, height=spec.height)
+                          spec.camera_target, dist=[spec.k1, spec.k2, spec.p1, 0, 0], width=spec.width,
+                          height=spec.height)
 
 
 def camera_rotation(spec, t):
@@ -518,7 +520,7 @@ def render_staged(spec: StagedSpec, out: Path, progress=True, on_frames=None):
         "video": "video.mp4",
         "fps": spec.fps,
         "camera": {"fx": spec.f_px, "fy": spec.f_px, "cx": cam.cx, "cy": cam.cy,
-                   "dist": [0, 0, 0, 0, 0] if spec.k1 == 0 and spec.k2 == 0 else None},
+                   "dist": [0, 0, 0, 0, 0] if spec.k1 == 0 and spec.k2 == 0 and spec.p1 == 0 else None},
         "reference_points": ref_entries,
         "track": track_entries,
         "vehicle": {"reference": "P0", "pitch_pair": ["P1", "P2"], "check_points": ["Q1", "Q2"],
@@ -719,7 +721,7 @@ def _r(px):
 
 _LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "rolling_shutter_s_per_row": 0.0,
                  "camera_motion": None, "debris_vy_mps": 0.0, "head_path": None, "occluder_target": None,
-                 "codec": None}  # recorded only when set
+                 "codec": None, "p1": 0.0}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -768,6 +770,7 @@ def main(argv=None):
     p.add_argument("--frames", type=int)
     p.add_argument("--k1", type=float, default=0.0)
     p.add_argument("--k2", type=float, default=0.0)
+    p.add_argument("--p1", type=float, default=0.0, help="staged: tangential lens term p1 (OpenCV)")
     p.add_argument("--speed", type=float, help="vehicle speed (m/s)")
     p.add_argument("--brake-after-impact-s", type=float)
     p.add_argument("--container-fps", type=float)
@@ -803,7 +806,7 @@ def main(argv=None):
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
     a = p.parse_args(argv)
     if a.kind == "staged":
-        spec = StagedSpec(seed=a.seed, k1=a.k1, k2=a.k2, brake_after_impact_s=a.brake_after_impact_s,
+        spec = StagedSpec(seed=a.seed, k1=a.k1, k2=a.k2, p1=a.p1, brake_after_impact_s=a.brake_after_impact_s,
                           container_fps=a.container_fps, extra_refs=a.extra_refs,
                           case_distortion=None if a.auto_distortion else "k1k2", debris=a.debris)
         if a.frames:

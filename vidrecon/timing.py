@@ -140,13 +140,17 @@ def retime_samples(s, stamps, dt_n, tol=0.3, iterations=3, tested=None):
     s, stamps = np.asarray(s, float), np.asarray(stamps, float)
     ds, dtau = np.abs(np.diff(s)), np.diff(stamps)
     n_st = np.maximum(np.rint(dtau / dt_n).astype(int), 1)
+    # the timestamps' own spacing in nominal intervals: a variable-rate clip (jittered stamps) moves
+    # e x the step per nominal interval; a hidden drop adds a whole step on top of that
+    e = np.where(dtau > 0, dtau / dt_n, n_st).astype(float)
+    e = np.where(np.abs(e - n_st) < 1e-6, n_st, e)  # evenly stamped: exactly the slot counts
     tested = np.ones(len(ds), bool) if tested is None else np.asarray(tested, bool)
-    step = step_local = _running_median(ds / n_st, 4)
+    step = step_local = _running_median(ds / np.maximum(e, 1e-9), 4)
     slots = n_st.copy()
     m = ds / np.maximum(step, 1e-12)
     for _ in range(iterations):
         m = ds / np.maximum(step, 1e-12)
-        slots = np.maximum(np.rint(np.minimum(m, 1e9)).astype(int), 0)
+        slots = np.maximum(n_st + np.rint(np.minimum(m - e, 1e9)).astype(int), 0)
         keep_st = ~tested | (m > n_st + MAX_MISSING_PER_GAP + tol)
         zero = np.flatnonzero((slots == 0) & ~keep_st)
         # a repeated frame: no motion (within tol) between gaps of whole steps (1 - tol or more)
@@ -154,8 +158,8 @@ def retime_samples(s, stamps, dt_n, tol=0.3, iterations=3, tested=None):
                               lambda j: m[j] if 0 <= j < len(m) and not keep_st[j] else np.nan, 1.0 - tol))
         keep_st[[i for i in zero if i not in dup]] = True  # motion stopped, not a repeated frame
         slots[keep_st] = n_st[keep_st]
-        # local step per slot from a smooth fit of s against the slot count
-        k = np.concatenate([[0], np.cumsum(slots)]).astype(float)
+        # local step per slot from a smooth fit of s against the re-timed time (in nominal intervals)
+        k = np.concatenate([[0], np.cumsum(np.where(slots > 0, e + slots - n_st, 0))]).astype(float)
         keep = np.concatenate([[True], slots > 0])
         if keep.sum() >= 4 and k[-1] > 0:
             deg = min(2, int(keep.sum()) - 2)
@@ -172,7 +176,7 @@ def retime_samples(s, stamps, dt_n, tol=0.3, iterations=3, tested=None):
     for i in range(len(ds)):
         if not tested[i]:
             continue
-        frac = abs(m[i] - slots[i])
+        frac = abs(m[i] - e[i] - (slots[i] - n_st[i]))
         if slots[i] != n_st[i] or frac > tol:
             events.append({"gap": i, "multiple": float(m[i]), "slots": int(slots[i]), "timestamp_slots": int(n_st[i]),
                            "integer": bool(frac <= tol)})

@@ -559,6 +559,7 @@ class CctvSpec:
     crf: int = 20
     drop: list = field(default_factory=list)  # source frames missing from the recording
     dup: list = field(default_factory=list)  # source frames recorded twice
+    jitter_frac: float = 0.0  # capture times jittered uniformly by +- this fraction of the period, stamped as such
     camera_pos: tuple = (3.5, -9.0, 6.0)
     camera_target: tuple = (3.5, 2.0, 0.0)
     car_y_near: float = 0.65  # near side of the car (plane y = const)
@@ -639,8 +640,16 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
     ref_truth = {n: {"world": w.tolist(), "px": cam.project(w)[0].tolist(), "visible": []} for n, w in refs.items()}
     ring = np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)])
     frames = []
+    # capture times (s): every 1 / fps, or jittered (a variable frame rate whose timestamps are the truth)
+    t_cap = np.arange(spec.frames) / spec.fps
+    if spec.jitter_frac:
+        if spec.dup:
+            raise ValueError("--jitter with --dup: a repeated frame has no capture time of its own")
+        jit = np.random.default_rng(spec.seed + 1000).uniform(-spec.jitter_frac, spec.jitter_frac, spec.frames)
+        jit[0] = 0.0
+        t_cap = t_cap + jit / spec.fps
     for k, i in enumerate(src):
-        t = i / spec.fps
+        t = float(t_cap[i])
         layers = cctv_car_layers(spec, t, cam)
         if i not in rendered:
             img = bg.copy()
@@ -662,10 +671,11 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
             print(f"rendered {k + 1}/{len(src)} frames", file=sys.stderr)
     # timestamps: the recorder stamps each recorded frame with its true capture time; a
     # duplicate carries the next slot's time (the encoder repeats a frame to fill the slot)
-    _write_video(out / "video.mp4", frames, spec.fps, spec.crf, spec.tune, spec.codec)
+    _write_video(out / "video.mp4", frames, spec.fps, spec.crf, spec.tune, spec.codec,
+                 times_s=[float(t_cap[i]) for i in src] if spec.jitter_frac else None)
     truth = {
         "kind": "cctv", "spec": _spec_dict(spec), "fps": spec.fps, "recorded_source_frames": src,
-        "t_s": [i / spec.fps for i in src], "camera": cam.to_dict(), "speed_mps": spec.speed_mps,
+        "t_s": [float(t_cap[i]) for i in src], "camera": cam.to_dict(), "speed_mps": spec.speed_mps,
         "points": truth_pts, "reference_points": ref_truth,
     }
     ref_entries = []
@@ -721,7 +731,8 @@ def _r(px):
 
 _LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "rolling_shutter_s_per_row": 0.0,
                  "camera_motion": None, "debris_vy_mps": 0.0, "head_path": None, "occluder_target": None,
-                 "codec": None, "p1": 0.0}  # recorded only when set
+                 "codec": None, "p1": 0.0,
+                 "jitter_frac": 0.0}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -732,7 +743,7 @@ def _spec_dict(spec):
     }
 
 
-def _write_video(path, frames, fps, crf, tune=None, codec=None):
+def _write_video(path, frames, fps, crf, tune=None, codec=None, times_s=None):
     tmp = path.with_name(path.name + ".part.mp4")
     if codec == "mp4v":  # what an OpenCV user writes: cv2.VideoWriter with fourcc mp4v, default quality
         import cv2
@@ -745,7 +756,7 @@ def _write_video(path, frames, fps, crf, tune=None, codec=None):
             vw.write(cv2.cvtColor(im, cv2.COLOR_GRAY2BGR) if im.ndim == 2 else im)
         vw.release()
     elif codec is None:
-        write_video(tmp, frames, fps, crf=crf, tune=tune)
+        write_video(tmp, frames, fps, crf=crf, tune=tune, times_s=times_s)
     else:
         raise ValueError(f"codec: {codec!r} (None for H.264 or 'mp4v')")
     tmp.replace(path)
@@ -804,6 +815,8 @@ def main(argv=None):
     p.add_argument("--head-path", help="staged: JSON path of the head (t_s, x_m, z_m): twin experiment")
     p.add_argument("--drop", default="", help="CCTV: comma-separated source frames missing from the recording")
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
+    p.add_argument("--jitter", type=float, default=0.0, help="CCTV: capture times jittered by +- this fraction "
+                   "of the period, written as the frames' timestamps (variable frame rate)")
     a = p.parse_args(argv)
     if a.kind == "staged":
         spec = StagedSpec(seed=a.seed, k1=a.k1, k2=a.k2, p1=a.p1, brake_after_impact_s=a.brake_after_impact_s,
@@ -835,7 +848,7 @@ def main(argv=None):
         render_staged(spec, Path(a.out))
     else:
         spec = CctvSpec(seed=a.seed, drop=[int(x) for x in a.drop.split(",") if x],
-                        dup=[int(x) for x in a.dup.split(",") if x])
+                        dup=[int(x) for x in a.dup.split(",") if x], jitter_frac=a.jitter)
         if a.frames:
             spec.frames = a.frames
         if a.speed:

@@ -8,7 +8,10 @@ Where the times come from (`Clock.from_pts` / `Clock.from_stamps`, called by
 - a video file with timestamps: the container's presentation timestamps (s, container clock);
 - the case's `fps`, when given, rescales them by container_fps / fps, keeping their irregular
   spacing (a high-speed clip in a nominal 25/30 fps container); a declared fps that the container
-  contradicts wins, and the container's rate is kept as `container_fps` for the record;
+  contradicts wins, and the container's rate is kept as `container_fps` for the record
+  (diagnose's frame_timing weighs the two). A case fps within SAME_RATE of the timestamps' own
+  rate (1 / their median spacing) is that rate: the timestamps are used as they are (a variable
+  frame rate file, whose average rate differs from its nominal one by a few %);
 - no usable timestamps (packets sharing one pts, none at all) or a folder of images: frame k is at
   k / fps (the case's fps, else the container's declared rate; a folder needs the case's fps).
 
@@ -30,6 +33,16 @@ import numpy as np
 
 def _median_interval(t) -> float:
     return float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+
+
+SAME_RATE = 0.03  # a case fps within 3 % of the container's timestamp rate is that rate (not a high-speed clip)
+
+
+def _stamp_rate(stamps, container_fps) -> float:
+    """Nominal rate (1/s) of a file's timestamps: 1 / their median spacing (the declared rate if
+    they have none). A variable-rate file's average (`container_fps`) can differ by a few %."""
+    dt = _median_interval(stamps)
+    return 1.0 / dt if len(stamps) > 1 and dt > 0 else float(container_fps)
 
 
 @dataclass(frozen=True)
@@ -75,6 +88,9 @@ class Clock:
         if fps is not None and not container_fps:
             return cls.evenly(n, fps, container_fps=None, source="the case's fps (the container declares no rate)",
                               **kw)
+        if fps is not None and abs(_stamp_rate(stamps, container_fps) / fps - 1) <= SAME_RATE:
+            why = f"container timestamps (the case's fps {fps:g} is the container's rate, {container_fps:g} fps)"
+            return cls(stamps, float(fps), container_fps, source=why, **kw)
         if fps is not None:
             why = f"container timestamps rescaled to the case's fps (container {container_fps:g} fps)"
             return cls(stamps * (container_fps / fps), float(fps), container_fps, source=why, **kw)

@@ -488,7 +488,7 @@ def x264_lookahead(preset: str, width: int, height: int, budget_mb: float | None
 
 def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
                 metadata: dict | None = None, preset: str = "medium", lookahead_mb: float | None = None,
-                threads: int = 1, convert: str = "swscale"):
+                threads: int = 1, convert: str = "swscale", times_s=None):
     """Encode grey or BGR uint8 frames (any iterable, consumed once: a generator streams) to H.264
     (PyAV), deterministically: x264 with a fixed number of `threads` (its frame threads give the
     same bytes on every run and machine for a given count; another count gives other bytes).
@@ -500,7 +500,9 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     `convert`: how BGR frames become YUV 4:2:0: "swscale" (FFmpeg's, in the encoder) or "opencv"
     (cv2 BGR2YUV_I420, BT.601 limited range like swscale's, 2x2 chroma average: ~1 instead of
     ~7 ms a 1080p frame, within 1 level of swscale on smooth images). An odd width or height is
-    made even by repeating the last column or row (x264 encodes 4:2:0 only at even sizes)."""
+    made even by repeating the last column or row (x264 encodes 4:2:0 only at even sizes).
+    `times_s` (s per frame, increasing; None: evenly at `fps`) writes a variable frame rate: each
+    frame's timestamp in a 1/90000 s time base."""
     # lazy import: PyAV (~0.15 s) only where frames are decoded or encoded
     import av
 
@@ -522,6 +524,10 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
         s = out.add_stream(codec, rate=rate)
         s.width, s.height = w, h
         s.pix_fmt = "yuv420p"
+        tb = Fraction(1, 90000)
+        if times_s is not None:
+            s.codec_context.time_base = s.time_base = tb
+            pts = iter(int(round(float(t) * 90000)) for t in times_s)
         threads = max(1, int(threads))
         s.thread_count = threads
         opts = {"crf": str(crf), "preset": preset, "threads": str(threads)}
@@ -544,6 +550,8 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
             else:
                 fmt = "gray" if im.ndim == 2 else "bgr24"
                 vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format=fmt)
+            if times_s is not None:
+                vf.pts, vf.time_base = next(pts), tb
             for pkt in s.encode(vf):
                 out.mux(pkt)
         for pkt in s.encode():

@@ -206,7 +206,8 @@ def _ftest(row, vs, dp, n_obs):
 def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", alpha=0.01, min_reach=0.4,
                       bic_margin=2.0, terms=LENS_TERMS):
     """Choose the lens model coefficient by coefficient: forward selection over `terms` (k1, k2, k3,
-    p1, p2), each step adding the coefficient that lowers the reprojection RSS most, kept when it
+    p1, p2), each step adding the coefficient that lowers the reprojection RSS most (the lowest-order
+    one among those within 2 residual variances of the best: k2 before k3), kept when it
     earns its place on its own -- an F-test (1 parameter) against the model without it at level
     alpha / (coefficients still untried) (Bonferroni over the candidates of the step), or by BIC
     (lower by more than `bic_margin`) -- then backward elimination: a chosen coefficient whose
@@ -260,7 +261,11 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
             row.update({"step": step, "f_test_vs": cur_row["model"], "f_statistic": F, "p_value": p,
                         "bonferroni_alpha": alpha / len(left)})
             tried.append((row["rss_px2"], t, row))
-        _, t_best, row_best = min(tried, key=lambda x: x[0])
+        rss_min, _, row_min = min(tried, key=lambda x: x[0])
+        # near-collinear terms (k2 / k3 over the points' radii) fit alike: the lowest-order term whose
+        # RSS is within 2 residual variances of the best (a BIC difference of 2 or less) is taken
+        s2 = rss_min / max(n_obs - row_min["parameters"], 1)
+        _, t_best, row_best = next(x for x in tried if x[0] <= rss_min + 2.0 * s2)
         if not better(row_best, cur_row, 1, alpha / len(left)):
             break
         chosen.append(t_best)

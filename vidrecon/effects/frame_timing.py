@@ -23,6 +23,7 @@ import numpy as np
 
 from vidrecon.effects import Finding, earns, lag1, param, rms, significant
 from vidrecon.effects.ballistic import alternative_evidence, best_alternative, flights
+from vidrecon.clock import SAME_RATE, Clock
 from vidrecon.timing import prepare_timing
 
 NAME = "frame_timing"
@@ -140,6 +141,124 @@ def wrong_rate(ctx, conf):
     return out
 
 
+def declared_vs_container(ctx):
+    """(the case's fps, the rate of the container's timestamps (1/s, 1 / their median spacing)) when
+    the case declares an fps and the file carries timestamps; else None."""
+    clk = ctx.clock
+    if ctx.case.fps is None or clk.stamps_s is None or len(clk.stamps_s) < 3:
+        return None
+    d = np.diff(np.asarray(clk.stamps_s, float))
+    d = d[d > 0]
+    return (float(ctx.case.fps), 1.0 / float(np.median(d))) if len(d) else None
+
+
+def container_rate(ctx, conf):
+    """The case's fps against the container's timestamps: claimed (fps = the container's rate) when
+    they differ by more than SAME_RATE and a free body's fall agrees with the container's rate (its
+    fitted time factor within 3 sigma of fps_used / container rate), or, with no free body, when the
+    case declares fewer frames per second than the container plays (a high-speed clip is always
+    declared faster than its container; a slower one is the container contradicting the case)."""
+    got = declared_vs_container(ctx)
+    if got is None:
+        return None
+    fps_decl, rate = got
+    if abs(rate / fps_decl - 1) <= SAME_RATE:
+        return None
+    c_c = ctx.fps_used / rate  # the time factor the container implies (fps_used / fps_true)
+    bodies, best = {}, None
+    for name, (cmp_, b) in best_alternative(ctx, conf["bic_threshold"]).items():
+        if "time" not in cmp_:
+            continue
+        c, sc = cmp_["time"]["fitted"]["time_factor"]
+        z = abs(c - c_c) / max(sc, 1e-12)
+        bodies[name] = {"time_factor": param(c, sc, "1 (fps_used / fps_true)"), "container_time_factor": c_c,
+                        "z_from_container": float(z), "agrees": bool(z <= 3.0 and cmp_["time"]["earns"]),
+                        "best_alternative": b}
+        if best is None or z < bodies[best]["z_from_container"]:
+            best = name
+    if bodies:
+        claimed = any(b["agrees"] for b in bodies.values())
+        why = ("a free body's fall agrees with the container's rate" if claimed
+               else "no free body's fall agrees with the container's rate: the case's fps stands")
+    else:
+        claimed = fps_decl < rate
+        why = ("no free body; the case declares fewer frames per second than the container plays (a high-speed "
+               "clip is declared faster than its container): the container's timestamps are the clock"
+               if claimed else "no free body to tell which is right; the case declares more frames per second than "
+               "the container plays (a high-speed clip in a nominal container): the case's fps stands")
+    dt = np.diff(np.asarray(ctx.clock.stamps_s, float))
+    res = float(np.min(dt[dt > 0])) * 1e-3  # timestamps are exact to far better than 0.1 % of a frame
+    params = {
+        "fps_true": {"value": rate, "ci95": [rate * (1 - res), rate * (1 + res)], "std": rate * res / 2,
+                     "unit": "1/s", "source": "the container's timestamps (1 / median spacing)"},
+        "fps_declared": fps_decl,
+        "fps_used": ctx.fps_used,
+        "fps_applied": rate,
+        "container_fps_tag": ctx.clock.container_fps,
+    }
+    if best is not None:
+        params["body"] = best
+    evidence = {
+        "signature": "the case's fps and the container's timestamps disagree",
+        "test": {"criterion": f"rates differ by more than {100 * SAME_RATE:g} %; {why}", "passed": bool(claimed),
+                 "bodies": bodies},
+        "level_unit": "mm",
+    }
+    if best is not None:
+        ff = flights(ctx)[best]
+        evidence["residual_before"] = {f"{best}_rms_mm": ff.residual_mm("declared")}
+        evidence["residual_after"] = {f"{best}_rms_mm": ff.residual_mm("time")}
+    return Finding(NAME, "timing", params, evidence, claimed=bool(claimed), rerun=["motion"], apply={"fps": rate})
+
+
+def variable_rate(ctx, conf):
+    """A case that declares an fps whose file is stamped at a variable rate (jittered timestamps):
+    the clock is the container's timestamps (vidrecon.clock); named with the evenly spaced frames
+    of the declared fps as "before" (the reference point's track residual about its polynomial)."""
+    ref = ctx.vehicle_ref
+    if declared_vs_container(ctx) is None or ref is None or len(ctx.tracks[ref]["t"]) < 8:
+        return None
+    clk = ctx.clock
+    even = Clock.evenly(len(clk), clk.fps).times_s
+    d = ctx.tracks[ref]
+    t1, t0 = clk.times(d["frame"]), even[np.asarray(d["frame"], int)]
+    off = (t1 - t1[0]) - (t0 - t0[0])
+    if np.max(np.abs(off - np.polyfit(t0, off, 1)[0] * (t0 - t0[0]))) < 0.02 * clk.frame_interval_s:
+        return None  # evenly stamped (at most a rate difference: container_rate)
+    deg = int(ctx.motion_conf["degree_x"])
+    s = 1000.0 * along_track_m(ctx.world(ref))
+    r0, r1 = poly_residual(t0, s, deg), poly_residual(t1, s, deg)
+    dbic, ne, ok = earns(float(r0 @ r0), float(r1 @ r1), len(r1), 1, lag1(r1), conf["bic_threshold"])
+    ok = bool(ok and rms(r1) < rms(r0))
+    gaps = np.diff(clk.times_s)
+    params = {
+        "interval_ms": {"median": 1000 * float(np.median(gaps)), "min": 1000 * float(gaps.min()),
+                        "max": 1000 * float(gaps.max()), "std": 1000 * float(np.std(gaps))},
+        "max_offset_from_nominal_ms": 1000 * float(np.max(np.abs(off))),
+        "fps_declared": float(ctx.case.fps),
+        "reference_point": ref,
+    }
+    evidence = {
+        "signature": "the container's timestamps are not evenly spaced at the declared fps",
+        "test": {"criterion": "dBIC of the container's timestamps vs evenly spaced frames (degree_x polynomial "
+                              "along the track), k = 1", "delta_bic": dbic, "n_eff": ne,
+                 "threshold": conf["bic_threshold"], "passed": ok,
+                 "applied_by": "the clock (vidrecon.clock: the container's timestamps are the frame times)"},
+        "residual_before": {"track_rms_mm": rms(r0)},
+        "residual_after": {"track_rms_mm": rms(r1)},
+        "level_unit": "mm",
+    }
+    return Finding(NAME, "timing", params, evidence, claimed=ok, rerun=[], apply={})
+
+
 def detect(ctx, conf):
-    """Drops/duplicates first; a wrong rate from free bodies (both may be claimed: two findings)."""
-    return [f for f in (drops_and_duplicates(ctx, conf), wrong_rate(ctx, conf)) if f is not None]
+    """Drops/duplicates, a variable frame rate, the case's fps against the container's timestamps,
+    and a wrong rate from free bodies (each may be claimed: several findings; a wrong rate that
+    the container's rate explains is one finding, the container's)."""
+    cont = container_rate(ctx, conf)
+    rate = wrong_rate(ctx, conf)
+    if cont is not None and cont.claimed and rate is not None and rate.claimed:
+        rate.claimed = False
+        rate.evidence.setdefault("test", {})["superseded_by"] = "the container's timestamps (fps_true = their rate)"
+    found = (drops_and_duplicates(ctx, conf), variable_rate(ctx, conf), cont, rate)
+    return [f for f in found if f is not None]

@@ -13,7 +13,7 @@ Contract (extend, do not break):
   impact_frame     optional int
   pedestrian       optional {height_m, mass_kg}
   calibration      optional {method: auto|scale_bar|two_pair|homography|pnp|dlt,
-                   distortion: auto|none|k1|k1k2|k1k2k3|full, refine: scipy|pycolmap,
+                   distortion: auto|none|k1|k1k2|k1k2p1|...|full, refine: scipy|pycolmap,
                    points[2] (scale_bar: the two reference points of the bar),
                    pairs[2][2] (two_pair: [[a1, a2], [a3, a4]]), plane[4] (scale_bar/two_pair:
                    the plane the scale applies in; default the vehicle reference's plane),
@@ -156,8 +156,10 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
     "calibration": _obj("how to calibrate (docs/calibration.md)", {
         "method": {"enum": ["auto", "scale_bar", "two_pair", "homography", "pnp", "dlt"],
                    "description": "auto picks pnp (intrinsics known), homography (coplanar points) or dlt"},
-        "distortion": {"enum": ["auto", "none", "k1", "k1k2", "k1k2k3", "full"],
-                       "description": "lens model fitted (auto: chosen by an F-test)"},
+        "distortion": {"type": "string", "minLength": 2, "pattern": "^(auto|none|full|(k1)?(k2)?(k3)?(p1)?(p2)?)$",
+                       "description": "lens model fitted: auto (chosen coefficient by coefficient by F-tests), none, "
+                                      "full, or the coefficients' names joined in this order, e.g. k1, k1k2, k2, "
+                                      "k1k2p1"},
         "refine": {"enum": ["scipy", "pycolmap"], "description": "refinement back-end"},
         "points": _arr("scale_bar: the two reference points of the bar", _NAME, 2),
         "pairs": _arr("two_pair: [[a1, a2], [a3, a4]]", _arr("one pair of reference points", _NAME, 2), 2),

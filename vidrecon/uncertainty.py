@@ -23,7 +23,7 @@ import numpy as np
 from scipy.stats import t as student_t
 
 from vidrecon.calibrate.refine import pack_camera, unpack_camera
-from vidrecon.calibrate.solve import solve
+from vidrecon.calibrate.solve import model_name, solve
 from vidrecon.camera import Camera
 from vidrecon.curves import DENSE_MAX_SAMPLES, Z95, curve_doc, model_spread, noise_covariance, select
 from vidrecon.errors import VidreconError
@@ -65,8 +65,7 @@ def jackknife_cameras(calib):
     known = None if intr_free else Camera(cam.fx, cam.fy, cam.cx, cam.cy, dist=cam.dist, width=cam.width,
                                           height=cam.height)
     dist_free = [k for k in ("k1", "k2", "p1", "p2", "k3") if k in free]
-    distortion = {(): "none", ("k1",): "k1", ("k1", "k2"): "k1k2", ("k1", "k2", "k3"): "k1k2k3"}.get(tuple(dist_free),
-                                                                                                     "full")
+    distortion = model_name(dist_free)  # e.g. "none", "k2", "k1k2p1"
     W = np.array([r["world"] for r in refs], float)
     P = np.array([r["px_used"] for r in refs], float)
     size = tuple(calib.get("image_size_px") or (cam.width, cam.height))

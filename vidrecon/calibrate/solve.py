@@ -5,6 +5,7 @@ vidrecon.frontal. World metres, pixels in the OpenCV convention.
 """
 from __future__ import annotations
 
+import copy
 import re
 
 import cv2
@@ -27,6 +28,7 @@ DISTORTION_MODELS = {"none": [], "k1": ["k1"], "k1k2": ["k1", "k2"], "k1k2k3": [
                      "full": ["k1", "k2", "p1", "p2", "k3"]}
 
 
+DIST_ORDER = ("k1", "k2", "p1", "p2", "k3")  # OpenCV's order of Camera.dist
 LENS_TERMS = ("k1", "k2", "k3", "p1", "p2")  # the coefficients the forward selection may add, in name order
 
 
@@ -225,6 +227,12 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
         m = model_name(terms_)
         if m not in fits:
             free = base_free + model_terms(m)
+            start = copy.deepcopy(start)  # the coefficients outside this model keep cam0's (fixed) values
+            start.dist = start.dist.copy()
+            for t in LENS_TERMS:
+                if t not in free:
+                    i = DIST_ORDER.index(t)
+                    start.dist[i] = cam0.dist[i]
             fits[m] = refiner(start, world, px, free)
             table.append(_lens_row(fits[m], m, len(free), n_obs, n_pts))
         return fits[m], next(r for r in table if r["model"] == m)

@@ -230,6 +230,7 @@ def test_jittered_timestamps_are_the_clock(renders):
 def test_declared_fps_the_container_contradicts(renders, tmp_path):
     """The same clip declared at 20 fps (it was stamped at 25): claimed with the container's rate."""
     d = tmp_path / "fps20"
+    tracked(renders["jitter"])
     shutil.copytree(renders["jitter"], d, ignore=shutil.ignore_patterns("out"))
     c = json.loads((d / "case.json").read_text())
     c["fps"] = 20.0

@@ -578,9 +578,9 @@ def _step(run, img, k, lk_pred, conf, others):
         search = int(math.ceil(min(search, conf["search_max_px"])))
         m, why = _measure(run, img, pred, search, wide, np.full(2, np.nan), conf, (others, sigma))
     timing = False
-    if m is None and not lost and run.steps >= 2 and np.abs(run.vel).max() > conf["search_px"]:
+    if m is None and not lost and run.steps >= 1 and np.abs(run.vel).max() > conf["search_px"]:
         # CCTV drops and repeats frames: try "the point moved twice as far", "it did not move", then
-        # runs of 2-5 dropped frames (3-6 steps in one frame interval), nearest first
+        # runs of 2-5 dropped frames (3-6 steps in one frame interval), nearest first; from the first step on
         for mult in TIMING_MULTIPLES:
             m2, _ = _measure(
                 run, img, run.pos + run.vel * mult, conf["search_px"], False, np.full(2, np.nan), conf, (others, None)

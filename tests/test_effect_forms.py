@@ -203,6 +203,9 @@ def test_runs_of_drops_and_a_drop_next_to_a_duplicate(renders):
     got = [(x["between_frames"], x["missing_frames"]) for x in p["dropped"]]
     print("drops", got, "truth", drops, "duplicates", p["duplicated_frames"], "truth", dups)
     assert got == drops and p["duplicated_frames"] == dups
+    # the motion says so gap by gap: a BIC over the number of missing frames picks the same count
+    assert all(x["bic_best_missing_frames"] == x["missing_frames"] and x["delta_bic_vs_none"] > 10
+               for x in p["dropped"]), p["dropped"]
     ev = ft[0]["evidence"]
     assert ev["residual_after"]["track_rms_mm"] <= ev["residual_before"]["track_rms_mm"] / 3
     v, ci = diag["speed"]["final_mps"], diag["speed"]["final_ci95_mps"]

@@ -79,6 +79,7 @@ def drops_and_duplicates(ctx, conf):
                 "between_frames": x["between_frames"],
                 "missing_frames": int(x.get("missing_frames", 1)),
                 "displacement_multiple": x.get("displacement_multiple"),
+                **gap_bic(d1, s1, deg, x, ctx.dt_frame),
             }
             for x in drops
         ],
@@ -102,6 +103,28 @@ def drops_and_duplicates(ctx, conf):
         "level_unit": "mm",
     }
     return Finding(NAME, "timing", params, evidence, claimed=ok, rerun=["motion"], apply={"retime": True})
+
+
+def gap_bic(d, s, deg, drop, dt):
+    """BIC over the number of missing frames k of one re-timed gap (the others as re-timed): the
+    samples after the gap shifted by (k - found) frame intervals, s (mm along the track) fitted by
+    its degree-`deg` polynomial in time; k = 0 costs no parameter, k > 0 one (log n).
+    {"bic_by_missing_frames": {k: BIC}, "bic_best_missing_frames": k, "delta_bic_vs_none": BIC(0) - BIC(found)}."""
+    fr = np.asarray(d["frame"])
+    after = np.flatnonzero(fr >= drop["between_frames"][1])
+    found = int(drop.get("missing_frames", 1))
+    if not len(after) or len(fr) < deg + 3:
+        return {}
+    n = len(fr)
+    out = {}
+    for k in range(0, found + 3):
+        t = np.asarray(d["t"], float).copy()
+        t[after] += (k - found) * dt
+        r = poly_residual(t, s, deg)
+        out[k] = float(n * np.log(max(float(r @ r), 1e-12) / n) + (np.log(n) if k else 0.0))
+    best = min(out, key=out.get)
+    return {"bic_by_missing_frames": out, "bic_best_missing_frames": int(best),
+            "delta_bic_vs_none": float(out[0] - out[found])}
 
 
 def snap_fps(fps, ci, standard):

@@ -38,6 +38,11 @@ def _median_interval(t) -> float:
 SAME_RATE = 0.03  # a case fps within 3 % of the container's timestamp rate is that rate (not a high-speed clip)
 
 
+def same_rate(a: float, b: float) -> bool:
+    """Two frame rates (1/s) within SAME_RATE of each other."""
+    return abs(a / b - 1) <= SAME_RATE
+
+
 def _stamp_rate(stamps, container_fps) -> float:
     """Nominal rate (1/s) of a file's timestamps: 1 / their median spacing (the declared rate if
     they have none). A variable-rate file's average (`container_fps`) can differ by a few %."""
@@ -88,7 +93,7 @@ class Clock:
         if fps is not None and not container_fps:
             return cls.evenly(n, fps, container_fps=None, source="the case's fps (the container declares no rate)",
                               **kw)
-        if fps is not None and abs(_stamp_rate(stamps, container_fps) / fps - 1) <= SAME_RATE:
+        if fps is not None and same_rate(_stamp_rate(stamps, container_fps), fps):
             why = f"container timestamps (the case's fps {fps:g} is the container's rate, {container_fps:g} fps)"
             return cls(stamps, float(fps), container_fps, source=why, **kw)
         if fps is not None:
@@ -125,6 +130,13 @@ class Clock:
                        source=self.source + ", re-timed (duplicated/dropped frames)")
 
     # ---- questions ------------------------------------------------------------------------------
+    @property
+    def stamp_rate_hz(self) -> float | None:
+        """Rate (1/s) of the container's own timestamps (1 / their median spacing); None without them."""
+        if self.stamps_s is None or len(self.stamps_s) < 3:
+            return None
+        return _stamp_rate(self.stamps_s, self.container_fps)
+
     def __len__(self):
         return len(self.times_s)
 

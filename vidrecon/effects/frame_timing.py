@@ -23,7 +23,7 @@ import numpy as np
 
 from vidrecon.effects import Finding, earns, lag1, param, rms, significant
 from vidrecon.effects.ballistic import alternative_evidence, best_alternative, flights
-from vidrecon.clock import SAME_RATE, Clock
+from vidrecon.clock import SAME_RATE, Clock, same_rate
 from vidrecon.timing import prepare_timing
 
 NAME = "frame_timing"
@@ -167,12 +167,8 @@ def wrong_rate(ctx, conf):
 def declared_vs_container(ctx):
     """(the case's fps, the rate of the container's timestamps (1/s, 1 / their median spacing)) when
     the case declares an fps and the file carries timestamps; else None."""
-    clk = ctx.clock
-    if ctx.case.fps is None or clk.stamps_s is None or len(clk.stamps_s) < 3:
-        return None
-    d = np.diff(np.asarray(clk.stamps_s, float))
-    d = d[d > 0]
-    return (float(ctx.case.fps), 1.0 / float(np.median(d))) if len(d) else None
+    rate = ctx.clock.stamp_rate_hz
+    return None if ctx.case.fps is None or rate is None else (float(ctx.case.fps), rate)
 
 
 def container_rate(ctx, conf):
@@ -185,7 +181,7 @@ def container_rate(ctx, conf):
     if got is None:
         return None
     fps_decl, rate = got
-    if abs(rate / fps_decl - 1) <= SAME_RATE:
+    if same_rate(rate, fps_decl):
         return None
     c_c = ctx.fps_used / rate  # the time factor the container implies (fps_used / fps_true)
     bodies, best = {}, None

@@ -25,11 +25,14 @@ from vidrecon.calibrate.solve import solve
 from vidrecon.camera import Camera
 from vidrecon.clock import Clock
 from vidrecon.config import stage_config
+from vidrecon import effects
 from vidrecon.effects import frame_timing, lens_distortion
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZE = (1280, 720)
 CONF = stage_config("diagnose")
+LENS_CONF = effects.settings(CONF, "lens_distortion")  # what diagnose hands each effect
+TIMING_CONF = effects.settings(CONF, "frame_timing")
 PICK_PX = 0.2
 
 
@@ -99,7 +102,7 @@ def plane_speed(true, found, finding):
 def test_lens_named_by_the_coefficients_that_carry_it(name, dist):
     true = lens_camera(dist)
     ctx = declared_ideal_calibration(true)
-    f = lens_distortion.detect(ctx, CONF)
+    f = lens_distortion.detect(ctx, LENS_CONF)
     want = {k for k, v in zip(("k1", "k2", "p1", "p2", "k3"), dist) if v}
     print(name, {k: (round(p["value"], 5), np.round(p["ci95"], 5).tolist()) for k, p in f.params.items()},
           f.evidence["residual_before"], f.evidence["residual_after"])
@@ -123,9 +126,9 @@ def test_lens_named_by_the_coefficients_that_carry_it(name, dist):
 
 def test_clean_lens_claims_nothing_and_few_points_are_not_identifiable():
     true = lens_camera([0, 0, 0, 0, 0])
-    f = lens_distortion.detect(declared_ideal_calibration(true), CONF)
+    f = lens_distortion.detect(declared_ideal_calibration(true), LENS_CONF)
     assert not f.claimed and f.evidence["test"]["chosen"] == "none"
-    few = lens_distortion.detect(declared_ideal_calibration(lens_camera([0, -0.3, 0, 0, 0]), n=5), CONF)
+    few = lens_distortion.detect(declared_ideal_calibration(lens_camera([0, -0.3, 0, 0, 0]), n=5), LENS_CONF)
     assert not few.claimed and few.evidence["status"].startswith("not identifiable")
 
 
@@ -139,7 +142,7 @@ def test_a_lens_calibrate_chose_counts_with_the_ideal_lens_as_before():
     calib = {"method": "pnp", "free_parameters": info["free_parameters"], "camera": cam.to_dict(),
              "rms_px": float(np.sqrt(np.mean(np.sum(res**2, 1)))), "notes": {"distortion_selection": sel},
              "parameter_std": std, "reference_points": []}
-    f = lens_distortion.detect(SimpleNamespace(calib=calib, cam=cam, size=SIZE), CONF)
+    f = lens_distortion.detect(SimpleNamespace(calib=calib, cam=cam, size=SIZE), LENS_CONF)
     assert sel["chosen"] == "k2" and f.claimed and set(f.params) == {"k2"} and inside(f.params["k2"], -0.30)
     assert f.evidence["residual_before"]["reference_points_rms_px"] > 3 * calib["rms_px"]
     assert lens_distortion.declared_rms_px(calib) == f.evidence["residual_before"]["reference_points_rms_px"]
@@ -219,7 +222,7 @@ def test_jittered_timestamps_are_the_clock(renders):
     ctx = context(d)
     # the clip's clock is the container's (jittered) timestamps, to the stamp resolution
     assert np.max(np.abs(ctx.clock.times_s - np.subtract(truth["t_s"], truth["t_s"][0]))) < 2e-5
-    found = frame_timing.detect(ctx, CONF)
+    found = frame_timing.detect(ctx, TIMING_CONF)
     vfr = [f for f in found if "max_offset_from_nominal_ms" in f.params]
     assert vfr and vfr[0].claimed, [g.evidence.get("test") for g in found]
     f = vfr[0]
@@ -240,19 +243,19 @@ def test_declared_fps_the_container_contradicts(renders, tmp_path):
     (d / "case.json").write_text(json.dumps(c))
     shutil.copytree(renders["jitter"] / "out", d / "out")  # calibration and tracks do not depend on the fps
     ctx = context(d)
-    f = frame_timing.container_rate(ctx, CONF)
+    f = frame_timing.container_rate(ctx, TIMING_CONF)
     assert f.claimed and abs(f.params["fps_true"]["value"] - 25.0) < 0.5 and f.apply["fps"] == f.params["fps_applied"]
     # a high-speed clip declared faster than its container, with no free body to say otherwise, stands
     ctx.case = SimpleNamespace(**{**vars(ctx.case), "fps": 250.0})
-    assert not frame_timing.container_rate(ctx, CONF).claimed
+    assert not frame_timing.container_rate(ctx, TIMING_CONF).claimed
 
 
 def test_a_clean_cctv_clip_claims_no_timing_or_lens_effect(tmp_path):
     d = tmp_path / "cctv"
     shutil.copytree(ROOT / "samples" / "cctv", d, ignore=shutil.ignore_patterns("out", "*.html", "*.png"))
     ctx = context(d)
-    assert not [f for f in frame_timing.detect(ctx, CONF) if f.claimed]
-    f = lens_distortion.detect(ctx, CONF)
+    assert not [f for f in frame_timing.detect(ctx, TIMING_CONF) if f.claimed]
+    f = lens_distortion.detect(ctx, LENS_CONF)
     assert f is None or not f.claimed
 
 

@@ -278,8 +278,14 @@ def detect(ctx, conf):
     cont = container_rate(ctx, conf)
     rate = wrong_rate(ctx, conf)
     if cont is not None and cont.claimed and rate is not None and rate.claimed:
-        rate.claimed = False
-        rate.evidence.setdefault("test", {})["superseded_by"] = "the container's timestamps (fps_true = their rate)"
+        agree = rate.evidence.get("test", {}).get("alternatives", {}).get("time", {}).get("container_agrees_fps")
+        if agree:  # one finding: the fall's, which weighs the competing explanations and applies the container's rate
+            cont.claimed = False
+            cont.evidence.setdefault("test", {})["superseded_by"] = (
+                "the free body's fall (frame_timing, wrong rate), which agrees with the container's timestamps")
+        else:
+            rate.claimed = False
+            rate.evidence.setdefault("test", {})["superseded_by"] = "the container's timestamps (fps_true = their rate)"
     found = (drops_and_duplicates(ctx, conf), variable_rate(ctx, conf), cont, rate)
     return [f for f in found if f is not None]
 

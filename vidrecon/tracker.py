@@ -73,6 +73,11 @@ LOST_REASONS = {
         "outlier_px, min_runs, repeats",
     ),
     "gave_up": ("lost for more than max_lost_frames before: not searched any more", "max_lost_frames (larger)"),
+    "static_check": (
+        "a static point's first template does not match at its fixed position better than everywhere within "
+        "static_search_px (covered by something passing, or the camera moved)",
+        "static_min_ncc (lower), static_search_px; or the point is not static (body vehicle or free)",
+    ),
 }
 
 
@@ -287,6 +292,10 @@ class _Run:
     last_img: object = None  # image of the last found frame (static look-alike check)
     banned: list = field(default_factory=list)  # positions found to hold a static look-alike (px)
     snap: dict | None = None  # state before the current re-acquired segment (undone if it stops dead)
+    start_pos: np.ndarray | None = None  # position at the start frame (px)
+    tmpl_hist: list = field(default_factory=list)  # head model: templates of the last found frames
+    blob_sigma: float = 0.0  # head model: LoG scale of the head (px), chosen at the pick
+    static: bool = False  # body static (texture/blob target): verified at its fixed position (_static_step)
 
 
 def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_offset, vary):
@@ -301,7 +310,7 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
     if vary and run > 0:
         r = max(4, r + (0, -1, 1, -2, 2)[run % 5])
     p = np.asarray(px, float) + rng_offset
-    if target in ("quadrant", "texture", "circle", "blob"):
+    if target in ("quadrant", "texture", "circle", "blob", "head"):
         kind = target
         if kind == "quadrant":
             q, _ = locate_saddle(img0, p, conf, sigma, srad)
@@ -401,6 +410,52 @@ def _rotated(tmpl, deg):
     return cv2.warpAffine(tmpl, M, tmpl.shape[::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
+def _init_head(runs, img0, conf):
+    """Head model at the pick: the LoG scale where the head blob is strongest (scale selection over
+    `head_sigmas_px`, scale-normalised LoG), the start moved to that blob's centre, the templates re-cut
+    there, sym_ref = the blob strength at the pick. Returns False (runs unchanged) when no blob is found."""
+    p = runs[0].pos.copy()
+    best = None
+    for sg in conf["head_sigmas_px"]:
+        q, st = blob_refine(img0, p, sg, max_shift=conf["circle_pick_search_px"])
+        if q is not None and (best is None or st * sg * sg > best[2]):
+            best = (q, st, st * sg * sg, sg)
+    if best is None:
+        return False
+    q, st, _, sg = best
+    for r in runs:
+        r.blob_sigma, r.sym_ref = sg, st
+        r.pos, r.start_pos = q.copy(), q.copy()
+        r.ref = _patch(img0, q, r.r)
+        r.tmpl = r.ref.copy()
+        r.hist = [(r.start, float(q[0]), float(q[1]))]
+        if r.start in r.out:
+            r.out[r.start] = (float(q[0]), float(q[1]), 1.0)
+    return True
+
+
+def _warped(tmpl, deg, scale):
+    """The template rotated by `deg` and its content scaled by `scale` about its centre (same size)."""
+    r = tmpl.shape[0] // 2
+    M = cv2.getRotationMatrix2D((float(r), float(r)), deg, float(scale))
+    return cv2.warpAffine(tmpl, M, tmpl.shape[::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _head_templates(run, conf, wide):
+    """Head model (kind "head": a pedestrian's unmarked head): the current template, and the same
+    scaled by 1/q and q (q = `head_scale_step`: walking towards or away from the camera) and rotated by
+    +-`head_rotation_deg` (the head tilts, the body sways); in a wide search also the first template at
+    the `head_reacquire_scales` (the head may have changed size while hidden)."""
+    q, a = conf["head_scale_step"], conf["head_rotation_deg"]
+    out = [run.tmpl] + [_warped(run.tmpl, 0.0, f) for f in (1 / q, q)]
+    if a:
+        out += [_warped(run.tmpl, d, 1.0) for d in (-a, a)]
+    if wide:
+        # the remembered ones too: the last may show the occluder's edge
+        out += [_warped(t, 0.0, f) for t in [run.tmpl, run.ref] + run.tmpl_hist for f in conf["head_reacquire_scales"]]
+    return out
+
+
 def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
     """Template match around `pred`, centre model and checks, identity checks.
 
@@ -409,7 +464,15 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
     local NCC maximum above `reacquire_ncc`, nearest the prediction first. `lk_pred` (or NaN): a
     quadrant saddle further than `lk_agree_px` from it fails. `ident` = (positions to keep clear
     of (N, 2), predicted 1-sigma px or None): identity checks (see _identity)."""
-    if not wide:
+    if not wide and run.kind == "head":
+        best = max((_ncc_peak(img, t, pred, search) for t in _head_templates(run, conf, False)), key=lambda c: c[1])
+        p, score = best
+        if p is None:
+            return None, "outside_image"
+        if score < conf["min_ncc"]:
+            return None, "low_ncc"
+        cands = [(p, score)]
+    elif not wide:
         p, score = _ncc_peak(img, run.tmpl, pred, search)
         if p is None:
             return None, "outside_image"
@@ -417,8 +480,10 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
             return None, "low_ncc"
         cands = [(p, score)]
     else:
-        near = conf["reacquire_ncc"]
+        near = conf["head_reacquire_ncc"] if run.kind == "head" else conf["reacquire_ncc"]
         tmpls = [run.tmpl, run.ref]
+        if run.kind == "head":
+            tmpls = _head_templates(run, conf, True)
         if run.kind == "quadrant":
             tmpls += [_rotated(run.tmpl, a) for a in conf["reacquire_rotations_deg"] if a]
         found = [c for t in tmpls for c in _ncc_candidates(img, t, pred, search, near)]
@@ -483,6 +548,11 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
         if rel < conf["blob_min_strength"]:
             return None, "occluded"
         return (q, score, float(min(1.0, rel)), None), None
+    if run.kind == "head":  # a turning head has no fixed appearance to re-align to: its centre is the blob's
+        q, st = blob_refine(img, p, run.blob_sigma, max_shift=conf["drift_max_px"])
+        if q is None or st < conf["head_min_strength"] * run.sym_ref:
+            return None, "occluded"
+        return (q, score, float(min(1.0, st / max(run.sym_ref, 1e-9))), None), None
     if conf["drift_correction"]:
         q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin)
         if q is None or cc < conf["drift_ref_ncc"] or np.hypot(*(q - p)) >= conf["drift_max_px"]:
@@ -501,7 +571,10 @@ def _identity(run, q, pred, keep_clear, sigma, conf):
     for pts in (keep_clear, run.banned):
         if pts is not None and len(pts) and np.min(np.hypot(*(np.asarray(pts, float).reshape(-1, 2) - q).T)) < sep:
             return "identity_gate"
-    if sigma is not None and np.hypot(*(q - pred)) > max(conf["gate_min_px"], conf["gate_sigma"] * sigma):
+    if sigma is not None and np.ndim(sigma) == 1:  # per-axis gate
+        if np.any(np.abs(q - pred) > np.maximum(conf["gate_min_px"], conf["gate_sigma"] * np.asarray(sigma))):
+            return "identity_gate"
+    elif sigma is not None and np.hypot(*(q - pred)) > max(conf["gate_min_px"], conf["gate_sigma"] * sigma):
         return "identity_gate"
     if run.last_img is not None and np.hypot(*(q - run.pos)) > 2 * run.r + 2:
         for t in (run.ref, run.tmpl):
@@ -535,6 +608,26 @@ def _model(hist, k, conf):
     return x @ coef, math.sqrt(var)
 
 
+def _model_axis_sigma(hist, k, conf):
+    """Predicted 1-sigma px per image axis (u, v) of _model's prediction at frame k: _model's
+    formula with each axis's own fit residual (at least `model_noise_px`)."""
+    h = np.array(hist[-int(conf["model_frames"]):], float)
+    f0 = h[-1, 0]
+    t = h[:, 0] - f0
+    n = len(h)
+    dt = abs(k - f0)
+    span = float(np.ptp(t)) if n > 1 else 0.0
+    deg = 2 if (n >= 6 and dt <= span / 2) else 1 if n >= 2 else 0
+    A = np.vander(t, deg + 1)
+    coef = np.linalg.lstsq(A, h[:, 1:], rcond=None)[0]
+    dof = n - deg - 1
+    s2 = ((h[:, 1:] - A @ coef) ** 2).sum(0) / dof if dof > 0 else np.zeros(2)
+    s2 = np.maximum(s2, conf["model_noise_px"] ** 2)
+    x = np.vander([float(k - f0)], deg + 1)[0]
+    var = s2 * (1 + float(x @ np.linalg.pinv(A.T @ A) @ x)) + (0.5 * conf["model_accel_px"] * dt * dt) ** 2
+    return np.sqrt(var)
+
+
 def _inside(img, p, r):
     h, w = img.shape
     return r <= p[0] <= w - 1 - r and r <= p[1] <= h - 1 - r
@@ -564,6 +657,8 @@ def _step(run, img, k, lk_pred, conf, others):
         sigma = None
         if lost and len(run.hist) >= 2:
             pred, sigma = _model(run.hist, k, conf)
+            if run.kind == "head":  # per image axis: a walker's head moves along the path, hardly up or down
+                sigma = _model_axis_sigma(run.hist, k, conf)
         search = (
             conf["search_velocity_px"]
             + float(np.abs(run.vel).max()) * (0.5 + run.gap)
@@ -614,6 +709,8 @@ def _step(run, img, k, lk_pred, conf, others):
     run.hist.append((k, float(p[0]), float(p[1])))
     run.last_img = img
     if score >= conf["update_ncc"]:
+        if run.kind == "head":  # templates of the last frames: the one at the loss may show the occluder's edge
+            run.tmpl_hist = (run.tmpl_hist + [run.tmpl])[-int(conf["head_memory_frames"]):]
         run.tmpl = _patch(img, p, run.r)
     if run.snap is not None and abs(k - run.snap["first"]) + 1 >= conf["stop_frames"]:
         snap, run.snap = run.snap, None
@@ -643,7 +740,42 @@ def _stopped_dead(run, snap, k, conf):
     return pred >= conf["stop_min_px"] and moved < conf["stop_ratio"] * pred
 
 
+def _static_step(run, img, k, conf):
+    """Verify a static point in frame k at its fixed position `run.start_pos` (a static body does not
+    move: nothing to predict or search for). NCC of the first template over centres within
+    `static_search_px` (NCC is invariant to gain and offset: exposure changes and compression noise
+    lower it little); the point is kept, at the sub-pixel peak nearest its position, when that peak is
+    within `static_max_shift_px`, scores >= `static_min_ncc` and is the best match in the window (less
+    `static_margin`): the template matches there better than anywhere nearby, however low the NCC.
+    Otherwise the frame is lost ("static_check"; "outside_image" when the window does not fit)."""
+    a = run.start_pos
+    m = _ncc_map(img, run.ref, a, int(conf["static_search_px"]))
+    if m is None:
+        run.lost[k] = "outside_image"
+        return None
+    res, ox, oy = m
+    best = float(res.max())
+    ci, cj = int(round(a[1])) - oy, int(round(a[0])) - ox
+    w = max(1, int(math.ceil(conf["static_max_shift_px"])))
+    sub = res[max(0, ci - w): ci + w + 1, max(0, cj - w): cj + w + 1]
+    i, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
+    i, j = i + max(0, ci - w), j + max(0, cj - w)
+    score = float(res[i, j])
+    dx, dy = _parabolic(res, i, j)
+    p = np.array([ox + j + dx, oy + i + dy])
+    if (score < conf["static_min_ncc"] or score < best - conf["static_margin"]
+            or np.hypot(*(p - a)) > conf["static_max_shift_px"]):
+        run.lost[k] = "static_check"
+        return None
+    run.pos = p
+    run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score)))
+    run.steps += 1
+    return p
+
+
 MOVING_BODIES = ("vehicle", "pedestrian_head", "free")
+STATIC_MODEL_KINDS = ("texture", "blob")  # static points of these kinds are verified in place (quadrant and
+# circle targets keep their centre models, which refine them to ~0.05 px)
 
 
 class Track(list):
@@ -674,6 +806,21 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                                    pt.get("radius"), i, off, conf["vary_windows"])
             for r in rs:
                 r.moving = pt.get("body") in MOVING_BODIES
+                r.static = (pt.get("body") == "static" and conf["static_model"]
+                            and (kinds.get(pt["name"], kind) in STATIC_MODEL_KINDS))
+                r.start_pos = r.pos.copy()
+            if (i == 0 and pt.get("body") == "pedestrian_head" and pt.get("target", "auto") == "auto"
+                    and kind in ("texture", "circle") and conf["head_model"]):
+                kind = "head"  # an unmarked head: the head model (not a fixed texture, rarely a clean circle)
+            if kind == "head":
+                for r in rs:
+                    r.kind = "head"
+                if not _init_head(rs, frames[pt["frame"]], conf):
+                    if i > 0:
+                        raise VidreconError(f"track {pt['name']}: no head blob near the pick")
+                    kind = "texture"
+                    for r in rs:
+                        r.kind = "texture"
             runs += rs
             if i == 0:
                 kinds[pt["name"]] = kind
@@ -694,14 +841,18 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
             if not act:
                 continue
             img, prev = frames[k], frames[k - d]
-            tracking = [r for r in act if r.gap == 0]
+            tracking = [r for r in act if r.gap == 0 and not r.static]
             lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2),
                                                                                                   np.nan)
             lk_of = {id(r): lk[i] for i, r in enumerate(tracking)}
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
                 others = [q for (nm, q) in placed.get(r.run, []) if nm != r.name] + clear_of[r.name]
-                p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf, np.array(others, float).reshape(-1, 2))
+                if r.static:
+                    p = _static_step(r, img, k, conf)
+                else:
+                    p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf,
+                              np.array(others, float).reshape(-1, 2))
                 if p is not None:
                     placed.setdefault(r.run, []).append((r.name, p))
                 if progress and r.run == 0:

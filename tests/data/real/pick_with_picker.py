@@ -120,7 +120,8 @@ def main():
                 for pt, d in c["points"].items():
                     o = out["points"].setdefault(pt, {
                         "body": d["body"], "kind": d["kind"], "template_radius_px": d["radius"],
-                        "description": d["description"], "visibility": d["visibility"]})
+                        "description": d["description"], "visibility": d["visibility"],
+                        **({"start_frame": d["start_frame"]} if "start_frame" in d else {})})
                     key = "picks" if pas == "A" else "repeat_picks"
                     o[key] = {str(f): [round(float(a), 3) for a in px]
                               for n, (f, px) in sorted(got.items(), key=lambda kv: kv[1][0]) if n.rsplit(".f", 1)[0] == pt}

@@ -1,0 +1,219 @@
+"""Benchmark: vidrecon's tracker on real footage, scored against hand picks (tests/data/real/).
+
+    python bench/track_real.py [--clips dublin,vtest,bikes] [--repeats N] [--json out.json]
+
+Each clip's points (tests/data/real/<clip>/picks.json) are tracked together, as a user would, with
+the default [track] settings (vidrecon/defaults/track.toml), each from its pass-A pick in its
+`start_frame` (the frame a user would pick it in; default its first pick) with its declared body
+and template radius. Scored on the annotated frames (every 5th frame, plus a few
+extra) by their visibility label:
+
+- cover: visible annotated frames that have a row, of all visible annotated frames;
+- RMS: px error of those rows against the pick (a static point: against the mean of its picks),
+  identity errors left out; pick = the picking noise of one pick of that point (RMS of pass A - pass B
+  over the frames picked twice, / sqrt 2; the error's floor: an RMS near it is as good as the picks);
+- id err: rows further than GATE_PX from the pick (on another object or the background);
+- hidden rows: rows in frames labelled occluded (a position the tracker could not have seen);
+- re-acq: after each stretch of annotated frames where the point is not visible (occluded /
+  ambiguous / outside), is the first visible annotated frame after it found within GATE_PX
+  (k of n; "<1s" = those stretches shorter than 1 s);
+- lost: the tracker's reasons for the frames without rows (whole clip).
+
+Done-when figures of issue 27 are checked per point and printed as PASS / FAIL.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from vidrecon.config import load_defaults  # noqa: E402
+from vidrecon.tracker import lost_counts, track_points  # noqa: E402
+from vidrecon.video import open_video  # noqa: E402
+
+DATA = ROOT / "tests/data/real"
+CLIPS = ("dublin", "vtest", "bikes")
+GATE_PX = 5.0  # a row further than this from the pick is on the wrong object (targets are >= 5 px apart)
+LABELS = ("visible", "occluded", "outside", "ambiguous")
+
+
+def load_picks(clip: str) -> dict:
+    """The picks file of `clip`, validated: every point has a body, visibility labels from LABELS,
+    a pass-A pick for every visible annotated frame (moving points) or at least one (static points),
+    picks inside the image, repeat picks only in frames labelled visible."""
+    path = DATA / clip / "picks.json"
+    d = json.loads(path.read_text())
+    n = int(d["frames"])
+    for name, p in d["points"].items():
+        where = f"{path}: points.{name}"
+        if p.get("body") not in ("vehicle", "pedestrian_head", "free", "static"):
+            raise ValueError(f"{where}.body: {p.get('body')!r}")
+        vis = {int(f): v for f, v in p["visibility"].items()}
+        if not vis or set(vis.values()) - set(LABELS) or max(vis) >= n or min(vis) < 0:
+            raise ValueError(f"{where}.visibility: labels must be {LABELS} for frames 0..{n - 1}")
+        for key in ("picks", "repeat_picks"):
+            for f, uv in p[key].items():
+                if vis.get(int(f)) != "visible":
+                    raise ValueError(f"{where}.{key}.{f}: a pick in a frame not labelled visible")
+                if len(uv) != 2 or not all(math.isfinite(a) and a >= -0.5 for a in uv):
+                    raise ValueError(f"{where}.{key}.{f}: {uv}")
+        want = [f for f, v in vis.items() if v == "visible"]
+        have = {int(f) for f in p["picks"]}
+        if p["body"] == "static":
+            if not have:
+                raise ValueError(f"{where}.picks: a static point needs at least one pick")
+        elif set(want) - have:
+            raise ValueError(f"{where}.picks: no pick in visible frames {sorted(set(want) - have)}")
+    return d
+
+
+def picking_noise(p: dict) -> tuple[float, int]:
+    """(px, n): picking noise of one pick = RMS 2-D distance between pass A and pass B / sqrt(2)."""
+    a, b = p["picks"], p["repeat_picks"]
+    both = [f for f in b if f in a]
+    if not both:
+        return float("nan"), 0
+    d2 = [(a[f][0] - b[f][0]) ** 2 + (a[f][1] - b[f][1]) ** 2 for f in both]
+    return math.sqrt(float(np.mean(d2)) / 2), len(both)
+
+
+def truth_at(p: dict, f: int):
+    if p["body"] == "static":
+        return np.mean(np.array(list(p["picks"].values()), float), axis=0)
+    uv = p["picks"].get(str(f))
+    return None if uv is None else np.array(uv, float)
+
+
+def score_point(p: dict, rows: dict, fps: float) -> dict:
+    """Figures of one point. rows: {frame: (u, v)} from the tracker."""
+    vis = {int(f): v for f, v in p["visibility"].items()}
+    frames = sorted(vis)
+    visible = [f for f in frames if vis[f] == "visible"]
+    found, err, ident = 0, [], []
+    for f in visible:
+        if f not in rows:
+            continue
+        found += 1
+        e = float(np.hypot(*(np.asarray(rows[f]) - truth_at(p, f))))
+        (ident if e > GATE_PX else err).append((f, e))
+    hidden = [f for f in frames if vis[f] == "occluded" and f in rows]
+    # stretches of not-visible annotated frames followed by a visible one
+    stretches, i = [], 0
+    while i < len(frames):
+        if vis[frames[i]] != "visible":
+            j = i
+            while j < len(frames) and vis[frames[j]] != "visible":
+                j += 1
+            if j < len(frames) and i > 0:  # a loss after being seen, and seen again afterwards
+                back = frames[j]
+                ok = back in rows and float(np.hypot(*(np.asarray(rows[back]) - truth_at(p, back)))) <= GATE_PX
+                # the gap: from the last visible annotated frame to the next one, less one
+                gap_s = (back - frames[i - 1] - 1) / fps
+                stretches.append({"from": frames[i], "back": back, "gap_s": gap_s, "reacquired": bool(ok)})
+            i = j
+        else:
+            i += 1
+    noise, n_noise = picking_noise(p)
+    rms = math.sqrt(float(np.mean([e * e for _, e in err]))) if err else float("nan")
+    return {"visible": len(visible), "found": found, "coverage": found / len(visible) if visible else float("nan"),
+            "rms_px": rms, "max_px": max((e for _, e in err), default=float("nan")),
+            "identity_errors": [f for f, _ in ident], "hidden_rows": hidden, "stretches": stretches,
+            "picking_noise_px": noise, "picking_noise_n": n_noise}
+
+
+def done_when(p: dict, s: dict) -> tuple[bool, str]:
+    """Issue 27's Done-when for this point: (pass, rule)."""
+    body = p["body"]
+    if body == "static":
+        return s["coverage"] >= 0.98 and not s["identity_errors"], "static: kept >= 98 %, 0 id err"
+    short = [x for x in s["stretches"] if x["gap_s"] < 1.0]
+    if body == "pedestrian_head":
+        ok = s["coverage"] >= 0.8 and not s["identity_errors"] and all(x["reacquired"] for x in short)
+        return ok, "head: >= 80 %, re-acquired after every < 1 s occlusion, 0 id err"
+    floor = s["picking_noise_px"] if math.isfinite(s["picking_noise_px"]) else 0.0
+    ok = s["coverage"] >= 0.9 and not s["identity_errors"] and (not found_any(s) or s["rms_px"] <= floor + 0.3)
+    return ok, f"vehicle point: >= 90 %, RMS <= pick noise + 0.3 = {floor + 0.3:.2f} px, 0 id err"
+
+
+def found_any(s):
+    return s["found"] > len(s["identity_errors"])
+
+
+def run_clip(clip: str, conf: dict, repeats=None) -> dict:
+    d = load_picks(clip)
+    v = open_video(ROOT / d["clip"])
+    if len(v) != d["frames"]:
+        raise ValueError(f"{clip}: {len(v)} frames in {d['clip']}, picks say {d['frames']}")
+    pts = []
+    for name, p in d["points"].items():
+        f0 = int(p.get("start_frame", min(int(f) for f in p["picks"])))
+        pts.append({"name": name, "frame": f0, "px": p["picks"][str(f0)], "body": p["body"],
+                    "radius": p.get("template_radius_px"), "target": "auto"})
+    t0 = time.perf_counter()
+    res = track_points(v.frames, pts, conf, repeats=repeats)
+    dt = time.perf_counter() - t0
+    out = {}
+    for name, p in d["points"].items():
+        samples, kind = res[name]
+        rows = {s.frame: (s.u, s.v) for s in samples}
+        s = score_point(p, rows, float(d["fps"]))
+        s["kind"], s["body"] = kind, p["body"]
+        s["rows"], s["frames"] = len(samples), len(v)
+        s["lost"] = lost_counts(samples.lost)
+        s["done"], s["rule"] = done_when(p, s)
+        out[name] = s
+    return {"points": out, "seconds": dt, "frames": len(v)}
+
+
+def _f(x, fmt=".2f"):
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, fmt)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--clips", default=",".join(CLIPS))
+    ap.add_argument("--repeats", type=int, default=None, help="tracking repeats (default: track.toml)")
+    ap.add_argument("--json", help="also write the figures to this JSON file")
+    args = ap.parse_args(argv)
+    conf = load_defaults("track")
+    conf["progress"] = False
+    allres = {}
+    n_pass = n_all = 0
+    print(f"identity gate {GATE_PX:.1f} px; figures on annotated frames (every 5th + extras), see tests/data/real/README.md")
+    for clip in args.clips.split(","):
+        r = run_clip(clip, conf, args.repeats)
+        allres[clip] = r
+        print(f"\n{clip}: {r['frames']} frames, tracked in {r['seconds']:.1f} s")
+        print(f"  {'point':<13}{'body':<16}{'kind':<9}{'cover':>12}{'RMS px':>8}{'pick px':>8}{'max px':>8}"
+              f"{'id err':>7}{'hidden':>7}{'re-acq':>8}{'<1s':>6}  done-when")
+        for name, s in r["points"].items():
+            st = s["stretches"]
+            short = [x for x in st if x["gap_s"] < 1.0]
+            reacq = f"{sum(x['reacquired'] for x in st)}/{len(st)}" if st else "-"
+            reacq_s = f"{sum(x['reacquired'] for x in short)}/{len(short)}" if short else "-"
+            cover = f"{s['found']}/{s['visible']} {100 * s['coverage']:.0f}%"
+            n_pass += s["done"]
+            n_all += 1
+            print(f"  {name:<13}{s['body']:<16}{s['kind']:<9}{cover:>12}{_f(s['rms_px']):>8}"
+                  f"{_f(s['picking_noise_px']):>8}{_f(s['max_px']):>8}{len(s['identity_errors']):>7}"
+                  f"{len(s['hidden_rows']):>7}{reacq:>8}{reacq_s:>6}  {'PASS' if s['done'] else 'FAIL'} ({s['rule']})")
+            lost = ", ".join(f"{v} {k}" for k, v in s["lost"].items())
+            print(f"  {'':<13}rows {s['rows']}/{s['frames']} frames; lost: {lost or 'none'}"
+                  + (f"; id err at {s['identity_errors']}" if s["identity_errors"] else "")
+                  + (f"; rows while occluded at {s['hidden_rows']}" if s["hidden_rows"] else ""))
+    print(f"\ndone-when: {n_pass} of {n_all} points pass")
+    if args.json:
+        Path(args.json).write_text(json.dumps(allres, indent=1, default=float) + "\n")
+    return allres
+
+
+if __name__ == "__main__":
+    main()

@@ -187,7 +187,8 @@ def main(argv=None):
     conf["progress"] = False
     allres = {}
     n_pass = n_all = 0
-    print(f"identity gate {GATE_PX:.1f} px; figures on annotated frames (every 5th + extras), see tests/data/real/README.md")
+    print(f"identity gate {GATE_PX:.1f} px; figures on annotated frames (every 5th + extras), "
+          "see tests/data/real/README.md")
     for clip in args.clips.split(","):
         r = run_clip(clip, conf, args.repeats)
         allres[clip] = r

@@ -4,8 +4,8 @@ driven headless by playwright (Debian's /usr/bin/chromium), and write <clip>/pic
 clicks.json holds the positions the picker (an AI agent) decided on from zoomed crops (see README.md):
 per clip and point, pass "A" (every 5th frame) and pass "B" (a repeat of some frames from crops at
 other offsets), and a visibility label per annotated frame. For each clip and pass, this script makes a
-temporary case with one tracked point per (point, frame), named point.fFRAME, opens the picker page, clicks each prompted
-point at the CSS position of the decided px (on a 1/64 CSS px grid, so the picker records the px to
+temporary case with one tracked point per (point, frame), named point.fFRAME, opens the picker page,
+clicks each prompted point at the CSS position of the decided px (on a 1/64 CSS px grid, so the picker records the px to
 ~0.005 px), saves with Enter, and reads the picks back from the saved case file.
 
 Run from the repository root: python tests/data/real/pick_with_picker.py
@@ -124,7 +124,8 @@ def main():
                         **({"start_frame": d["start_frame"]} if "start_frame" in d else {})})
                     key = "picks" if pas == "A" else "repeat_picks"
                     o[key] = {str(f): [round(float(a), 3) for a in px]
-                              for n, (f, px) in sorted(got.items(), key=lambda kv: kv[1][0]) if n.rsplit(".f", 1)[0] == pt}
+                              for n, (f, px) in sorted(got.items(), key=lambda kv: kv[1][0])
+                              if n.rsplit(".f", 1)[0] == pt}
                     miss = [f for f in d[pas] if f not in o[key]]
                     if miss:
                         raise RuntimeError(f"{tag}.{pt}: the picker saved no pick for frames {miss}")

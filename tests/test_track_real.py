@@ -1,0 +1,111 @@
+"""The tracker on real footage against hand picks (tests/data/real/, scored by bench/track_real.py):
+the picks files validate, static points on the Dublin CCTV are kept in >= 98 % of the frames where
+they are visible, and the vtest pedestrian's head is lost behind the lamp-post sign and re-acquired
+on the same head after it (0.5 s later), never on another pedestrian."""
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vidrecon.config import load_defaults
+from vidrecon.tracker import LOST_REASONS, track_points
+from vidrecon.video import open_video
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("track_real", ROOT / "bench/track_real.py")
+bench = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench)
+
+
+def _conf():
+    conf = load_defaults("track")
+    conf["progress"] = False
+    return conf
+
+
+@pytest.mark.parametrize("clip", bench.CLIPS)
+def test_picks_load_and_validate(clip):
+    d = bench.load_picks(clip)
+    clip_path = ROOT / d["clip"]
+    assert clip_path.exists()
+    import hashlib
+
+    assert hashlib.sha256(clip_path.read_bytes()).hexdigest() == d["clip_sha256"]
+    assert "AI agent" in d["picked_by"] and "picker" in d["method"]
+    for name, p in d["points"].items():
+        vis = p["visibility"]
+        # every 5th frame is annotated
+        assert set(range(0, d["frames"], 5)) <= {int(f) for f in vis}, name
+        noise, n = bench.picking_noise(p)
+        if p["body"] != "static":
+            assert n >= 4 and 0 < noise < 3.0, (name, noise, n)  # picked twice, independently: not identical
+
+
+def test_bad_picks_are_refused(tmp_path, monkeypatch):
+    """A pick missing in a frame labelled visible, or a pick in an occluded frame: one error naming it."""
+    d = json.loads((bench.DATA / "vtest/picks.json").read_text())
+    (tmp_path / "vtest").mkdir()
+    monkeypatch.setattr(bench, "DATA", tmp_path)
+    bad = json.loads(json.dumps(d))
+    del bad["points"]["head"]["picks"]["10"]
+    (tmp_path / "vtest/picks.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match=r"points\.head\.picks: no pick in visible frames \[10\]"):
+        bench.load_picks("vtest")
+    bad = json.loads(json.dumps(d))
+    bad["points"]["head"]["picks"]["25"] = [430.0, 240.0]
+    (tmp_path / "vtest/picks.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match=r"points\.head\.picks\.25: a pick in a frame not labelled visible"):
+        bench.load_picks("vtest")
+
+
+def test_static_points_on_dublin_kept():
+    """The road marking on the Dublin CCTV (217 frames, H.264, cyclists ride over it) declared static:
+    kept in >= 98 % of the annotated frames where it is visible, within 1 px of its pick, and reported
+    lost (static_check) while a cyclist covers it (frames 85-100), not 'found' on the cyclist."""
+    d = bench.load_picks("dublin")
+    p = d["points"]["ground_mark"]
+    v = open_video(ROOT / d["clip"])
+    f0 = min(int(f) for f in p["picks"])
+    (s, kind), = track_points(v.frames, [{"name": "g", "frame": f0, "px": p["picks"][str(f0)], "body": "static",
+                                          "radius": p["template_radius_px"]}], _conf()).values()
+    rows = {x.frame: (x.u, x.v) for x in s}
+    sc = bench.score_point(p, rows, d["fps"])
+    print(f"Dublin ground_mark ({kind}): {sc['found']}/{sc['visible']} visible annotated frames, RMS "
+          f"{sc['rms_px']:.2f} px, rows {len(s)}/{len(v)}, lost {sorted(set(s.lost.values()))}")
+    assert sc["coverage"] >= 0.98 and not sc["identity_errors"] and sc["max_px"] < 1.0
+    assert not set(range(85, 101)) & set(rows)  # under the cyclist
+    assert {s.lost[f] for f in range(85, 101)} == {"static_check"}
+    assert set(s.lost.values()) <= set(LOST_REASONS)
+    # visible frames between the annotated ones too: >= 98 % of the frames up to the first cover (0-72)
+    assert sum(f in rows for f in range(0, 73)) >= 0.98 * 73
+
+
+def test_vtest_head_reacquired_after_the_sign():
+    """vtest (10 fps): the walking pedestrian's head (body pedestrian_head: the head model) is followed
+    while in view (frames 0-21, within 3 px of the picks), goes behind the lamp-post sign (22-27) and is
+    re-acquired on the same head at frames 28-29 (within 3 px of the picks), with 0 identity errors:
+    no row on the background or on the other pedestrians standing left of the sign."""
+    d = bench.load_picks("vtest")
+    p = d["points"]["head"]
+    v = open_video(ROOT / d["clip"])
+    (s, kind), = track_points(v.frames, [{"name": "h", "frame": 0, "px": p["picks"]["0"],
+                                          "body": "pedestrian_head"}], _conf()).values()
+    rows = {x.frame: np.array([x.u, x.v]) for x in s}
+    sc = bench.score_point(p, {f: tuple(r) for f, r in rows.items()}, d["fps"])
+    print(f"vtest head ({kind}): {sc['found']}/{sc['visible']}, RMS {sc['rms_px']:.2f} px, "
+          f"re-acquired {[x['reacquired'] for x in sc['stretches']]}, rows at {sorted(rows)}")
+    assert kind == "head"
+    assert set(range(0, 22)) <= set(rows)
+    for f in ("0", "5", "10", "15", "20", "28", "29"):
+        assert np.hypot(*(rows[int(f)] - p["picks"][f])) < 3.0, f
+    assert not sc["identity_errors"] and all(x["reacquired"] for x in sc["stretches"])
+    # behind the sign: at most one row, and on the same pedestrian (her shoulders under the sign's edge)
+    hidden = [f for f in range(22, 27) if f in rows]
+    assert len(hidden) <= 1 and all(abs(rows[f][0] - 425) < 15 and abs(rows[f][1] - 240) < 12 for f in hidden)
+    # never jumps to another pedestrian: every row after the sign stays on her path (left of the sign,
+    # at head height), and every frame without a row says why
+    after = np.array([rows[f] for f in rows if f > 21])
+    assert (after[:, 0] < 449).all() and (np.abs(after[:, 1] - 238) < 12).all()
+    assert set(s.lost) == set(range(60)) - set(rows) and set(s.lost.values()) <= set(LOST_REASONS)

@@ -65,6 +65,8 @@ def load_picks(clip: str) -> dict:
                     raise ValueError(f"{where}.{key}.{f}: a pick in a frame not labelled visible")
                 if len(uv) != 2 or not all(math.isfinite(a) and a >= -0.5 for a in uv):
                     raise ValueError(f"{where}.{key}.{f}: {uv}")
+        if "start_frame" in p and str(p["start_frame"]) not in p["picks"]:
+            raise ValueError(f"{where}.start_frame: {p['start_frame']} has no pick")
         want = [f for f, v in vis.items() if v == "visible"]
         have = {int(f) for f in p["picks"]}
         if p["body"] == "static":
@@ -76,8 +78,14 @@ def load_picks(clip: str) -> dict:
 
 
 def picking_noise(p: dict) -> tuple[float, int]:
-    """(px, n): picking noise of one pick = RMS 2-D distance between pass A and pass B / sqrt(2)."""
+    """(px, n): picking noise of one pick = RMS 2-D distance between pass A and pass B / sqrt(2); for
+    a static point (one position) the RMS 2-D scatter of all its picks about their mean (n - 1 dof)."""
     a, b = p["picks"], p["repeat_picks"]
+    if p["body"] == "static":
+        x = np.array(list(a.values()) + list(b.values()), float)
+        if len(x) < 2:
+            return float("nan"), 0
+        return math.sqrt(float(((x - x.mean(0)) ** 2).sum()) / (len(x) - 1)), len(x)
     both = [f for f in b if f in a]
     if not both:
         return float("nan"), 0
@@ -105,6 +113,7 @@ def score_point(p: dict, rows: dict, fps: float) -> dict:
         e = float(np.hypot(*(np.asarray(rows[f]) - truth_at(p, f))))
         (ident if e > GATE_PX else err).append((f, e))
     hidden = [f for f in frames if vis[f] == "occluded" and f in rows]
+    unscored = [f for f in frames if vis[f] == "ambiguous" and f in rows]
     # stretches of not-visible annotated frames followed by a visible one
     stretches, i = [], 0
     while i < len(frames):
@@ -125,7 +134,8 @@ def score_point(p: dict, rows: dict, fps: float) -> dict:
     rms = math.sqrt(float(np.mean([e * e for _, e in err]))) if err else float("nan")
     return {"visible": len(visible), "found": found, "coverage": found / len(visible) if visible else float("nan"),
             "rms_px": rms, "max_px": max((e for _, e in err), default=float("nan")),
-            "identity_errors": [f for f, _ in ident], "hidden_rows": hidden, "stretches": stretches,
+            "identity_errors": [f for f, _ in ident], "hidden_rows": hidden, "ambiguous_rows": unscored,
+            "stretches": stretches,
             "picking_noise_px": noise, "picking_noise_n": n_noise}
 
 
@@ -209,7 +219,8 @@ def main(argv=None):
             lost = ", ".join(f"{v} {k}" for k, v in s["lost"].items())
             print(f"  {'':<13}rows {s['rows']}/{s['frames']} frames; lost: {lost or 'none'}"
                   + (f"; id err at {s['identity_errors']}" if s["identity_errors"] else "")
-                  + (f"; rows while occluded at {s['hidden_rows']}" if s["hidden_rows"] else ""))
+                  + (f"; rows while occluded at {s['hidden_rows']}" if s["hidden_rows"] else "")
+                  + (f"; rows in unscored (ambiguous) frames at {s['ambiguous_rows']}" if s["ambiguous_rows"] else ""))
     print(f"\ndone-when: {n_pass} of {n_all} points pass")
     if args.json:
         Path(args.json).write_text(json.dumps(allres, indent=1, default=float) + "\n")

@@ -47,12 +47,16 @@ LOST_REASONS = {
         "pick the point in a frame where it is well inside the image",
     ),
     "low_ncc": (
-        "no template match reached min_ncc (reacquire_ncc while searching for a lost point)",
-        "min_ncc, reacquire_ncc (lower), template_radius_px (other size), search_first_px (larger for fast motion)",
+        "no template match reached min_ncc (reacquire_ncc while searching for a lost point; head_reacquire_ncc "
+        "for a head)",
+        "min_ncc, reacquire_ncc (lower), template_radius_px (other size), search_first_px (larger for fast motion); "
+        "head: head_reacquire_ncc, head_scale_step",
     ),
     "occluded": (
-        "matched, but the centre check failed: point symmetry (quadrant), ECC with the first template (texture)",
-        "texture: drift_ref_ncc (lower) or drift_correction = false; quadrant: min_symmetry, symmetry_drop",
+        "matched, but the centre check failed: point symmetry (quadrant), ECC with the first template (texture), "
+        "no head blob strong enough (head)",
+        "texture: drift_ref_ncc (lower) or drift_correction = false; quadrant: min_symmetry, symmetry_drop; "
+        "head: head_min_strength (lower), or pick the head where it is clearly seen",
     ),
     "forward_backward": (
         "Lucas-Kanade failed its forward-backward check (or disagreed with the saddle) and no match "
@@ -608,9 +612,12 @@ def _model(hist, k, conf):
     return x @ coef, math.sqrt(var)
 
 
-def _model_axis_sigma(hist, k, conf):
+def _model_axis_sigma(hist, k, conf, head=False):
     """Predicted 1-sigma px per image axis (u, v) of _model's prediction at frame k: _model's
-    formula with each axis's own fit residual (at least `model_noise_px`)."""
+    formula with each axis's own fit residual (at least `model_noise_px`). head: the unmodelled
+    acceleration is `head_accel_ratio` x the fitted speed (px/frame), at least `head_accel_min_px`, at
+    most `model_accel_px` (a pedestrian speeds up, slows down or turns by a fraction of their speed per
+    frame: a slow head's gate stays narrow)."""
     h = np.array(hist[-int(conf["model_frames"]):], float)
     f0 = h[-1, 0]
     t = h[:, 0] - f0
@@ -624,7 +631,11 @@ def _model_axis_sigma(hist, k, conf):
     s2 = ((h[:, 1:] - A @ coef) ** 2).sum(0) / dof if dof > 0 else np.zeros(2)
     s2 = np.maximum(s2, conf["model_noise_px"] ** 2)
     x = np.vander([float(k - f0)], deg + 1)[0]
-    var = s2 * (1 + float(x @ np.linalg.pinv(A.T @ A) @ x)) + (0.5 * conf["model_accel_px"] * dt * dt) ** 2
+    acc = conf["model_accel_px"]
+    if head:
+        speed = float(np.hypot(*coef[-2])) if deg >= 1 else 0.0  # px/frame at the last found frame
+        acc = min(acc, max(conf["head_accel_min_px"], conf["head_accel_ratio"] * speed))
+    var = s2 * (1 + float(x @ np.linalg.pinv(A.T @ A) @ x)) + (0.5 * acc * dt * dt) ** 2
     return np.sqrt(var)
 
 
@@ -657,8 +668,8 @@ def _step(run, img, k, lk_pred, conf, others):
         sigma = None
         if lost and len(run.hist) >= 2:
             pred, sigma = _model(run.hist, k, conf)
-            if run.kind == "head":  # per image axis: a walker's head moves along the path, hardly up or down
-                sigma = _model_axis_sigma(run.hist, k, conf)
+            if run.kind == "head":  # per image axis, and a walker changes speed by a fraction of it per frame
+                sigma = _model_axis_sigma(run.hist, k, conf, head=True)
         search = (
             conf["search_velocity_px"]
             + float(np.abs(run.vel).max()) * (0.5 + run.gap)

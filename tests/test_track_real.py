@@ -109,3 +109,19 @@ def test_vtest_head_reacquired_after_the_sign():
     after = np.array([rows[f] for f in rows if f > 21])
     assert (after[:, 0] < 449).all() and (np.abs(after[:, 1] - 238) < 12).all()
     assert set(s.lost) == set(range(60)) - set(rows) and set(s.lost.values()) <= set(LOST_REASONS)
+
+
+def test_static_point_lost_often_warns_what_to_try():
+    """A static point covered in a fifth of the clip: a warning naming the reasons and the settings."""
+    from vidrecon.tracker import Track, short_track_warning
+
+    conf = _conf()
+    s = Track()
+    s.lost = {f: "static_check" for f in range(40)}
+    s.extend([None] * 160)
+    w = short_track_warning("mark", "static", s, 200, conf)
+    assert "mark (static) has rows in only 160 of 200 frames (lost: 40 static_check)" in w
+    assert "static_min_ncc" in w
+    s2 = Track([None] * 197)
+    s2.lost = {f: "static_check" for f in range(3)}
+    assert short_track_warning("mark", "static", s2, 200, conf) is None

@@ -88,7 +88,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         for f, why in sorted(samples.lost.items()):
             lost_rows.append([t.name, f, f"{video.times_s[f]:.6f}", why])
         w = short_track_warning(t.name, t.body, samples, len(video), conf)
-        if w and conf["pick_frame_search"] > 0:
+        if w and conf["pick_frame_search"] > 0 and t.body != "static":  # a static point has no frame to mislabel
             pick_checks[t.name] = chk = pick_frame_check(
                 video.frames, {"frame": t.frame, "px": t.px, "target": t.target, "body": t.body,
                                "radius": t.template_radius_px}, conf, keep_clear)

@@ -1000,7 +1000,15 @@ def lost_counts(lost: dict) -> dict:
 
 def short_track_warning(name, body, samples, n_frames, conf) -> str | None:
     """A warning naming the reasons and the settings to try when a moving point has fewer than
-    `warn_min_frames` rows, else None."""
+    `warn_min_frames` rows, or a static point with rows in fewer than `static_warn_share` of the
+    frames, else None."""
+    if body == "static" and len(samples) < conf["static_warn_share"] * n_frames:
+        c = lost_counts(samples.lost)
+        tips = "; ".join(f"{k}: {LOST_REASONS[k][1]}" for k in list(c)[:3] if k in LOST_REASONS)
+        return (f"track: {name} (static) has rows in only {len(samples)} of {n_frames} frames (lost: "
+                + ", ".join(f"{v} {k}" for k, v in c.items())
+                + f"). Something covers it in those frames, or the camera moves (then it is not static). "
+                f"Settings to try: {tips}.")
     if body not in MOVING_BODIES or len(samples) >= min(conf["warn_min_frames"], n_frames):
         return None
     c = lost_counts(samples.lost)

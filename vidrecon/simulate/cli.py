@@ -8,7 +8,7 @@ from vidrecon import stages
 from vidrecon.commands import load_override
 from vidrecon.errors import VidreconError
 from vidrecon.rundir import RunDir
-from vidrecon.simulate import run as stage, scenario as sc, sensitivity
+from vidrecon.simulate import attribution, run as stage, scenario as sc, sensitivity
 from vidrecon.simulate.casefile import run_case
 
 TABLE_COLS = [
@@ -66,7 +66,15 @@ def register(sub):
     sp.add_argument("--sens-config", metavar="FILE",
                     help="inputs, ranges, outputs (default vidrecon/defaults/sensitivity.toml)")
     sp.add_argument("--sens-n", type=int, metavar="N", help="Saltelli base sample size (power of 2)")
-    sp.add_argument("--workers", type=int, help="process-pool workers for --sensitivity (default: all cores)")
+    sp.add_argument("--attribute", action="store_true",
+                    help="attribution of one scenario with a [measured] table: which approximated inputs ([priors], "
+                         "vidrecon/defaults/sim_priors.toml) explain the measured events (Jacobian, identifiability, "
+                         "BIC forward selection, fit, profile intervals); writes attribution.json/.md into --out")
+    sp.add_argument("--candidates", metavar="A,B", help="--attribute: only these priors (default: every prior)")
+    sp.add_argument("--groups", metavar="G,H", help="--attribute: only priors of these groups (vehicle, rig, "
+                                                     "pedestrian, ground)")
+    sp.add_argument("--workers", type=int, help="process-pool workers for --sensitivity / --attribute "
+                                                "(default: all cores)")
     sp.add_argument("--ray-address", help="run --sensitivity on Ray (auto, local or host:port)")
     sp.set_defaults(func=_run)
 
@@ -86,6 +94,15 @@ def _run(args) -> int:
         path = sensitivity.run_for_scenario(inputs[0], Path(args.out), over, args.sens_config, args.sens_method,
                                             args.sens_n, args.workers, args.ray_address)
         print((Path(args.out) / "sensitivity.md").read_text())
+        print(f"-> {path}", file=sys.stderr)
+        return 0
+    if args.attribute:
+        if len(inputs) != 1 or inputs[0].suffix.lower() != ".toml" or not args.out:
+            raise VidreconError("simulate --attribute: give one scenario .toml and --out DIR")
+        split = lambda v: [x.strip() for x in v.split(",") if x.strip()] if v else None  # noqa: E731
+        path = attribution.run_for_scenario(inputs[0], Path(args.out), over, split(args.candidates),
+                                            split(args.groups), args.workers, args.ray_address)
+        print((Path(args.out) / "attribution.md").read_text())
         print(f"-> {path}", file=sys.stderr)
         return 0
     cases = [p for p in inputs if p.suffix.lower() == ".json"]

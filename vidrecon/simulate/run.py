@@ -455,6 +455,7 @@ def summary_scalars(doc: dict) -> dict:
         "head_vehicle_contact_s": ev.get("head_vehicle_contact_s"),
         "head_vehicle_region": ev.get("head_vehicle_region"),
         "separation_s": ev.get("separation_s"),
+        "last_vehicle_contact_before_landing_s": ev.get("last_vehicle_contact_before_landing_s"),
         "head_ground_contact_s": ev.get("head_ground_contact_s"),
         "first_ground_contact_s": ev.get("first_ground_contact_s"),
         "ground_contact_mechanism": gc.get("mechanism"),

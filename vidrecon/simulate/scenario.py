@@ -18,7 +18,7 @@ from pathlib import Path
 
 from vidrecon.config import deep_merge, load_defaults
 from vidrecon.errors import VidreconError
-from vidrecon.simulate import joints as jt, pedestrian as ped, vehicle as veh
+from vidrecon.simulate import joints as jt, measured as ms, pedestrian as ped, vehicle as veh
 from vidrecon.simulate.vehicle import REGIONS, resolve_data_path
 
 DEFAULTS_PATH = Path(__file__).with_name("scenario_defaults.toml")
@@ -193,7 +193,13 @@ def apply_overrides(scn: dict, overrides: dict | None) -> dict:
 
 
 def merged(raw: dict) -> dict:
-    """Defaults merged with a raw scenario (from a file or a dict)."""
+    """Defaults merged with a raw scenario (from a file or a dict). Its [measured] and [priors]
+    tables (vidrecon.simulate.measured) are validated and kept as "_measured" / "_priors"."""
+    raw = dict(raw)
+    if "measured" in raw:
+        raw["_measured"] = ms.validate_measured(raw.pop("measured"))
+    if "priors" in raw:
+        raw["_priors"] = ms.validate_priors(raw.pop("priors"))
     return merge(scenario_defaults(), raw)
 
 

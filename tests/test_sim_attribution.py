@@ -1,0 +1,139 @@
+"""Simulation-level attribution (vidrecon/simulate/attribution.py) and the scenario's [measured] /
+[priors] tables (vidrecon/simulate/measured.py). The selection logic runs on an analytic runner
+(tests/sim_attr_helpers.py) whose event times are known functions of the inputs; one short MuJoCo
+run checks the real runner's residual."""
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from vidrecon.errors import VidreconError
+from vidrecon.simulate import attribution as at, measured as ms, scenario as sc
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNNER = "sim_attr_helpers:events"
+PRIORS = {"a": {"key": "a", "low": -1.0, "high": 1.0, "group": "rig"},
+          "b": {"key": "b", "low": -1.0, "high": 1.0, "group": "ground"},
+          "e": {"key": "e", "low": -1.0, "high": 1.0, "group": "vehicle"}}
+SIGMA = {"head_vehicle_contact_s": 0.01, "separation_s": 0.03, "head_ground_contact_s": 0.01,
+         "throw_distance_m": 0.2}
+
+
+def _measured(truth: dict) -> list[dict]:
+    from sim_attr_helpers import events
+
+    y = events(truth, 0)
+    m = {"events": {k: {"value": y[ms.SIM_KEY.get(k, k)], "sigma": SIGMA[k]}
+                    for k in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")},
+         "throw_distance_m": {"value": y["throw_distance_m"], "sigma": SIGMA["throw_distance_m"]}}
+    return ms.measured_items(ms.validate_measured(m))
+
+
+def _run(truth, candidates, priors=PRIORS):
+    x0 = {k: 0.0 for k in priors}
+    return at.attribute(RUNNER, {}, _measured(truth), priors, x0, candidates, workers=1)
+
+
+def test_names_the_changed_input_with_an_interval_covering_it():
+    d = _run({"a": 0.55}, ["a", "b"])
+    assert d["status"] == "explained"
+    (c,) = d["claim"]
+    assert c["input"] == "a" and c["ci95"][0] <= 0.55 <= c["ci95"][1] and c["excludes_declared"]
+    assert c["ci95"][1] - c["ci95"][0] < 0.4
+    assert d["chi2_after"] < 1.0 < d["chi2_before"]
+    q = {r["name"]: r for r in d["quantities"]}
+    assert q["separation_s"]["before"] == pytest.approx(0.70) and q["separation_s"]["after"] == pytest.approx(
+        0.70 - 0.2 * 0.55, abs=0.02)
+    assert "b" in d["left_alone"]
+
+
+def test_a_pair_is_selected_when_both_inputs_changed():
+    d = _run({"a": -0.5, "b": 0.8}, ["a", "b"])
+    assert d["status"] == "explained"
+    got = {c["input"]: c for c in d["claim"]}
+    assert set(got) == {"a", "b"}
+    for nm, v in (("a", -0.5), ("b", 0.8)):
+        assert got[nm]["ci95"][0] <= v <= got[nm]["ci95"][1], (nm, got[nm])
+
+
+def test_a_cause_outside_the_candidates_is_unexplained():
+    d = _run({"hidden": 1.0}, ["a", "b"])  # moves head-vehicle contact by 50 ms = 5 sigma; a, b cannot
+    assert d["status"] == "unexplained" and d["claim"] is None
+    assert d["chi2_before"] == pytest.approx(25.0)
+
+
+def test_within_uncertainty_nothing_is_claimed():
+    d = _run({"a": 0.02}, ["a", "b"])  # 4 ms on separation, 5 ms on head-ground: inside sigma
+    assert d["status"] == "within_uncertainty" and d["claim"] is None and d["simulations"] == 1
+
+
+def test_inputs_acting_alike_are_reported_not_separable():
+    d = _run({"a": 0.5}, ["a", "e", "b"])
+    idf = d["identifiability"]
+    assert any(set(w["combination"]) == {"a", "e"} for w in idf["not_separable"])
+    assert any(set(x["inputs"]) == {"a", "e"} for x in idf["alike"])
+    assert d["status"] == "explained" and len(d["claim"]) == 1 and d["claim"][0]["input"] in ("a", "e")
+
+
+def test_measured_and_priors_tables_are_validated_naming_the_field():
+    with pytest.raises(VidreconError, match=r"measured.events.separation_s"):
+        ms.validate_measured({"events": {"separation_s": {"value": 0.7}}})
+    with pytest.raises(VidreconError, match=r"measured.events.sepration_s|Additional properties"):
+        ms.validate_measured({"events": {"sepration_s": {"value": 0.7, "sigma": 0.01}}})
+    with pytest.raises(VidreconError, match=r"priors.x: low 2.0 must be < high 1.0"):
+        ms.validate_priors({"x": {"key": "a", "low": 2.0, "high": 1.0}})
+    raw = sc.load_scenario_file(ROOT / "pipelines/scenarios/shang2020_test01.toml")
+    raw["measured"]["events"]["separation_s"]["sigma"] = -1
+    with pytest.raises(VidreconError, match="measured.events.separation_s"):
+        sc.merged(raw)
+
+
+# string-valued [approx] inputs and the priors that stand for them
+STANDS_FOR = {"posture": "pedestrian.joint_offsets_deg.", "characteristics": "contact.stiffness_scale",
+              "joints": "pedestrian.joint_damping_scale", "profile": "contact.stiffness_scale"}
+
+
+@pytest.mark.parametrize("n", ["01", "02", "03", "04", "05", "06"])
+def test_every_approximated_input_of_the_shang_scenarios_has_a_prior(n):
+    path = ROOT / f"pipelines/scenarios/shang2020_test{n}.toml"
+    keys = {p["key"] for p in ms.priors_for(tomllib.loads(path.read_text())).values()}
+    table, missing = "", []
+    for line in path.read_text().splitlines():
+        h = re.match(r"^\[([\w.]+)\]", line)
+        if h:
+            table = h.group(1)
+            continue
+        m = re.match(r"^(\w+)\s*=\s*(\S+)", line)
+        if not m or "[approx" not in line or "numerical only" in line or table == "measured.events":
+            continue
+        name, value = m.groups()
+        if value.startswith('"'):
+            want = STANDS_FOR[name]
+            ok = any(k.startswith(want) for k in keys)
+        else:
+            ok = f"{table}.{name}" in keys
+        if not ok:
+            missing.append(f"{table}.{name}")
+    assert not missing
+
+
+def test_runner_residual_on_a_short_simulation(tmp_path):
+    """Test 03 for 0.3 s after contact: the head reaches the windscreen (0.217 s) although the
+    staged test had no head-vehicle contact -> that item counts ABSENT_PENALTY; separation and
+    head-ground contact do not happen within 0.3 s -> ABSENT_PENALTY each."""
+    path = ROOT / "pipelines/scenarios/shang2020_test03.toml"
+    raw, items, pri, x0 = at.load_case(path, ["rig"])
+    assert set(pri) == {"brake_delay", "brake_decel"} and x0 == {"brake_delay": 0.2, "brake_decel": 6.9}
+    items = items + ms.measured_items({"forehead": {"t_s": [0.0, 0.1], "x_m": [0.0, 0.0], "z_m": [1.5, 1.5],
+                                                    "sigma_m": 0.05}})
+    s = at.runner({"scenario": str(path), "sim.duration_after_contact_s": 0.3, "sim.stop_at_rest": False,
+                   "_forehead_t_s": [0.0, 0.1]}, 0)
+    assert s["head_vehicle_contact_s"] == pytest.approx(0.2175, abs=0.003)
+    r = ms.residual(items, s)
+    assert r[:3] == [ms.ABSENT_PENALTY] * 3
+    fx0 = s["forehead_samples"]["forehead_x_m@0"]
+    assert r[3] == pytest.approx((fx0 - 0.0) / 0.05)
+    assert r[5] == pytest.approx((s["forehead_samples"]["forehead_x_m@0.1"] - 0.0) / 0.05)
+    assert 1.4 < s["forehead_samples"]["forehead_z_m@0"] < 1.7  # forehead of a 1.67 m pedestrian at contact

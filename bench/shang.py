@@ -89,7 +89,8 @@ def main(argv=None):
                        "interval": [min(ends), max(ends)] if ends else None}
         pred["ground_contact_mechanism"] = {"declared": vals[0].get("ground_contact_mechanism"),
                                             "calibrated": vals[1].get("ground_contact_mechanism")}
-        report["prediction"][dst] = {"calibrated_on": src, "inputs": cal, "events": pred}
+        report["prediction"][dst] = {"calibrated_on": src, "inputs": cal, "events": pred,
+                                     "scalars_declared": vals[0], "scalars_calibrated": vals[1]}
     (out / "shang.json").write_text(json.dumps(report, indent=1))
 
     print("Calibration of the vehicle / rig inputs (seconds from first contact; measured +- 1 sigma)")

@@ -8,6 +8,17 @@ must recover it within its interval with the forehead RMSE down >= 3x.
 
 The clips and steps are samples/effect_cases.twin_case; the fit is
 vidrecon.effects.sim_parameters.fit_parameter (what `diagnose` runs with simulation_parameters set).
+
+    python bench/twin.py --attribution [--n 10] [--outside 3] [--seed 0] [--scenario ...test05.toml]
+
+Twin experiments of the attribution (vidrecon/simulate/attribution.py), on the simulated forehead
+series directly (NOT rendered into a clip: a render + track per twin costs minutes on this machine):
+each twin draws one or two priors (vidrecon/defaults/sim_priors.toml) at random, uniform within
+their ranges, simulates the scenario with them, and hands the tool the events (sigma 5 ms) and the
+forehead X, Z every 50 ms (sigma 10 mm) as [measured]; the tool searches every prior (no candidate
+list) and must name the changed inputs with intervals covering the truth and the forehead RMSE
+down >= 3x. The `--outside` twins change the joint damping and the search leaves it out: nothing
+may be claimed.
 """
 
 from __future__ import annotations
@@ -23,6 +34,78 @@ sys.path.insert(0, str(ROOT))
 from samples.effect_cases import TWIN, twin_case  # noqa: E402
 
 
+SHORT = {"sim.duration_after_contact_s": 1.2, "sim.stop_at_rest": False}
+EV_SIGMA_S = 0.005
+FH_SIGMA_M = 0.010
+FH_T = [round(0.05 * i, 3) for i in range(21)]
+
+
+def attribution_twins(a) -> int:
+    import numpy as np
+
+    from vidrecon.simulate import attribution as at, measured as ms
+    from vidrecon.sweep import run_many
+
+    raw, _, pri_all, x0_all = at.load_case_priors(a.scenario)
+    rng = np.random.default_rng(a.seed)
+    names = [n for n in pri_all if n != "joint_damping"]
+    twins = []
+    for i in range(a.n + a.outside):
+        if i < a.n:
+            k = 1 + int(rng.integers(0, 2))
+            chosen = list(rng.choice(names, size=k, replace=False))
+        else:
+            chosen = ["joint_damping"]
+        truth = {nm: float(rng.uniform(pri_all[nm]["low"], pri_all[nm]["high"])) for nm in chosen}
+        twins.append({"truth": truth, "outside": i >= a.n})
+    base = {"scenario": str(Path(a.scenario).resolve()), **SHORT}
+    truth_runs = [({**base, **{pri_all[nm]["key"]: v for nm, v in tw["truth"].items()}, "_forehead_t_s": FH_T}, 0)
+                  for tw in twins]
+    res, _ = run_many(at.RUNNER, truth_runs, a.workers, None, False)
+    rows = []
+    for tw, (sc_, err) in zip(twins, res):
+        if err:
+            rows.append({**tw, "error": err})
+            continue
+        fs = sc_["forehead_samples"]
+        m = {"events": {}, "forehead": {"t_s": FH_T, "x_m": [fs[f"forehead_x_m@{t:g}"] for t in FH_T],
+                                        "z_m": [fs[f"forehead_z_m@{t:g}"] for t in FH_T], "sigma_m": FH_SIGMA_M}}
+        for e in ms.EVENTS:
+            v = sc_.get(ms.SIM_KEY.get(e, e))
+            m["events"][e] = {"absent": True} if v is None else {"value": v, "sigma": EV_SIGMA_S}
+        items = ms.measured_items(ms.validate_measured(m))
+        cands = [n for n in pri_all if n != "joint_damping"] if tw["outside"] else None
+        d = at.attribute(at.RUNNER, base, items, pri_all, x0_all, cands, a.workers, None, False)
+        claim = {c["input"]: c for c in d.get("claim") or []}
+        fh = [i for i, it in enumerate(items) if it["name"].startswith("forehead_")]
+        q = d["quantities"]
+        rms_b = float(np.sqrt(np.mean([(q[i]["residual_sigma_before"] * FH_SIGMA_M) ** 2 for i in fh])))
+        rms_a = (float(np.sqrt(np.mean([(q[i]["residual_sigma_after"] * FH_SIGMA_M) ** 2 for i in fh])))
+                 if "residual_sigma_after" in q[fh[0]] else None)
+        named = set(tw["truth"]) <= set(claim) if not tw["outside"] else not claim
+        covered = (all(nm in claim and claim[nm]["ci95"][0] <= v <= claim[nm]["ci95"][1]
+                       for nm, v in tw["truth"].items()) if not tw["outside"] else None)
+        row = {**tw, "status": d["status"], "claim": {k: [c["fitted"], c["ci95"]] for k, c in claim.items()},
+               "named": named, "covered": covered, "forehead_rmse_m_before": rms_b, "forehead_rmse_m_after": rms_a,
+               "simulations": d["simulations"], "chi2": [d["chi2_before"], d.get("chi2_after")]}
+        rows.append(row)
+        tr = ", ".join(f"{k}={v:.4g}" for k, v in tw["truth"].items())
+        cl = ", ".join(f"{k}={c[0]:.4g} [{c[1][0]:.4g}, {c[1][1]:.4g}]" for k, c in row["claim"].items()) or "-"
+        print(f"{'outside' if tw['outside'] else 'twin   '} truth {tr}: {d['status']}; claimed {cl}; named "
+              f"{named}, covered {covered}; forehead RMSE {1000 * rms_b:.1f} -> "
+              f"{'-' if rms_a is None else f'{1000 * rms_a:.1f}'} mm; {d['simulations']} simulations", flush=True)
+    ins = [r for r in rows if not r["outside"] and "error" not in r]
+    outs = [r for r in rows if r["outside"] and "error" not in r]
+    ratio_ok = [r for r in ins if r["forehead_rmse_m_after"] is not None
+                and r["forehead_rmse_m_after"] <= r["forehead_rmse_m_before"] / 3]
+    print(f"{len(ins)} twins: named {sum(r['named'] for r in ins)}, intervals cover the truth "
+          f"{sum(bool(r['covered']) for r in ins)}, forehead RMSE after <= before/3 in {len(ratio_ok)}; "
+          f"{len(outs)} with a cause outside the set: nothing claimed in {sum(r['named'] for r in outs)}")
+    Path(a.out).mkdir(parents=True, exist_ok=True)
+    (Path(a.out) / "twins_attribution.json").write_text(json.dumps(rows, indent=1))
+    return 0
+
+
 def main(argv=None):
     from vidrecon.effects.sim_parameters import fit_parameter
     from vidrecon.pipeline import run
@@ -34,7 +117,15 @@ def main(argv=None):
     p.add_argument("--lo", type=float, default=TWIN["lo"])
     p.add_argument("--hi", type=float, default=TWIN["hi"])
     p.add_argument("--declared", type=float, default=TWIN["declared"])
+    p.add_argument("--attribution", action="store_true", help="twin experiments of the attribution (see above)")
+    p.add_argument("--n", type=int, default=10)
+    p.add_argument("--outside", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--scenario", default=str(ROOT / "pipelines/scenarios/shang2020_test05.toml"))
     a = p.parse_args(argv)
+    if a.attribution:
+        return attribution_twins(a)
     tw = twin_case(Path(a.out), a.param, a.value, quiet=False)
     if not (tw / "out" / "motion.json").exists():
         run(tw / "case.json", tw / "out", stages=("motion",), quiet=False)

@@ -137,3 +137,17 @@ def test_runner_residual_on_a_short_simulation(tmp_path):
     assert r[3] == pytest.approx((fx0 - 0.0) / 0.05)
     assert r[5] == pytest.approx((s["forehead_samples"]["forehead_x_m@0.1"] - 0.0) / 0.05)
     assert 1.4 < s["forehead_samples"]["forehead_z_m@0"] < 1.7  # forehead of a 1.67 m pedestrian at contact
+
+
+def test_compare_says_when_the_videos_pedestrian_cannot_be_compared(tmp_path):
+    from vidrecon.compare.stage import comparability, format_summary
+
+    c = comparability(ROOT / "samples/staged/truth.json", {"compared_extrapolated_fraction": 0.0})
+    assert c["pedestrian"] is False and "kinematic figure" in c["reasons"][0]  # the bundled sample's cartoon
+    t = tmp_path / "truth.json"
+    t.write_text('{"kind": "staged", "spec": {"head_path": "head.json"}}')  # a twin: head from a MuJoCo run
+    assert comparability(t, {"compared_extrapolated_fraction": 0.2}) == {**c, "pedestrian": True, "reasons": []}
+    c3 = comparability(tmp_path / "none.json", {"compared_extrapolated_fraction": 0.6})  # real case, extrapolated
+    assert c3["pedestrian"] is False and c3["reasons"][0].startswith("60 % of the compared time")
+    doc = {"clock": {"method": "m", "offset_s": 0.0}, "quantities": {}, "extrapolation": {}, "comparable": c}
+    assert "not comparable: the video's pedestrian is samples/generate.py's kinematic figure" in format_summary(doc)

@@ -79,8 +79,12 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     returns the path of compare.json."""
     case, video, cmp, inputs, conf, rd = build(conf, case_path, out_dir, video)
     cmp.traj.precompute(cmp.sim_t(video.times_s))
+    truth = case.path.parent / "truth.json"
+    if truth.is_file():
+        inputs["sample_truth"] = truth
     prov = provenance(inputs)
     doc = cmp.document(prov)
+    doc["comparable"] = comparability(truth, doc["extrapolation"])
     outputs = {}
     if conf["plot"]:
         p = write_plot(
@@ -100,6 +104,33 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         outputs["mcap"] = rd.compare_mcap.name
     doc["outputs"] = outputs
     return write_json_atomic(rd.compare, doc)
+
+
+KINEMATIC_FIGURE = ("the video's pedestrian is samples/generate.py's kinematic figure (hip pushed to the vehicle "
+                    "speed in 50 ms, upper body wrapped 75 deg in 250 ms), not a physical body: the forehead "
+                    "comparison says nothing about the simulation")
+
+
+def comparability(truth_path: Path, extrap: dict) -> dict:
+    """Whether the video's pedestrian can be compared with the simulated one: not when it has no
+    physical body behind it (a synthetic sample's kinematic figure: a truth.json of samples/generate.py
+    beside the case, kind "staged", no --head-path) or when most of the compared time lies after the
+    measured vehicle motion (extrapolated)."""
+    reasons = []
+    if truth_path.is_file():
+        try:
+            t = read_json(truth_path)
+        except VidreconError:  # an unreadable truth.json: not a sample's, say nothing
+            t = {}
+        if t.get("kind") == "staged" and not (t.get("spec") or {}).get("head_path"):
+            reasons.append(KINEMATIC_FIGURE)
+    f = extrap.get("compared_extrapolated_fraction")
+    if f is not None and f > 0.5:
+        reasons.append(f"{100 * f:.0f} % of the compared time lies after the measured vehicle motion: the simulated "
+                       "vehicle is extrapolated there")
+    return {"pedestrian": not reasons, "reasons": reasons,
+            "definition": "false when the video's pedestrian has no physical body behind it (synthetic sample's "
+                          "kinematic figure) or > 50 % of the compared time is after the measured vehicle motion"}
 
 
 def format_summary(doc: dict) -> str:
@@ -150,6 +181,8 @@ def format_summary(doc: dict) -> str:
                 else ""
             )
         )
+    for r in (doc.get("comparable") or {}).get("reasons", []):
+        lines.append(f"not comparable: {r}")
     for w in doc.get("warnings", []):
         lines.append(f"warning: {w}")
     return "\n".join(lines)

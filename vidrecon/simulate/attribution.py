@@ -198,7 +198,10 @@ def identifiability(J: np.ndarray, names) -> dict:
             c = float(np.dot(J[:, a], J[:, b]) / (norms[a] * norms[b]))
             if abs(c) > 0.95:
                 alike.append({"inputs": [names[a], names[b]], "cos": round(c, 4)})
+    n = J.shape[0]
     return {"singular_values": [round(float(x), 4) for x in s_all],
+            "rank_limit": (f"{n} measured quantities, {k} candidates: at least {k - n} combinations cannot be "
+                           "separated whatever the data" if n < k else None),
             "definition": "singular values of d(residual)/d(position in the prior range) (sigma per full range); "
                           f"a direction below {SEPARABLE_FRACTION:g} x the largest is a combination of inputs the "
                           "measured quantities cannot separate (weights = its right singular vector)",
@@ -392,10 +395,10 @@ def attribute(runner_path: str, base_params: dict, items: list[dict], priors: di
             m = models.get((nm,))
             left.setdefault(nm, "not selected: " + (f"single fit chi2 {m['chi2']:.2f}, BIC {m['bic']:.2f} vs "
                                                     f"{best['bic']:.2f} of the selected model" if m else ""))
-    for w in out["identifiability"]["not_separable"]:
-        for nm in w["combination"]:
-            if nm in left:
-                left[nm] += "; part of a combination the data cannot separate (identifiability)"
+    weak = {nm for w in out["identifiability"]["not_separable"] for nm in w["combination"]}
+    for nm in left:
+        if nm in weak:
+            left[nm] += "; part of a combination the data cannot separate (identifiability)"
     status = "explained" if consistent else "partly_explained"
     out.update(status=status, claim=changed if consistent else None, fitted=changed,
                chi2_after=round(chi2_min, 4), chi2_95_after=round(crit, 4), delta_bic=round(dbic, 4),
@@ -432,6 +435,15 @@ def load_case(scenario_path, groups=None, candidates=None):
         pri = {k: v for k, v in pri.items() if v.get("group") in groups or (candidates and k in candidates)}
     x0 = baseline_values(sc.merged(raw), pri)
     return raw, ms.measured_items(m), pri, x0
+
+
+def load_case_priors(scenario_path, groups=None):
+    """(raw scenario, None, priors, baseline values) of a scenario without a [measured] table."""
+    raw = sc.load_scenario_file(scenario_path)
+    pri = ms.priors_for(raw)
+    if groups:
+        pri = {k: v for k, v in pri.items() if v.get("group") in groups}
+    return raw, None, pri, baseline_values(sc.merged(raw), pri)
 
 
 def run_for_scenario(scenario_path, out_dir, overrides=None, candidates=None, groups=None, workers=None,

@@ -27,6 +27,7 @@ def one(path, dt, window):
     over = {"sim.timestep_s": dt, "sim.max_time_s": window, "sim.duration_after_contact_s": 100.0,
             "sim.stop_at_rest": False, "sim.progress": False}
     t_all = time.perf_counter()
+    c_all = time.process_time()
     res, conf = sim_run.prepare(sc.load_scenario_file(path), over)
     w, _, _ = sim_run.build_world(res, conf)
     table, _, _ = sim_run.synthetic_motion(res, w, None)
@@ -36,8 +37,9 @@ def one(path, dt, window):
     ev = engine.events(run, w, conf)
     inj = engine.injury_criteria(run, ev, conf)
     t_total = time.perf_counter() - t_all
+    c_total = time.process_time() - c_all
     sim_s = run.n_steps * run.dt
-    return {"dt": dt, "steps": run.n_steps, "sim_s": sim_s, "loop_s": t_loop, "total_s": t_total,
+    return {"dt": dt, "steps": run.n_steps, "sim_s": sim_s, "loop_s": t_loop, "total_s": t_total, "cpu_s": c_total,
             "head_vehicle_s": ev["head_vehicle_contact_s"], "hic15": (inj["whole"] or {}).get("hic15"),
             "forehead_z_end": float(run.series["forehead"][-1][2])}
 
@@ -68,6 +70,10 @@ def main():
     ok = base["total_s"] <= 2.0
     print(f"default step {base['dt'] * 1e3:g} ms: {a.window} s reconstructed in {base['total_s']:.2f} s wall "
           f"(loop {base['loop_s']:.2f} s) -> target <= 2 s: {'met' if ok else 'NOT met'}")
+    # on a shared machine the wall time depends on the load; the process CPU time is what one core needs
+    print(f"process CPU time of that run: {base['cpu_s']:.2f} s (wall / CPU = {base['total_s'] / base['cpu_s']:.1f}: "
+          f"{'an idle core' if base['total_s'] / base['cpu_s'] < 1.3 else 'the machine is loaded'}); "
+          f"target <= 2 s on an idle core: {'met' if base['cpu_s'] <= 2.0 else 'NOT met'}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """The six Shang et al. 2020 scenarios, overrides, CLI event table, determinism, sweep interface."""
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -28,7 +29,10 @@ def test_scenarios_carry_table_a1_values(n):
     assert res["vehicle"]["profile"] == prof
     assert res["vehicle"]["bleh_m"] == pytest.approx(nb * 0.530 * h, abs=1e-5)   # BLEH = NBLEH x hip height
     assert res["contact"]["head_ground"] == side
-    assert res["friction"]["car_pedestrian"] == 0.3 and res["friction"]["pedestrian_ground"] == 0.6
+    text = (ROOT / f"pipelines/scenarios/shang2020_test{n}.toml").read_text()
+    for k, seed001 in (("car_pedestrian", 0.3), ("pedestrian_ground", 0.6)):
+        if not re.search(rf"^{k} = .*\[calibrated on Test 0[135]", text, re.M):  # bench/shang.py may calibrate it
+            assert res["friction"][k] == seed001
 
 
 def test_short_run_of_test01_events_and_phases():

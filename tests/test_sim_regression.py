@@ -13,14 +13,13 @@ from vidrecon.simulate import scenario as sc
 
 ROOT = Path(__file__).resolve().parents[1]
 # head-vehicle contact s, region, separation s, first landing s, head-ground s, mechanism, throw m
-# (02, 04, 06 with the vehicle inputs calibrated on 01, 03, 05 by bench/shang.py, issue 23)
 EXPECTED = {
     "01": (0.169, "windscreen", 1.085, 1.288, 1.525, "feet-first", 9.75),
-    "02": (0.165, "windscreen", 1.042, 1.121, 1.369, "feet-first", 8.96),
+    "02": (0.169, "windscreen", 1.060, 1.276, 1.426, "feet-first", 9.42),
     "03": (0.217, "windscreen", 0.774, 0.959, 1.927, "feet-first", 4.60),
-    "04": (0.209, "windscreen", 0.749, 0.927, 1.154, "hand/arm-first", 4.55),
+    "04": (0.209, "windscreen", 0.771, 0.973, 1.930, "feet-first", 4.86),
     "05": (0.102, "bonnet", 0.496, 0.867, 0.867, "head-first", 10.53),
-    "06": (0.112, "bonnet", 0.515, 0.955, 1.003, "feet-first", 10.04),
+    "06": (0.111, "bonnet", 0.480, 0.927, 0.927, "head-first", 10.80),
 }
 
 

@@ -67,7 +67,7 @@ def attribution_twins(a) -> int:
         if err:
             rows.append({**tw, "error": err})
             continue
-        fs = sc_["forehead_samples"]
+        fs = sc_
         m = {"events": {}, "forehead": {"t_s": FH_T, "x_m": [fs[f"forehead_x_m@{t:g}"] for t in FH_T],
                                         "z_m": [fs[f"forehead_z_m@{t:g}"] for t in FH_T], "sigma_m": FH_SIGMA_M}}
         for e in ms.EVENTS:

@@ -133,10 +133,10 @@ def test_runner_residual_on_a_short_simulation(tmp_path):
     assert s["head_vehicle_contact_s"] == pytest.approx(0.2175, abs=0.003)
     r = ms.residual(items, s)
     assert r[:3] == [ms.ABSENT_PENALTY] * 3
-    fx0 = s["forehead_samples"]["forehead_x_m@0"]
+    fx0 = s["forehead_x_m@0"]
     assert r[3] == pytest.approx((fx0 - 0.0) / 0.05)
-    assert r[5] == pytest.approx((s["forehead_samples"]["forehead_x_m@0.1"] - 0.0) / 0.05)
-    assert 1.4 < s["forehead_samples"]["forehead_z_m@0"] < 1.7  # forehead of a 1.67 m pedestrian at contact
+    assert r[5] == pytest.approx((s["forehead_x_m@0.1"] - 0.0) / 0.05)
+    assert 1.4 < s["forehead_z_m@0"] < 1.7  # forehead of a 1.67 m pedestrian at contact
 
 
 def test_compare_says_when_the_videos_pedestrian_cannot_be_compared(tmp_path):

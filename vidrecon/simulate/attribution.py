@@ -50,7 +50,8 @@ Q95_1DOF = 3.841
 
 def runner(params: dict, seed: int) -> dict:
     """Sweep runner: one simulation (vidrecon.simulate.sweeps.sweep_runner) plus the rest position
-    and the forehead (X, Z) at params["_forehead_t_s"] (s from the first contact)."""
+    and the forehead (X, Z) at params["_forehead_t_s"] (s from the first contact) as scalars
+    "forehead_x_m@T", "forehead_z_m@T"."""
     # lazy import: the simulation only in the worker
     from vidrecon.simulate.run import run_scenario, summary_scalars
 
@@ -68,12 +69,10 @@ def runner(params: dict, seed: int) -> dict:
     s = doc.get("series")
     if ts and s:
         t = np.asarray(s["t_s"], float)
-        fs = {}
-        for ax in ("x", "z"):
+        for ax in ("x", "z"):  # scalars (the sweep engines accept only scalar results)
             v = np.interp(ts, t, np.asarray(s[f"forehead_{ax}_m"], float))
             for ti, vi in zip(ts, v):
-                fs[f"forehead_{ax}_m@{ti:g}"] = float(vi)
-        out["forehead_samples"] = fs
+                out[f"forehead_{ax}_m@{ti:g}"] = float(vi)
     out["seed"] = int(seed)
     return out
 

@@ -157,8 +157,6 @@ SIM_KEY = {"separation_s": "last_vehicle_contact_before_landing_s"}
 
 def simulated_value(item: dict, scalars: dict):
     n = item["name"]
-    if n.startswith("forehead_"):
-        return (scalars.get("forehead_samples") or {}).get(n)
     return scalars.get(SIM_KEY.get(n, n))
 
 

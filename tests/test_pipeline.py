@@ -167,7 +167,7 @@ def test_report_draws_any_selected_model(staged_run, tmp_path):
                                                     "candidates_pitch": ["spline"], "calibration_mc_samples": 20}})
     m = json.loads(motion(conf, case, tmp_path).read_text())
     assert m["curves"]["x"]["model"] != "polynomial"
-    report(stage_config("report", None, {"report": {"overlay": False}}), case, tmp_path)
+    report(stage_config("report", None, {"report": {"overlay": "none"}}), case, tmp_path)
     assert (tmp_path / "motion.png").stat().st_size > 10_000
 
 

@@ -44,15 +44,18 @@ def _iter_bgr(path: Path):
             yield frame.to_ndarray(format="bgr24")
 
 
-def display_frames(video):
-    """Yield (index, image) for every frame of `video` (a vidrecon.video.Video): BGR (H, W, 3)
-    when the source file has colour, else the grey frames as they are. Falls back to the grey
-    frames when the source cannot be decoded again or yields a different frame count."""
+def display_frames(video, start: int = 0, stop: int | None = None):
+    """Yield (index, image) for frames start..stop-1 (default every frame) of `video` (a
+    vidrecon.video.Video): BGR (H, W, 3) when the source file has colour, else the grey frames as
+    they are. Falls back to the grey frames when the source cannot be decoded again or yields a
+    different frame count. A grey source decodes only the frames asked for; a colour source's
+    second decoder reads from the first frame (the frames before `start` are decoded, not drawn)."""
     # lazy import: PyAV (~0.15 s) only where frames are decoded or encoded
     import av
 
     errors = (OSError, ValueError, IndexError, av.error.FFmpegError)
-    n = len(video)
+    n = len(video) if stop is None else min(int(stop), len(video))
+    start = int(start)
     grey = video.frames
     src = getattr(video, "path", None)
     colour, it = None, None
@@ -74,17 +77,22 @@ def display_frames(video):
     except errors:  # display only: a source that cannot be decoded again gives grey pictures
         colour = None
     if colour is None:
-        yield from enumerate(grey)  # one pass over the (possibly shared) decode
+        if hasattr(video, "iter_frames"):
+            yield from video.iter_frames(start, n)  # one pass over the (possibly shared) decode
+        else:
+            yield from ((k, grey[k]) for k in range(start, n))
         return
-    yield 0, first
+    if start == 0 and n > 0:
+        yield 0, first
     i = 1
     try:
         for img in colour:
             if i >= n:
                 break
-            yield i, img
+            if i >= start:
+                yield i, img
             i += 1
     except errors:
         pass
-    for j in range(i, n):  # the colour pass ended early: the rest in grey, same frame numbers
+    for j in range(max(i, start), n):  # the colour pass ended early: the rest in grey, same frame numbers
         yield j, grey[j]

@@ -1,7 +1,9 @@
 """Stage `log`: everything of a run in one MCAP file for Foxglove (written with foxglove-sdk).
 
 Topics (log time = video time, ns from the first frame, so the file is deterministic):
-  /camera/image            foxglove.CompressedImage (JPEG) per frame, in colour when the source is
+  /camera/image            foxglove.CompressedImage (JPEG) per frame of the tracked window plus
+                           images_margin_s each side (as overlay.mp4; images = "all": every
+                           frame), in colour when the source is; the other topics cover every frame
   /camera/calibration      foxglove.CameraCalibration (intrinsics, distortion; K and P in Foxglove's
                            pixel origin, like the annotations: vidrecon.mcapio.CameraChannels)
   /tf                      foxglove.FrameTransform world -> camera
@@ -35,11 +37,12 @@ from vidrecon.colour import display_frames
 from vidrecon.commands import stage_command
 from vidrecon.config import stage_config
 from vidrecon.curves import CurveFunction
+from vidrecon.errors import VidreconError
 from vidrecon.outputs import atomic_path, provenance
 from vidrecon.rundir import RunDir
 from vidrecon.speedpoint import speed_label
 from vidrecon.tracker import last_seen
-from vidrecon.video import open_case_video
+from vidrecon.video import frame_window, open_case_video
 
 GREEN = (0.1, 0.9, 0.2, 1.0)
 MAGENTA = (1.0, 0.1, 0.9, 1.0)
@@ -137,13 +140,23 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
                     rows_by_frame.setdefault(int(f), []).append((n, j))
             refs_world = [(r["name"], r["world"]) for r in calib["reference_points"]]
             quality = int(conf["jpeg_quality"])
-            for i, img in display_frames(video):
+            if conf["images"] not in ("window", "all"):
+                raise VidreconError(f"config.log.images: {conf['images']!r}; must be window or all")
+            lo, hi = 0, len(video) - 1
+            if conf["images"] == "window":
+                tracked = np.unique(np.concatenate([np.asarray(d["frame"], int) for d in tracks.values()]
+                                                   or [np.zeros(0, int)]))
+                lo, hi = frame_window(video.times_s, tracked, float(conf["images_margin_s"]))
+            images = display_frames(video, lo, hi + 1)
+            for i in range(len(video)):
                 t = float(video.times_s[i])
                 ns = int(round(t * 1e9))
                 stamp = _ts(t)
-                ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
-                ch_img.log(CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(), format="jpeg"),
-                           log_time=ns)
+                if lo <= i <= hi:
+                    _, img = next(images)
+                    ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+                    ch_img.log(CompressedImage(timestamp=stamp, frame_id="camera", data=jpg.tobytes(),
+                                               format="jpeg"), log_time=ns)
                 cams.log(stamp, ns)
                 pts, texts, spheres = [], [], []
                 for n, j in rows_by_frame.get(i, []):

@@ -1,12 +1,15 @@
 """Pipelines chain registered stages (vidrecon.stages); they hold no measurement logic of their own.
 
-  vidrecon run CASE --out DIR [--pipeline pipelines/run/NAME.toml]
+  vidrecon run CASE --out DIR [--pipeline pipelines/run/NAME.toml | NAME | speed]
                                   calibrate -> track -> motion [-> speed] -> log -> report ->
                                   diagnose [-> simulate -> compare] -> dossier (speed when the case
                                   has no vehicle block: speed.json; report.html last), or the stages a
                                   pipeline file lists (`stages = [...]`, any registered stage),
                                   with its per-stage tables ([track], [motion], ...) overriding
-                                  the defaults; an unknown stage or table is an error naming it
+                                  the defaults; an unknown stage or table is an error naming it.
+                                  A NAME without a folder or suffix is pipelines/run/NAME.toml;
+                                  `speed` (PIPELINE_ALIASES) is cctv_speed.toml: calibrate, track,
+                                  motion, speed -> JSON, CSV and motion.png, nothing else
   vidrecon demo [--out DIR]       `run` on the bundled samples, compared with their truth.json
 """
 from __future__ import annotations
@@ -34,9 +37,31 @@ from vidrecon.video import open_case_video
 STAGES = registry.DEFAULT_PIPELINE
 
 
+# `--pipeline NAME` shortcuts: NAME -> pipelines/run/FILE.toml
+PIPELINE_ALIASES = {"speed": "cctv_speed"}
+
+
+def pipeline_path(name) -> Path:
+    """The pipeline file `--pipeline` names: a path as given, or a bare name (no folder, no .toml)
+    resolved as pipelines/run/NAME.toml (PIPELINE_ALIASES first: `speed` -> cctv_speed.toml). A
+    name with no such file is an error naming the files there."""
+    s = str(name)
+    if "/" in s or "\\" in s or s.endswith(".toml"):
+        return Path(s)
+    folder = project_root() / "pipelines" / "run"
+    p = folder / f"{PIPELINE_ALIASES.get(s, s)}.toml"
+    if not p.exists():
+        known = sorted([*PIPELINE_ALIASES, *(f.stem for f in folder.glob("*.toml"))])
+        raise VidreconError(f"--pipeline {s}: no pipeline of that name (known: {', '.join(known)}; or a path to a "
+                            "pipeline file)")
+    return p
+
+
 def load_pipeline(path) -> tuple[tuple, dict]:
-    """A pipeline file: `stages = [...]` plus per-stage override tables. Returns (stages, override).
-    A stage or table that is not registered is an error naming it and the valid ones."""
+    """A pipeline file (or a name, pipeline_path): `stages = [...]` plus per-stage override tables.
+    Returns (stages, override). A stage or table that is not registered is an error naming it and
+    the valid ones."""
+    path = pipeline_path(path)
     doc = load_toml(path)
     stages = tuple(doc.pop("stages", STAGES))
     for s in stages:
@@ -270,7 +295,8 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
 def register(sub):
     sp = sub.add_parser("run")  # its one-line help (every stage of DEFAULT_PIPELINE): vidrecon.cli.HELP
     add_case_args(sp)
-    sp.add_argument("--pipeline", help="pipeline file (pipelines/run/*.toml): stages to run and their settings")
+    sp.add_argument("--pipeline", help="pipeline file (pipelines/run/*.toml) or its name: stages to run and their "
+                                       "settings; `--pipeline speed`: calibrate, track, motion, speed only")
 
     def _run(args):
         stages, override = load_pipeline(args.pipeline) if args.pipeline else (STAGES, {})

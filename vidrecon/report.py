@@ -27,7 +27,7 @@ from vidrecon.errors import VidreconError
 from vidrecon.outputs import atomic_path, provenance
 from vidrecon.rundir import RunDir
 from vidrecon.speedpoint import pitch_series, speed_label
-from vidrecon.video import open_case_video, write_video
+from vidrecon.video import frame_window, open_case_video, write_video
 
 # overlay.mp4 encoding (docs/performance.md). "auto": a short clip of small frames (up to
 # OVERLAY_MEDIUM_MAX_FRAMES frames of up to OVERLAY_MEDIUM_MAX_PX, e.g. the bundled samples, whose
@@ -121,23 +121,40 @@ def scale_at(case, cam, tracks, ref=None):
     return None
 
 
+OVERLAY_MODES = ("window", "all", "none")
+
+
+def overlay_range(video, tracks, mode: str = "window", margin_s: float = 1.0) -> tuple[int, int]:
+    """(first, last) frame overlay.mp4 (and run.mcap's images) show: "window" = the tracked window
+    (first to last frame with a row in tracks.csv, any point) plus margin_s s on each side
+    (vidrecon.video.frame_window); "all" = every frame."""
+    if mode == "all":
+        return 0, len(video) - 1
+    tracked = np.unique(np.concatenate([np.asarray(d["frame"], int) for d in tracks.values()] or [np.zeros(0, int)]))
+    return frame_window(video.times_s, tracked, margin_s)
+
+
 def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, lost=None, preset=OVERLAY_PRESET,
-            lookahead_mb=OVERLAY_LOOKAHEAD_MB, prov=None, predict_max_frames=5):
-    """overlay.mp4: overlay_frames encoded as they are drawn (H.264, overlay_encoding)."""
-    frames = (im for _, im in overlay_frames(case, video, cam, tracks, motion, lost, prov, predict_max_frames))
+            lookahead_mb=OVERLAY_LOOKAHEAD_MB, prov=None, predict_max_frames=5, frames=None):
+    """overlay.mp4: overlay_frames encoded as they are drawn (H.264, overlay_encoding); `frames` =
+    (first, last) frame index shown (default every frame, see overlay_range)."""
+    lo, hi = frames if frames is not None else (0, len(video) - 1)
+    drawn = (im for _, im in overlay_frames(case, video, cam, tracks, motion, lost, prov, predict_max_frames,
+                                            (lo, hi)))
     with atomic_path(path) as tmp:
-        write_video(tmp, frames, fps_out or min(video.fps, 50.0), crf=20,
+        write_video(tmp, drawn, fps_out or min(video.fps, 50.0), crf=20,
                     metadata={"comment": comment} if comment else None, lookahead_mb=lookahead_mb,
-                    **overlay_encoding(*video.size, len(video), preset))
+                    **overlay_encoding(*video.size, hi - lo + 1, preset))
     return path
 
 
-def overlay_frames(case, video, cam, tracks, motion, lost=None, prov=None, predict_max_frames=5):
-    """Yield (index, BGR image) of every frame with the tracked points (green, named), the fitted
-    reference point (magenta, inside its tracked span), lost points at a position the tool has a
-    reason for (red dashed, "predicted", see lost_positions) or else listed with their reason; a
-    legend, a scale bar (metres on the tracked point's plane) and the inputs (case, video with
-    sha256, version, fps, frame, time). Sizes scale with the frame height (vidrecon.draw)."""
+def overlay_frames(case, video, cam, tracks, motion, lost=None, prov=None, predict_max_frames=5, frames=None):
+    """Yield (index, BGR image) of every frame (or of frames = (first, last)) with the tracked
+    points (green, named), the fitted reference point (magenta, inside its tracked span), lost
+    points at a position the tool has a reason for (red dashed, "predicted", see lost_positions)
+    or else listed with their reason; a legend, a scale bar (metres on the tracked point's plane)
+    and the inputs (case, video with sha256, version, fps, frame, time). Sizes scale with the
+    frame height (vidrecon.draw)."""
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = fit_frames = None
@@ -178,7 +195,8 @@ def overlay_frames(case, video, cam, tracks, motion, lost=None, prov=None, predi
         pts.append(fit_px[fit_frames[0]:fit_frames[1] + 1])
     corners = draw.choose_corners(sizes, np.concatenate(pts) if pts else np.zeros((0, 2)), (size[1], size[0]), st)
 
-    for i, img in display_frames(video):
+    lo, hi = frames if frames is not None else (0, len(video) - 1)
+    for i, img in display_frames(video, lo, hi + 1):
         im = img.copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         lab = draw.Labels(im, st)
         here = gone.get(i, [])
@@ -289,11 +307,15 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     comment = json.dumps({"provenance": prov, "settings": conf}, sort_keys=True)
     if motion and conf["plot"]:
         motion_plot(case, tracks, motion, rd.motion_png, comment)
-    if not conf["overlay"]:
+    mode = conf["overlay"]
+    if mode not in OVERLAY_MODES:
+        raise VidreconError(f"config.report.overlay: {mode!r}; must be one of {', '.join(OVERLAY_MODES)}")
+    if mode == "none":
         return rd.motion_png
     video = video or open_case_video(case)
     return overlay(case, video, cam, tracks, motion, rd.overlay, conf["overlay_fps"] or None, comment,
-                   rd.read_tracks_lost(), prov=prov, predict_max_frames=int(conf["predict_max_frames"]))
+                   rd.read_tracks_lost(), prov=prov, predict_max_frames=int(conf["predict_max_frames"]),
+                   frames=overlay_range(video, tracks, mode, float(conf["overlay_margin_s"])))
 
 
 def register(sub):

@@ -32,6 +32,7 @@ fit windows varied by `vary_windows`; per frame the runs that found the point ar
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import cv2
@@ -351,8 +352,11 @@ def _centre_at(kind, img, p, radius, conf, max_shift):
     return blob_refine(img, p, conf["blob_sigma_px"] or radius / 2.5, max_shift=max_shift)
 
 
-def _lk_predict(prev, cur, runs, conf):
+def _lk_predict(prev, cur, runs, conf, share=1):
     """Pyramidal LK for the runs' positions from `prev` to `cur`, checked forward-backward.
+    `runs` are those of one repeat; `share` = the number of repeats (the whole-frame pyramid is
+    chosen when share x this repeat's crops would cover more than half the frame: a rule each
+    repeat applies alone, so the repeats can be tracked apart, in any order or process).
 
     A run whose velocity is not known yet gets `lk_levels` pyramid levels; afterwards one level
     above full resolution around the velocity-seeded guess is enough (what is left is the change
@@ -370,7 +374,7 @@ def _lk_predict(prev, cur, runs, conf):
     groups = []
     for lev in np.unique(levels):
         sel = np.flatnonzero(levels == lev)
-        if float(np.sum((2 * half[sel]) ** 2)) > 0.5 * w * h:  # many points: the whole frame at once is cheaper
+        if share * float(np.sum((2 * half[sel]) ** 2)) > 0.5 * w * h:  # many points: the whole frame is cheaper
             groups.append((sel, int(lev), 0, 0, w, h))
             continue
         for i in sel:  # each point in its own crop (full-frame pyramids cost more than a few crops)
@@ -685,6 +689,22 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
         own = np.asarray(pt["px"], float)
         clear_of[pt["name"]] = [q for nm, q in static
                                 if nm != pt["name"] and np.hypot(*(q - own)) >= 2 * conf["min_separation_px"]]
+    _track_repeats(frames, runs, conf, clear_of, n_rep, progress)
+    _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
+    return {
+        pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf, len(frames)), kinds[pt["name"]])
+        for pt in points
+    }
+
+
+PARALLEL_MIN_FRAMES = 300  # shorter clips track the repeats in this process (starting a worker costs ~1 s)
+
+
+def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
+    """Track `runs` (any repeats' runs, both directions) frame by frame. The repeats do not
+    interact: each has its own LK step (_lk_predict's share rule) and its own keep-clear list
+    (`placed`), so tracking them together, one by one, or in separate processes gives the same
+    positions."""
     n = len(frames)
     for d in (+1, -1):
         mine = [r for r in runs if r.direction == d]
@@ -694,10 +714,12 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
             if not act:
                 continue
             img, prev = frames[k], frames[k - d]
-            tracking = [r for r in act if r.gap == 0]
-            lk = _lk_predict(prev, img, tracking, conf) if conf["predictor"] == "lk" else np.full((len(tracking), 2),
-                                                                                                  np.nan)
-            lk_of = {id(r): lk[i] for i, r in enumerate(tracking)}
+            lk_of = {}
+            for i in sorted({r.run for r in act}):
+                tracking = [r for r in act if r.gap == 0 and r.run == i]
+                lk = (_lk_predict(prev, img, tracking, conf, n_rep) if conf["predictor"] == "lk"
+                      else np.full((len(tracking), 2), np.nan))
+                lk_of.update({id(r): lk[j] for j, r in enumerate(tracking)})
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
                 others = [q for (nm, q) in placed.get(r.run, []) if nm != r.name] + clear_of[r.name]
@@ -706,11 +728,48 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                     placed.setdefault(r.run, []).append((r.name, p))
                 if progress and r.run == 0:
                     progress()
-    _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
-    return {
-        pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf, n), kinds[pt["name"]])
-        for pt in points
-    }
+    return runs
+
+
+def _pass_worker(source, runs, conf, clear_of, n_rep):
+    """_pass in a worker process on its own decoder (source: vidrecon.video.FramesSource)."""
+    cv2.setNumThreads(1)  # one core per worker: the repeats are the parallel work
+    frames = source.open()
+    try:
+        _pass(frames, runs, conf, clear_of, n_rep)
+    finally:
+        frames.close()
+    for r in runs:  # only the results travel back
+        r.last_img, r.snap, r.tmpl, r.ref = None, None, None, None
+    return runs
+
+
+def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
+    """Run _pass on every repeat: repeat 0 here, the others in `track.workers` worker processes
+    (0: one per core) when the clip is long enough and its frames can be opened again
+    (Frames.source). Same positions either way (_pass); the runs keep their order in `runs`."""
+    workers = int(conf.get("workers", 1))
+    workers = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) \
+        if workers <= 0 else workers
+    source = frames.source() if hasattr(frames, "source") else None
+    if n_rep < 2 or workers < 2 or source is None or len(frames) < PARALLEL_MIN_FRAMES:
+        _pass(frames, runs, conf, clear_of, n_rep, progress)
+        return
+    # lazy import: the pool only when repeats are tracked in parallel
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    by_rep = {}
+    for j, r in enumerate(runs):
+        by_rep.setdefault(r.run, []).append(j)
+    ctx = multiprocessing.get_context("spawn")  # not fork: the parent has decoder and OpenCV threads
+    with ProcessPoolExecutor(min(workers, len(by_rep) - 1), mp_context=ctx) as ex:
+        futures = {i: ex.submit(_pass_worker, source, [runs[j] for j in idx], conf, clear_of, n_rep)
+                   for i, idx in by_rep.items() if i != 0}
+        _pass(frames, [runs[j] for j in by_rep.get(0, [])], conf, clear_of, n_rep, progress)
+        for i, fut in futures.items():
+            for j, r in zip(by_rep[i], fut.result()):
+                runs[j] = r
 
 
 def _drop_mistaken_reacquisitions(runs, sep_px):

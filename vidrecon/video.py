@@ -17,6 +17,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
@@ -207,9 +208,36 @@ class Frames(Sequence):
         """The same sequence on its own decoder and cache (for another thread); close() it after."""
         return Frames(self._video.fork(), self._index)
 
+    def source(self, cache_mb: float = 16.0):
+        """A picklable recipe (FramesSource) that opens this sequence again in another process
+        (its own decoder, `cache_mb` MiB cache; same frames, same times); None for frames in memory."""
+        v = self._video
+        if v._mem is not None or v.path is None or v._reader is None:
+            return None
+        return FramesSource(v.path, v.clock, len(v), self._index, float(cache_mb))
+
     def close(self):
         if self._video._owned:
             self._video.close()
+
+
+@dataclass(frozen=True)
+class FramesSource:
+    """What another process needs to read a clip's frames again (Frames.source): `open()` ->
+    Frames on a new decoder (close() it after)."""
+
+    path: Path
+    clock: Clock
+    n_frames: int
+    index: list | None
+    cache_mb: float
+
+    def open(self) -> Frames:
+        reader = FrameReader(self.path, cache_mb=self.cache_mb)
+        reader._n = self.n_frames
+        v = Video(self.path, self.clock, reader)
+        v._owned = True
+        return Frames(v, self.index)
 
 
 class Video:
@@ -300,19 +328,21 @@ class Video:
         """(k, grey frame) for k in start..stop-1, decoded once in order. The first full pass of a
         view made by `tee` comes from the decode shared with the other views."""
         stop = len(self) if stop is None else min(int(stop), len(self))
-        if self._tee is not None and start == 0 and stop == len(self):
+        if self._tee is not None:
             tee, i = self._tee
-            if tee.claim(i):
+            if tee.claim(i, int(start), stop):
                 yield from tee.consume(i)
                 return
         for k in range(int(start), stop):
             yield k, self.frame(k, keep=k + 1 >= stop)
 
     def tee(self, n: int, depth: int = 2) -> list:
-        """`n` views of this video whose first full pass over the frames is one shared decode
-        (frames handed to each view through a queue of `depth`): stages run concurrently on the
-        views read the clip once. Random access on a view reads the shared decoder. Call
-        `detach()` on a view whose user is finished, so the others do not wait for it."""
+        """`n` views of this video whose first pass over the frames is one shared decode (frames
+        handed to each view through a queue of `depth`): stages run concurrently on the views read
+        the clip once. The first view to iterate sets the pass's frame range (iter_frames' start,
+        stop); a view asking for another range decodes its own. Random access on a view reads the
+        shared decoder. Call `detach()` on a view whose user is finished, so the others do not
+        wait for it."""
         t = _Tee(self, n, depth)
         views = []
         for i in range(n):
@@ -367,12 +397,21 @@ class _Tee:
         self.detached = [False] * n
         self.lock = threading.Lock()
         self.thread = None
+        self.range = None  # (start, stop) of the shared pass, set by the first claim
 
-    def claim(self, i):
-        """True the first time consumer i asks for a full pass (which then comes from the tee);
-        False when it asked too late (the shared pass went on without it) or again."""
+    def claim(self, i, start=0, stop=None):
+        """True the first time consumer i asks for a pass over frames start..stop-1 that is the
+        shared pass's range (it then comes from the tee; the first claim sets the range); False
+        when it asked too late (the shared pass went on without it), again, or for another range
+        (it is then detached: the shared pass does not wait for it)."""
+        stop = len(self.video) if stop is None else stop
         with self.lock:
             if self.claimed[i] or self.detached[i]:
+                return False
+            if self.range is None:
+                self.range = (start, stop)
+            elif self.range != (start, stop):
+                self.detach(i)
                 return False
             self.claimed[i] = True
             if self.thread is None:
@@ -407,7 +446,7 @@ class _Tee:
     def _produce(self):
         v = self.video
         try:
-            for k in range(len(v)):
+            for k in range(*self.range):
                 if all(self.detached):
                     return
                 im = v.frame(k, keep=False)
@@ -431,6 +470,21 @@ class _Tee:
                 yield item
         finally:
             self.detach(i)
+
+
+def frame_window(times_s, tracked_frames, margin_s: float) -> tuple[int, int]:
+    """(first, last) frame index of the tracked window: from the first to the last frame in
+    `tracked_frames` (frame numbers with a tracked row), widened by `margin_s` s of video time on
+    each side (by the frames' times, so re-timed or irregular clocks are honoured), clipped to the
+    clip. No tracked frame: the whole clip."""
+    t = np.asarray(times_s, float)
+    fr = np.asarray(list(tracked_frames), int)
+    if not len(fr) or not len(t):
+        return 0, max(0, len(t) - 1)
+    a, b = int(fr.min()), int(fr.max())
+    lo = int(np.searchsorted(t, t[a] - margin_s - 1e-9, side="left"))
+    hi = int(np.searchsorted(t, t[b] + margin_s + 1e-9, side="right")) - 1
+    return max(0, min(lo, a)), min(len(t) - 1, max(hi, b))
 
 
 def open_video(path, fps: float | None = None, max_frames: int | None = None, progress=None,

@@ -118,7 +118,8 @@ def test_pipeline_files_run(tmp_path):
     for name in ("cctv_speed",):
         assert main(["run", str(ROOT / "samples/cctv/case.json"), "--out", str(tmp_path / name),
                      "--pipeline", str(ROOT / f"pipelines/run/{name}.toml")]) == 0
-        assert (tmp_path / name / "overlay.mp4").exists()
+        assert (tmp_path / name / "motion.png").exists() and (tmp_path / name / "speed.json").exists()
+        assert not (tmp_path / name / "overlay.mp4").exists()  # the lean speed pipeline (issue 26)
     from vidrecon.pipeline import load_pipeline
 
     for f in sorted((ROOT / "pipelines/run").glob("*.toml")):

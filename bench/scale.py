@@ -216,54 +216,17 @@ def measure(cmd, env=None, cwd=None):
     return wall, peak / 1024, hwm / 1024, p.returncode, "".join(chunks)
 
 
-# --- the plain OpenCV loop (child) ---------------------------------------------------------------
-def plain_loop(case_path):
-    """Decode with cv2.VideoCapture and track every point: LK from the previous frame, then NCC
-    re-centring on the first template in a +-3 px window (parabolic sub-pixel peak)."""
-    import cv2
-
-    case_path = Path(case_path)
-    case = json.loads(case_path.read_text())
-    cap = cv2.VideoCapture(str(case_path.parent / case["video"]))
-    pts = np.array([t["px"] for t in case["track"]], np.float32).reshape(-1, 1, 2)
-    r, s = 10, 3
-    prev, tmpls, rows, k = None, None, [], 0
-    while True:
-        ok, bgr = cap.read()
-        if not ok:
-            break
-        g = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        if prev is None:
-            tmpls = [cv2.getRectSubPix(g, (2 * r + 1, 2 * r + 1), tuple(map(float, p[0]))) for p in pts]
-        else:
-            pts, _, _ = cv2.calcOpticalFlowPyrLK(prev, g, pts, None, winSize=(21, 21), maxLevel=3)
-            for i, p in enumerate(pts):
-                x, y = round(float(p[0, 0])), round(float(p[0, 1]))
-                win = g[y - r - s:y + r + s + 1, x - r - s:x + r + s + 1]
-                if win.shape != (2 * (r + s) + 1,) * 2:
-                    continue
-                res = cv2.matchTemplate(win, tmpls[i], cv2.TM_CCOEFF_NORMED)
-                _, _, _, (j, ii) = cv2.minMaxLoc(res)
-                dx = dy = 0.0
-                if 0 < j < res.shape[1] - 1:
-                    a, b, c = res[ii, j - 1:j + 2]
-                    dx = 0.5 * (a - c) / (a - 2 * b + c) if a - 2 * b + c < 0 else 0.0
-                if 0 < ii < res.shape[0] - 1:
-                    a, b, c = res[ii - 1:ii + 2, j]
-                    dy = 0.5 * (a - c) / (a - 2 * b + c) if a - 2 * b + c < 0 else 0.0
-                pts[i, 0] = (x - s + j + dx, y - s + ii + dy)
-        rows += [(k, i, float(p[0, 0]), float(p[0, 1])) for i, p in enumerate(pts)]
-        prev, k = g, k + 1
-    np.save(case_path.parent / "plain_tracks.npy", np.array(rows))
-    return k
-
-
-# --- the overlay encoder alone (child) -------------------------------------------------------------
-def encode_loop(case_path):
-    """What writing overlay.mp4 costs at the least: decode every frame (PyAV), grey to BGR, and
-    encode it with x264 at the overlay's settings for this frame size (vidrecon.report: preset,
-    threads, crf 20, lookahead cap); nothing drawn, no MCAP. Not a pass criterion: it shows the
-    floor under `run` that the overlay alone sets, beside the plain loop."""
+# --- the plain loop (child) ----------------------------------------------------------------------
+def plain_loop(case_path, video=False):
+    """What a short script doing the run's work would do, in one pass: calibrate (solvePnP on the
+    reference points, the case's intrinsics), decode with PyAV (grey), track every point with
+    pyramidal LK from the previous frame refined by cornerSubPix (the markers are quadrant
+    corners), put the reference point on its plane and give its speed at the impact frame
+    (quadratic fit over +-10 frames); with `video`, also draw each frame of the run's overlay
+    range (the tracked window + 1 s, vidrecon.report.overlay_range's rule: here every frame) with
+    a cross and name per point and a frame/time line, and encode it as overlay.mp4 is encoded
+    (vidrecon.report.overlay_encoding: same encoder, preset, threads, conversion, crf, lookahead).
+    No repeats, intervals, model selection, MCAP or diagnosis."""
     import av
     import cv2
 
@@ -272,20 +235,72 @@ def encode_loop(case_path):
 
     case_path = Path(case_path)
     case = json.loads(case_path.read_text())
+    c = case["camera"]
+    K = np.array([[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1.0]])
+    dist = np.asarray(c["dist"], float)
+    refs = case["reference_points"]
+    _, rvec, tvec = cv2.solvePnP(np.array([r["world"] for r in refs], float), np.array([r["px"] for r in refs], float),
+                                 K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
+    R = cv2.Rodrigues(rvec)[0]
+    names = [t["name"] for t in case["track"]]
+    pts = np.array([t["px"] for t in case["track"]], np.float32).reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+    src = case_path.parent / case["video"]
+    with av.open(str(src)) as cnt:
+        st = cnt.streams.video[0]
+        w, h, n = st.width, st.height, sum(1 for pk in cnt.demux(st) if pk.size)
+    fps = float(case["fps"])
+    rows = []
 
-    def frames():
-        with av.open(str(case_path.parent / case["video"])) as c:
-            st = c.streams.video[0]
+    def tracked():
+        nonlocal pts
+        prev = None
+        with av.open(str(src)) as cnt:
+            st = cnt.streams.video[0]
             st.thread_type = "AUTO"
-            for fr in c.decode(st):
-                yield cv2.cvtColor(fr.to_ndarray(format="gray"), cv2.COLOR_GRAY2BGR)
+            for k, fr in enumerate(cnt.decode(st)):
+                g = fr.to_ndarray(format="gray")
+                if prev is not None:
+                    pts, _, _ = cv2.calcOpticalFlowPyrLK(prev, g, pts, None, winSize=(21, 21), maxLevel=3)
+                pts = cv2.cornerSubPix(g, pts, (5, 5), (-1, -1), crit)
+                rows.append(pts.reshape(-1, 2).copy())
+                prev = g
+                yield k, g
 
-    with av.open(str(case_path.parent / case["video"])) as c:
-        st = c.streams.video[0]
-        w, h, n = st.width, st.height, sum(1 for pk in c.demux(st) if pk.size)
-    out = case_path.parent / "encode_only.mp4"
-    write_video(out, frames(), 50.0, crf=20, lookahead_mb=OVERLAY_LOOKAHEAD_MB, **overlay_encoding(w, h, n))
-    out.unlink()
+    def drawn():
+        for k, g in tracked():
+            im = cv2.cvtColor(g, cv2.COLOR_GRAY2BGR)
+            for name, (u, v) in zip(names, rows[-1]):
+                cv2.drawMarker(im, (int(round(u)), int(round(v))), (0, 255, 0), cv2.MARKER_CROSS, 14, 2)
+                cv2.putText(im, name, (int(u) + 8, int(v) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 255, 0), 1)
+            cv2.putText(im, f"frame {k}  t = {k / fps:.4f} s", (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                        (255, 255, 255), 1)
+            yield im
+
+    if video:
+        out = case_path.parent / "plain_overlay.mp4"
+        write_video(out, drawn(), min(fps, 50.0), crf=20, lookahead_mb=OVERLAY_LOOKAHEAD_MB,
+                    **overlay_encoding(w, h, n))
+        out.unlink()
+    else:
+        for _ in tracked():
+            pass
+    # the speed: the reference point's ray meets its plane (world X along travel), quadratic fit at impact
+    ref = case["vehicle"]["reference"]
+    j = names.index(ref)
+    plane = np.asarray(case["track"][j]["plane"], float)
+    uv = np.array([r[j] for r in rows], float)
+    xn = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+    d_cam = np.column_stack([xn, np.ones(len(xn))])
+    d_w = d_cam @ R  # R^T d
+    C = (-R.T @ tvec).ravel()
+    s_ = (plane[3] - plane[:3] @ C) / (d_w @ plane[:3])
+    X = C + s_[:, None] * d_w
+    k0 = int(case["impact_frame"])
+    sel = np.arange(max(0, k0 - 10), min(len(X), k0 + 11))
+    coef = np.polyfit((sel - k0) / fps, X[sel, 0], 2)
+    np.save(case_path.parent / "plain_tracks.npy", np.array(rows))
+    return float(coef[1])
 
 
 # --- the bench -----------------------------------------------------------------------------------
@@ -312,67 +327,81 @@ def _track_error_px(clip: Path, period_dir: Path):
     return float(np.sqrt(np.mean(e**2))), found / (frames * len(truth))
 
 
+def _row(r, base):
+    per, per0 = r["run_s"] / r["frames"], base["run_s"] / base["frames"]
+    sp, sp0 = r["speed_s"] / r["frames"], base["speed_s"] / base["frames"]
+    return (f"{r['res']:>5}p {r['frames']:>5} {r['run_s']:7.1f} {1000 * per:7.1f} {per / per0:5.2f} "
+            f"{r['run_peak_mib']:6.0f} {r['plain_video_s']:7.1f} {r['run_s'] / r['plain_video_s']:6.2f} "
+            f"{r['run_s'] / r['plain_s']:6.2f} {r['speed_s']:7.1f} {sp / sp0:5.2f} {r['speed_peak_mib']:6.0f} "
+            f"{r['plain_s']:7.1f} {r['speed_s'] / r['plain_s']:6.2f}  "
+            + ", ".join(f"{k} {v:.1f}" for k, v in r["stages_s"].items()))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--lengths", default="100,1000,3000")
     ap.add_argument("--res", default="720,1080")
     ap.add_argument("--work", default=str(ROOT / "bench/out/scale"))
     ap.add_argument("--keep", action="store_true", help="add to the clips already in --work/results.json (a bench "
-                                                          "split over several invocations; each clip's run and plain "
-                                                          "loop are still measured side by side)")
-    ap.add_argument("--plain", help=argparse.SUPPRESS)  # child mode: the plain OpenCV loop on this case
-    ap.add_argument("--encode", help=argparse.SUPPRESS)  # child mode: the overlay encoder alone on this case
+                                                          "split over several invocations; each clip's runs and plain "
+                                                          "loops are still measured side by side)")
+    ap.add_argument("--plain", help=argparse.SUPPRESS)  # child mode: the plain loop on this case
+    ap.add_argument("--video", action="store_true", help=argparse.SUPPRESS)  # child mode: ... writing the overlay
     a = ap.parse_args(argv)
     if a.plain:
-        plain_loop(a.plain)
-        return 0
-    if a.encode:
-        encode_loop(a.encode)
+        plain_loop(a.plain, a.video)
         return 0
     work = Path(a.work)
     lengths = [int(x) for x in a.lengths.split(",")]
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), "MUJOCO_GL": "egl"}
     store = work / "results.json"
     results = {(r["res"], r["frames"]): r for r in json.loads(store.read_text())} if store.exists() and a.keep else {}
+    results = {k: r for k, r in results.items() if "speed_s" in r}  # rows of this bench's layout only
+    with open("/proc/loadavg") as fh:
+        load0 = fh.read().split()[:3]
     for res in [int(x) for x in a.res.split(",")]:
         pdir = render_period(res, work)
         for n in lengths:
             clip = make_clip(pdir, n, work)
             case = clip / "case.json"
-            pw, pm, _, rc, err = measure([sys.executable, __file__, "--plain", str(case)], env)
-            if rc:
-                raise SystemExit(f"plain loop failed on {case}:\n{err[-2000:]}")
-            ew, _, _, rc, err = measure([sys.executable, __file__, "--encode", str(case)], env)
-            if rc:
-                raise SystemExit(f"encode loop failed on {case}:\n{err[-2000:]}")
-            cmd = [sys.executable, "-m", "vidrecon", "run", str(case), "--out", str(clip / "out")]
-            rw, rm, rr, rc, err = measure(cmd, env, cwd=str(ROOT))
-            if rc:
-                raise SystemExit(f"vidrecon run failed on {case}:\n{err[-3000:]}")
+            out = {}
+            for key, cmd, cwd in (
+                    ("plain", [sys.executable, __file__, "--plain", str(case)], None),
+                    ("plain_video", [sys.executable, __file__, "--plain", str(case), "--video"], None),
+                    ("speed", [sys.executable, "-m", "vidrecon", "run", str(case), "--out", str(clip / "out_speed"),
+                               "--pipeline", "speed"], str(ROOT)),
+                    ("run", [sys.executable, "-m", "vidrecon", "run", str(case), "--out", str(clip / "out")],
+                     str(ROOT))):
+                wall, peak, hwm, rc, err = measure(cmd, env, cwd=cwd)
+                if rc:
+                    raise SystemExit(f"{key} failed on {case}:\n{err[-3000:]}")
+                out[key] = (wall, peak, hwm, err)
             rms, cover = _track_error_px(clip, pdir)
-            r = {"res": res, "frames": n, "run_s": rw, "run_peak_mib": rm, "run_hwm_mib": rr, "plain_s": pw,
-                 "plain_peak_mib": pm, "encode_s": ew, "stages_s": _stage_times(err), "marker_rms_px": rms,
-                 "marker_coverage": cover,
+            rw, rm, rr, err = out["run"]
+            with open("/proc/loadavg") as fh:
+                load = fh.read().split()[:3]
+            r = {"res": res, "frames": n, "run_s": rw, "run_peak_mib": rm, "run_hwm_mib": rr,
+                 "plain_s": out["plain"][0], "plain_peak_mib": out["plain"][1],
+                 "plain_video_s": out["plain_video"][0], "plain_video_peak_mib": out["plain_video"][1],
+                 "speed_s": out["speed"][0], "speed_peak_mib": out["speed"][1],
+                 "speed_stages_s": _stage_times(out["speed"][3]),
+                 "stages_s": _stage_times(err), "marker_rms_px": rms, "marker_coverage": cover, "loadavg": load,
                  "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
             results[(res, n)] = r
             store.write_text(json.dumps(sorted(results.values(), key=lambda r: (r["res"], r["frames"])), indent=1))
-            print(f"{res}p {n:5d} frames: run {rw:7.1f} s ({1000 * rw / n:6.1f} ms/frame), peak {rm:6.0f} MiB "
-                  f"(VmHWM {rr:.0f}) | plain {pw:6.1f} s, {pm:5.0f} MiB | overlay encoder alone {ew:6.1f} s | "
-                  f"markers {rms:.3f} px RMS, "
-                  f"{100 * cover:.1f} % found", flush=True)
+            print(f"{res}p {n:5d} frames: run {rw:7.1f} s, peak {rm:5.0f} MiB (VmHWM {rr:.0f}) | plain + video "
+                  f"{r['plain_video_s']:6.1f} s | speed pipeline {r['speed_s']:6.1f} s, {r['speed_peak_mib']:5.0f} MiB "
+                  f"| plain {r['plain_s']:6.1f} s | markers {rms:.3f} px RMS, {100 * cover:.1f} % found | load "
+                  f"{' '.join(load)}", flush=True)
     results = sorted(results.values(), key=lambda r: (r["res"], r["frames"]))
-    print()
-    hdr = (f"{'clip':>12} {'run s':>8} {'ms/frame':>9} {'x100':>6} {'peak MiB':>9} {'x100':>6} {'plain s':>8} "
-           f"{'run/plain':>9} {'enc s':>6} {'enc/plain':>9}  stages (s)")
-    print(hdr)
+    print(f"\nload average at the start: {' '.join(load0)}")
+    print("run = vidrecon run (default pipeline); pv = the plain loop writing the overlay; speed = vidrecon run "
+          "--pipeline speed; plain = the plain loop without video; x100 = time per frame / the 100-frame clip's")
+    print(f"{'clip':>11} {'run s':>7} {'ms/fr':>7} {'x100':>5} {'MiB':>6} {'pv s':>7} {'run/pv':>6} {'run/pl':>6} "
+          f"{'speed s':>7} {'x100':>5} {'MiB':>6} {'plain s':>7} {'sp/pl':>6}  run stages (s)")
     for r in results:
         base = min((b for b in results if b["res"] == r["res"]), key=lambda b: b["frames"])
-        per, per0 = r["run_s"] / r["frames"], base["run_s"] / base["frames"]
-        st = ", ".join(f"{k} {v:.1f}" for k, v in r["stages_s"].items())
-        print(f"{r['res']:>5}p {r['frames']:>5} {r['run_s']:8.1f} {1000 * per:9.1f} {per / per0:6.2f} "
-              f"{r['run_peak_mib']:9.0f} {r['run_peak_mib'] / base['run_peak_mib']:6.2f} {r['plain_s']:8.1f} "
-              f"{r['run_s'] / r['plain_s']:9.2f} {r.get('encode_s', float('nan')):6.1f} "
-              f"{r.get('encode_s', float('nan')) / r['plain_s']:9.2f}  {st}")
+        print(_row(r, base))
     print(f"\n-> {store}")
     return 0
 

@@ -67,12 +67,22 @@ def covered_reference_points(frames, n_frames, names, picked_frames, px, res_nor
         return [], {}
     r = int(conf["cover_patch_radius_px"])
     warns, out = [], {}
-    for nm, f, p, rn in zip(names, picked_frames, px, res_norms):
-        others = [int(k) for k in np.unique(np.linspace(0, n_frames - 1, m + 1).round()) if int(k) != f][:m]
+    sample = [int(k) for k in np.unique(np.linspace(0, n_frames - 1, m + 1).round())]
+    wanted = {}  # frame -> the points whose patch it gives: each frame is read once, in increasing order
+    for j, f in enumerate(picked_frames):
+        for k in [k for k in sample if k != f][:m] + [int(f)]:
+            wanted.setdefault(k, []).append(j)
+    patches = {}
+    for k in sorted(wanted):
+        img = np.asarray(frames[k])
+        for j in wanted[k]:
+            patches[(j, k)] = cv2.getRectSubPix(img, (2 * r + 1, 2 * r + 1), (float(px[j][0]), float(px[j][1])),
+                                                patchType=cv2.CV_32F)
+    for j, (nm, f, p, rn) in enumerate(zip(names, picked_frames, px, res_norms)):
+        others = [k for k in sample if k != f][:m]
 
-        def patch(k, p=p):
-            img = np.asarray(frames[k])
-            return cv2.getRectSubPix(img, (2 * r + 1, 2 * r + 1), (float(p[0]), float(p[1])), patchType=cv2.CV_32F)
+        def patch(k, j=j):
+            return patches[(j, int(k))]
 
         ps = [patch(k) for k in others]
         bg = np.median(ps, axis=0)

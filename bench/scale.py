@@ -12,21 +12,24 @@ H.264 crf 16, one keyframe) and longer clips repeat its packets with shifted tim
 frame is known, and every frame is a real rendered, noisy, compressed image. Rendered once per
 resolution and cached in --work (1280x720 at f = 1100 px, 1920x1080 at f = 1650 px: same view).
 
-Per clip, side by side in this run (the machine may be shared: compare ratios, not seconds):
-  run    `python -m vidrecon run case.json` in a child process: wall time, and peak memory =
-         the highest sum of VmRSS over the process and its children (polled every 20 ms), with
-         the kernel's VmHWM (high-water mark) of the largest process beside it (no polling error);
-  plain  a plain OpenCV loop in a child process: cv2.VideoCapture decode, grey, per point
-         calcOpticalFlowPyrLK from the previous frame plus an NCC re-centring on the first
-         template (what a short script would do; no repeats, intervals, MCAP or overlay);
-  encode the overlay's encoder alone in a child process: decode every frame and encode it with
-         x264 at overlay.mp4's settings, nothing drawn (the floor the overlay sets under `run`).
-Printed: wall s, ms/frame and its ratio to the 100-frame clip's, peak MiB and its ratio to the
-100-frame clip's, run/plain wall ratio, the encoder-alone time and its ratio to the plain loop's,
-the run's stage times, and the tracking error of the
-vehicle markers against truth (RMS px), so a fast run that tracks badly shows.
+Per clip, side by side in this run (the machine may be shared: compare ratios, not seconds), each
+in a child process, one after the other:
+  plain        the plain loop without video (plain_loop): solvePnP calibration, PyAV decode, LK +
+               cornerSubPix tracking of every point, the reference point's speed at impact;
+  plain+video  the same loop also drawing the run's overlay frames (crosses, names, frame/time)
+               and encoding them as overlay.mp4 is encoded (vidrecon.report.overlay_encoding);
+  speed        `python -m vidrecon run case.json --pipeline speed` (calibrate, track, motion,
+               motion.png: the lean speed pipeline);
+  run          `python -m vidrecon run case.json` (the default pipeline: + log, report with the
+               overlay, diagnose, dossier).
+Wall time; peak memory = the highest sum of VmRSS over the process and its children (polled
+every 20 ms: the tracking workers count), with the kernel's VmHWM of the largest process beside it.
+Printed per clip: the four times, run/plain+video (issue 26: <= 2), run/plain, speed/plain (<= 1.5),
+time per frame of run and speed against the 100-frame clip's (<= 1.3), peak MiB (<= 600), the
+load average, the run's stage times and the tracking error of the vehicle markers against truth
+(RMS px), so a fast run that tracks badly shows.
 Results also go to --work/results.json (with --keep, added to the clips measured before).
-Figures measured with it, and what they mean for issue 15's targets: docs/performance.md.
+Figures measured with it: docs/performance.md.
 The case runs with default settings (re-timing on: the turns of the back-and-forth motion are
 stops, not duplicated frames; vidrecon/timing.py).
 """

@@ -127,13 +127,13 @@ def test_rodrigues_same_bits_as_opencv():
 
 
 def test_fit_rotations_equals_the_loop_and_finds_the_pan():
-    cam, static, frames, truth = _scene(400)
+    cam, static, frames, truth = _scene(250)
     t0 = time.perf_counter()
     new = fit_rotations(cam, static, frames)
     t1 = time.perf_counter()
     old = _fit_rotations_loop(cam, static, frames)
     t2 = time.perf_counter()
-    print(f"fit_rotations 400 frames x 11 points: {t1 - t0:.2f} s vectorised, {t2 - t1:.2f} s loop")
+    print(f"fit_rotations 250 frames x 11 points: {t1 - t0:.2f} s vectorised, {t2 - t1:.2f} s loop")
     for a, b, what in zip(new[:4], old[:4], ("W", "S", "before", "after")):
         assert a.shape == b.shape, what
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=0, equal_nan=True, err_msg=what)

@@ -118,7 +118,8 @@ def test_pipeline_files_run(tmp_path):
     for name in ("cctv_speed",):
         assert main(["run", str(ROOT / "samples/cctv/case.json"), "--out", str(tmp_path / name),
                      "--pipeline", str(ROOT / f"pipelines/run/{name}.toml")]) == 0
-        assert (tmp_path / name / "overlay.mp4").exists()
+        assert (tmp_path / name / "motion.png").exists() and (tmp_path / name / "speed.json").exists()
+        assert not (tmp_path / name / "overlay.mp4").exists()  # the lean speed pipeline (issue 26)
     from vidrecon.pipeline import load_pipeline
 
     for f in sorted((ROOT / "pipelines/run").glob("*.toml")):
@@ -167,7 +168,7 @@ def test_report_draws_any_selected_model(staged_run, tmp_path):
                                                     "candidates_pitch": ["spline"], "calibration_mc_samples": 20}})
     m = json.loads(motion(conf, case, tmp_path).read_text())
     assert m["curves"]["x"]["model"] != "polynomial"
-    report(stage_config("report", None, {"report": {"overlay": False}}), case, tmp_path)
+    report(stage_config("report", None, {"report": {"overlay": "none"}}), case, tmp_path)
     assert (tmp_path / "motion.png").stat().st_size > 10_000
 
 

@@ -40,7 +40,7 @@ PTS_PER_S = 90000  # container time base
 PICK_SIGMA_PX = 0.5
 NOISE_SIGMA = 2.0
 EDGE_PX = 14  # static targets nearer the image edge than this are left out
-FLOOR_Z = 0.003  # floor targets: their black disc's centre is 3 mm above the floor (z = 0)
+FLOOR_Z = 0.0  # floor targets: their black disc centre is at z = 0 (the floor surface is 3 mm below, see scene.py)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -55,7 +55,9 @@ def build_mjcf(layout: dict, canvas: tuple, focal_px: float, principal_offset_px
              '<rgba haze="0.7 0.7 0.7 1"/><map znear="0.01" zfar="200"/></visual>')
     s.append('<asset><material name="matte" specular="0" shininess="0" reflectance="0"/></asset>')
     s.append("<worldbody>")
-    s.append(f'<geom name="floor" type="plane" size="80 80 0.1" rgba="{_rgba(GREY["floor"])}" material="matte"/>')
+    # the floor surface 3 mm below z = 0: floor targets (black disc centre at z = 0) sit on it without z-fighting
+    s.append(f'<geom name="floor" type="plane" pos="0 0 -0.003" size="80 80 0.1" rgba="{_rgba(GREY["floor"])}" '
+             'material="matte"/>')
     wy = layout["wall_y"]
     s.append(f'<geom name="wall" type="box" pos="0 {wy + 0.1:.3f} 10" size="80 0.1 10" rgba="{_rgba(GREY["wall"])}" '
              'material="matte"/>')
@@ -112,20 +114,19 @@ class Scene:
         self._models = {}
 
     def _model(self, h, r0):
-        key = (h, r0)
-        if key not in self._models:
-            W, H = self.canvas
-            # MuJoCo: principalpixel (px) = (cx - (W-1)/2, (h-1)/2 - cy_band) in OpenCV terms (checked in tests)
-            cyb = self.cy - r0
-            off = (self.cx - (W - 1) / 2, (h - 1) / 2 - cyb)
-            m = self.mj.MjModel.from_xml_string(build_mjcf(self.layout, (W, h), self.f, off))
-            d = self.mj.MjData(m)
-            r = self.mj.Renderer(m, h, W)
-            if len(self._models) > 8:  # band models are keyed by band; keep a few
-                for k in list(self._models)[:4]:
-                    self._models.pop(k)[2].close()
-            self._models[key] = (m, d, r)
-        return self._models[key]
+        """Model, data and renderer for bands of h rows (one per band height: compiling a model and
+        opening a GL context is slow), with the principal point set for the band starting at row r0."""
+        if h not in self._models:
+            W, _ = self.canvas
+            m = self.mj.MjModel.from_xml_string(build_mjcf(self.layout, (W, h), self.f))
+            self._models[h] = (m, self.mj.MjData(m), self.mj.Renderer(m, h, W))
+        m, d, r = self._models[h]
+        W = self.canvas[0]
+        # MuJoCo: principalpixel (px) = (cx - (W-1)/2, (h-1)/2 - cy_band) in OpenCV terms (checked in
+        # tests/test_testbed.py); model units are px * sensorsize / resolution = px / 1000
+        m.cam_intrinsic[0, 2] = (self.cx - (W - 1) / 2) / 1000.0
+        m.cam_intrinsic[0, 3] = ((h - 1) / 2 - (self.cy - r0)) / 1000.0
+        return m, d, r
 
     def set_state(self, m, d, state):
         mj = self.mj

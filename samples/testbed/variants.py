@@ -75,8 +75,8 @@ VARIANTS: dict[str, Variant] = {
                                          readout="bottom_up", line_time_s=2.4e-5),
     "wrong_fps_nominal_focal": Variant("side30", "frame_timing", "30 fps container, the case says 25; scale bar, "
                                        "no intrinsics (focal_nominal); ball tossed in the vehicle's plane",
-                                       fps=30.0, frames=60, impact_frame=12, speed_mps=3.0,
-                                       ball_velocity_mps=(0.3, 5.0), declared_fps=25.0, scale_bar=True),
+                                       fps=30.0, frames=45, impact_frame=12, speed_mps=3.0,
+                                       ball_velocity_mps=(0.3, 4.5), declared_fps=25.0, scale_bar=True),
     "braking": Variant("staged", "vehicle_braking", "braking 10 ms after impact at 7 m/s^2", frames=80,
                        brake={"onset_after_impact_s": 0.01, "decel_mps2": 7.0}),
     "clean_mjpeg": Variant("staged", None, "nothing undeclared, MJPEG codec", codec="mjpeg"),

@@ -120,3 +120,22 @@ def test_wrong_fps_case_declares_a_nominal_focal_length(tmp_path):
     out = run(d / "case.json", d / "out", stages=("calibrate",), quiet=True)
     cal = json.loads(open(out["calibrate"]).read())
     assert cal["method"] == "scale_bar" and cal["notes"]["focal_nominal"] is True
+
+
+def test_drops2_through_diagnose(tmp_path):
+    """A CCTV render with two consecutive frames dropped (seed 0), through calibrate, track and
+    diagnose as main handles it today: frame_timing is named, nothing else, and the final speed is
+    within 1 % of the truth with its 95 % interval covering it (bench/diagnose.py runs every variant
+    over many seeds)."""
+    from samples.testbed.score import score
+    from vidrecon.diagnose import main as diagnose
+    from vidrecon.pipeline import run
+
+    d = tb.generate("drops2", 0, tmp_path / "drops2")
+    truth = json.loads((d / "truth.json").read_text())
+    assert np.diff(truth["recorded_source_frames"]).max() == 3  # two source frames missing in a row
+    run(d / "case.json", d / "out", stages=("calibrate", "track"), quiet=True)
+    s = score(d, json.loads(diagnose(None, d / "case.json", d / "out").read_text()))
+    assert s["named"] == ["frame_timing"] and s["named_right"] and not s["wrong_named"], s
+    assert s["speed_ok"] and s["covered"], s
+    assert s["residual"]["ratio"] >= 3, s["residual"]

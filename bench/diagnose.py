@@ -42,10 +42,11 @@ OLD_PREFIX = "old_"
 
 def old_variants() -> dict:
     """The old generator's cases (samples/effect_cases.py) as bench variants: {name: (args, effect, kind)}."""
-    from samples.effect_cases import EFFECT_CASES, clean_case
+    from samples.effect_cases import EFFECT_CASES, clean_case, variants
 
     out = {}
-    for name, spec in EFFECT_CASES.items():
+    extra = {k: v for k, v in variants().items() if "_seed" not in k}  # crf 28, lens_auto (seeds are --seeds)
+    for name, spec in {**EFFECT_CASES, **extra}.items():
         kind = "cctv" if spec["args"][0] == "cctv" else "staged"
         out[OLD_PREFIX + name] = (spec["args"], spec["effect"], kind)
     for kind in ("staged", "cctv"):

@@ -14,8 +14,9 @@ variant, none left out:
   seconds per seed; and the issue-22 "Done when" verdict per variant (named right >= 90 %, never
   wrongly named, residual after <= before / 3, speed within 0.3 % staged / 1 % otherwise, coverage
   >= 90 %; clean: no claim at all).
-Every row is also in OUT/results.json (written after each case; --resume keeps rows of the same
-render digest and skips them, --table-only reprints the table from it).
+Every row is also in OUT/results.json (written after each case; rows of variants not run now are
+kept; --resume keeps this run's finished (variant, seed) rows and skips them: use it only with the
+same code; --table-only reprints the table from it).
 Jobs run seed-major (seed 0 of every variant first), so a partial run still covers every variant.
 --quick: 1 seed per test-bed variant, no old cases.
 """
@@ -187,10 +188,12 @@ def main(argv=None):
     if a.table_only:
         rows = json.loads(res_path.read_text())["rows"]
     else:
-        done = {}
-        if a.resume and res_path.exists():
-            done = {(r["variant"], r["seed"]): r for r in json.loads(res_path.read_text())["rows"]
-                    if "error" not in r}
+        done, others = {}, []
+        if res_path.exists():  # rows of variants not run now are kept in results.json
+            prev = json.loads(res_path.read_text())["rows"]
+            others = [r for r in prev if r["variant"] not in variants]
+            if a.resume:
+                done = {(r["variant"], r["seed"]): r for r in prev if "error" not in r and r["variant"] in variants}
         jobs = [(n, s) for s in range(max(seeds, clean_seeds)) for n, (eff, _) in variants.items()
                 if s < (clean_seeds if eff is None else seeds)]
         rows = [done[j] for j in jobs if j in done]
@@ -209,8 +212,8 @@ def main(argv=None):
                                          f"  {'covered' if r['covered'] else 'NOT covered'}")
                 print(f"[{k + 1}/{len(todo)} {time.time() - t0:6.0f} s] {r['variant']} seed {r['seed']}: {tag}",
                       flush=True)
-                _write_results(res_path, rows, variants)
-        _write_results(res_path, rows, variants)
+                _write_results(res_path, rows + others)
+        _write_results(res_path, rows + others)
     by = {}
     for r in rows:
         by.setdefault(r["variant"], []).append(r)
@@ -224,14 +227,15 @@ def main(argv=None):
     return 0
 
 
-def _write_results(path: Path, rows, variants):
+def _write_results(path: Path, rows):
     from vidrecon.outputs import write_json_atomic
 
     by = {}
     for r in rows:
         by.setdefault(r["variant"], []).append(r)
+    known = all_variants()
     write_json_atomic(path, {"rows": sorted(rows, key=lambda r: (r["variant"], r["seed"])),
-                             "summary": [summarize(by.get(n, []), n, e, k) for n, (e, k) in variants.items()]})
+                             "summary": [summarize(by[n], n, *known.get(n, (None, "?"))) for n in known if n in by]})
 
 
 if __name__ == "__main__":

@@ -117,6 +117,8 @@ class Motion:
         x = self.front0 + self.pc[0] + v.speed_mps * t
         z = self.pc[1] + (0.003 * np.sin(2 * np.pi * 2.0 * t + 0.4) if self.bob else 0.0)
         th = np.radians(0.2) * np.sin(2 * np.pi * 1.3 * t + 0.3) if self.bob else 0.0
+        if v.extra.get("surge_m"):  # a fore-aft oscillation no effect in the library models
+            x += v.extra["surge_m"] * np.sin(2 * np.pi * v.extra["surge_hz"] * t)
         if v.brake:
             dt = max(0.0, t - self.t_imp - v.brake["onset_after_impact_s"])
             x -= 0.5 * v.brake["decel_mps2"] * dt**2
@@ -144,7 +146,8 @@ class Motion:
             2 * h)
         vx, vz = v0[0] + self.v.ball_velocity_mps[0], v0[2] + self.v.ball_velocity_mps[1]
         tau = t - self.t_imp
-        return np.array([w0[0] + vx * tau, y, w0[2] + vz * tau - 0.5 * self.v.g_mps2 * tau**2])
+        vy = self.v.extra.get("ball_vy_mps", 0.0)  # depth velocity after release (+Y, away from the camera)
+        return np.array([w0[0] + vx * tau, y + vy * tau, w0[2] + vz * tau - 0.5 * self.v.g_mps2 * tau**2])
 
     def camera(self, t):
         """(R world->camera (OpenCV rows: right, down, forward), position (3,)) at t."""
@@ -472,6 +475,8 @@ def generate(name: str, seed: int, out, progress=False) -> Path:
         truth["brake"] = dict(v.brake)
     if v.declared_fps:
         truth["declared_fps"] = v.declared_fps
+    if v.extra:
+        truth["extra"] = dict(v.extra)
 
     # ------------------------------------------------------------------ the case: what a user knows
     def pick(nm):

@@ -45,6 +45,9 @@ def effect_params_vs_truth(effect: dict, truth: dict) -> dict:
     elif name == "vehicle_braking" and "brake" in truth:
         pair("decel_mps2", truth["brake"]["decel_mps2"])
         pair("onset_after_impact_s", truth["brake"]["onset_after_impact_s"])
+    elif name == "out_of_plane" and truth.get("extra", {}).get("ball_vy_mps"):
+        sign = 1.0 if (p.get("normal") or [0, 1])[1] >= 0 else -1.0
+        pair("velocity_mps", truth["extra"]["ball_vy_mps"] * sign)
     elif name == "frame_timing":
         out["dropped"] = {"value": [d.get("between_frames") for d in p.get("dropped", [])],
                           "truth_source_frames": truth.get("dropped_source_frames")}

@@ -79,5 +79,9 @@ VARIANTS: dict[str, Variant] = {
                                        ball_velocity_mps=(0.3, 4.5), declared_fps=25.0, scale_bar=True),
     "braking": Variant("staged", "vehicle_braking", "braking 10 ms after impact at 7 m/s^2", frames=80,
                        brake={"onset_after_impact_s": 0.01, "decel_mps2": 7.0}),
+    "out_of_plane": Variant("staged", "out_of_plane", "the ball moves towards the camera at 2 m/s after release; "
+                            "declared in its plane", frames=70, extra={"ball_vy_mps": -2.0}),
+    "vehicle_surge": Variant("staged", "unexplained", "the vehicle surges fore-aft 3 mm at 8 Hz (no effect models it)",
+                             frames=80, extra={"surge_m": 0.003, "surge_hz": 8.0}),
     "clean_mjpeg": Variant("staged", None, "nothing undeclared, MJPEG codec", codec="mjpeg"),
 }

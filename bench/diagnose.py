@@ -4,6 +4,7 @@ listed as old_*), over many seeds.
 
     python bench/diagnose.py [--seeds 10] [--clean-seeds 20] [--variants NAME ...] [--workers 2]
                              [--out out/bench_diagnose] [--quick] [--no-old] [--resume] [--table-only]
+                             [--markdown]
 
 For each (variant, seed): render (cached by the render's digest), `vidrecon run` stages calibrate +
 track, then diagnose; score against truth.json (samples/testbed/score.py). Prints one row per
@@ -137,7 +138,11 @@ def summarize(rows: list, name: str, effect, kind: str) -> dict:
 
 
 def _f(x, fmt):
-    return "-" if x is None else format(x, fmt)
+    """format(x, fmt), or "-" padded to fmt's width when x is None."""
+    if x is not None:
+        return format(x, fmt)
+    width = "".join(c for c in fmt.split(".")[0] if c.isdigit())
+    return "-".rjust(int(width) if width else 1)
 
 
 def print_table(summaries: list, file=sys.stdout):
@@ -153,6 +158,19 @@ def print_table(summaries: list, file=sys.stdout):
               f"{_f(s['speed_err_max_abs_pct'], '12.3f')} {s['speed_ok']:5d} {s['covered']:5d} "
               f"{s['seconds_mean']:6.0f}  {'yes' if s['done'] else 'NO'}"
               + (f"  ({s['errors']} errors)" if s["errors"] else ""), file=file)
+
+
+def print_markdown(summaries: list, file=sys.stdout):
+    """The table as Markdown (for docs/diagnose.md)."""
+    print("| variant | kind | expected | seeds | named right | wrong | unexplained | residual ratio median (min) | "
+          "speed error median % (max abs) | within limit | 95 % covers | s/seed | done |", file=file)
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|", file=file)
+    for s in summaries:
+        print(f"| `{s['variant']}` | {s['kind']} | {s['effect'] or '—'} | {s['seeds']} | {s['named_right']} | "
+              f"{s['wrong_named']} | {s['unexplained']} | "
+              f"{_f(s['ratio_median'], '.1f')} ({_f(s['ratio_min'], '.1f')}) | "
+              f"{_f(s['speed_err_median_pct'], '+.3f')} ({_f(s['speed_err_max_abs_pct'], '.3f')}) | {s['speed_ok']} | "
+              f"{s['covered']} | {s['seconds_mean']:.0f} | {'yes' if s['done'] else 'no'} |", file=file)
 
 
 def all_variants(include_old=True) -> dict:
@@ -174,6 +192,7 @@ def main(argv=None):
     p.add_argument("--no-old", action="store_true", help="leave out the old generator's cases")
     p.add_argument("--resume", action="store_true", help="keep rows of OUT/results.json with the same digest")
     p.add_argument("--table-only", action="store_true", help="print the table of OUT/results.json and exit")
+    p.add_argument("--markdown", action="store_true", help="also print the table as Markdown")
     a = p.parse_args(argv)
     root = Path(a.out)
     root.mkdir(parents=True, exist_ok=True)
@@ -220,6 +239,9 @@ def main(argv=None):
     summaries = [summarize(by.get(n, []), n, eff, kind) for n, (eff, kind) in variants.items()]
     print()
     print_table(summaries)
+    if a.markdown:
+        print()
+        print_markdown(summaries)
     missing = [s["variant"] for s in summaries if not s["seeds"]]
     if missing:
         print(f"\nno results for: {', '.join(missing)}")

@@ -12,9 +12,10 @@ variant, none left out:
   named right / seeds, wrong-named count (a named effect other than the expected; `unexplained`
   is counted apart), residual before/after ratio (median, min) of the expected effect's evidence,
   final speed error vs truth (% median, max |.|), 95 % interval coverage of the true speed,
-  seconds per seed; and the issue-22 "Done when" verdict per variant (named right >= 90 %, never
-  wrongly named, residual after <= before / 3, speed within 0.3 % staged / 1 % otherwise, coverage
-  >= 90 %; clean: no claim at all).
+  the claimed effect's parameters inside their 95 % interval (where the truth has them), seconds
+  per seed; and the issue-22 "Done when" verdict per variant (named right >= 90 %, never wrongly
+  named, residual after <= before / 3, speed within 0.3 % staged / 1 % otherwise, coverage >= 90 %;
+  clean: no claim at all; a form outside the library: `unexplained` >= 90 %, never wrongly named).
 Every row is also in OUT/results.json (written after each case; rows of variants not run now are
 kept; --resume keeps this run's finished (variant, seed) rows and skips them: use it only with the
 same code; --table-only reprints the table from it).
@@ -123,14 +124,19 @@ def summarize(rows: list, name: str, effect, kind: str) -> dict:
     ratios = [r["residual"]["ratio"] for r in ok if r.get("residual") and effect is not None and r["named_right"]]
     errs = [r["speed_error_pct"] for r in ok if r.get("speed_error_pct") is not None]
     cov = sum(r["covered"] for r in ok)
+    with_p = [r for r in ok if any("inside" in v for v in (r.get("params") or {}).values())]
+    p_in = sum(all(v["inside"] for v in r["params"].values() if "inside" in v) for r in with_p)
     sp_ok = sum(r["speed_ok"] for r in ok)
     s = {"variant": name, "effect": effect, "kind": kind, "seeds": n, "errors": n - len(ok), "named_right": right,
          "wrong_named": wrong, "unexplained": unexpl, "ratio_median": _median(ratios),
          "ratio_min": min(ratios) if ratios else None, "speed_err_median_pct": _median(errs),
          "speed_err_max_abs_pct": max((abs(e) for e in errs), default=None), "speed_ok": sp_ok, "covered": cov,
+         "params_checked": len(with_p), "params_inside": p_in,
          "seconds_mean": sum(r["seconds"] for r in rows) / max(n, 1)}
     if effect is None:
         s["done"] = bool(n and right == n and not s["errors"])
+    elif effect == "unexplained":  # reported, never absorbed: no residual cut, no corrected speed expected
+        s["done"] = bool(n and right >= 0.9 * n and wrong == 0)
     else:
         s["done"] = bool(n and right >= 0.9 * n and wrong == 0 and len(ratios) == right and ratios
                          and min(ratios) >= 3 and sp_ok == n and cov >= 0.9 * n)
@@ -145,10 +151,14 @@ def _f(x, fmt):
     return "-".rjust(int(width) if width else 1)
 
 
+def _frac(s):
+    return f"{s['params_inside']}/{s['params_checked']}" if s["params_checked"] else ""
+
+
 def print_table(summaries: list, file=sys.stdout):
     hdr = (f"{'variant':27s} {'kind':6s} {'expected':16s} {'seeds':>5s} {'right':>5s} {'wrong':>5s} {'unexp':>5s} "
            f"{'ratio med':>9s} {'ratio min':>9s} {'v err med%':>10s} {'|v err| max%':>12s} {'v ok':>5s} "
-           f"{'cover':>5s} {'s/seed':>6s}  done")
+           f"{'cover':>5s} {'par in':>6s} {'s/seed':>6s}  done")
     print(hdr, file=file)
     print("-" * len(hdr), file=file)
     for s in summaries:
@@ -156,6 +166,7 @@ def print_table(summaries: list, file=sys.stdout):
               f"{s['wrong_named']:5d} {s['unexplained']:5d} {_f(s['ratio_median'], '9.1f')} "
               f"{_f(s['ratio_min'], '9.1f')} {_f(s['speed_err_median_pct'], '+10.3f')} "
               f"{_f(s['speed_err_max_abs_pct'], '12.3f')} {s['speed_ok']:5d} {s['covered']:5d} "
+              f"{_frac(s) or '-':>6s} "
               f"{s['seconds_mean']:6.0f}  {'yes' if s['done'] else 'NO'}"
               + (f"  ({s['errors']} errors)" if s["errors"] else ""), file=file)
 
@@ -163,14 +174,15 @@ def print_table(summaries: list, file=sys.stdout):
 def print_markdown(summaries: list, file=sys.stdout):
     """The table as Markdown (for docs/diagnose.md)."""
     print("| variant | kind | expected | seeds | named right | wrong | unexplained | residual ratio median (min) | "
-          "speed error median % (max abs) | within limit | 95 % covers | s/seed | done |", file=file)
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|", file=file)
+          "speed error median % (max abs) | within limit | 95 % covers | params in 95 % | s/seed | done |", file=file)
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", file=file)
     for s in summaries:
         print(f"| `{s['variant']}` | {s['kind']} | {s['effect'] or '—'} | {s['seeds']} | {s['named_right']} | "
               f"{s['wrong_named']} | {s['unexplained']} | "
               f"{_f(s['ratio_median'], '.1f')} ({_f(s['ratio_min'], '.1f')}) | "
               f"{_f(s['speed_err_median_pct'], '+.3f')} ({_f(s['speed_err_max_abs_pct'], '.3f')}) | {s['speed_ok']} | "
-              f"{s['covered']} | {s['seconds_mean']:.0f} | {'yes' if s['done'] else 'no'} |", file=file)
+              f"{s['covered']} | {_frac(s) or '—'} | "
+              f"{s['seconds_mean']:.0f} | {'yes' if s['done'] else 'no'} |", file=file)
 
 
 def all_variants(include_old=True) -> dict:

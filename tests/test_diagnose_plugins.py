@@ -93,5 +93,11 @@ def test_every_effect_has_a_bench_variant():
     variants = pytest.importorskip("samples.testbed.variants", reason="samples/testbed/variants.py not merged yet")
     have = {getattr(v, "effect", None) if not isinstance(v, dict) else v.get("effect")
             for v in variants.VARIANTS.values()}
-    missing = sorted(set(effects.registry()) - have)
+    # a simulation-level effect is benched by the twin experiments (bench/twin.py: a forehead series from
+    # the simulator with an input changed), not by a rendered clip
+    twin = (Path(__file__).parents[1] / "bench" / "twin.py").read_text()
+    reg = effects.registry()
+    sim = {n for n, m in reg.items() if m.LEVEL == "simulation"}
+    assert sim and all(f"vidrecon.effects.{n}" in twin for n in sim), sim
+    missing = sorted(set(reg) - have - sim)
     assert not missing, f"effects without a test-bed variant: {missing}"

@@ -118,11 +118,15 @@ def test_iso18571_self_is_one_and_falls_with_offset_and_shift():
     from objective_rating_metrics.rating import ISO18571
 
     t, y = _curve()
-    assert iso18571(t, y, y)["overall"] == 1.0
+    assert iso18571(t, y, y)["overall"] == 1.0  # the default time base (0.1 ms)
+    # the sweeps on a 0.5 ms base, 8x finer than the curve's 4 ms samples (linear interpolation adds
+    # nothing between them): the ratings are the 0.1 ms ones to within 0.001 (measured 2026-12-22)
+    # at 1/25 of the cost (the magnitude's DTW is quadratic in the samples)
+    dt = 5e-4
     offs = [0.0, 0.02, 0.05, 0.1, 0.2, 0.4]
-    r_off = [iso18571(t, y, y + a)["overall"] for a in offs]
+    r_off = [iso18571(t, y, y + a, dt)["overall"] for a in offs]
     shifts = [0.0, 0.004, 0.012, 0.024, 0.048, 0.096]
-    r_sh = [iso18571(t, y, np.interp(t - s, t, y))["overall"] for s in shifts]
+    r_sh = [iso18571(t, y, np.interp(t - s, t, y), dt)["overall"] for s in shifts]
     for r in (r_off, r_sh):
         assert all(b <= a + 1e-9 for a, b in zip(r, r[1:])), r
         assert r[-1] < 0.8 * r[0], r

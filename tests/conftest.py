@@ -20,18 +20,22 @@ NO_DIAGNOSE = tuple(s for s in DEFAULT_PIPELINE if s != "diagnose")
 # "gw0", "gw1", ... in a pytest-xdist worker (`./vr test` runs `pytest -n 2 --dist loadgroup`), else None
 XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 
-# Under xdist, the work units longest first (measured CPU seconds on this machine, 2026-12-22) so the
-# two workers finish together: tests/test_diagnose.py's cases one unit each ("diagnose:NAME"), every
-# other test file one unit (its module fixtures are built once). Files not listed follow in
-# collection order; a wrong estimate only costs balance, never correctness.
+# Under xdist, the order the work units are handed out in (one at a time, to whichever worker is free):
+# tests/test_diagnose.py's cases one unit each ("diagnose:NAME"), every other test file one unit (its
+# module fixtures are built once). FIRST go first: test_compare.py builds the staged session run and
+# test_checks.py the CCTV one while the other worker renders a diagnose case, so no worker waits for a
+# run the other is building; then the units by CPU seconds, longest first (measured on this machine,
+# 2026-12-22), so the two workers finish together. Files not listed follow in collection order; a wrong
+# estimate only costs balance, never correctness.
+FIRST = ("test_compare.py", "diagnose:wrong_fps", "test_checks.py")
 UNIT_SECONDS = {
-    "diagnose:wrong_fps": 90, "diagnose:twin": 60, "diagnose:lens_distortion": 55, "diagnose:rolling_shutter": 45,
-    "diagnose:out_of_plane": 40, "diagnose:camera_motion": 40, "diagnose:braking": 35, "diagnose:drop_dup": 20,
+    "diagnose:twin": 60, "diagnose:lens_distortion": 45, "diagnose:rolling_shutter": 45,
+    "diagnose:out_of_plane": 35, "diagnose:camera_motion": 30, "diagnose:braking": 35, "diagnose:drop_dup": 20,
     "diagnose:clean_staged_3": 20, "diagnose:clean_cctv_5": 15,
-    "test_compare.py": 85, "test_calibrate.py": 60, "test_checks.py": 40, "test_calibrate_methods.py": 36,
-    "test_calibrate_rendered.py": 32, "test_track.py": 31, "test_pipeline.py": 28, "test_motion.py": 27,
-    "test_clock.py": 25, "test_fuzz_cases.py": 24, "test_video_stream.py": 23, "test_sim_regression.py": 15,
-    "test_worldcheck.py": 14, "test_architecture.py": 12, "test_speed.py": 11,
+    "test_calibrate.py": 25, "test_calibrate_methods.py": 36, "test_calibrate_rendered.py": 32, "test_track.py": 31,
+    "test_pipeline.py": 28, "test_motion.py": 27, "test_clock.py": 25, "test_fuzz_cases.py": 24,
+    "test_video_stream.py": 23, "test_sim_regression.py": 15, "test_worldcheck.py": 14, "test_architecture.py": 12,
+    "test_speed.py": 11,
 }
 
 
@@ -54,7 +58,8 @@ def pytest_collection_modifyitems(session, config, items):
     """Without xdist: tests/test_diagnose.py runs last, its rendered cases prepared meanwhile by two
     background workers (tests/diagnose_cases.py), so the other tests use one core and the workers
     the other. Under xdist: each test joins its work unit (an `xdist_group`, so a module fixture or
-    a diagnose case is built on one worker only) and the units go longest first (UNIT_SECONDS)."""
+    a diagnose case is built on one worker only) and the units go in the order FIRST, then
+    longest first (UNIT_SECONDS)."""
     if XDIST_WORKER is None:
         items[:] = [it for it in items if it.path.name != "test_diagnose.py"] + [
             it for it in items if it.path.name == "test_diagnose.py"]
@@ -64,7 +69,12 @@ def pytest_collection_modifyitems(session, config, items):
         u = _unit(it)
         first.setdefault(u, len(first))
         it.add_marker(pytest.mark.xdist_group(u))
-    items.sort(key=lambda it: (-UNIT_SECONDS.get(_unit(it), 0.0), first[_unit(it)]))  # stable within a unit
+
+    def rank(it):
+        u = _unit(it)
+        return (FIRST.index(u) if u in FIRST else len(FIRST), -UNIT_SECONDS.get(u, 0.0), first[u])
+
+    items.sort(key=rank)  # stable: a unit's tests keep their order
 
 
 def pytest_collection_finish(session):

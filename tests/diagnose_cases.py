@@ -25,6 +25,11 @@ sys.path.insert(0, str(ROOT))
 from samples.effect_cases import EFFECT_CASES, TWIN, clean_case, render, twin_case  # noqa: E402
 
 CLEAN = {"clean_staged_3": clean_case("staged", 3), "clean_cctv_5": clean_case("cctv", 5)}
+# The tests render shorter clips than the bench (bench/diagnose.py keeps samples/effect_cases.py's):
+# frames per case, the rest of the case as it is. Each keeps >= 10 frames of the effect after the
+# impact frame (20) and every assertion of check() as it is; the figures each gave, against its
+# threshold, are in docs/performance.md ("test suite").
+TEST_FRAMES = {"wrong_fps": 60, "out_of_plane": 50, "lens_distortion": 30}
 TWIN_NAME = "twin"
 BACKGROUND = None  # the session's Background (conftest.py), or None: the tests prepare in-process
 # the order the workers take them in: longest first (render + calibrate/track + diagnose on one core)
@@ -47,11 +52,20 @@ def prepare(case_root: Path, name: str) -> tuple[Path, dict]:
     from vidrecon.pipeline import run
 
     spec = EFFECT_CASES.get(name) or CLEAN[name]
-    d = render(spec["args"], case_root / name)
+    d = render(case_args(name, spec["args"]), case_root / name)
     out = d / "out"
     if not (out / "tracks.csv").exists():
         run(d / "case.json", out, stages=("calibrate", "track"), quiet=True)
     return d, json.loads(Path(diagnose(None, d / "case.json", out)).read_text())
+
+
+def case_args(name: str, args: list) -> list:
+    """generate.py arguments of case `name` as the tests render it: --frames from TEST_FRAMES."""
+    if name not in TEST_FRAMES:
+        return list(args)
+    out = list(args)
+    out[out.index("--frames") + 1] = str(TEST_FRAMES[name])
+    return out
 
 
 def claim(root: Path, name: str) -> bool:

@@ -1,6 +1,7 @@
 """`vidrecon speed` (CCTV): speed between two frames and along the track, duplicated and dropped
 frames found and re-timed, against the renders' ground truth."""
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -10,15 +11,17 @@ from vidrecon.errors import VidreconError
 from vidrecon.speed import main as speed
 
 
-def test_cli_speed_on_bundled_cctv(cctv_run, capsys):
+def test_cli_speed_on_bundled_cctv(cctv_run, tmp_path, capsys):
     from vidrecon.cli import main
 
-    assert main(["speed", str(ROOT / "samples/cctv/case.json"), "--out", str(cctv_run), "--frames", "10", "19", "--at",
+    run = tmp_path / "run"  # a copy: the session's cctv_run is shared (test_dossier compares its report.html)
+    shutil.copytree(cctv_run, run)
+    assert main(["speed", str(ROOT / "samples/cctv/case.json"), "--out", str(run), "--frames", "10", "19", "--at",
                  "12"]) == 0
     out = capsys.readouterr().out
     print(out)
     assert "km/h" in out and "m/s" in out and "speed between frames 10 and 19" in out and "frame 12" in out
-    d = json.loads((cctv_run / "speed.json").read_text())
+    d = json.loads((run / "speed.json").read_text())
     vt = truth("cctv")["speed_mps"]
     a, b = d["along_track"], d["between_frames"]
     for r in (a, b):

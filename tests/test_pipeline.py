@@ -139,12 +139,16 @@ def test_staged_every_marker_tracked_in_every_frame(staged_run):
         assert rms < (0.3 if n == "head" else 0.1), (n, rms)
 
 
-def test_simulation_reproduces_check_points(staged_run):
+def test_simulation_reproduces_check_points(staged_run, tmp_path):
     """Issue 6: a reconstruction driven by the sample's fitted motion reproduces the tracked
     check points Q1/Q2 within 1 cm."""
+    import shutil
+
     from vidrecon.simulate.stage import main as simulate
 
-    out = simulate(None, ROOT / "samples/staged/case.json", staged_run)
+    run = tmp_path / "run"  # a copy: the session's staged_run is shared by other tests (and xdist workers)
+    shutil.copytree(staged_run, run)
+    out = simulate(None, ROOT / "samples/staged/case.json", run)
     sim = json.loads(out.read_text())
     for q in ("Q1", "Q2"):
         c = sim["check_points"]["comparison"][q]

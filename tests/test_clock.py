@@ -24,6 +24,8 @@ ALLOWED = {
     ("effects/unexplained.py", "median(diff(t))"): "a residual series' own sample spacing, for its highest "
                                                    "test frequency",
     ("timing.py", "multiplication by dt_n"): "re-timing itself (retime_samples builds the re-timed clock)",
+    ("diagnose.py", "division by fps_final"): "a ratio of two frame rates scaling a speed (model averaging over "
+                                              "alternatives that imply other rates), not a frame time",
     ("video.py", "division by container_fps"): "the reader's raw container time of a decoded frame without one",
 }
 

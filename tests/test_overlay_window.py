@@ -20,7 +20,11 @@ def test_frame_window_by_time():
     assert irregular[hi] - irregular[100] <= 0.2 + 1e-9 < irregular[hi + 1] - irregular[100]
 
 
-def test_overlay_range_and_decode_of_the_window_only():
+def test_overlay_range_and_decode_of_the_window_only(monkeypatch):
+    import vidrecon.video as video_mod
+
+    # view c does not read during the shared pass: the pass waits GRACE_S for it before going on (120 s)
+    monkeypatch.setattr(video_mod._Tee, "GRACE_S", 0.5)
     frames = [np.full((8, 8), k % 256, np.uint8) for k in range(300)]
     v = Video.from_frames(frames, fps=50.0)
     tracks = {"P0": {"frame": np.arange(120, 141)}, "head": {"frame": np.arange(130, 151)}}

@@ -456,8 +456,10 @@ def _average_speed(sp, factors, fps_final):
         return
     v, (lo, hi) = sp["final_mps"], sp["final_ci95_mps"]
     sd = (hi - lo) / 3.92
-    rows = [(w, v * (fps_final if best else fps) / fps_final, sd * (fps_final if best else fps) / fps_final)
-            for w, fps, best in factors]
+    rows = []
+    for w, fps, best in factors:
+        scale = (fps_final if best else fps) / fps_final  # the speed scales with the frame rate
+        rows.append((w, v * scale, sd * scale))
     m = sum(w * x for w, x, _ in rows)
     s = float(np.sqrt(sum(w * (e * e + (x - m) ** 2) for w, x, e in rows)))
     sp["final_ci95_this_model_mps"] = [lo, hi]

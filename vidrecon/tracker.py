@@ -593,25 +593,31 @@ def _identity(run, q, pred, keep_clear, sigma, conf):
     return None
 
 
-def _model(hist, k, conf):
-    """Constant-acceleration motion model (px, per image axis) fitted to the last `model_frames`
-    found positions `hist` [(frame, u, v)]: (predicted (u, v) at frame k, predicted 1-sigma px).
-    The sigma combines the fit's extrapolation variance (position noise at least
-    `model_noise_px`) with an unmodelled acceleration of `model_accel_px` px/frame^2."""
+def _model_fit(hist, k, conf):
+    """The motion model's polynomial fit to the last `model_frames` found positions `hist`
+    [(frame, u, v)], for a prediction at frame k: (history array, frames to k, degree, design matrix,
+    coefficients (per axis), degrees of freedom, the design row at k). Degree 2 (an acceleration term)
+    only where the history spans the extrapolation (a quadratic runs away beyond it)."""
     h = np.array(hist[-int(conf["model_frames"]):], float)
     f0 = h[-1, 0]
     t = h[:, 0] - f0
     n = len(h)
     dt = abs(k - f0)
     span = float(np.ptp(t)) if n > 1 else 0.0
-    # the acceleration term only where the history spans the extrapolation (a quadratic runs away beyond it)
     deg = 2 if (n >= 6 and dt <= span / 2) else 1 if n >= 2 else 0
     A = np.vander(t, deg + 1)
     coef = np.linalg.lstsq(A, h[:, 1:], rcond=None)[0]
-    dof = n - deg - 1
+    return h, dt, deg, A, coef, n - deg - 1, np.vander([float(k - f0)], deg + 1)[0]
+
+
+def _model(hist, k, conf):
+    """Constant-acceleration motion model (px, per image axis) fitted to the last `model_frames`
+    found positions `hist` [(frame, u, v)]: (predicted (u, v) at frame k, predicted 1-sigma px).
+    The sigma combines the fit's extrapolation variance (position noise at least
+    `model_noise_px`) with an unmodelled acceleration of `model_accel_px` px/frame^2."""
+    h, dt, deg, A, coef, dof, x = _model_fit(hist, k, conf)
     s2 = float(((h[:, 1:] - A @ coef) ** 2).sum()) / (2 * dof) if dof > 0 else 0.0
     s2 = max(s2, conf["model_noise_px"] ** 2)
-    x = np.vander([float(k - f0)], deg + 1)[0]
     var = s2 * (1 + float(x @ np.linalg.pinv(A.T @ A) @ x)) + (0.5 * conf["model_accel_px"] * dt * dt) ** 2
     return x @ coef, math.sqrt(var)
 
@@ -622,19 +628,9 @@ def _model_axis_sigma(hist, k, conf, head=False):
     acceleration is `head_accel_ratio` x the fitted speed (px/frame), at least `head_accel_min_px`, at
     most `model_accel_px` (a pedestrian speeds up, slows down or turns by a fraction of their speed per
     frame: a slow head's gate stays narrow)."""
-    h = np.array(hist[-int(conf["model_frames"]):], float)
-    f0 = h[-1, 0]
-    t = h[:, 0] - f0
-    n = len(h)
-    dt = abs(k - f0)
-    span = float(np.ptp(t)) if n > 1 else 0.0
-    deg = 2 if (n >= 6 and dt <= span / 2) else 1 if n >= 2 else 0
-    A = np.vander(t, deg + 1)
-    coef = np.linalg.lstsq(A, h[:, 1:], rcond=None)[0]
-    dof = n - deg - 1
+    h, dt, deg, A, coef, dof, x = _model_fit(hist, k, conf)
     s2 = ((h[:, 1:] - A @ coef) ** 2).sum(0) / dof if dof > 0 else np.zeros(2)
     s2 = np.maximum(s2, conf["model_noise_px"] ** 2)
-    x = np.vander([float(k - f0)], deg + 1)[0]
     acc = conf["model_accel_px"]
     if head:
         speed = float(np.hypot(*coef[-2])) if deg >= 1 else 0.0  # px/frame at the last found frame

@@ -35,6 +35,7 @@ import numpy as np
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance, write_bytes_atomic, write_json_atomic
 from vidrecon.simulate import measured as ms, scenario as sc
+from vidrecon.simulate.sensitivity import scenario_value
 from vidrecon.sweep import run_many
 
 RUNNER = "vidrecon.simulate.attribution:runner"
@@ -130,11 +131,11 @@ def _x(prior, u):
 def baseline_values(scn_merged: dict, priors: dict) -> dict:
     out = {}
     for name, p in priors.items():
-        v = sensitivity_get(scn_merged, p["key"])
+        v = scenario_value(scn_merged, p["key"])
         if v is None and ".joint_offsets_deg." in "." + p["key"]:
             v = 0.0
         if v is None:
-            v = sensitivity_get(scn_merged, sc.SHORTCUTS.get(p["key"], p["key"]))
+            v = scenario_value(scn_merged, sc.SHORTCUTS.get(p["key"], p["key"]))
         if not isinstance(v, (int, float)) or isinstance(v, bool):
             raise VidreconError(f"priors.{name}: key {p['key']} has no numeric value in the scenario")
         if not p["low"] <= float(v) <= p["high"]:
@@ -142,15 +143,6 @@ def baseline_values(scn_merged: dict, priors: dict) -> dict:
                                 f"[{p['low']}, {p['high']}]")
         out[name] = float(v)
     return out
-
-
-def sensitivity_get(scn: dict, key: str):
-    node = scn
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
 
 
 def jacobian(prob: Problem, names, x0: dict) -> tuple[np.ndarray, list]:

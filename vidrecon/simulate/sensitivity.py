@@ -52,7 +52,8 @@ def load_config(path=None) -> dict:
     return d
 
 
-def _get(scn: dict, key: str):
+def scenario_value(scn: dict, key: str):
+    """The value at a dotted key ("vehicle.speed_mps") of a scenario dict; None when absent."""
     node = scn
     for part in key.split("."):
         if not isinstance(node, dict) or part not in node:
@@ -66,7 +67,7 @@ def resolve_ranges(cfg: dict, base_scenario: dict | None) -> dict:
     out = {}
     for name, spec in cfg["inputs"].items():
         key = spec["key"]
-        base = _get(base_scenario, key) if base_scenario is not None else None
+        base = scenario_value(base_scenario, key) if base_scenario is not None else None
         if "low" in spec:
             lo, hi = float(spec["low"]), float(spec["high"])
             b = float(base) if isinstance(base, (int, float)) else 0.5 * (lo + hi)

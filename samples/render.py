@@ -200,14 +200,16 @@ def _image_bbox(cam, layer, shape_bbox, w, h, margin=3):
     return max(u0, 0), min(u1, w - 1), max(v0, 0), min(v1, h - 1)
 
 
-def render_layer(img, cam, layer, shapes=None, supersample=None, rows=None):
+def render_layer(img, cam, layer, shapes=None, supersample=None, rows=None, box=None):
     """Composite `layer` (or a subset of its shapes) onto float image `img` in place; `rows`
-    (v0, v1) limits it to those image rows (inclusive), for a rolling-shutter render."""
+    (v0, v1) limits it to those image rows (inclusive), for a rolling-shutter render; `box`
+    (u0, u1, v0, v1), when given, is a pixel box known to hold the shapes (else it is computed):
+    pixels outside the shapes are left exactly as they are, so any box holding them gives the same image."""
     h, w = img.shape
     shapes = layer.shapes if shapes is None else shapes
     s = supersample or layer.supersample
     sub = Layer(layer.name, layer.origin, layer.axis_a, layer.axis_b, shapes)
-    u0, u1, v0, v1 = _image_bbox(cam, sub, sub.bbox(), w, h)
+    u0, u1, v0, v1 = box if box is not None else _image_bbox(cam, sub, sub.bbox(), w, h)
     if rows is not None:
         v0, v1 = max(v0, rows[0]), min(v1, rows[1])
     if u1 < u0 or v1 < v0:
@@ -231,7 +233,11 @@ def render_layer(img, cam, layer, shapes=None, supersample=None, rows=None):
         region += AV
 
 
-def render_layer_fine(img, cam, layer, fine_types=(Quadrant, Checker2), fine=16, rows=None):
+FINE_TYPES = (Quadrant, Checker2)  # small targets, rendered at FINE sub-samples per pixel side
+FINE = 16
+
+
+def render_layer_fine(img, cam, layer, fine_types=FINE_TYPES, fine=FINE, rows=None):
     """Render a layer: coarse shapes at the layer's supersampling, then small targets at `fine`."""
     coarse = [s for s in layer.shapes if not isinstance(s, fine_types)]
     if coarse:
@@ -246,13 +252,33 @@ def render_rolling(img, cam, layer_at, t0, s_per_row, margin=4):
     (row 0 exposed at t0, read out top to bottom). Exact per row; the sub-rows of one row share
     its time (an error of s_per_row / 2 at most)."""
     h, w = img.shape
-    v_lo, v_hi = h, -1
-    for tt in (t0, t0 + (h - 1) * s_per_row):
-        L = layer_at(tt)
-        _, _, v0, v1 = _image_bbox(cam, L, L.bbox(), w, h)
-        v_lo, v_hi = min(v_lo, v0), max(v_hi, v1)
-    for v in range(max(0, v_lo - margin), min(h - 1, v_hi + margin) + 1):
-        render_layer_fine(img, cam, layer_at(t0 + v * s_per_row), rows=(v, v))
+    ends = [layer_at(t0), layer_at(t0 + (h - 1) * s_per_row)]
+
+    def parts(L):  # render_layer_fine's calls: the coarse shapes together, then each fine shape
+        coarse = [s for s in L.shapes if not isinstance(s, FINE_TYPES)]
+        return ([(coarse, None)] if coarse else []) + [([s], FINE) for s in L.shapes if isinstance(s, FINE_TYPES)]
+
+    def box_of(L, shapes):
+        sub = Layer(L.name, L.origin, L.axis_a, L.axis_b, shapes)
+        return _image_bbox(cam, sub, sub.bbox(), w, h)
+
+    # each part's pixel box over the read-out (its boxes at the first and last row's time, + margin,
+    # within the image): a row outside it draws nothing of that part, so it is not rendered at all
+    boxes = []
+    for k in range(len(parts(ends[0]))):
+        bb = np.array([box_of(L, parts(L)[k][0]) for L in ends])
+        boxes.append((max(0, bb[:, 0].min() - margin), min(w - 1, bb[:, 1].max() + margin),
+                      max(0, bb[:, 2].min() - margin), min(h - 1, bb[:, 3].max() + margin)))
+    v_lo, v_hi = min((b[2] for b in boxes), default=h), max((b[3] for b in boxes), default=-1)
+    for v in range(v_lo, v_hi + 1):
+        L = layer_at(t0 + v * s_per_row)
+        pp = parts(L)
+        if len(pp) != len(boxes):  # the layer's shapes changed during the read-out: render them all
+            render_layer_fine(img, cam, L, rows=(v, v))
+            continue
+        for (shapes, ss), box in zip(pp, boxes):
+            if box[2] <= v <= box[3]:
+                render_layer(img, cam, L, shapes, supersample=ss, rows=(v, v), box=box)
 
 
 def covered(cam, layers, px_list):

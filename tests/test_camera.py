@@ -53,3 +53,16 @@ def test_rational_model_matches_opencv():
     mine = distort_normalized(xn, dist) * [cam.fx, cam.fy] + [cam.cx, cam.cy]
     assert np.abs(mine - cam.project(W)).max() < 1e-9
     assert np.abs(cam.backproject_to_plane(cam.project(W[:1]), [0, 1, 0, 0.0]) - W[:1]).max() < 1e-8
+
+
+def test_backproject_to_planes_equals_one_call_per_set():
+    """The batched back-projection (one undistortion for all sets) gives the same numbers, bit for bit."""
+    cam = Camera.look_at(1000, 1000, 640, 360, [0, -10, 1.5], [0, 0, 1], dist=[-0.2, 0.05, 0.001, -0.002, 0.0])
+    rng = np.random.default_rng(3)
+    pxs = [rng.uniform([0, 400], [1280, 720], (n, 2)) for n in (5, 1, 17)]
+    planes = [[0, 0, 1, 0.0], [0, 1, 0, 0.3], [0, 0, 1, 0.45]]
+    got = cam.backproject_to_planes(pxs, planes)
+    for g, px, pl in zip(got, pxs, planes):
+        np.testing.assert_array_equal(g, cam.backproject_to_plane(px, pl))
+    with pytest.raises(VidreconError, match="parallel"):
+        cam.backproject_to_planes([pxs[0]], [[0, 0, 0, 0.0]])

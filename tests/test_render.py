@@ -43,3 +43,23 @@ def test_generator_is_deterministic(tmp_path):
         render_staged(StagedSpec(frames=3, seed=5), tmp_path / d, progress=False)
     for f in ("video.mp4", "case.json", "truth.json"):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+
+
+def test_rolling_render_equals_row_by_row_render():
+    """render_rolling renders each part only in its rows (boxes from the read-out's first and last
+    row times): the same image, bit for bit, as rendering every shape in every row at that row's time."""
+    from samples.render import render_rolling
+
+    cam = Camera.look_at(300, 300, 79.5, 59.5, (0, -6, 1.0), (0, 0, 0.8), width=160, height=120)
+
+    def layer_at(t):  # moving at 40 m/s (a few px per read-out), with a coarse shape and a fine target
+        return Layer("v", np.array([-0.5 + 40.0 * t, 0.0, 0.0]), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]),
+                     [rect(-0.3, 0.3, 0.3, 1.2, 150), Quadrant(0.0, 0.8, 0.08, 0.3)])
+
+    s_per_row, t0 = 2e-4, 0.01
+    fast, slow = np.full((120, 160), 90.0), np.full((120, 160), 90.0)
+    render_rolling(fast, cam, layer_at, t0, s_per_row)
+    for v in range(120):
+        render_layer_fine(slow, cam, layer_at(t0 + v * s_per_row), rows=(v, v))
+    assert np.abs(slow - 90.0).max() > 50  # the layer is in the image
+    np.testing.assert_array_equal(fast, slow)

@@ -29,6 +29,17 @@ def distort_normalized(xn, dist) -> np.ndarray:
     return np.column_stack([xd, yd])
 
 
+def _on_plane(o, d, plane) -> np.ndarray:
+    """Points (N,3) where rays from o along unit directions d (N,3) meet plane [nx, ny, nz, d] (world m)."""
+    plane = np.asarray(plane, float)
+    n, d0 = plane[:3], plane[3]
+    denom = d @ n
+    if np.any(np.abs(denom) < 1e-6):
+        raise VidreconError(f"plane {plane.tolist()} is parallel to the line of sight of some pixels")
+    s = (d0 - o @ n) / denom
+    return o + s[:, None] * d
+
+
 @dataclass
 class Camera:
     fx: float
@@ -139,14 +150,18 @@ class Camera:
 
     def backproject_to_plane(self, px, plane) -> np.ndarray:
         """Pixels (N,2) -> world points (N,3) on plane n.X = d (plane = [nx, ny, nz, d])."""
-        plane = np.asarray(plane, float)
-        n, d0 = plane[:3], plane[3]
         o, d = self.rays(px)
-        denom = d @ n
-        if np.any(np.abs(denom) < 1e-6):
-            raise VidreconError(f"plane {plane.tolist()} is parallel to the line of sight of some pixels")
-        s = (d0 - o @ n) / denom
-        return o + s[:, None] * d
+        return _on_plane(o, d, plane)
+
+    def backproject_to_planes(self, pxs, planes) -> list[np.ndarray]:
+        """backproject_to_plane for several pixel sets (each (N_i,2)) and their planes, with one
+        undistortion of all pixels (the same numbers as one call per set)."""
+        pxs = [np.asarray(p, float).reshape(-1, 2) for p in pxs]
+        if not pxs:
+            return []
+        o, d = self.rays(np.vstack(pxs))
+        ends = np.cumsum([len(p) for p in pxs])[:-1]
+        return [_on_plane(o, di, pl) for di, pl in zip(np.split(d, ends), planes)]
 
     def plane_grazing_deg(self, plane, at_world) -> float:
         """Angle (deg) between the line of sight to `at_world` and the plane: 0 = seen edge-on."""

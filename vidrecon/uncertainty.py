@@ -128,7 +128,7 @@ class Geometry:
             return self._cache[source]
         draws = self._lazy_draws(source)
         if not self.long:  # a short track: every draw back-projected once and kept
-            draws = [{n: d[n] for n in d.order} for d in draws]
+            draws = [d.materialise() for d in draws]
         self._cache[source] = draws
         return draws
 
@@ -228,6 +228,30 @@ class _Draw(Mapping):
         if kind == "shift":
             return g.world(name, plane_shift=v)
         return g.nominal()[name]
+
+    def materialise(self) -> dict:
+        """{name: world (n,3)} in `order`: the values __getitem__ gives, with one undistortion per
+        camera for all points (a short track's draws are all read)."""
+        g = self.geo
+        jobs = {}  # id(camera) -> (camera, [(name, pixels, plane)])
+        out = {}
+        for n in self.order:
+            kind, v = self.how.get(n, ("nominal", None))
+            cam, uv, pl = g.cam, g.uv(n), g.plane(n).copy()
+            if kind == "cam":
+                cam = v
+            elif kind == "offset":
+                uv = g.cam.project(g.nominal()[n] + v)
+            elif kind == "shift":
+                pl[3] += v
+            else:
+                out[n] = g.nominal()[n]
+                continue
+            jobs.setdefault(id(cam), (cam, []))[1].append((n, uv, pl))
+        for cam, items in jobs.values():
+            for (n, _, _), w in zip(items, cam.backproject_to_planes([i[1] for i in items], [i[2] for i in items])):
+                out[n] = w
+        return {n: out[n] for n in self.order}
 
     def __iter__(self):
         return iter(self.geo.nominal())

@@ -7,6 +7,9 @@ s x s sub-samples, each traced exactly through the camera model (distortion incl
 plane: no interpolation, no approximations of perspective. A quadrant (X-corner) target's
 centre therefore lands in the image exactly at the projection of its world centre, and the
 rendering error of a corner location is far below 0.01 px (checked in tests).
+Only the pixels within UNIFORM_MARGIN_PX of a shape edge (the edges projected into the image) are
+sub-sampled; any other pixel sees one value over its whole area, which its centre gives (the same
+image, tested against sub-sampling every pixel; ADAPTIVE = False does that).
 
 Pixel convention: OpenCV, integer coordinates at pixel centres.
 """
@@ -40,6 +43,13 @@ class Quadrant:
         v = np.where(p * q > 0, self.light, self.dark)
         return m, v
 
+    def edges(self):
+        """Where eval changes (plane coords, polylines): the rim and the two diameters between quadrants."""
+        c, s = np.cos(self.angle_rad), np.sin(self.angle_rad)
+        ax, bx = np.array([c, s]) * self.r, np.array([-s, c]) * self.r
+        o = np.array([self.ca, self.cb])
+        return [_circle(self.ca, self.cb, self.r), np.array([o - ax, o + ax]), np.array([o - bx, o + bx])]
+
     def bbox(self):
         return self.ca - self.r, self.ca + self.r, self.cb - self.r, self.cb + self.r
 
@@ -59,6 +69,11 @@ class Checker2:
         m = (np.abs(p) <= self.half) & (np.abs(q) <= self.half)
         return m, np.where(p * q > 0, self.light, self.dark)
 
+    def edges(self):
+        a, b, h = self.ca, self.cb, self.half
+        sq = np.array([[a - h, b - h], [a + h, b - h], [a + h, b + h], [a - h, b + h], [a - h, b - h]])
+        return [sq, np.array([[a - h, b], [a + h, b]]), np.array([[a, b - h], [a, b + h]])]
+
     def bbox(self):
         h = self.half
         return self.ca - h, self.ca + h, self.cb - h, self.cb + h
@@ -73,6 +88,9 @@ class Disc:
 
     def eval(self, a, b):
         return (a - self.ca) ** 2 + (b - self.cb) ** 2 <= self.r * self.r, self.value
+
+    def edges(self):
+        return [_circle(self.ca, self.cb, self.r)]
 
     def bbox(self):
         return self.ca - self.r, self.ca + self.r, self.cb - self.r, self.cb + self.r
@@ -91,8 +109,17 @@ class Polygon:
         inside = self._path.contains_points(np.column_stack([a.ravel(), b.ravel()])).reshape(a.shape)
         return inside, self.value
 
+    def edges(self):
+        return [np.vstack([self.pts, self.pts[:1]])]
+
     def bbox(self):
         return self.pts[:, 0].min(), self.pts[:, 0].max(), self.pts[:, 1].min(), self.pts[:, 1].max()
+
+
+def _circle(ca, cb, r, n=256):
+    """Closed polyline of n chords on the circle (chord sag r (1 - cos(pi / n)): 7.5e-5 r)."""
+    ang = np.linspace(0, 2 * np.pi, n + 1)
+    return np.column_stack([ca + r * np.cos(ang), cb + r * np.sin(ang)])
 
 
 def rect(a0, b0, a1, b1, value):
@@ -219,18 +246,78 @@ def render_layer(img, cam, layer, shapes=None, supersample=None, rows=None, box=
     band = max(1, int(2_000_000 // (max(1, (u1 - u0 + 1)) * s * s)))
     for vb in range(v0, v1 + 1, band):
         ve = min(v1, vb + band - 1)
-        us = (np.arange(u0, u1 + 1)[:, None] + offs[None, :]).ravel()
-        vs = (np.arange(vb, ve + 1)[:, None] + offs[None, :]).ravel()
-        U, V = np.meshgrid(us, vs)
-        a, b, ok = sub.plane_coords(cam, U, V)
-        alpha, val = sub.eval(np.where(ok, a, 1e9), np.where(ok, b, 1e9))
-        alpha &= ok
         ny, nx = ve - vb + 1, u1 - u0 + 1
-        A = alpha.reshape(ny, s, nx, s).mean(axis=(1, 3))
-        AV = (alpha * val).reshape(ny, s, nx, s).mean(axis=(1, 3))
+        # a rolling-shutter row (rows given) is sub-sampled whole: finding its edges per row costs more
+        if s > 1 and rows is None and ADAPTIVE:
+            A, AV, mixed = _uniform_pixels(sub, cam, u0, u1, vb, ve)
+            if mixed.any():  # only pixels near an edge are sub-sampled: s x s samples each
+                iv, iu = np.nonzero(mixed)
+                U = (u0 + iu)[:, None, None] + offs[None, None, :]
+                V = (vb + iv)[:, None, None] + offs[None, :, None]
+                U, V = np.broadcast_to(U, (len(iu), s, s)), np.broadcast_to(V, (len(iu), s, s))
+                a, b, ok = sub.plane_coords(cam, U, V)
+                alpha, val = sub.eval(np.where(ok, a, 1e9), np.where(ok, b, 1e9))
+                alpha &= ok
+                A[iv, iu] = alpha.mean(axis=(1, 2))
+                AV[iv, iu] = (alpha * val).mean(axis=(1, 2))
+        else:
+            us = (np.arange(u0, u1 + 1)[:, None] + offs[None, :]).ravel()
+            vs = (np.arange(vb, ve + 1)[:, None] + offs[None, :]).ravel()
+            U, V = np.meshgrid(us, vs)
+            a, b, ok = sub.plane_coords(cam, U, V)
+            alpha, val = sub.eval(np.where(ok, a, 1e9), np.where(ok, b, 1e9))
+            alpha &= ok
+            A = alpha.reshape(ny, s, nx, s).mean(axis=(1, 3))
+            AV = (alpha * val).reshape(ny, s, nx, s).mean(axis=(1, 3))
         region = img[vb : ve + 1, u0 : u1 + 1]
         region *= 1 - A
         region += AV
+
+
+ADAPTIVE = True  # sub-sample only the pixels near a shape edge (False: every pixel, s x s samples)
+UNIFORM_MARGIN_PX = 2  # pixels within this many of a projected shape edge are sub-sampled
+EDGE_STEP_PX = 0.25  # spacing of the projected edge samples (image px)
+
+
+def _uniform_pixels(sub, cam, u0, u1, v0, v1):
+    """The pixels of box u0..u1, v0..v1 (inclusive) that no shape edge crosses: every shape's edges
+    (where its eval changes; `edges()`, polylines in plane coords) are sampled every EDGE_STEP_PX in
+    the image, and the pixels within UNIFORM_MARGIN_PX of a sample are `mixed`; the others see one
+    value over their whole area, read at the pixel centre. Returns (A, AV, mixed): coverage and
+    coverage x value of the uniform pixels (0 elsewhere), and the mask of pixels to sub-sample (all of
+    them when a shape has no edges, e.g. Smooth shading, or the layer reaches behind the camera)."""
+    ny, nx = v1 - v0 + 1, u1 - u0 + 1
+    everything = (np.zeros((ny, nx)), np.zeros((ny, nx)), np.ones((ny, nx), bool))
+    lines = []
+    for shp in sub.shapes:
+        if not hasattr(shp, "edges"):
+            return everything
+        lines += shp.edges()
+    pts = []
+    for ln in lines:
+        w = sub.world(ln)
+        if np.any(cam.depth(w) <= 0.05):
+            return everything
+        px = cam.project(w)
+        seg = np.linalg.norm(np.diff(px, axis=0), axis=1)
+        for k, n in enumerate(np.ceil(seg / EDGE_STEP_PX).astype(int) + 1):
+            f = np.linspace(0.0, 1.0, n)[:, None]
+            pts.append(ln[k] + f * (ln[k + 1] - ln[k]))
+    m = UNIFORM_MARGIN_PX
+    mixed = np.zeros((ny + 2 * m, nx + 2 * m), bool)
+    if pts:
+        q = np.rint(cam.project(sub.world(np.vstack(pts)))).astype(int)
+        q = q[(q[:, 0] >= u0 - m) & (q[:, 0] <= u1 + m) & (q[:, 1] >= v0 - m) & (q[:, 1] <= v1 + m)]
+        mixed[q[:, 1] - v0 + m, q[:, 0] - u0 + m] = True
+    grown = np.zeros((ny, nx), bool)
+    for dv in range(2 * m + 1):  # a pixel is mixed when an edge sample lies within m pixels of it
+        for du in range(2 * m + 1):
+            grown |= mixed[dv: dv + ny, du: du + nx]
+    U, V = np.meshgrid(np.arange(u0, u1 + 1, dtype=float), np.arange(v0, v1 + 1, dtype=float))
+    a, b, ok = sub.plane_coords(cam, U, V)
+    alpha, val = sub.eval(np.where(ok, a, 1e9), np.where(ok, b, 1e9))
+    inside = alpha & ok & ~grown
+    return inside.astype(float), np.where(inside, val, 0.0), grown
 
 
 FINE_TYPES = (Quadrant, Checker2)  # small targets, rendered at FINE sub-samples per pixel side

@@ -63,3 +63,31 @@ def test_rolling_render_equals_row_by_row_render():
         render_layer_fine(slow, cam, layer_at(t0 + v * s_per_row), rows=(v, v))
     assert np.abs(slow - 90.0).max() > 50  # the layer is in the image
     np.testing.assert_array_equal(fast, slow)
+
+
+@pytest.mark.parametrize("k1", [0.0, -0.25])
+def test_edge_sampling_equals_sampling_every_pixel(monkeypatch, k1):
+    """Sub-sampling only the pixels near a projected shape edge gives the image that sub-sampling every
+    pixel gives, also for a plane seen almost edge-on (shapes thinner than a pixel), small discs and
+    quadrant targets, through a distorting lens."""
+    import samples.render as R
+    from samples.render import Disc, Polygon
+
+    cam = Camera.look_at(900, 900, 159.5, 119.5, (0.3, -7, 1.6), (0.3, 0, 0.6), dist=[k1, 0, 0, 0, 0],
+                         width=320, height=240)
+    face = Layer("face", np.array([-1.0, 0.0, 0.0]), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]),
+                 [Polygon([(0, 0.1), (1.9, 0.2), (2.2, 1.0), (0.4, 1.3)], 160.0), Disc(0.8, 0.6, 0.02, 60.0),
+                  Disc(1.5, 0.6, 0.25, 30.0), Quadrant(1.2, 0.9, 0.06, 0.3)])
+    # a plane nearly along the line of sight: its rectangle images as a sliver under a pixel wide
+    edge_on = Layer("edge_on", np.array([1.1, -0.3, 0.0]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]),
+                    [rect(0.0, 0.1, 0.6, 1.1, 200.0)])
+    out = {}
+    for adaptive in (True, False):
+        monkeypatch.setattr(R, "ADAPTIVE", adaptive)
+        img = np.full((240, 320), 90.0)
+        for L in (face, edge_on):
+            render_layer_fine(img, cam, L)
+        out[adaptive] = img
+    d = np.abs(out[True] - out[False])
+    assert np.abs(out[False] - 90.0).max() > 50
+    assert d.max() < 1e-9, (d.max(), np.argwhere(d > 1e-9)[:5])

@@ -1,7 +1,7 @@
 """The tracker on real footage against hand picks (tests/data/real/, scored by bench/track_real.py):
-the picks files validate, static points on the Dublin CCTV are kept in >= 98 % of the frames where
-they are visible, and the vtest pedestrian's head is lost behind the lamp-post sign and re-acquired
-on the same head after it (0.5 s later), never on another pedestrian."""
+the picks files validate, static points on the Dublin CCTV (a road marking, two tram-rail points) are
+kept in >= 98 % of the frames where they are visible, and the vtest pedestrian's head is lost behind the
+lamp-post sign and re-acquired on the same head after it (0.5 s later), never on another pedestrian."""
 import importlib.util
 import json
 from pathlib import Path
@@ -80,6 +80,38 @@ def test_static_points_on_dublin_kept():
     assert set(s.lost.values()) <= set(LOST_REASONS)
     # visible frames between the annotated ones too: >= 98 % of the frames up to the first cover (0-72)
     assert sum(f in rows for f in range(0, 73)) >= 0.98 * 73
+
+
+def test_static_rails_on_dublin_kept():
+    """Two SafeCross tram-rail points of the Dublin CCTV (tram_tracks.xlsx, picked in frame 19) declared
+    static. Visibility read by eye from 4x crops of every 5th frame (helper h27t, 2026-12-22):
+    - rail1_5 (136, 197), by the rail: an edge-like template (along the rail NCC is flat, so noise put its
+      peak anywhere along it: 25 of 217 frames kept before). Visible in 20-80 and 115-215; a pedestrian
+      stands on it in 0-10, a cyclist and its shadow pass in 85-110 (not scored);
+    - rail2_17 (191, 158): the car queued in the tram lane covers it in the pick's frame 19 and in 0-35,
+      cyclists in 40-115; visible from 140 (8 of 217 frames kept before: the car's template was verified).
+    Each is kept in >= 98 % of its visible annotated frames, within 1.5 px of the pick, not on what covers
+    it (no row while a pedestrian or the car is on it), and rail2_17 warns that its pick's frame differs."""
+    from vidrecon.calibrate.tacal import read_points
+
+    pts = {p["name"]: p for p in read_points(ROOT / "tests/data/safecross-dublin/tram_tracks.xlsx")}
+    v = open_video(ROOT / "tests/data/safecross-dublin/example.mp4")
+    res = track_points(v.frames, [{"name": n, "frame": 19, "px": pts[n]["px"], "body": "static", "target": "texture",
+                                   "radius": 8} for n in ("rail1_5", "rail2_17")], _conf())
+    visible = {"rail1_5": list(range(20, 81, 5)) + list(range(115, 216, 5)), "rail2_17": list(range(140, 216, 5))}
+    covered = {"rail1_5": [0, 5, 10], "rail2_17": list(range(0, 36, 5))}
+    for name, (s, kind) in res.items():
+        rows = {x.frame: np.array([x.u, x.v]) for x in s}
+        kept = sum(f in rows for f in visible[name])
+        print(f"Dublin {name} ({kind}): kept in {kept}/{len(visible[name])} visible annotated frames, rows "
+              f"{len(s)}/{len(v)}, lost {sorted(set(s.lost.values()))}")
+        assert kept >= 0.98 * len(visible[name]), name
+        assert not set(covered[name]) & set(rows), name
+        assert {s.lost[f] for f in covered[name]} == {"static_check"}
+        assert max(np.hypot(*(q - pts[name]["px"])) for q in rows.values()) < 1.5
+    notes = res["rail2_17"][0].notes
+    assert len(notes) == 1 and "pick's frame 19 shows something else" in notes[0]
+    assert not res["rail1_5"][0].notes
 
 
 def test_vtest_head_reacquired_after_the_sign():

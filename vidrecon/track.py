@@ -87,6 +87,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         samples, kinds[t.name] = res[t.name]
         for f, why in sorted(samples.lost.items()):
             lost_rows.append([t.name, f, f"{video.times_s[f]:.6f}", why])
+        for note in getattr(samples, "notes", []):
+            warnings.append(note)
+            print(f"WARNING {note}", file=sys.stderr)
         w = short_track_warning(t.name, t.body, samples, len(video), conf)
         if w and conf["pick_frame_search"] > 0 and t.body != "static":  # a static point has no frame to mislabel
             pick_checks[t.name] = chk = pick_frame_check(

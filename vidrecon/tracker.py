@@ -300,7 +300,11 @@ class _Run:
     start_pos: np.ndarray | None = None  # position at the start frame (px)
     tmpl_hist: list = field(default_factory=list)  # head model: templates of the last found frames
     blob_sigma: float = 0.0  # head model: LoG scale of the head (px), chosen at the pick
-    static: bool = False  # body static (texture/blob target): verified at its fixed position (_static_step)
+    static: bool = False  # body static (texture/blob target): verified at its fixed position (_static_finish)
+    crops: dict = field(default_factory=dict)  # static: frame -> uint8 image around the fixed position
+    pick_px: np.ndarray | None = None  # static: the pick (the position along an edge-like target)
+    ref_frame: int | None = None  # static: frame the template was taken from, when not the pick's
+    edge: bool = False  # static: the template is edge-like (judged along its normal only)
 
 
 def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_offset, vary):
@@ -755,37 +759,155 @@ def _stopped_dead(run, snap, k, conf):
     return pred >= conf["stop_min_px"] and moved < conf["stop_ratio"] * pred
 
 
-def _static_step(run, img, k, conf):
-    """Verify a static point in frame k at its fixed position `run.start_pos` (a static body does not
-    move: nothing to predict or search for). NCC of the first template over centres within
-    `static_search_px` (NCC is invariant to gain and offset: exposure changes and compression noise
-    lower it little); the point is kept, at the sub-pixel peak nearest its position, when that peak is
-    within `static_max_shift_px`, scores >= `static_min_ncc` and is the best match in the window (less
-    `static_margin`): the template matches there better than anywhere nearby, however low the NCC.
-    Otherwise the frame is lost ("static_check"; "outside_image" when the window does not fit)."""
-    a = run.start_pos
-    m = _ncc_map(img, run.ref, a, int(conf["static_search_px"]))
-    if m is None:
+def _static_crop(run, img, k, conf):
+    """Keep the image around a static point's fixed position in frame k (uint8, `static_search_px` + the
+    template radius + 2 px around it), for _static_finish; None (outside_image) when it does not fit."""
+    h = run.r + int(conf["static_search_px"]) + 2
+    cx, cy = int(round(run.start_pos[0])), int(round(run.start_pos[1]))
+    H, W = img.shape
+    if cx - h < 0 or cy - h < 0 or cx + h + 1 > W or cy + h + 1 > H:
         run.lost[k] = "outside_image"
+        return
+    run.crops[k] = np.ascontiguousarray(img[cy - h: cy + h + 1, cx - h: cx + h + 1])
+
+
+def _unit_rows(x):
+    x = np.asarray(x, np.float64).reshape(len(x), -1)
+    x = x - x.mean(1, keepdims=True)
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+
+
+def _static_appearance(runs, conf):
+    """The appearance a static point has in most frames (`runs`: its run-0 runs, both directions). A
+    static body does not move, so every frame shows it at its fixed position, unless something passes in
+    front. The patches at that position in up to `static_appearance_samples` frames (evenly spaced over
+    the clip) are compared with each other (NCC); the appearance shared by the most frames (NCC >=
+    `static_agree_ncc`) is the point's. Returns (frames sharing it, the frame most alike to them) when it
+    is shared by at least `static_switch_ratio` x as many frames as the pick's template (the pick's frame
+    shows something passing: a car over a rail), else None (the pick's template is kept)."""
+    crops = {k: c for r in runs for k, c in r.crops.items()}
+    frames = sorted(crops)
+    if len(frames) < 3:
         return None
-    res, ox, oy = m
-    best = float(res.max())
-    ci, cj = int(round(a[1])) - oy, int(round(a[0])) - ox
+    n = int(conf["static_appearance_samples"])
+    if len(frames) > n:
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, n).round().astype(int)]
+    Z = _unit_rows(_static_patches(runs[0], crops, frames))
+    C = Z @ Z.T
+    agree = C >= conf["static_agree_ncc"]
+    own = int((Z @ _unit_rows([runs[0].ref])[0] >= conf["static_agree_ncc"]).sum())
+    score = agree.sum(1) + (C * agree).sum(1) / (len(frames) + 1)  # most frames, then most alike
+    b = int(np.argmax(score))
+    if agree[b].sum() < conf["static_switch_ratio"] * max(own, 1):
+        return None
+    return [frames[i] for i in np.flatnonzero(agree[b])], int(frames[b])
+
+
+def _static_patches(run, crops, frames):
+    """The run's template-sized patches at its fixed position in `frames` (from the crops)."""
+    h = crops[frames[0]].shape[0] // 2
+    c = np.asarray(run.start_pos, float) - np.round(run.start_pos) + h  # the fixed position in crop coordinates
+    return [_patch(crops[f], c, run.r) for f in frames]
+
+
+def _structure(tmpl):
+    """(eigenvalue ratio small / large, unit normal (u, v)) of the template's structure tensor, gradients
+    weighted by a Gaussian of sigma = template radius / 2 (the centre counts most)."""
+    r = tmpl.shape[0] // 2
+    gx = cv2.Sobel(tmpl, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(tmpl, cv2.CV_32F, 0, 1, ksize=3)
+    y, x = np.mgrid[-r: r + 1, -r: r + 1]
+    w = np.exp(-(x * x + y * y) / (2 * (r / 2) ** 2))
+    J = np.array([[float((w * gx * gx).sum()), float((w * gx * gy).sum())],
+                  [float((w * gx * gy).sum()), float((w * gy * gy).sum())]])
+    ev, vec = np.linalg.eigh(J)
+    return (float(ev[0] / ev[1]) if ev[1] > 0 else 1.0), vec[:, 1].astype(float)
+
+
+def _static_check(run, crop, normal, conf):
+    """(position px, NCC) of a static point in one frame's crop, or None (static_check).
+
+    2-D rule: NCC over centres within `static_search_px` of the fixed position; kept at the sub-pixel peak
+    nearest it when that is within `static_max_shift_px`, scores >= `static_min_ncc` and is the best in the
+    window (less `static_margin`): the template matches there better than anywhere nearby, however low
+    the NCC. An edge-like template (`normal`) fails that rule wherever noise moves the peak along the edge,
+    so it is judged along the normal only: NCC at the fixed position moved by -S..S px along the normal,
+    the position along the edge held at the pick's; kept when that peak is within `static_max_shift_px`
+    and scores >= `static_edge_min_ncc` (an edge alone is a weak check: a passer-by may cover most of the
+    template and leave the edge), or >= `static_min_ncc` where the 2-D rule passes too."""
+    h = crop.shape[0] // 2
+    off = np.round(run.start_pos) - h  # crop origin in the image
+    a = np.asarray(run.start_pos, float) - off
+    S = int(conf["static_search_px"])
+    # the 2-D rule; the window: centres within S px of the crop's centre (the fixed position, rounded)
+    res = cv2.matchTemplate(crop[2: 2 * h - 1, 2: 2 * h - 1].astype(np.float32), run.ref, cv2.TM_CCOEFF_NORMED)
+    o = 2  # res[i, j] is the score at centre (o + r + j, o + r + i) of the crop
+    ci, cj = int(round(a[1])) - o - run.r, int(round(a[0])) - o - run.r
     w = max(1, int(math.ceil(conf["static_max_shift_px"])))
     sub = res[max(0, ci - w): ci + w + 1, max(0, cj - w): cj + w + 1]
     i, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
     i, j = i + max(0, ci - w), j + max(0, cj - w)
     score = float(res[i, j])
     dx, dy = _parabolic(res, i, j)
-    p = np.array([ox + j + dx, oy + i + dy])
-    if (score < conf["static_min_ncc"] or score < best - conf["static_margin"]
-            or np.hypot(*(p - a)) > conf["static_max_shift_px"]):
-        run.lost[k] = "static_check"
+    p = np.array([o + run.r + j + dx, o + run.r + i + dy])
+    ok2 = (np.hypot(*(p - a)) <= conf["static_max_shift_px"] and score >= conf["static_min_ncc"]
+           and score >= float(res.max()) - conf["static_margin"])
+    if normal is None:
+        return (p + off, score) if ok2 else None
+    base = np.asarray(run.pick_px, float) - off  # the pick's position along the edge
+    base = base + float((a - base) @ normal) * normal  # ... on the normal through this run's position
+    ts = np.arange(-S, S + 1, dtype=float)
+    ncc = _unit_rows([_patch(crop, base + t * normal, run.r) for t in ts]) @ _unit_rows([run.ref])[0]
+    i = int(np.argmax(ncc))
+    score = float(ncc[i])
+    dt = 0.0
+    if 0 < i < len(ts) - 1:
+        den = ncc[i - 1] - 2 * ncc[i] + ncc[i + 1]
+        dt = 0.5 * (ncc[i - 1] - ncc[i + 1]) / den if den < 0 else 0.0
+    t = ts[i] + dt
+    if abs(t) > conf["static_max_shift_px"] or score < conf["static_min_ncc"]:
         return None
-    run.pos = p
-    run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score)))
-    run.steps += 1
-    return p
+    if score < conf["static_edge_min_ncc"] and not ok2:
+        return None
+    return base + t * normal + off, score
+
+
+def _static_finish(runs, conf):
+    """Verify a static point (`runs`: all its runs, every repeat, both directions) in every frame kept by
+    _static_crop, after tracking (a static body does not move: nothing to predict or search for). Its
+    template is the appearance it has in most frames (_static_appearance, decided on run 0; each repeat
+    takes the mean of its own patches in the frames sharing it). When run 0's template is edge-like
+    (structure-tensor ratio < `static_edge_ratio`: a rail, a kerb, a pole; along it the image does not
+    change, so noise moves an NCC peak anywhere along it), every run is judged along its template's normal
+    only. NCC is invariant to gain and offset: exposure changes and compression noise lower it little. A
+    frame that fails is lost ("static_check": covered by something passing, or the camera moved)."""
+    by_rep = {}
+    for r in runs:
+        by_rep.setdefault(r.run, []).append(r)
+    rep0 = by_rep.get(0, runs)
+    shared = _static_appearance(rep0, conf)
+    if shared is not None:
+        agree, ref_frame = shared
+        for rep in by_rep.values():
+            crops = {k: c for r in rep for k, c in r.crops.items()}
+            have = [f for f in agree if f in crops]
+            if have:
+                ref = np.mean(_static_patches(rep[0], crops, have), axis=0).astype(np.float32)
+                for r in rep:
+                    r.ref, r.ref_frame = ref, ref_frame
+    edge = _structure(rep0[0].ref)[0] < conf["static_edge_ratio"]
+    for run in runs:
+        normal = _structure(run.ref)[1] if edge else None
+        run.edge = edge
+        for k in sorted(run.crops):
+            m = _static_check(run, run.crops[k], normal, conf)
+            if m is None:
+                run.lost[k] = "static_check"
+                continue
+            p, score = m
+            run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score)))
+            run.steps += 1
+        run.crops = {}
 
 
 MOVING_BODIES = ("vehicle", "pedestrian_head", "free")
@@ -795,9 +917,14 @@ STATIC_MODEL_KINDS = ("texture", "blob")  # static points of these kinds are ver
 
 class Track(list):
     """Samples of one point sorted by frame (a list of Sample), with `.lost` = {frame: reason}
-    for every frame of the clip that has no sample (reasons: LOST_REASONS)."""
+    for every frame of the clip that has no sample (reasons: LOST_REASONS), and `.notes`: warnings
+    about how it was tracked (a static point's template taken from another frame than the pick's)."""
 
     lost: dict
+
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.notes = []
 
 
 def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None):
@@ -824,6 +951,10 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                 r.static = (pt.get("body") == "static" and conf["static_model"]
                             and (kinds.get(pt["name"], kind) in STATIC_MODEL_KINDS))
                 r.start_pos = r.pos.copy()
+                r.pick_px = np.asarray(pt["px"], float)
+                if r.static and r.direction > 0:  # the pick's frame too is verified after the pass
+                    r.out.pop(pt["frame"], None)
+                    _static_crop(r, frames[pt["frame"]], pt["frame"], conf)
             if (i == 0 and pt.get("body") == "pedestrian_head" and pt.get("target", "auto") == "auto"
                     and kind in ("texture", "circle") and conf["head_model"]):
                 kind = "head"  # an unmarked head: the head model (not a fixed texture, rarely a clean circle)
@@ -848,11 +979,23 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
         clear_of[pt["name"]] = [q for nm, q in static
                                 if nm != pt["name"] and np.hypot(*(q - own)) >= 2 * conf["min_separation_px"]]
     _track_repeats(frames, runs, conf, clear_of, n_rep, progress)
+    for pt in points:  # static points: verified in every frame from the image kept around them
+        mine = sorted((r for r in runs if r.name == pt["name"] and r.static), key=lambda r: (r.run, -r.direction))
+        if mine:
+            _static_finish(mine, conf)
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
-    return {
-        pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf, len(frames)), kinds[pt["name"]])
-        for pt in points
-    }
+    out = {}
+    for pt in points:
+        mine = [r for r in runs if r.name == pt["name"]]
+        out[pt["name"]] = (_merge(mine, n_rep, conf, len(frames)), kinds[pt["name"]])
+        r0 = next((r for r in mine if r.run == 0 and r.static), None)
+        if r0 is not None and r0.ref_frame is not None:
+            out[pt["name"]][0].notes.append(
+                f"track: {pt['name']} (static): its pick's frame {pt['frame']} shows something else at its position "
+                f"than most frames do (something passing in front when it was picked?); it is verified against its "
+                f"appearance in most frames instead (as in frame {r0.ref_frame}). Pick it in a frame where it is "
+                "clear (track[].frame) to be sure the position is the one meant")
+    return out
 
 
 PARALLEL_MIN_FRAMES = 300  # shorter clips track the repeats in this process (starting a worker costs ~1 s)
@@ -881,8 +1024,9 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
                 others = [q for (nm, q) in placed.get(r.run, []) if nm != r.name] + clear_of[r.name]
-                if r.static:
-                    p = _static_step(r, img, k, conf)
+                if r.static:  # verified after the pass (_static_finish), from the image kept around it
+                    _static_crop(r, img, k, conf)
+                    p = None
                 else:
                     p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf,
                               np.array(others, float).reshape(-1, 2))
@@ -901,8 +1045,10 @@ def _pass_worker(source, runs, conf, clear_of, n_rep):
         _pass(frames, runs, conf, clear_of, n_rep)
     finally:
         frames.close()
-    for r in runs:  # only the results travel back
-        r.last_img, r.snap, r.tmpl, r.ref = None, None, None, None
+    for r in runs:  # only the results travel back (and a static point's template and images: _static_finish)
+        r.last_img, r.snap, r.tmpl = None, None, None
+        if not r.static:
+            r.ref = None
     return runs
 
 

@@ -114,6 +114,27 @@ def test_static_rails_on_dublin_kept():
     assert not res["rail1_5"][0].notes
 
 
+def test_dublin_cyclist_head_followed_through_scale_change():
+    """Dublin (30 fps): the cyclist's head, picked in frame 60 (template radius 5), grows to about twice its
+    size as she rides towards the camera (frames 15-30, entering at the image's lower edge) and passes a dark
+    pole and a dark-coated pedestrian (115-130). The head's LoG scale follows it (head_sigma_step): it is
+    followed in >= 80 % of its visible annotated frames (19 of 24 with the pick's scale throughout; lost as
+    `occluded` in 15-19 and 115-135), every row there within 5 px of the picks (0 identity errors)."""
+    d = bench.load_picks("dublin")
+    p = d["points"]["cyclist_head"]
+    v = open_video(ROOT / d["clip"])
+    (s, kind), = track_points(v.frames, [{"name": "h", "frame": 60, "px": p["picks"]["60"], "body": "pedestrian_head",
+                                          "radius": p["template_radius_px"]}], _conf()).values()
+    rows = {x.frame: (x.u, x.v) for x in s}
+    sc = bench.score_point(p, rows, d["fps"])
+    print(f"Dublin cyclist_head ({kind}): {sc['found']}/{sc['visible']}, RMS {sc['rms_px']:.2f} px (picking noise "
+          f"{sc['picking_noise_px']:.2f}), max {sc['max_px']:.2f}, id errors {sc['identity_errors']}")
+    assert kind == "head"
+    assert sc["coverage"] >= 0.8 and not sc["identity_errors"]
+    assert {15, 115, 120} <= set(rows)  # the large head at the lower edge, and beside the pole
+    assert set(s.lost.values()) <= set(LOST_REASONS)
+
+
 def test_vtest_head_reacquired_after_the_sign():
     """vtest (10 fps): the walking pedestrian's head (body pedestrian_head: the head model) is followed
     while in view (frames 0-21, within 3 px of the picks), goes behind the lamp-post sign (22-27) and is

@@ -299,7 +299,9 @@ class _Run:
     snap: dict | None = None  # state before the current re-acquired segment (undone if it stops dead)
     start_pos: np.ndarray | None = None  # position at the start frame (px)
     tmpl_hist: list = field(default_factory=list)  # head model: templates of the last found frames
-    blob_sigma: float = 0.0  # head model: LoG scale of the head (px), chosen at the pick
+    blob_sigma: float = 0.0  # head model: LoG scale of the head (px), chosen at the pick, then following the head
+    blob_sigma0: float = 0.0  # head model: LoG scale at the pick (px)
+    sigma_next: float = 0.0  # head model: the LoG scale of the last centre found (taken when the frame is kept)
     static: bool = False  # body static (texture/blob target): verified at its fixed position (_static_finish)
     crops: dict = field(default_factory=dict)  # static: frame -> uint8 image around the fixed position
     pick_px: np.ndarray | None = None  # static: the pick (the position along an edge-like target)
@@ -436,7 +438,7 @@ def _init_head(runs, img0, conf):
         return False
     q, st, _, sg = best
     for r in runs:
-        r.blob_sigma, r.sym_ref = sg, st
+        r.blob_sigma, r.blob_sigma0, r.sym_ref = sg, sg, st
         r.pos, r.start_pos = q.copy(), q.copy()
         r.ref = _patch(img0, q, r.r)
         r.tmpl = r.ref.copy()
@@ -561,10 +563,25 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
             return None, "occluded"
         return (q, score, float(min(1.0, rel)), None), None
     if run.kind == "head":  # a turning head has no fixed appearance to re-align to: its centre is the blob's
-        q, st = blob_refine(img, p, run.blob_sigma, max_shift=conf["drift_max_px"])
-        if q is None or st < conf["head_min_strength"] * run.sym_ref:
+        # at the head's scale, which follows the head (walking towards or away from the camera): of the
+        # LoG scales sigma / head_sigma_step, sigma, sigma x head_sigma_step, the strongest scale-normalised
+        # blob (strength x sigma^2), compared with the pick's
+        sg0 = run.blob_sigma
+        best = None
+        steps = (1.0, 1 / conf["head_sigma_step"], conf["head_sigma_step"]) if conf["head_sigma_step"] > 1 else (1.0,)
+        for f in steps:
+            sg = float(np.clip(sg0 * f, conf["head_sigma_range_px"][0], conf["head_sigma_range_px"][1]))
+            q, st = blob_refine(img, p, sg, max_shift=conf["drift_max_px"])
+            # another scale only when clearly stronger (head_sigma_switch): scale noise moves the centre
+            gain = 1.0 if best is None or best[2] != sg0 else conf["head_sigma_switch"]
+            if q is not None and (best is None or st * sg * sg > gain * best[1] * best[2] ** 2):
+                best = (q, st, sg)
+        ref = run.sym_ref * run.blob_sigma0 ** 2
+        if best is None or best[1] * best[2] ** 2 < conf["head_min_strength"] * ref:
             return None, "occluded"
-        return (q, score, float(min(1.0, st / max(run.sym_ref, 1e-9))), None), None
+        q, st, sg = best
+        run.sigma_next = sg
+        return (q, score, float(min(1.0, st * sg * sg / max(ref, 1e-9))), None), None
     if conf["drift_correction"]:
         q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin)
         if q is None or cc < conf["drift_ref_ncc"] or np.hypot(*(q - p)) >= conf["drift_max_px"]:
@@ -711,10 +728,13 @@ def _step(run, img, k, lk_pred, conf, others):
     p, score, anchor, lin = m
     if lin is not None:
         run.lin = lin
+    if run.kind == "head" and run.sigma_next > 0:
+        run.blob_sigma = run.sigma_next
     if wide:
         if lost:
             run.snap = {"pos": run.pos.copy(), "vel": run.vel.copy(), "hist": list(run.hist), "last_img": run.last_img,
-                        "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k}
+                        "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k,
+                        "blob_sigma": run.blob_sigma}
         run.seg += 1
         run.reacquired[run.seg] = float(np.hypot(*(p - pred)))
     run.seg_of[k] = run.seg
@@ -742,6 +762,7 @@ def _step(run, img, k, lk_pred, conf, others):
             run.banned.append(p.copy())
             run.pos, run.vel, run.hist, run.last_img = snap["pos"], snap["vel"], snap["hist"], snap["last_img"]
             run.tmpl, run.lin, run.steps = snap["tmpl"], snap["lin"], snap["steps"]
+            run.blob_sigma = snap["blob_sigma"]
             run.gap = abs(k - int(snap["hist"][-1][0]))
             return None
     return p

@@ -114,6 +114,25 @@ def test_static_rails_on_dublin_kept():
     assert not res["rail1_5"][0].notes
 
 
+def test_static_points_same_in_worker_processes(monkeypatch):
+    """Static points are verified after tracking from the images kept around them; with the repeats in
+    worker processes (track.workers) their rows, spreads, reasons and notes are the same as in one process."""
+    from vidrecon import tracker
+    from vidrecon.calibrate.tacal import read_points
+
+    monkeypatch.setattr(tracker, "PARALLEL_MIN_FRAMES", 0)  # the clip is shorter than those that use workers
+    pts = {p["name"]: p for p in read_points(ROOT / "tests/data/safecross-dublin/tram_tracks.xlsx")}
+    v = open_video(ROOT / "tests/data/safecross-dublin/example.mp4")
+    out = {}
+    for workers in (1, 2):
+        conf = {**_conf(), "workers": workers}
+        res = track_points(v.frames, [{"name": "rail2_17", "frame": 19, "px": pts["rail2_17"]["px"], "body": "static",
+                                       "target": "texture", "radius": 8}], conf)
+        out[workers] = {n: ([(x.frame, x.u, x.v, x.u_std, x.n_runs) for x in s], dict(s.lost), list(s.notes))
+                        for n, (s, _) in res.items()}
+    assert out[1] == out[2] and len(out[1]["rail2_17"][0]) > 80
+
+
 def test_dublin_cyclist_head_followed_through_scale_change():
     """Dublin (30 fps): the cyclist's head, picked in frame 60 (template radius 5), grows to about twice its
     size as she rides towards the camera (frames 15-30, entering at the image's lower edge) and passes a dark

@@ -79,9 +79,11 @@ LOST_REASONS = {
     ),
     "gave_up": ("lost for more than max_lost_frames before: not searched any more", "max_lost_frames (larger)"),
     "static_check": (
-        "a static point's first template does not match at its fixed position better than everywhere within "
-        "static_search_px (covered by something passing, or the camera moved)",
-        "static_min_ncc (lower), static_search_px; or the point is not static (body vehicle or free)",
+        "a static point's template (its appearance in most frames) does not match at its fixed position better "
+        "than everywhere within static_search_px (along the normal only for an edge-like template) (covered by "
+        "something passing, or the camera moved)",
+        "static_min_ncc, static_edge_min_ncc (lower), static_search_px; or the point is not static (body vehicle or "
+        "free)",
     ),
 }
 

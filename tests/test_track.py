@@ -8,7 +8,7 @@ import pytest
 
 from tests.conftest import edit_case
 from vidrecon.config import stage_config
-from vidrecon.subpixel import point_symmetry
+from vidrecon.subpixel import point_symmetry, radial_center
 from vidrecon.rundir import RunDir
 from vidrecon.track import HEADER
 from vidrecon.tracker import track_points
@@ -450,6 +450,42 @@ def test_rendered_cctv_hubs_centre_model(cctv_hubs):
         )
         assert kind == "circle" and rms <= 0.3 and cover >= 0.9
         assert set(auto[n][0].lost.values()) <= {"outside_image"}
+
+
+def test_oblique_hubs_ellipse_model(tmp_path):
+    """A CCTV camera 12 m up, 3.7 m from the near side of the car, looking down on it: both wheels are seen
+    at ~73 degrees from their axle (cos = 0.30: ellipses ~3.3:1, 25 fps, 4 m/s, sigma 2 noise, mp4v). Their
+    gradients do not point at the centre (radial score < circle_min_radial), so they are no circles; `auto`
+    recognises them as ellipses (point-symmetry centre) and tracks their centres within 0.1 px RMS of the
+    true image of the wheel centre in every frame, from picks 0.5 px off. As texture targets they carry
+    the pick error (> 0.4 px RMS), as the held-out render of issue 27 did (0.60 px)."""
+    from samples.generate import CctvSpec, render_cctv
+
+    spec = CctvSpec(frames=20, x_rear0=-2.5, seed=3, codec="mp4v", speed_mps=4.0, camera_pos=(3.5, -3.0, 12.0),
+                    camera_target=(3.5, 0.65, 0.3))
+    render_cctv(spec, tmp_path, progress=False)
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    frames = open_video(tmp_path / "video.mp4", 25.0).frames
+    rng = np.random.default_rng(11)
+    pts = [{"name": n, "frame": 10, "px": (np.array(truth["points"][n]["px"][10]) + rng.normal(0, 0.5, 2)).tolist(),
+            "body": "vehicle", "radius": 7} for n in ("hub_front", "hub_rear")]
+    conf = stage_config("track", {})
+    conf["progress"] = False
+    auto = track_points(frames, pts, conf)
+    tex = track_points(frames, [dict(p, target="texture") for p in pts], conf)
+    for n in ("hub_front", "hub_rear"):
+        px = np.array(truth["points"][n]["px"])
+        _, sc = radial_center(frames[10], px[10], 7, 0.0)
+        errs = {}
+        for model, res in (("auto", auto), ("texture", tex)):
+            s, kind = res[n]
+            e = np.hypot(*(np.array([[x.u, x.v] for x in s]) - px[[x.frame for x in s]]).T)
+            errs[model] = (kind, len(s), float(np.sqrt(np.mean(e ** 2))), float(e.max()))
+        print(f"oblique {n}: radial score {sc:.2f}; {errs}")
+        assert sc < conf["circle_min_radial"]
+        kind, rows, rms, mx = errs["auto"]
+        assert kind == "ellipse" and rows == spec.frames and rms <= 0.1 and mx < 0.25
+        assert errs["texture"][0] == "texture" and errs["texture"][2] > 0.4
 
 
 def test_blob_centre_model():

@@ -215,6 +215,52 @@ def radial_center(img, p, radius: float = 10.0, sigma_px: float = 0.0, iters: in
     return q, score
 
 
+def symmetry_center(img, p, radius: float = 10.0, iters: int = 20, max_shift: float = 3.0):
+    """Centre of point symmetry of the image near p (u, v) px: the q minimising the Gaussian-weighted
+    (sigma `radius` / 2, within `radius`) squared difference between the image and itself turned by 180
+    degrees about q, sum w(d) (I(q + d) - I(q - d))^2, by Gauss-Newton steps (image smoothed by 0.7 px,
+    Sobel gradients, bilinear sampling). Any point-symmetric feature: a wheel hub or rim seen obliquely
+    (an ellipse of any aspect ratio: the radial-symmetry centre needs gradients pointing at the centre,
+    which a 3:1 ellipse's do not), with spokes or a hubcap turning with the wheel (a turn leaves point
+    symmetry unchanged). Returns (q, conditioning) or (None, 0): conditioning = smaller / larger
+    eigenvalue of the normal matrix (near 0: symmetric about every point of a line, as an edge is)."""
+    R = int(math.ceil(radius)) + 1
+    h, w = img.shape[:2]
+    p = np.asarray(p, float)
+    m = R + int(math.ceil(max_shift)) + 3
+    x0, y0 = int(round(p[0])) - m, int(round(p[1])) - m
+    if x0 < 0 or y0 < 0 or x0 + 2 * m + 1 > w or y0 + 2 * m + 1 > h:
+        return None, 0.0
+    sm = cv2.GaussianBlur(np.asarray(img[y0: y0 + 2 * m + 1, x0: x0 + 2 * m + 1], np.float32), (0, 0), 0.7)
+    gx = cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3) / 8
+    gy = cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3) / 8
+    g = np.arange(-R, R + 1, dtype=np.float32)
+    d2 = g[None, :] ** 2 + g[:, None] ** 2
+    wt = (np.exp(-d2 / (2 * (radius / 2) ** 2)) * (d2 <= radius * radius)).ravel()
+    size = (2 * R + 1, 2 * R + 1)
+    q = p - [x0, y0]
+    H = np.eye(2)
+    for _ in range(iters):
+        c = (float(q[0]), float(q[1]))
+        P, Gx, Gy = (cv2.getRectSubPix(a, size, c) for a in (sm, gx, gy))
+        r = (P - P[::-1, ::-1]).ravel()
+        J = np.column_stack([(Gx - Gx[::-1, ::-1]).ravel(), (Gy - Gy[::-1, ::-1]).ravel()])
+        H = J.T @ (J * wt[:, None])
+        try:
+            dq = -np.linalg.solve(H, J.T @ (wt * r))
+        except np.linalg.LinAlgError:
+            return None, 0.0
+        if not np.all(np.isfinite(dq)):
+            return None, 0.0
+        q = q + dq
+        if math.hypot(q[0] + x0 - p[0], q[1] + y0 - p[1]) > max_shift:
+            return None, 0.0
+        if math.hypot(*dq) < 1e-4:
+            break
+    ev = np.linalg.eigvalsh(H)
+    return q + [x0, y0], (float(ev[0] / ev[1]) if ev[1] > 0 else 0.0)
+
+
 def blob_refine(img, p, sigma_px: float = 4.0, iters: int = 8, max_shift: float = 3.0):
     """Centre of a blob (an unmarked head, a dark or bright spot) near p: the extremum of the
     scale-normalised Laplacian of Gaussian at scale `sigma_px` (~ blob radius / sqrt 2), located

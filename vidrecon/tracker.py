@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 
 from vidrecon.errors import VidreconError
-from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine
+from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine, symmetry_center
 
 # why a frame has no row (tracks_lost.csv); with the settings that may help when it happens often
 LOST_REASONS = {
@@ -240,7 +240,9 @@ def locate_saddle(img, p, conf, sigma=None, radius=None):
 def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None):
     """(kind, centre) of the target picked at p: ('quadrant', saddle point) when an X-corner
     target is found near p; else ('circle', radial-symmetry centre) when the feature within the
-    template radius is radially symmetric (a wheel hub or rim, a round marker); else ('texture', p).
+    template radius is radially symmetric (a wheel hub or rim, a round marker); else ('ellipse', point-symmetry
+    centre) when it is strongly point symmetric (`ellipse_min_symmetry`: a hub or rim seen obliquely, whose
+    gradients do not point at its centre); else ('texture', p).
 
     A quadrant target is a strong saddle that is also point-symmetric about it and not a circle (a
     hub under heavy compression can show a weak saddle-like spot, yet its gradients stay radial); real-world
@@ -252,16 +254,25 @@ def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None)
     qc, sc = radial_center(img, p, r, 0.0, max_shift=conf["circle_pick_search_px"])
     circle = (qc is not None and sc >= conf["circle_min_radial"]
               and point_symmetry(img, qc, r) >= conf["circle_min_symmetry"])
+    # a circle seen obliquely (an ellipse, 3:1 and more): its gradients do not point at its centre, but it is
+    # strongly point symmetric about it
+    qe, ce = (None, 0.0) if circle else symmetry_center(img, p, r, max_shift=conf["circle_pick_search_px"])
+    ellipse = (qe is not None and ce >= conf["ellipse_min_condition"]
+               and point_symmetry(img, qe, r) >= conf["ellipse_min_symmetry"])
     q, s = locate_saddle(img, p, conf, sigma, radius)
     if (
         not circle  # an X-corner's gradients run across the radius (share ~0.3): a radial feature is no X-corner
         and q is not None
         and s >= conf["saddle_min_strength"]
         and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]
+        # an X-corner's saddle is its centre of symmetry; a saddle-like spot off it (at an oblique hub's rim) is not
+        and not (ellipse and np.hypot(*(q - qe)) > 1.0)
     ):
         return "quadrant", q
     if circle:
         return "circle", qc
+    if ellipse:
+        return "ellipse", qe
     return "texture", np.asarray(p, float)
 
 
@@ -323,14 +334,14 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
     if vary and run > 0:
         r = max(4, r + (0, -1, 1, -2, 2)[run % 5])
     p = np.asarray(px, float) + rng_offset
-    if target in ("quadrant", "texture", "circle", "blob", "head"):
+    if target in ("quadrant", "texture", "circle", "ellipse", "blob", "head"):
         kind = target
         if kind == "quadrant":
             q, _ = locate_saddle(img0, p, conf, sigma, srad)
             if q is None:  # the perturbed pick fell outside the target: start from the pick itself
                 q, _ = locate_saddle(img0, px, conf, sigma, srad)
             p = q if q is not None else p
-        elif kind in ("circle", "blob"):
+        elif kind in ("circle", "ellipse", "blob"):
             q, _ = _centre_at(kind, img0, p, r, conf, conf["circle_pick_search_px"])
             if q is None:
                 q, _ = _centre_at(kind, img0, np.asarray(px, float), r, conf, conf["circle_pick_search_px"])
@@ -349,7 +360,7 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
             "16-bit image files are read by their bit depth) and that the pick is on it")
     if kind == "quadrant":
         sym = point_symmetry(img0, p, conf["symmetry_radius_px"])
-    elif kind == "circle":
+    elif kind in ("circle", "ellipse"):
         sym = point_symmetry(img0, p, r)
     elif kind == "blob":
         sym = _centre_at(kind, img0, p, r, conf, 1.0)[1]  # blob strength at the pick
@@ -367,9 +378,12 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
 
 
 def _centre_at(kind, img, p, radius, conf, max_shift):
-    """Centre model of a circle (radial symmetry) or blob (LoG extremum) target near p: (q, score) or (None, 0)."""
+    """Centre model of a circle (radial symmetry), ellipse (point symmetry) or blob (LoG extremum) target
+    near p: (q, score) or (None, 0)."""
     if kind == "circle":
         return radial_center(img, p, radius, 0.0, max_shift=max_shift)
+    if kind == "ellipse":
+        return symmetry_center(img, p, radius, max_shift=max_shift)
     return blob_refine(img, p, conf["blob_sigma_px"] or radius / 2.5, max_shift=max_shift)
 
 
@@ -545,11 +559,11 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
         if np.isfinite(lk_pred[0]) and np.hypot(*(q - lk_pred)) > conf["lk_agree_px"]:
             return None, "forward_backward"
         return (q, score, max(0.0, sym), None), None
-    if run.kind in ("circle", "blob"):
+    if run.kind in ("circle", "ellipse", "blob"):
         q, sc = _centre_at(run.kind, img, p, run.r, conf, conf["drift_max_px"])
         if q is None:
             return None, "occluded"
-        if run.kind == "circle":
+        if run.kind in ("circle", "ellipse"):
             sym = point_symmetry(img, q, run.r)
             need = min(conf["circle_min_symmetry"], run.sym_ref - conf["symmetry_drop"])
             if wide:
@@ -557,7 +571,9 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
                     conf["circle_min_symmetry"] + 0.5 * (1 - conf["circle_min_symmetry"]),
                     run.sym_ref - 0.5 * conf["symmetry_drop"],
                 )
-            if sc < conf["circle_min_radial"] or sym < need:
+            # circle: its radial score; ellipse: its centre is fixed (not symmetric along a line, as an edge is)
+            weak = sc < (conf["circle_min_radial"] if run.kind == "circle" else conf["ellipse_min_condition"])
+            if weak or sym < need:
                 return None, "occluded"
             return (q, score, max(0.0, sym), None), None
         rel = sc / max(run.sym_ref, 1e-9)  # blob: LoG strength relative to the pick
@@ -979,7 +995,7 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                     r.out.pop(pt["frame"], None)
                     _static_crop(r, frames[pt["frame"]], pt["frame"], conf)
             if (i == 0 and pt.get("body") == "pedestrian_head" and pt.get("target", "auto") == "auto"
-                    and kind in ("texture", "circle") and conf["head_model"]):
+                    and kind in ("texture", "circle", "ellipse") and conf["head_model"]):
                 kind = "head"  # an unmarked head: the head model (not a fixed texture, rarely a clean circle)
             if kind == "head":
                 for r in rs:

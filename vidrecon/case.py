@@ -127,11 +127,12 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
                   + "; vehicle side at y = -0.85: [0, 1, 0, -0.85]; wheel hub at 0.33 m: [0, 0, 1, 0.33]"},
         "body": {"enum": list(BODIES), "description": "what the point is on: vehicle, pedestrian_head, static (camera "
                                                       "stability), free (a loose part in free flight: gravity check)"},
-        "target": {"enum": ["auto", "quadrant", "circle", "blob", "texture"],
+        "target": {"enum": ["auto", "quadrant", "circle", "ellipse", "blob", "texture"],
                    "description": "target kind: quadrant (black/white crash-test marker, saddle-point centre), circle "
-                                  "(wheel hub or rim, round marker: radial-symmetry centre), blob (unmarked head: "
-                                  "LoG extremum), texture (any patch: NCC + affine ECC), auto (quadrant, circle or "
-                                  "texture, decided from the pick frame; default)"},
+                                  "(wheel hub or rim, round marker: radial-symmetry centre), ellipse (hub or rim seen "
+                                  "obliquely: point-symmetry centre), blob (unmarked head: LoG extremum), texture (any "
+                                  "patch: NCC + affine ECC), auto (quadrant, circle, ellipse or texture, decided from "
+                                  "the pick frame; default)"},
         "template_radius_px": {"type": "integer", "minimum": 3, "maximum": 64,
                                "description": "template half-size (px) for this point; default config.track."
                                               "template_radius_px"},

@@ -133,7 +133,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)",
             "v_std": "px, as u_std",
             "n_runs": "runs averaged in this frame",
-            "target": "target kind tracked: quadrant | circle | blob | texture",
+            "target": "target kind tracked: quadrant | circle | ellipse | blob | head | texture",
             "segment": "index (0, 1, ...) of the run of consecutive frames; a new segment follows lost frames",
         },
         "lost_frames": {

@@ -28,6 +28,8 @@ from vidrecon.camera import Camera
 from vidrecon.curves import DENSE_MAX_SAMPLES, Z95, curve_doc, model_spread, noise_covariance, select
 from vidrecon.errors import VidreconError
 
+CENTRE_MODEL_KINDS = ("circle", "ellipse", "blob")  # tracked target kinds located by a centre model (centre_sigma_px)
+
 
 # --------------------------------------------------------------------------------------------
 # geometry: world tracks and their perturbations
@@ -113,7 +115,7 @@ class Geometry:
         return self._cache["nominal"]
 
     def is_texture(self, name):
-        return self.kinds.get(name, "texture") not in ("quadrant", "circle", "blob")  # those have a centre model
+        return self.kinds.get(name, "texture") not in ("quadrant",) + CENTRE_MODEL_KINDS
 
     @property
     def long(self):
@@ -142,7 +144,7 @@ class Geometry:
         out = []
         if source == "pick":
             sigs = {n: float(self.conf["pick_sigma_px"]) if self.is_texture(n)
-                    else float(self.conf.get("centre_sigma_px", 0.0)) if self.kinds.get(n) in ("circle", "blob")
+                    else float(self.conf.get("centre_sigma_px", 0.0)) if self.kinds.get(n) in CENTRE_MODEL_KINDS
                     else 0.0 for n in names}
             tex = [n for n in names if sigs[n] > 0]
             if tex:

@@ -87,6 +87,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         samples, kinds[t.name] = res[t.name]
         for f, why in sorted(samples.lost.items()):
             lost_rows.append([t.name, f, f"{video.times_s[f]:.6f}", why])
+        for note in getattr(samples, "notes", []):
+            warnings.append(note)
+            print(f"WARNING {note}", file=sys.stderr)
         w = short_track_warning(t.name, t.body, samples, len(video), conf)
         if w and conf["pick_frame_search"] > 0 and t.body != "static":  # a static point has no frame to mislabel
             pick_checks[t.name] = chk = pick_frame_check(
@@ -130,7 +133,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)",
             "v_std": "px, as u_std",
             "n_runs": "runs averaged in this frame",
-            "target": "target kind tracked: quadrant | circle | blob | texture",
+            "target": "target kind tracked: quadrant | circle | ellipse | blob | head | texture",
             "segment": "index (0, 1, ...) of the run of consecutive frames; a new segment follows lost frames",
         },
         "lost_frames": {

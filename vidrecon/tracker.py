@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 
 from vidrecon.errors import VidreconError
-from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine
+from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine, symmetry_center
 
 # why a frame has no row (tracks_lost.csv); with the settings that may help when it happens often
 LOST_REASONS = {
@@ -79,9 +79,11 @@ LOST_REASONS = {
     ),
     "gave_up": ("lost for more than max_lost_frames before: not searched any more", "max_lost_frames (larger)"),
     "static_check": (
-        "a static point's first template does not match at its fixed position better than everywhere within "
-        "static_search_px (covered by something passing, or the camera moved)",
-        "static_min_ncc (lower), static_search_px; or the point is not static (body vehicle or free)",
+        "a static point's template (its appearance in most frames) does not match at its fixed position better "
+        "than everywhere within static_search_px (along the normal only for an edge-like template) (covered by "
+        "something passing, or the camera moved)",
+        "static_min_ncc, static_edge_min_ncc (lower), static_search_px; or the point is not static (body vehicle or "
+        "free)",
     ),
 }
 
@@ -238,7 +240,9 @@ def locate_saddle(img, p, conf, sigma=None, radius=None):
 def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None):
     """(kind, centre) of the target picked at p: ('quadrant', saddle point) when an X-corner
     target is found near p; else ('circle', radial-symmetry centre) when the feature within the
-    template radius is radially symmetric (a wheel hub or rim, a round marker); else ('texture', p).
+    template radius is radially symmetric (a wheel hub or rim, a round marker); else ('ellipse', point-symmetry
+    centre) when it is strongly point symmetric (`ellipse_min_symmetry`: a hub or rim seen obliquely, whose
+    gradients do not point at its centre); else ('texture', p).
 
     A quadrant target is a strong saddle that is also point-symmetric about it and not a circle (a
     hub under heavy compression can show a weak saddle-like spot, yet its gradients stay radial); real-world
@@ -250,16 +254,25 @@ def classify_target(img, p, conf, sigma=None, radius=None, template_radius=None)
     qc, sc = radial_center(img, p, r, 0.0, max_shift=conf["circle_pick_search_px"])
     circle = (qc is not None and sc >= conf["circle_min_radial"]
               and point_symmetry(img, qc, r) >= conf["circle_min_symmetry"])
+    # a circle seen obliquely (an ellipse, 3:1 and more): its gradients do not point at its centre, but it is
+    # strongly point symmetric about it
+    qe, ce = (None, 0.0) if circle else symmetry_center(img, p, r, max_shift=conf["circle_pick_search_px"])
+    ellipse = (qe is not None and ce >= conf["ellipse_min_condition"]
+               and point_symmetry(img, qe, r) >= conf["ellipse_min_symmetry"])
     q, s = locate_saddle(img, p, conf, sigma, radius)
     if (
         not circle  # an X-corner's gradients run across the radius (share ~0.3): a radial feature is no X-corner
         and q is not None
         and s >= conf["saddle_min_strength"]
         and point_symmetry(img, q, conf["symmetry_radius_px"]) >= conf["classify_min_symmetry"]
+        # an X-corner's saddle is its centre of symmetry; a saddle-like spot off it (at an oblique hub's rim) is not
+        and not (ellipse and np.hypot(*(q - qe)) > 1.0)
     ):
         return "quadrant", q
     if circle:
         return "circle", qc
+    if ellipse:
+        return "ellipse", qe
     return "texture", np.asarray(p, float)
 
 
@@ -299,8 +312,14 @@ class _Run:
     snap: dict | None = None  # state before the current re-acquired segment (undone if it stops dead)
     start_pos: np.ndarray | None = None  # position at the start frame (px)
     tmpl_hist: list = field(default_factory=list)  # head model: templates of the last found frames
-    blob_sigma: float = 0.0  # head model: LoG scale of the head (px), chosen at the pick
-    static: bool = False  # body static (texture/blob target): verified at its fixed position (_static_step)
+    blob_sigma: float = 0.0  # head model: LoG scale of the head (px), chosen at the pick, then following the head
+    blob_sigma0: float = 0.0  # head model: LoG scale at the pick (px)
+    sigma_next: float = 0.0  # head model: the LoG scale of the last centre found (taken when the frame is kept)
+    static: bool = False  # body static (texture/blob target): verified at its fixed position (_static_finish)
+    crops: dict = field(default_factory=dict)  # static: frame -> uint8 image around the fixed position
+    pick_px: np.ndarray | None = None  # static: the pick (the position along an edge-like target)
+    ref_frame: int | None = None  # static: frame the template was taken from, when not the pick's
+    edge: bool = False  # static: the template is edge-like (judged along its normal only)
 
 
 def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_offset, vary):
@@ -315,14 +334,14 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
     if vary and run > 0:
         r = max(4, r + (0, -1, 1, -2, 2)[run % 5])
     p = np.asarray(px, float) + rng_offset
-    if target in ("quadrant", "texture", "circle", "blob", "head"):
+    if target in ("quadrant", "texture", "circle", "ellipse", "blob", "head"):
         kind = target
         if kind == "quadrant":
             q, _ = locate_saddle(img0, p, conf, sigma, srad)
             if q is None:  # the perturbed pick fell outside the target: start from the pick itself
                 q, _ = locate_saddle(img0, px, conf, sigma, srad)
             p = q if q is not None else p
-        elif kind in ("circle", "blob"):
+        elif kind in ("circle", "ellipse", "blob"):
             q, _ = _centre_at(kind, img0, p, r, conf, conf["circle_pick_search_px"])
             if q is None:
                 q, _ = _centre_at(kind, img0, np.asarray(px, float), r, conf, conf["circle_pick_search_px"])
@@ -341,7 +360,7 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
             "16-bit image files are read by their bit depth) and that the pick is on it")
     if kind == "quadrant":
         sym = point_symmetry(img0, p, conf["symmetry_radius_px"])
-    elif kind == "circle":
+    elif kind in ("circle", "ellipse"):
         sym = point_symmetry(img0, p, r)
     elif kind == "blob":
         sym = _centre_at(kind, img0, p, r, conf, 1.0)[1]  # blob strength at the pick
@@ -359,9 +378,12 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
 
 
 def _centre_at(kind, img, p, radius, conf, max_shift):
-    """Centre model of a circle (radial symmetry) or blob (LoG extremum) target near p: (q, score) or (None, 0)."""
+    """Centre model of a circle (radial symmetry), ellipse (point symmetry) or blob (LoG extremum) target
+    near p: (q, score) or (None, 0)."""
     if kind == "circle":
         return radial_center(img, p, radius, 0.0, max_shift=max_shift)
+    if kind == "ellipse":
+        return symmetry_center(img, p, radius, max_shift=max_shift)
     return blob_refine(img, p, conf["blob_sigma_px"] or radius / 2.5, max_shift=max_shift)
 
 
@@ -432,7 +454,7 @@ def _init_head(runs, img0, conf):
         return False
     q, st, _, sg = best
     for r in runs:
-        r.blob_sigma, r.sym_ref = sg, st
+        r.blob_sigma, r.blob_sigma0, r.sym_ref = sg, sg, st
         r.pos, r.start_pos = q.copy(), q.copy()
         r.ref = _patch(img0, q, r.r)
         r.tmpl = r.ref.copy()
@@ -537,11 +559,11 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
         if np.isfinite(lk_pred[0]) and np.hypot(*(q - lk_pred)) > conf["lk_agree_px"]:
             return None, "forward_backward"
         return (q, score, max(0.0, sym), None), None
-    if run.kind in ("circle", "blob"):
+    if run.kind in ("circle", "ellipse", "blob"):
         q, sc = _centre_at(run.kind, img, p, run.r, conf, conf["drift_max_px"])
         if q is None:
             return None, "occluded"
-        if run.kind == "circle":
+        if run.kind in ("circle", "ellipse"):
             sym = point_symmetry(img, q, run.r)
             need = min(conf["circle_min_symmetry"], run.sym_ref - conf["symmetry_drop"])
             if wide:
@@ -549,7 +571,9 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
                     conf["circle_min_symmetry"] + 0.5 * (1 - conf["circle_min_symmetry"]),
                     run.sym_ref - 0.5 * conf["symmetry_drop"],
                 )
-            if sc < conf["circle_min_radial"] or sym < need:
+            # circle: its radial score; ellipse: its centre is fixed (not symmetric along a line, as an edge is)
+            weak = sc < (conf["circle_min_radial"] if run.kind == "circle" else conf["ellipse_min_condition"])
+            if weak or sym < need:
                 return None, "occluded"
             return (q, score, max(0.0, sym), None), None
         rel = sc / max(run.sym_ref, 1e-9)  # blob: LoG strength relative to the pick
@@ -557,10 +581,25 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
             return None, "occluded"
         return (q, score, float(min(1.0, rel)), None), None
     if run.kind == "head":  # a turning head has no fixed appearance to re-align to: its centre is the blob's
-        q, st = blob_refine(img, p, run.blob_sigma, max_shift=conf["drift_max_px"])
-        if q is None or st < conf["head_min_strength"] * run.sym_ref:
+        # at the head's scale, which follows the head (walking towards or away from the camera): of the
+        # LoG scales sigma / head_sigma_step, sigma, sigma x head_sigma_step, the strongest scale-normalised
+        # blob (strength x sigma^2), compared with the pick's
+        sg0 = run.blob_sigma
+        best = None
+        steps = (1.0, 1 / conf["head_sigma_step"], conf["head_sigma_step"]) if conf["head_sigma_step"] > 1 else (1.0,)
+        for f in steps:
+            sg = float(np.clip(sg0 * f, conf["head_sigma_range_px"][0], conf["head_sigma_range_px"][1]))
+            q, st = blob_refine(img, p, sg, max_shift=conf["drift_max_px"])
+            # another scale only when clearly stronger (head_sigma_switch): scale noise moves the centre
+            gain = 1.0 if best is None or best[2] != sg0 else conf["head_sigma_switch"]
+            if q is not None and (best is None or st * sg * sg > gain * best[1] * best[2] ** 2):
+                best = (q, st, sg)
+        ref = run.sym_ref * run.blob_sigma0 ** 2
+        if best is None or best[1] * best[2] ** 2 < conf["head_min_strength"] * ref:
             return None, "occluded"
-        return (q, score, float(min(1.0, st / max(run.sym_ref, 1e-9))), None), None
+        q, st, sg = best
+        run.sigma_next = sg
+        return (q, score, float(min(1.0, st * sg * sg / max(ref, 1e-9))), None), None
     if conf["drift_correction"]:
         q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin)
         if q is None or cc < conf["drift_ref_ncc"] or np.hypot(*(q - p)) >= conf["drift_max_px"]:
@@ -707,10 +746,13 @@ def _step(run, img, k, lk_pred, conf, others):
     p, score, anchor, lin = m
     if lin is not None:
         run.lin = lin
+    if run.kind == "head" and run.sigma_next > 0:
+        run.blob_sigma = run.sigma_next
     if wide:
         if lost:
             run.snap = {"pos": run.pos.copy(), "vel": run.vel.copy(), "hist": list(run.hist), "last_img": run.last_img,
-                        "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k}
+                        "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k,
+                        "blob_sigma": run.blob_sigma}
         run.seg += 1
         run.reacquired[run.seg] = float(np.hypot(*(p - pred)))
     run.seg_of[k] = run.seg
@@ -738,6 +780,7 @@ def _step(run, img, k, lk_pred, conf, others):
             run.banned.append(p.copy())
             run.pos, run.vel, run.hist, run.last_img = snap["pos"], snap["vel"], snap["hist"], snap["last_img"]
             run.tmpl, run.lin, run.steps = snap["tmpl"], snap["lin"], snap["steps"]
+            run.blob_sigma = snap["blob_sigma"]
             run.gap = abs(k - int(snap["hist"][-1][0]))
             return None
     return p
@@ -755,37 +798,155 @@ def _stopped_dead(run, snap, k, conf):
     return pred >= conf["stop_min_px"] and moved < conf["stop_ratio"] * pred
 
 
-def _static_step(run, img, k, conf):
-    """Verify a static point in frame k at its fixed position `run.start_pos` (a static body does not
-    move: nothing to predict or search for). NCC of the first template over centres within
-    `static_search_px` (NCC is invariant to gain and offset: exposure changes and compression noise
-    lower it little); the point is kept, at the sub-pixel peak nearest its position, when that peak is
-    within `static_max_shift_px`, scores >= `static_min_ncc` and is the best match in the window (less
-    `static_margin`): the template matches there better than anywhere nearby, however low the NCC.
-    Otherwise the frame is lost ("static_check"; "outside_image" when the window does not fit)."""
-    a = run.start_pos
-    m = _ncc_map(img, run.ref, a, int(conf["static_search_px"]))
-    if m is None:
+def _static_crop(run, img, k, conf):
+    """Keep the image around a static point's fixed position in frame k (uint8, `static_search_px` + the
+    template radius + 2 px around it), for _static_finish; None (outside_image) when it does not fit."""
+    h = run.r + int(conf["static_search_px"]) + 2
+    cx, cy = int(round(run.start_pos[0])), int(round(run.start_pos[1]))
+    H, W = img.shape
+    if cx - h < 0 or cy - h < 0 or cx + h + 1 > W or cy + h + 1 > H:
         run.lost[k] = "outside_image"
+        return
+    run.crops[k] = np.ascontiguousarray(img[cy - h: cy + h + 1, cx - h: cx + h + 1])
+
+
+def _unit_rows(x):
+    x = np.asarray(x, np.float64).reshape(len(x), -1)
+    x = x - x.mean(1, keepdims=True)
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+
+
+def _static_appearance(runs, conf):
+    """The appearance a static point has in most frames (`runs`: its run-0 runs, both directions). A
+    static body does not move, so every frame shows it at its fixed position, unless something passes in
+    front. The patches at that position in up to `static_appearance_samples` frames (evenly spaced over
+    the clip) are compared with each other (NCC); the appearance shared by the most frames (NCC >=
+    `static_agree_ncc`) is the point's. Returns (frames sharing it, the frame most alike to them) when it
+    is shared by at least `static_switch_ratio` x as many frames as the pick's template (the pick's frame
+    shows something passing: a car over a rail), else None (the pick's template is kept)."""
+    crops = {k: c for r in runs for k, c in r.crops.items()}
+    frames = sorted(crops)
+    if len(frames) < 3:
         return None
-    res, ox, oy = m
-    best = float(res.max())
-    ci, cj = int(round(a[1])) - oy, int(round(a[0])) - ox
+    n = int(conf["static_appearance_samples"])
+    if len(frames) > n:
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, n).round().astype(int)]
+    Z = _unit_rows(_static_patches(runs[0], crops, frames))
+    C = Z @ Z.T
+    agree = C >= conf["static_agree_ncc"]
+    own = int((Z @ _unit_rows([runs[0].ref])[0] >= conf["static_agree_ncc"]).sum())
+    score = agree.sum(1) + (C * agree).sum(1) / (len(frames) + 1)  # most frames, then most alike
+    b = int(np.argmax(score))
+    if agree[b].sum() < conf["static_switch_ratio"] * max(own, 1):
+        return None
+    return [frames[i] for i in np.flatnonzero(agree[b])], int(frames[b])
+
+
+def _static_patches(run, crops, frames):
+    """The run's template-sized patches at its fixed position in `frames` (from the crops)."""
+    h = crops[frames[0]].shape[0] // 2
+    c = np.asarray(run.start_pos, float) - np.round(run.start_pos) + h  # the fixed position in crop coordinates
+    return [_patch(crops[f], c, run.r) for f in frames]
+
+
+def _structure(tmpl):
+    """(eigenvalue ratio small / large, unit normal (u, v)) of the template's structure tensor, gradients
+    weighted by a Gaussian of sigma = template radius / 2 (the centre counts most)."""
+    r = tmpl.shape[0] // 2
+    gx = cv2.Sobel(tmpl, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(tmpl, cv2.CV_32F, 0, 1, ksize=3)
+    y, x = np.mgrid[-r: r + 1, -r: r + 1]
+    w = np.exp(-(x * x + y * y) / (2 * (r / 2) ** 2))
+    J = np.array([[float((w * gx * gx).sum()), float((w * gx * gy).sum())],
+                  [float((w * gx * gy).sum()), float((w * gy * gy).sum())]])
+    ev, vec = np.linalg.eigh(J)
+    return (float(ev[0] / ev[1]) if ev[1] > 0 else 1.0), vec[:, 1].astype(float)
+
+
+def _static_check(run, crop, normal, conf):
+    """(position px, NCC) of a static point in one frame's crop, or None (static_check).
+
+    2-D rule: NCC over centres within `static_search_px` of the fixed position; kept at the sub-pixel peak
+    nearest it when that is within `static_max_shift_px`, scores >= `static_min_ncc` and is the best in the
+    window (less `static_margin`): the template matches there better than anywhere nearby, however low
+    the NCC. An edge-like template (`normal`) fails that rule wherever noise moves the peak along the edge,
+    so it is judged along the normal only: NCC at the fixed position moved by -S..S px along the normal,
+    the position along the edge held at the pick's; kept when that peak is within `static_max_shift_px`
+    and scores >= `static_edge_min_ncc` (an edge alone is a weak check: a passer-by may cover most of the
+    template and leave the edge), or >= `static_min_ncc` where the 2-D rule passes too."""
+    h = crop.shape[0] // 2
+    off = np.round(run.start_pos) - h  # crop origin in the image
+    a = np.asarray(run.start_pos, float) - off
+    S = int(conf["static_search_px"])
+    # the 2-D rule; the window: centres within S px of the crop's centre (the fixed position, rounded)
+    res = cv2.matchTemplate(crop[2: 2 * h - 1, 2: 2 * h - 1].astype(np.float32), run.ref, cv2.TM_CCOEFF_NORMED)
+    o = 2  # res[i, j] is the score at centre (o + r + j, o + r + i) of the crop
+    ci, cj = int(round(a[1])) - o - run.r, int(round(a[0])) - o - run.r
     w = max(1, int(math.ceil(conf["static_max_shift_px"])))
     sub = res[max(0, ci - w): ci + w + 1, max(0, cj - w): cj + w + 1]
     i, j = np.unravel_index(int(np.argmax(sub)), sub.shape)
     i, j = i + max(0, ci - w), j + max(0, cj - w)
     score = float(res[i, j])
     dx, dy = _parabolic(res, i, j)
-    p = np.array([ox + j + dx, oy + i + dy])
-    if (score < conf["static_min_ncc"] or score < best - conf["static_margin"]
-            or np.hypot(*(p - a)) > conf["static_max_shift_px"]):
-        run.lost[k] = "static_check"
+    p = np.array([o + run.r + j + dx, o + run.r + i + dy])
+    ok2 = (np.hypot(*(p - a)) <= conf["static_max_shift_px"] and score >= conf["static_min_ncc"]
+           and score >= float(res.max()) - conf["static_margin"])
+    if normal is None:
+        return (p + off, score) if ok2 else None
+    base = np.asarray(run.pick_px, float) - off  # the pick's position along the edge
+    base = base + float((a - base) @ normal) * normal  # ... on the normal through this run's position
+    ts = np.arange(-S, S + 1, dtype=float)
+    ncc = _unit_rows([_patch(crop, base + t * normal, run.r) for t in ts]) @ _unit_rows([run.ref])[0]
+    i = int(np.argmax(ncc))
+    score = float(ncc[i])
+    dt = 0.0
+    if 0 < i < len(ts) - 1:
+        den = ncc[i - 1] - 2 * ncc[i] + ncc[i + 1]
+        dt = 0.5 * (ncc[i - 1] - ncc[i + 1]) / den if den < 0 else 0.0
+    t = ts[i] + dt
+    if abs(t) > conf["static_max_shift_px"] or score < conf["static_min_ncc"]:
         return None
-    run.pos = p
-    run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score)))
-    run.steps += 1
-    return p
+    if score < conf["static_edge_min_ncc"] and not ok2:
+        return None
+    return base + t * normal + off, score
+
+
+def _static_finish(runs, conf):
+    """Verify a static point (`runs`: all its runs, every repeat, both directions) in every frame kept by
+    _static_crop, after tracking (a static body does not move: nothing to predict or search for). Its
+    template is the appearance it has in most frames (_static_appearance, decided on run 0; each repeat
+    takes the mean of its own patches in the frames sharing it). When run 0's template is edge-like
+    (structure-tensor ratio < `static_edge_ratio`: a rail, a kerb, a pole; along it the image does not
+    change, so noise moves an NCC peak anywhere along it), every run is judged along its template's normal
+    only. NCC is invariant to gain and offset: exposure changes and compression noise lower it little. A
+    frame that fails is lost ("static_check": covered by something passing, or the camera moved)."""
+    by_rep = {}
+    for r in runs:
+        by_rep.setdefault(r.run, []).append(r)
+    rep0 = by_rep.get(0, runs)
+    shared = _static_appearance(rep0, conf)
+    if shared is not None:
+        agree, ref_frame = shared
+        for rep in by_rep.values():
+            crops = {k: c for r in rep for k, c in r.crops.items()}
+            have = [f for f in agree if f in crops]
+            if have:
+                ref = np.mean(_static_patches(rep[0], crops, have), axis=0).astype(np.float32)
+                for r in rep:
+                    r.ref, r.ref_frame = ref, ref_frame
+    edge = _structure(rep0[0].ref)[0] < conf["static_edge_ratio"]
+    for run in runs:
+        normal = _structure(run.ref)[1] if edge else None
+        run.edge = edge
+        for k in sorted(run.crops):
+            m = _static_check(run, run.crops[k], normal, conf)
+            if m is None:
+                run.lost[k] = "static_check"
+                continue
+            p, score = m
+            run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score)))
+            run.steps += 1
+        run.crops = {}
 
 
 MOVING_BODIES = ("vehicle", "pedestrian_head", "free")
@@ -795,9 +956,14 @@ STATIC_MODEL_KINDS = ("texture", "blob")  # static points of these kinds are ver
 
 class Track(list):
     """Samples of one point sorted by frame (a list of Sample), with `.lost` = {frame: reason}
-    for every frame of the clip that has no sample (reasons: LOST_REASONS)."""
+    for every frame of the clip that has no sample (reasons: LOST_REASONS), and `.notes`: warnings
+    about how it was tracked (a static point's template taken from another frame than the pick's)."""
 
     lost: dict
+
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.notes = []
 
 
 def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None):
@@ -824,8 +990,12 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                 r.static = (pt.get("body") == "static" and conf["static_model"]
                             and (kinds.get(pt["name"], kind) in STATIC_MODEL_KINDS))
                 r.start_pos = r.pos.copy()
+                r.pick_px = np.asarray(pt["px"], float)
+                if r.static and r.direction > 0:  # the pick's frame too is verified after the pass
+                    r.out.pop(pt["frame"], None)
+                    _static_crop(r, frames[pt["frame"]], pt["frame"], conf)
             if (i == 0 and pt.get("body") == "pedestrian_head" and pt.get("target", "auto") == "auto"
-                    and kind in ("texture", "circle") and conf["head_model"]):
+                    and kind in ("texture", "circle", "ellipse") and conf["head_model"]):
                 kind = "head"  # an unmarked head: the head model (not a fixed texture, rarely a clean circle)
             if kind == "head":
                 for r in rs:
@@ -848,11 +1018,23 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
         clear_of[pt["name"]] = [q for nm, q in static
                                 if nm != pt["name"] and np.hypot(*(q - own)) >= 2 * conf["min_separation_px"]]
     _track_repeats(frames, runs, conf, clear_of, n_rep, progress)
+    for pt in points:  # static points: verified in every frame from the image kept around them
+        mine = sorted((r for r in runs if r.name == pt["name"] and r.static), key=lambda r: (r.run, -r.direction))
+        if mine:
+            _static_finish(mine, conf)
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
-    return {
-        pt["name"]: (_merge([r for r in runs if r.name == pt["name"]], n_rep, conf, len(frames)), kinds[pt["name"]])
-        for pt in points
-    }
+    out = {}
+    for pt in points:
+        mine = [r for r in runs if r.name == pt["name"]]
+        out[pt["name"]] = (_merge(mine, n_rep, conf, len(frames)), kinds[pt["name"]])
+        r0 = next((r for r in mine if r.run == 0 and r.static), None)
+        if r0 is not None and r0.ref_frame is not None:
+            out[pt["name"]][0].notes.append(
+                f"track: {pt['name']} (static): its pick's frame {pt['frame']} shows something else at its position "
+                f"than most frames do (something passing in front when it was picked?); it is verified against its "
+                f"appearance in most frames instead (as in frame {r0.ref_frame}). Pick it in a frame where it is "
+                "clear (track[].frame) to be sure the position is the one meant")
+    return out
 
 
 PARALLEL_MIN_FRAMES = 300  # shorter clips track the repeats in this process (starting a worker costs ~1 s)
@@ -881,8 +1063,9 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
                 others = [q for (nm, q) in placed.get(r.run, []) if nm != r.name] + clear_of[r.name]
-                if r.static:
-                    p = _static_step(r, img, k, conf)
+                if r.static:  # verified after the pass (_static_finish), from the image kept around it
+                    _static_crop(r, img, k, conf)
+                    p = None
                 else:
                     p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf,
                               np.array(others, float).reshape(-1, 2))
@@ -901,8 +1084,10 @@ def _pass_worker(source, runs, conf, clear_of, n_rep):
         _pass(frames, runs, conf, clear_of, n_rep)
     finally:
         frames.close()
-    for r in runs:  # only the results travel back
-        r.last_img, r.snap, r.tmpl, r.ref = None, None, None, None
+    for r in runs:  # only the results travel back (and a static point's template and images: _static_finish)
+        r.last_img, r.snap, r.tmpl = None, None, None
+        if not r.static:
+            r.ref = None
     return runs
 
 

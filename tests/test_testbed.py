@@ -122,10 +122,6 @@ def test_wrong_fps_case_declares_a_nominal_focal_length(tmp_path):
     assert cal["method"] == "scale_bar" and cal["notes"]["focal_nominal"] is True
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known regression after the issue-22 merges (tracker tries 3-6 steps after a jump): on this seed the front "
-    "hub is followed across the drop, leaves the image at frame 27 and a row at frame 30 lands on the rear hub "
-    "(u 593.8 px, 74 px behind where it left): the speed is +3.3 %, outside the 1 % limit (interval covers)"))
 def test_drops2_through_diagnose(tmp_path):
     """A CCTV render with two consecutive frames dropped (seed 0), through calibrate, track and
     diagnose as main handles it today: frame_timing is named, nothing else, and the final speed is

@@ -534,3 +534,48 @@ def test_wide_search_on_a_flat_frame_is_bounded():
     assert len(found) == MAX_NCC_CANDIDATES and all(score == 1.0 for _, score in found)
     xy = np.array([p for p, _ in found])  # ties kept in raster order: the first row of the window
     assert np.all(xy[:, 1] == xy[0, 1]) and np.array_equal(np.diff(xy[:, 0]), np.ones(len(xy) - 1))
+
+
+def _two_hubs_clip(missing, seed=0, step_px=20.0, spacing_steps=4.86, n=30, drop_after=8, width=640):
+    """A vehicle's two identical hubs (dark discs, `spacing_steps` steps apart, the front one ahead)
+    moving at `step_px` per source frame under sigma = 2 noise, with a run of `missing` source frames
+    dropped after recorded frame `drop_after` (hidden: the clip has one frame per recorded source frame).
+    Returns (frames, true front-hub positions per recorded frame)."""
+    import cv2
+
+    S, h = 4, 120
+    rng = np.random.default_rng(seed)
+    src = list(range(drop_after + 1)) + list(range(drop_after + 1 + missing, n + missing))
+    gx, gy = (np.arange(width * S) + 0.5) / S - 0.5, (np.arange(h * S) + 0.5) / S - 0.5
+    X, Y = np.meshgrid(gx, gy)
+    front = np.array([[130.3 + step_px * s, 60.4] for s in src])
+    frames = []
+    for c in front:
+        fine = np.full(X.shape, 150.0, np.float32)
+        for cx in (c[0], c[0] - spacing_steps * step_px):
+            r2 = (X - cx) ** 2 + (Y - c[1]) ** 2
+            fine[r2 < 7.0 ** 2] = 215.0  # light rim
+            fine[r2 < 4.5 ** 2] = 40.0  # dark hub
+        img = cv2.resize(fine, (width, h), interpolation=cv2.INTER_AREA) + rng.normal(0, 2, (h, width))
+        frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    return frames, front
+
+
+@pytest.mark.parametrize("missing, drop_after", [(2, 15), (3, 14), (4, 8), (5, 8)])
+def test_fast_hub_followed_across_dropped_frames_not_onto_its_twin(missing, drop_after):
+    """CCTV hides dropped frames: after a run of `missing` drops the front hub jumps missing + 1 steps
+    in one frame interval, and its twin (the rear hub, 4.86 steps behind) then stands 0.1-1.1 steps
+    from where one step or no step would put the front one. The tracker follows the front hub across
+    the drop (every row within 0.5 px of it), and once the front hub has left the image (a few frames
+    after the drop: the motion model's history holds the jump) no row lands on the rear hub passing
+    where it left (a row there would be ~97 px off the front hub's truth)."""
+    frames, front = _two_hubs_clip(missing, drop_after=drop_after)
+    conf = stage_config("track", {})
+    s, _ = track_points(frames, [{"name": "hub", "frame": 2, "px": (front[2] + [0.3, -0.2]).tolist(),
+                                  "body": "vehicle"}], conf, repeats=1)["hub"]
+    fr = np.array([x.frame for x in s])
+    err = np.hypot(*(np.array([[x.u, x.v] for x in s]) - front[fr]).T)
+    inside = np.flatnonzero(front[:, 0] < len(frames[0][0]) - 12)
+    print(f"missing {missing}: rows {fr.tolist()}, max error {err.max():.2f} px; lost {s.lost}")
+    assert err.max() < 0.5, dict(zip(fr.tolist(), np.round(err, 1).tolist()))
+    assert set(range(2, inside[-1] + 1)) <= set(fr.tolist())  # followed across the drop to the image's edge

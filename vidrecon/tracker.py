@@ -292,7 +292,10 @@ class _Run:
     out: dict = field(default_factory=dict)  # frame -> (u, v, quality)
     # declared moving (body vehicle, pedestrian_head, free): a dead stop after re-acquisition is cut
     moving: bool = False
-    hist: list = field(default_factory=list)  # (frame, u, v) of found frames, in tracking order (motion model)
+    hist: list = field(default_factory=list)  # (abscissa, u, v) of found frames, in tracking order (motion model)
+    # frame intervals counted beyond the frames by timing jumps (a dropped frame: the point moved `mult` steps in
+    # one frame, mult - 1 more; a repeated one: one less): the motion model's abscissa is _abscissa(run, frame)
+    step_shift: float = 0.0
     lost: dict = field(default_factory=dict)  # frame -> reason the point has no position there
     last_img: object = None  # image of the last found frame (static look-alike check)
     banned: list = field(default_factory=list)  # positions found to hold a static look-alike (px)
@@ -639,12 +642,37 @@ def _model_axis_sigma(hist, k, conf, head=False):
     return np.sqrt(var)
 
 
+def _abscissa(run, k):
+    """The motion model's abscissa (steps) of frame k: k, shifted by the frame intervals that timing jumps
+    (dropped/repeated frames, TIMING_MULTIPLES) added since the start, in the run's direction."""
+    return k + run.direction * run.step_shift
+
+
 def _inside(img, p, r):
     h, w = img.shape
     return r <= p[0] <= w - 1 - r and r <= p[1] <= h - 1 - r
 
 
 TIMING_MULTIPLES = (2.0, 0.0, 3.0, 4.0, 5.0, 6.0)  # steps per frame tried when a fast point is not found
+
+
+def _timing_step(run, img, conf, others):
+    """The point found at a step multiple of a dropped or repeated frame (TIMING_MULTIPLES: "it moved twice as
+    far", "it did not move", runs of 2-5 dropped frames): (measurement, multiple, px from that multiple's
+    prediction) of the match nearest its own prediction (a look-alike off a whole multiple loses to the point
+    itself), or None when no multiple finds it."""
+    best = None
+    for mult in TIMING_MULTIPLES:
+        pred = run.pos + run.vel * mult
+        m, _ = _measure(run, img, pred, conf["search_px"], False, np.full(2, np.nan), conf, (others, None))
+        if m is None:
+            continue
+        off = float(np.hypot(*(m[0] - pred)))
+        if best is None or off < best[2]:
+            best = (m, mult, off)
+        if off < 0.5 * conf["timing_check_px"]:
+            break
+    return best
 
 
 def _step(run, img, k, lk_pred, conf, others):
@@ -670,9 +698,9 @@ def _step(run, img, k, lk_pred, conf, others):
     if m is None:
         sigma = None
         if lost and len(run.hist) >= 2:
-            pred, sigma = _model(run.hist, k, conf)
+            pred, sigma = _model(run.hist, _abscissa(run, k), conf)
             if run.kind == "head":  # per image axis, and a walker changes speed by a fraction of it per frame
-                sigma = _model_axis_sigma(run.hist, k, conf, head=True)
+                sigma = _model_axis_sigma(run.hist, _abscissa(run, k), conf, head=True)
         search = (
             conf["search_velocity_px"]
             + float(np.abs(run.vel).max()) * (0.5 + run.gap)
@@ -682,18 +710,21 @@ def _step(run, img, k, lk_pred, conf, others):
         if run.steps < 2 and not lost:  # no velocity yet: the point may move far in one frame (CCTV)
             search = max(search, conf["search_first_px"])
         search = int(math.ceil(min(search, conf["search_max_px"])))
-        m, why = _measure(run, img, pred, search, wide, np.full(2, np.nan), conf, (others, sigma))
+        if lost and sigma is not None and not _inside(img, pred, run.r):
+            # the motion model puts the lost point outside the image: whatever matches inside is another object
+            why = "outside_image"
+        else:
+            m, why = _measure(run, img, pred, search, wide, np.full(2, np.nan), conf, (others, sigma))
     timing = False
-    if m is None and not lost and run.steps >= 1 and np.abs(run.vel).max() > conf["search_px"]:
-        # CCTV drops and repeats frames: try "the point moved twice as far", "it did not move", then
-        # runs of 2-5 dropped frames (3-6 steps in one frame interval), nearest first; from the first step on
-        for mult in TIMING_MULTIPLES:
-            m2, _ = _measure(
-                run, img, run.pos + run.vel * mult, conf["search_px"], False, np.full(2, np.nan), conf, (others, None)
-            )
-            if m2 is not None:
-                m, timing = m2, True
-                break
+    if not lost and run.steps >= 1 and np.abs(run.vel).max() > conf["search_px"]:
+        # CCTV drops and repeats frames: when a fast point is not found one step on, or found further than
+        # timing_check_px from it (a look-alike of the same vehicle, e.g. its other hub, can stand there after a
+        # run of drops), it is looked for at the step multiples of dropped/repeated frames (from the first step on)
+        off1 = np.inf if m is None else float(np.hypot(*(m[0] - (run.pos + run.vel))))
+        if off1 > conf["timing_check_px"]:
+            alt = _timing_step(run, img, conf, others)
+            if alt is not None and (m is None or alt[2] < min(0.5 * off1, conf["timing_check_px"])):
+                m, mult, timing = alt[0], alt[1], True
     if m is None:
         if not _inside(img, pred, run.r):
             why = "outside_image"
@@ -710,18 +741,21 @@ def _step(run, img, k, lk_pred, conf, others):
     if wide:
         if lost:
             run.snap = {"pos": run.pos.copy(), "vel": run.vel.copy(), "hist": list(run.hist), "last_img": run.last_img,
-                        "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k}
+                        "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k,
+                        "step_shift": run.step_shift}
         run.seg += 1
         run.reacquired[run.seg] = float(np.hypot(*(p - pred)))
     run.seg_of[k] = run.seg
     step = (p - run.pos) / (run.gap + 1)
     if not timing:  # a dropped/repeated frame says nothing about the point's speed
         run.vel = step if (run.gap or run.steps == 0) else 0.5 * run.vel + 0.5 * step
+    else:  # the point moved `mult` steps in one frame interval: the model's abscissa counts them
+        run.step_shift += mult - 1.0
     run.pos = p
     run.gap = 0
     run.steps += 1
     run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score) * anchor))
-    run.hist.append((k, float(p[0]), float(p[1])))
+    run.hist.append((_abscissa(run, k), float(p[0]), float(p[1])))
     run.last_img = img
     if score >= conf["update_ncc"]:
         if run.kind == "head":  # templates of the last frames: the one at the loss may show the occluder's edge
@@ -737,8 +771,8 @@ def _step(run, img, k, lk_pred, conf, others):
                 run.lost[f] = "stopped_dead"
             run.banned.append(p.copy())
             run.pos, run.vel, run.hist, run.last_img = snap["pos"], snap["vel"], snap["hist"], snap["last_img"]
-            run.tmpl, run.lin, run.steps = snap["tmpl"], snap["lin"], snap["steps"]
-            run.gap = abs(k - int(snap["hist"][-1][0]))
+            run.tmpl, run.lin, run.steps, run.step_shift = snap["tmpl"], snap["lin"], snap["steps"], snap["step_shift"]
+            run.gap = int(round(abs(_abscissa(run, k) - snap["hist"][-1][0])))
             return None
     return p
 
@@ -748,8 +782,9 @@ def _stopped_dead(run, snap, k, conf):
     `stop_ratio` x what the motion model before the loss predicts over the same frames, and that
     prediction is at least `stop_min_px`: a body declared moving does not stop dead while hidden."""
     f0 = snap["first"]
-    a, _ = _model(snap["hist"], f0, conf)
-    b, _ = _model(snap["hist"], k, conf)
+    shift = run.direction * snap["step_shift"]
+    a, _ = _model(snap["hist"], f0 + shift, conf)
+    b, _ = _model(snap["hist"], k + shift, conf)
     pred = float(np.hypot(*(b - a)))
     moved = float(np.hypot(run.out[k][0] - run.out[f0][0], run.out[k][1] - run.out[f0][1]))
     return pred >= conf["stop_min_px"] and moved < conf["stop_ratio"] * pred

@@ -62,6 +62,10 @@ VARIANTS: dict[str, Variant] = {
                       speed_mps=13.9, ball=False, drop_runs=(2,)),
     "drops3": Variant("cctv", "frame_timing", "three consecutive source frames missing", fps=25.0, frames=40,
                       speed_mps=13.9, ball=False, drop_runs=(3,)),
+    "drops4": Variant("cctv", "frame_timing", "four consecutive source frames missing", fps=25.0, frames=40,
+                      speed_mps=13.9, ball=False, drop_runs=(4,)),
+    "drops5": Variant("cctv", "frame_timing", "five consecutive source frames missing", fps=25.0, frames=40,
+                      speed_mps=13.9, ball=False, drop_runs=(5,)),
     "drop_next_to_dup": Variant("cctv", "frame_timing", "a dropped frame immediately followed by a duplicate",
                                 fps=25.0, frames=40, speed_mps=13.9, ball=False, drop_next_to_dup=True),
     "jitter20": Variant("cctv", "frame_timing", "capture times jittered +-20 % of the period; the container's "

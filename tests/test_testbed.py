@@ -122,23 +122,29 @@ def test_wrong_fps_case_declares_a_nominal_focal_length(tmp_path):
     assert cal["method"] == "scale_bar" and cal["notes"]["focal_nominal"] is True
 
 
-def test_drops2_through_diagnose(tmp_path):
-    """A CCTV render with two consecutive frames dropped (seed 0), through calibrate, track and
-    diagnose as main handles it today: frame_timing is named, nothing else, and the final speed is
-    within 1 % of the truth with its 95 % interval covering it (bench/diagnose.py runs every variant
-    over many seeds)."""
+@pytest.mark.parametrize("name, missing", [("drops2", 2), ("drops5", 5)])
+def test_drop_run_through_diagnose(tmp_path, name, missing):
+    """A CCTV render with a run of `missing` consecutive frames dropped (seed 0), through calibrate,
+    track and diagnose: frame_timing is named with that run where it is, nothing else, the residual
+    falls >= 3x and the final speed is within 1 % of the truth with its 95 % interval covering it
+    (bench/diagnose.py runs every variant over many seeds). On drops2 the front hub leaves the image
+    soon after the drop (the rear hub then passes where it left); on drops5 the rear hub, 4.86 steps
+    behind, stands 1.1 steps ahead of the front hub's last position: neither gets a row of the front
+    hub (vidrecon.tracker: timing multiples, the model's skipped steps, a lost point outside the image)."""
     from samples.testbed.score import score
     from vidrecon.diagnose import main as diagnose
     from vidrecon.pipeline import run
 
-    d = tb.generate("drops2", 0, tmp_path / "drops2")
+    d = tb.generate(name, 0, tmp_path / name)
     truth = json.loads((d / "truth.json").read_text())
-    assert np.diff(truth["recorded_source_frames"]).max() == 3  # two source frames missing in a row
+    src = np.asarray(truth["recorded_source_frames"])
+    assert np.diff(src).max() == missing + 1  # `missing` source frames missing in a row
+    gap = int(np.argmax(np.diff(src)))
     run(d / "case.json", d / "out", stages=("calibrate", "track"), quiet=True)
-    s = score(d, json.loads(diagnose(None, d / "case.json", d / "out").read_text()))
-    # frame_timing named first and no other named effect; diagnose (issue 22) may add an `unexplained`
-    # for what is left (on this seed a small residual after the re-timing), which names no wrong effect
-    assert s["named"][0] == "frame_timing" and set(s["named"]) <= {"frame_timing", "unexplained"}, s
-    assert s["named_right"] and not s["wrong_named"], s
+    diag = json.loads(diagnose(None, d / "case.json", d / "out").read_text())
+    s = score(d, diag)
+    assert s["named"] == ["frame_timing"] and not s["wrong_named"], s
+    (ft,) = diag["effects"]
+    assert [(x["between_frames"], x["missing_frames"]) for x in ft["params"]["dropped"]] == [([gap, gap + 1], missing)]
     assert s["speed_ok"] and s["covered"], s
     assert s["residual"]["ratio"] >= 3, s["residual"]

@@ -653,7 +653,9 @@ def _inside(img, p, r):
     return r <= p[0] <= w - 1 - r and r <= p[1] <= h - 1 - r
 
 
-TIMING_MULTIPLES = (2.0, 0.0, 3.0, 4.0, 5.0, 6.0)  # steps per frame tried when a fast point is not found
+# steps per frame tried when a fast point is not found one step on, or found off it (_timing_step): one drop,
+# a repeated frame, runs of 2-5 drops
+TIMING_MULTIPLES = (2.0, 0.0, 3.0, 4.0, 5.0, 6.0)
 
 
 def _timing_step(run, img, conf, others):
@@ -685,9 +687,12 @@ def _step(run, img, k, lk_pred, conf, others):
     tries the first template and, for quadrant targets, the last template rotated (the target
     may have turned while hidden), is centred on the motion model's prediction and gated by its
     uncertainty, must keep clear of other points and static look-alikes, and starts a new
-    segment. A point declared moving whose re-acquired segment stands still while the model
-    before the loss moves is a look-alike: the segment is undone and the point is lost again.
-    A lost frame gets its reason in run.lost."""
+    segment. A lost point the model puts outside the image is not searched for. A point declared
+    moving whose re-acquired segment stands still while the model before the loss moves is a
+    look-alike: the segment is undone and the point is lost again. A fast point not found one step
+    on, or found further than `timing_check_px` from it, is looked for at the step multiples of
+    dropped/repeated frames (_timing_step); such a jump leaves the velocity as it was and adds its
+    skipped steps to the model's abscissa. A lost frame gets its reason in run.lost."""
     lost = run.gap > 0
     m = why = None
     lk_failed = conf["predictor"] == "lk" and not lost and not np.isfinite(lk_pred[0])

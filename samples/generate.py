@@ -5,6 +5,7 @@
         [--debris] [--crf 16] [--tune grain] [--codec mp4v] [--noise 2] [--occluder 1.3,-3,0.35,2.0]
         [--occluder-target 1.0,0.025] [--track-static]
     python samples/generate.py cctv --out samples/cctv [--seed 0] [--drop 12,20] [--dup 7]
+        [--interlace top|bottom] [--exposure-step 20,1.4,-10]
 
 Each writes video.mp4 (H.264, grey), case.json (what a user would know: reference points with
 surveyed world coordinates, picks with human-sized noise ~0.5 px, camera intrinsics for the
@@ -571,6 +572,12 @@ class CctvSpec:
     # added later; at these defaults the output is byte-identical to earlier renders
     tune: str | None = None  # x264 tune (e.g. "grain")
     codec: str | None = None  # None: H.264 (x264, crf); "mp4v": MPEG-4 Part 2 as cv2.VideoWriter writes it
+    # interlaced CCTV: None progressive; "top" (even rows at t, odd rows at t + 1/(2 fps)) or "bottom" (odd
+    # rows first)
+    interlace: str | None = None
+    # stepped exposure / gain change: (first recorded frame, gain, offset grey levels) applied from that
+    # frame on, before the sensor noise; None: constant exposure
+    exposure_step: tuple | None = None
 
 
 def cctv_camera(spec):
@@ -648,22 +655,46 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
         jit = np.random.default_rng(spec.seed + 1000).uniform(-spec.jitter_frac, spec.jitter_frac, spec.frames)
         jit[0] = 0.0
         t_cap = t_cap + jit / spec.fps
-    for k, i in enumerate(src):
-        t = float(t_cap[i])
-        layers = cctv_car_layers(spec, t, cam)
-        if i not in rendered:
-            img = bg.copy()
-            for L in layers:
-                render_layer(img, cam, L)
-            rendered[i] = img
-        img = rendered[i] + rng.normal(0, spec.noise_sigma, bg.shape)  # fresh sensor noise even on a duplicate
-        frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    if spec.interlace not in (None, "top", "bottom"):
+        raise ValueError(f"interlace: {spec.interlace!r} (None, 'top' or 'bottom')")
+    # interlaced: the first field (even rows for "top", odd rows for "bottom") is captured at t, the
+    # second at t + 1 / (2 fps); truth.json "fields" gives every field's time and positions
+    first_row = {"top": 0, "bottom": 1}.get(spec.interlace)
+    field_truth = {n: {"world": [], "px": [], "visible": []} for n in truth_pts}
+    field_t = []
+
+    def car_image(t):
+        img = bg.copy()
+        for L in cctv_car_layers(spec, t, cam):
+            render_layer(img, cam, L)
+        return img
+
+    def hub_truth(t, dest):
         xr = spec.x_rear0 + spec.speed_mps * t
         for n, wa in (("hub_rear", CCTV_WHEELS[0]), ("hub_front", CCTV_WHEELS[1])):
             w = np.array([xr + wa, spec.car_y_near, spec.hub_height_m])
             p = cam.project(w)[0]
             vis = bool(0 <= p[0] < spec.width and 0 <= p[1] < spec.height)
-            _add_truth(truth_pts[n], cam, w, vis)
+            _add_truth(dest[n], cam, w, vis)
+
+    for k, i in enumerate(src):
+        t = float(t_cap[i])
+        layers = cctv_car_layers(spec, t, cam)
+        if i not in rendered:
+            img = car_image(t)
+            if first_row is not None:  # weave: the second field's rows from the image half a frame later
+                img[1 - first_row::2] = car_image(t + 0.5 / spec.fps)[1 - first_row::2]
+            rendered[i] = img
+        img = rendered[i]
+        if spec.exposure_step is not None and k >= int(spec.exposure_step[0]):
+            img = img * float(spec.exposure_step[1]) + float(spec.exposure_step[2])
+        img = img + rng.normal(0, spec.noise_sigma, bg.shape)  # fresh sensor noise even on a duplicate
+        frames.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+        hub_truth(t, truth_pts)
+        if first_row is not None:
+            for tf in (t, t + 0.5 / spec.fps):
+                field_t.append(tf)
+                hub_truth(tf, field_truth)
         for n, w in refs.items():
             rp = cam.project(w)[0]
             ref_truth[n]["visible"].append(bool(not covered(cam, layers, rp + 6 * ring).any()))
@@ -678,6 +709,14 @@ def render_cctv(spec: CctvSpec, out: Path, progress=True):
         "t_s": [float(t_cap[i]) for i in src], "camera": cam.to_dict(), "speed_mps": spec.speed_mps,
         "points": truth_pts, "reference_points": ref_truth,
     }
+    if first_row is not None:
+        truth["fields"] = {
+            "order": spec.interlace, "first_field_rows": "even" if first_row == 0 else "odd",
+            "note": "field j is field j % 2 (0: captured first) of recorded frame j // 2; points at the field's time",
+            "t_s": field_t, "points": field_truth}
+    if spec.exposure_step is not None:
+        truth["exposure_step"] = {"from_frame": int(spec.exposure_step[0]), "gain": float(spec.exposure_step[1]),
+                                  "offset": float(spec.exposure_step[2])}
     ref_entries = []
     for n, w in refs.items():
         vis = np.array(ref_truth[n]["visible"])
@@ -732,7 +771,7 @@ def _r(px):
 _LATER_FIELDS = {"tune": None, "occluder": None, "track_static": False, "rolling_shutter_s_per_row": 0.0,
                  "camera_motion": None, "debris_vy_mps": 0.0, "head_path": None, "occluder_target": None,
                  "codec": None, "p1": 0.0,
-                 "jitter_frac": 0.0}  # recorded only when set
+                 "jitter_frac": 0.0, "interlace": None, "exposure_step": None}  # recorded only when set
 
 
 def _spec_dict(spec):
@@ -817,6 +856,11 @@ def main(argv=None):
     p.add_argument("--dup", default="", help="CCTV: comma-separated source frames recorded twice")
     p.add_argument("--jitter", type=float, default=0.0, help="CCTV: capture times jittered by +- this fraction "
                    "of the period, written as the frames' timestamps (variable frame rate)")
+    p.add_argument("--interlace", choices=["top", "bottom"],
+                   help="CCTV: interlaced, two fields woven per frame: top = even rows at t and odd rows at "
+                        "t + 1/(2 fps); bottom = odd rows first")
+    p.add_argument("--exposure-step", help="CCTV: frame,gain,offset: from that recorded frame on the image is "
+                   "gain x image + offset (grey levels) before the sensor noise (a stepped exposure/gain change)")
     a = p.parse_args(argv)
     if a.kind == "staged":
         spec = StagedSpec(seed=a.seed, k1=a.k1, k2=a.k2, p1=a.p1, brake_after_impact_s=a.brake_after_impact_s,
@@ -848,7 +892,10 @@ def main(argv=None):
         render_staged(spec, Path(a.out))
     else:
         spec = CctvSpec(seed=a.seed, drop=[int(x) for x in a.drop.split(",") if x],
-                        dup=[int(x) for x in a.dup.split(",") if x], jitter_frac=a.jitter)
+                        dup=[int(x) for x in a.dup.split(",") if x], jitter_frac=a.jitter, interlace=a.interlace)
+        if a.exposure_step:
+            f, g, o = (float(x) for x in a.exposure_step.split(","))
+            spec.exposure_step = (int(f), g, o)
         if a.frames:
             spec.frames = a.frames
         if a.speed:

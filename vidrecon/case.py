@@ -3,6 +3,7 @@
 Contract (extend, do not break):
   video            path relative to the case file: a video file or a folder of numbered images
   fps              optional; else from the container timestamps
+  interlace        optional auto|none|top|bottom (default auto: tested; fields tracked when interlaced)
   camera           optional intrinsics {fx, fy, cx, cy, dist[5], pose {rvec, tvec}} (OpenCV model,
                    px), or a path to a camera profile JSON (e.g. "calib/NAME.json") or a T-Analyst
                    `.tacal`, relative to the case file or to the project root
@@ -83,6 +84,12 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
     "fps": _num("frame rate (frames/s); without it the container's timestamps are used (give it for high-speed "
                 "footage in a nominal 25/30 fps container, for a folder of images, and for a file whose packets share "
                 "timestamps, e.g. all 0: frames are then evenly spaced at this rate)", exclusiveMinimum=0),
+    "interlace": {"enum": ["auto", "none", "top", "bottom"],
+                  "description": "interlaced video (docs/tracking.md, Interlaced video): top (even rows captured "
+                                 "first, the odd rows 1/(2 fps) later) or bottom (odd rows first): each frame is "
+                                 "tracked as its two fields, each at its own time (2 samples per frame; frame "
+                                 "numbers in the case still name frames); none: frames, not tested; auto "
+                                 "(default): tested (comb and field order), per field when the test is confident"},
     "camera": {
         "description": "known intrinsics (inline), or the path of a camera profile JSON (`calib/NAME.json`, relative "
                        "to the case file or the project); without it the focal length is estimated",
@@ -328,6 +335,7 @@ class Case:
     pedestrian: dict | None
     calibration: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
+    interlace: str = "auto"  # auto | none | top | bottom (vidrecon.video.interlace_view)
 
     @property
     def folder(self) -> Path:
@@ -475,4 +483,5 @@ def load_case(path) -> Case:
     camera = _resolve_camera(path, raw.get("camera"))
     return Case(path=path, raw=raw, video=video, fps=raw.get("fps"), camera=camera, reference_points=refs,
                 track=tracks, vehicle=veh, impact_frame=raw.get("impact_frame"), pedestrian=raw.get("pedestrian"),
-                calibration=raw.get("calibration", {}), config=raw.get("config", {}))
+                calibration=raw.get("calibration", {}), config=raw.get("config", {}),
+                interlace=raw.get("interlace", "auto"))

@@ -23,6 +23,10 @@ times (1 / fps for evenly spaced frames); `rate_hz` is its inverse.
 Once the timing is diagnosed (`vidrecon.timing.prepare_timing`: duplicated frames and hidden
 drops) the re-timed clock is `clock.retimed(times, duplicates)`: same frames, corrected times, the
 nominal interval of the recording. The impact time is `clock.impact_s(impact_frame)`.
+
+An interlaced clip tracked per field has the clock of its fields (`clock.fields(order)`): two samples
+per frame, the second field 1 / (2 fps) after the first; the case's frame numbers (picks, impact)
+name frames, and `sample_of_frame` turns one into its first field's sample.
 """
 from __future__ import annotations
 
@@ -63,6 +67,10 @@ class Clock:
     frame_interval_s: float = 0.0  # nominal interval (s): median spacing of the recorded times
     duplicates: tuple = ()  # frames that repeat the previous image (same instant), once diagnosed
     stamps_s: np.ndarray | None = field(default=None, repr=False)  # container times - offset_s (s), if any
+    # per-field clock of an interlaced clip (`fields`): "top" | "bottom" (the field captured first), the
+    # clock of its whole frames; None for a clock of frames
+    field_order: str | None = None
+    frame_clock: Clock | None = field(default=None, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "times_s", np.asarray(self.times_s, float))
@@ -119,10 +127,35 @@ class Clock:
 
     def with_fps(self, fps: float) -> Clock:
         """This clip's clock had the case declared `fps` (what a re-opened clip would give)."""
+        if self.frame_clock is not None:
+            return self.frame_clock.with_fps(fps).fields(self.field_order)
         if self.stamps_s is not None:
             return Clock.from_stamps(self.stamps_s, self.container_fps, fps, offset_s=self.offset_s)
         return Clock.evenly(len(self), fps, container_fps=self.container_fps,
                             source=self.source.replace("the container", "the case"))
+
+    def fields(self, order: str) -> Clock:
+        """The clock of an interlaced clip's fields, field order `order` ("top": the even rows are
+        captured first, "bottom": the odd rows): sample 2k is frame k's first field, at the frame's
+        time; sample 2k + 1 its second field, half a nominal frame interval (1 / (2 fps)) later."""
+        if order not in ("top", "bottom"):
+            raise ValueError(f"field order {order!r}: 'top' or 'bottom'")
+        if self.field_order is not None:
+            raise ValueError("this clock is already a clock of fields")
+        half = self.frame_interval_s / 2
+        t = np.column_stack([self.times_s, self.times_s + half]).ravel()
+        return replace(self, times_s=t, fps=2 * self.fps, frame_interval_s=half, duplicates=(),
+                       source=f"{self.source}; interlaced, {order} field first: two fields per frame, "
+                              f"the second {half:g} s after the first", field_order=order, frame_clock=self)
+
+    @property
+    def samples_per_frame(self) -> int:
+        """Samples (clock entries) per recorded frame: 2 for a clock of fields, else 1."""
+        return 1 if self.field_order is None else 2
+
+    def sample_of_frame(self, frame: int) -> int:
+        """The clock entry of the case's frame number `frame` (its first field for a clock of fields)."""
+        return int(frame) * self.samples_per_frame
 
     def retimed(self, times_s, duplicates=()) -> Clock:
         """The clock after timing diagnosis: corrected `times_s` per frame, `duplicates` frames."""
@@ -157,7 +190,8 @@ class Clock:
     def impact_s(self, impact_frame) -> float | None:
         """Time (s) of the case's impact frame (None when the case gives none; clamped to the clip
         like `time_of_frame`: `in_clip` tells whether the frame is in it)."""
-        return None if impact_frame is None else self.time_of_frame(int(impact_frame))
+        return None if impact_frame is None else self.time_of_frame(self.sample_of_frame(impact_frame))
 
     def in_clip(self, frame) -> bool:
-        return frame is not None and 0 <= int(frame) < len(self.times_s)
+        """The case's frame number `frame` is in the clip."""
+        return frame is not None and 0 <= self.sample_of_frame(frame) < len(self.times_s)

@@ -106,7 +106,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         ref = speed_point(case, tr, conf, warnings=chose)
     timing = prepare_timing(case, tr, cam, conf, video, ref, kinds)
     tr = timing.tracks
-    geo = Geometry(case, cam, calib, tr, kinds, conf)
+    geo = Geometry(case, cam, calib, tr, kinds, conf, timing.clock.samples_per_frame)
     doc = {"provenance": prov, "settings": conf}
     warnings = list(timing.warnings) + chose
     table = None

@@ -110,7 +110,7 @@ def main(conf, case_path, out_dir, frames=None, point=None, video=None, quiet=Fa
     chose = []
     ref = speed_point(case, tr, conf, point, warnings=chose)
     timing = prepare_timing(case, tr, cam, conf, video, ref, kinds)
-    geo = Geometry(case, cam, calib, timing.tracks, kinds, conf)
+    geo = Geometry(case, cam, calib, timing.tracks, kinds, conf, timing.clock.samples_per_frame)
     res = along_track(case, geo, ref, conf, timing)
     m = res["measured"]
     doc = {"provenance": provenance({"case": case.path, "video": case.video, "calibration": rd.calibration,

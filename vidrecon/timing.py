@@ -227,7 +227,7 @@ def retrack(case, video, cam, name, dups, step_px):
     conf["search_px"] = int(max(conf["search_px"], np.ceil(1.3 * step_px)))
     dset = set(dups)
     keep = [k for k in range(len(video)) if k not in dset]
-    start = tp.frame
+    start = video.index_of_frame(tp.frame)
     while start in dset and start > 0:
         start -= 1
     j0 = keep.index(start)

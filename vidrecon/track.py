@@ -26,7 +26,7 @@ from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance
 from vidrecon.rundir import LOST_COLUMNS, TRACK_COLUMNS, RunDir
 from vidrecon.tracker import LOST_REASONS, lost_counts, pick_frame_check, short_track_warning, track_points
-from vidrecon.video import open_case_video
+from vidrecon.video import interlace_summary, open_case_video
 
 HEADER = TRACK_COLUMNS
 LOST_HEADER = LOST_COLUMNS
@@ -51,9 +51,14 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         print(f"track: not picked yet, skipped: {', '.join(missing)} (vidrecon pick)", file=sys.stderr)
     if not todo:
         raise VidreconError(f"{case.path}: track: no tracked point has a pick (px)")
+    spf = video.clock.samples_per_frame  # 2: an interlaced clip tracked per field (frame k = fields 2k, 2k + 1)
     for t in todo:
-        if t.frame >= len(video):
-            raise VidreconError(f"track.{t.name}.frame: {t.frame} is past the last frame ({len(video) - 1})")
+        if video.index_of_frame(t.frame) >= len(video):
+            raise VidreconError(f"track.{t.name}.frame: {t.frame} is past the last frame ({len(video) // spf - 1})")
+    if video.interlace is not None:
+        print(f"track: {interlace_summary(video.interlace)}", file=sys.stderr)
+        if "warning" in video.interlace:
+            print(f"WARNING track: {video.interlace['warning']}", file=sys.stderr)
     bar = tqdm(
         total=len(todo) * (len(video) - 1),
         desc="tracking",
@@ -67,7 +72,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         [
             {
                 "name": t.name,
-                "frame": t.frame,
+                "frame": video.index_of_frame(t.frame),
                 "px": t.px,
                 "target": t.target,
                 "body": t.body,
@@ -90,13 +95,13 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         w = short_track_warning(t.name, t.body, samples, len(video), conf)
         if w and conf["pick_frame_search"] > 0 and t.body != "static":  # a static point has no frame to mislabel
             pick_checks[t.name] = chk = pick_frame_check(
-                video.frames, {"frame": t.frame, "px": t.px, "target": t.target, "body": t.body,
+                video.frames, {"frame": video.index_of_frame(t.frame), "px": t.px, "target": t.target, "body": t.body,
                                "radius": t.template_radius_px}, conf, keep_clear)
             if chk["best_frame"] is not None and not chk["labelled_matches"]:
-                k = chk["best_frame"]
+                k, kw = chk["best_frame"] // spf, chk["window_frames"] // spf  # as case frames (per field: 2k)
                 w = (f"track: {t.name}: check the pick's frame (frame {k} matches better): the pick px "
-                     f"{np.round(t.px, 2).tolist()} tracks as a moving point through frames {k - chk['window_frames']}-"
-                     f"{k + chk['window_frames']} when taken in frame {k}, but not in the labelled frame {t.frame} "
+                     f"{np.round(t.px, 2).tolist()} tracks as a moving point through frames {k - kw}-"
+                     f"{k + kw} when taken in frame {k}, but not in the labelled frame {t.frame} "
                      f"(track[{i}].frame); set track[{i}].frame to the frame the pick was made in (vidrecon pick). "
                      "Otherwise: " + w.removeprefix("track: "))
         if w:
@@ -119,7 +124,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         "repeats": conf["repeats"],
         "columns": {
             "name": "track point name (case track[].name)",
-            "frame": "frame index from 0",
+            "frame": ("field index from 0: 2k and 2k + 1 are the fields of frame k, in time order" if spf == 2
+                      else "frame index from 0"),
             "t": "s from the first frame (container timestamps or case fps)",
             "u": "px, OpenCV convention (origin at the centre of the top-left pixel), mean over runs",
             "v": "px, as u",
@@ -139,7 +145,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             "reasons": {k: {"meaning": v[0], "settings_to_try": v[1]} for k, v in LOST_REASONS.items()},
             "counts": counts,
         },
-        "warnings": warnings,
+        "warnings": warnings + ([video.interlace["warning"]] if "warning" in (video.interlace or {}) else []),
+        "interlace": video.interlace,
+        "samples_per_frame": spf,
     }
     if pick_checks:
         meta["pick_frame_checks"] = pick_checks
@@ -153,6 +161,9 @@ def tracking_summary(out_dir) -> str:
     rd = RunDir(out_dir)
     tr, lost = rd.read_tracks(), rd.read_tracks_lost()
     lines = []
+    meta = rd.read_tracks_meta() if rd.tracks_meta.exists() else {}
+    if meta.get("interlace"):
+        lines.append(interlace_summary(meta["interlace"]))
     for n in list(tr) + [n for n in lost if n not in tr]:
         k = len(tr[n]["frame"]) if n in tr else 0
         c = lost_counts(lost.get(n, {}))

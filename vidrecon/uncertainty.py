@@ -84,8 +84,9 @@ def jackknife_cameras(calib):
 class Geometry:
     """World tracks of every point and their Monte Carlo perturbations by source."""
 
-    def __init__(self, case, cam, calib, tracks, kinds, conf):
+    def __init__(self, case, cam, calib, tracks, kinds, conf, samples_per_frame=1):
         self.case, self.cam, self.tr, self.kinds, self.conf, self.calib = case, cam, tracks, kinds, conf, calib
+        self.spf = int(samples_per_frame)  # track rows per case frame (2: an interlaced clip tracked per field)
         self.n_mc = int(conf["calibration_mc_samples"])
         self.seed = int(conf["seed"])
         self.cams = calibration_samples(calib, self.n_mc, self.seed)
@@ -155,7 +156,7 @@ class Geometry:
                         W = self.nominal()[n]
                         tp = self.case.track_point(n)
                         fr = self.tr[n]["frame"]
-                        i = int(np.argmin(np.abs(fr - tp.frame)))
+                        i = int(np.argmin(np.abs(fr - tp.frame * self.spf)))
                         depth = float(self.cam.depth(W[i][None])[0])
                         du, dv = rng.normal(0.0, sigs[n], 2)
                         how[n] = ("offset", depth / f * (du * R[0] + dv * R[1]))

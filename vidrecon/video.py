@@ -233,9 +233,12 @@ class FramesSource:
     cache_mb: float
 
     def open(self) -> Frames:
+        clock = self.clock.frame_clock or self.clock
         reader = FrameReader(self.path, cache_mb=self.cache_mb)
-        reader._n = self.n_frames
-        v = Video(self.path, self.clock, reader)
+        reader._n = len(clock)
+        v = Video(self.path, clock, reader)
+        if self.clock.field_order is not None:
+            v = FieldVideo(v, self.clock.field_order)
         v._owned = True
         return Frames(v, self.index)
 
@@ -256,6 +259,7 @@ class Video:
         self._tee = None  # (_Tee, consumer index) for a view made by tee()
         self._owned = False  # made by fork(): closed with its Frames
         self.memo = {}  # results of whole-clip passes the stages of a run share (e.g. timing's image differences)
+        self.interlace = None  # what open_case_video found and decided about interlace (dict), if it looked
         self.frames = Frames(self)
 
     @classmethod
@@ -283,7 +287,7 @@ class Video:
         """This clip (same decoder, cache and memo) with other frame times, e.g. a re-timed clock."""
         if len(clock) != len(self):
             raise ValueError(f"a clock of {len(clock)} frames for a clip of {len(self)}")
-        v = Video.__new__(Video)
+        v = type(self).__new__(type(self))
         v.__dict__.update(self.__dict__)
         v.clock = clock
         v.frames = Frames(v)
@@ -291,6 +295,20 @@ class Video:
 
     def __len__(self):
         return len(self.clock)
+
+    @property
+    def frame_video(self) -> Video:
+        """The clip as whole frames (itself; the woven frames of a view of fields)."""
+        return self
+
+    def index_of_frame(self, frame: int) -> int:
+        """Index in this video (and its clock) of the case's frame number `frame`: the frame itself, or
+        its first field in a view of fields."""
+        return self.clock.sample_of_frame(frame)
+
+    def fields(self, order: str) -> FieldVideo:
+        """This interlaced clip as its fields in time order (FieldVideo), `order` "top" | "bottom"."""
+        return FieldVideo(self, order)
 
     @property
     def rotation_deg(self) -> int:
@@ -346,7 +364,7 @@ class Video:
         t = _Tee(self, n, depth)
         views = []
         for i in range(n):
-            v = Video.__new__(Video)
+            v = type(self).__new__(type(self))
             v.__dict__.update(self.__dict__)
             v._tee = (t, i)
             v.frames = Frames(v)
@@ -472,6 +490,259 @@ class _Tee:
             self.detach(i)
 
 
+# --- interlaced video: fields ------------------------------------------------------------------
+
+FIELD_ORDERS = ("top", "bottom")
+_CUBIC_MID = np.array([[-1.0], [9.0], [9.0], [-1.0]], np.float32) / 16  # cubic midpoint of 4 field rows
+
+
+def field_rows(order: str, which: int) -> int:
+    """First frame row (0 even, 1 odd) of field `which` (0: captured first, 1: second) for field order `order`."""
+    if order not in FIELD_ORDERS:
+        raise ValueError(f"field order {order!r}: 'top' or 'bottom'")
+    return (0 if order == "top" else 1) ^ int(which)
+
+
+def field_image(im: np.ndarray, parity: int) -> np.ndarray:
+    """The field of frame `im` on rows parity, parity + 2, ... (parity 0: even rows), line-doubled to the
+    frame's size with the rows kept where they were: its own rows as recorded, the other field's rows
+    interpolated (cubic, from the 4 nearest field rows), so a pixel (u, v) of the field is (u, v) of the
+    frame and the camera's intrinsics hold unchanged. (H, W) uint8 grey."""
+    h = im.shape[0]
+    f = im[parity::2]
+    if len(f) < 2:
+        return im.copy()
+    mid = cv2.filter2D(f.astype(np.float32), -1, _CUBIC_MID, anchor=(0, 1), borderType=cv2.BORDER_REPLICATE)
+    mid = np.clip(np.rint(mid), 0, 255).astype(np.uint8)  # mid[j]: half-way between field rows j and j + 1
+    out = np.empty_like(im)
+    out[parity::2] = f
+    other = 1 - parity
+    rows = np.arange(other, h, 2)
+    j = (rows - parity - 1) // 2  # the field row just above each missing row (-1: above the first)
+    out[rows[j >= 0]] = mid[j[j >= 0]]
+    if len(rows) and j[0] < 0:
+        out[rows[0]] = f[0]
+    return out
+
+
+class FieldVideo(Video):
+    """An interlaced clip as its fields in time order: index 2k is frame k's first field, 2k + 1 its
+    second (field order "top": the even rows first), each line-doubled to the frame's size with its
+    rows in place (`field_image`). The clock is the clip's clock of fields (`Clock.fields`): the
+    second field 1 / (2 fps) after the first. `frame_video` is the clip as whole frames."""
+
+    def __init__(self, video: Video, order: str):
+        if order not in FIELD_ORDERS:
+            raise ValueError(f"field order {order!r}: 'top' or 'bottom'")
+        self.__dict__.update(video.__dict__)
+        self._base = video.frame_video
+        self.order = order
+        self.clock = self._base.clock.fields(order)
+        self._tee = None
+        self._owned = False
+        self.memo = {}
+        self.frames = Frames(self)
+
+    @property
+    def frame_video(self) -> Video:
+        return self._base
+
+    def fields(self, order: str) -> FieldVideo:
+        return FieldVideo(self._base, order)
+
+    @property
+    def size(self):
+        return self._base.size
+
+    def _field(self, j: int, im):
+        return field_image(im, field_rows(self.order, j % 2))
+
+    def frame(self, k: int, fmt: str = "gray", keep: bool = True):
+        """Field k as (H, W) uint8 grey, line-doubled (fmt "bgr24": the woven frame it belongs to, for drawing)."""
+        k = int(k)
+        if not 0 <= k < len(self):
+            n = len(self)
+            raise VidreconError(f"{self.path}: field {k} out of range (the clip has {n} fields, 0..{n - 1})")
+        im = self._base.frame(k // 2, fmt, keep=True)  # kept: its other field is read next
+        return im if fmt != "gray" else self._field(k, im)
+
+    def iter_frames(self, start: int = 0, stop: int | None = None):
+        stop = len(self) if stop is None else min(int(stop), len(self))
+        if self._tee is not None:
+            tee, i = self._tee
+            if tee.claim(i, int(start), stop):
+                yield from tee.consume(i)
+                return
+        for k, im in self._base.iter_frames(int(start) // 2, (stop + 1) // 2):
+            for j in (2 * k, 2 * k + 1):
+                if start <= j < stop:
+                    yield j, self._field(j, im)
+
+    def fork(self):
+        v = FieldVideo(self._base.fork(), self.order)
+        v._owned = self._base._mem is None
+        return v
+
+    def close(self):
+        self._base.close()
+
+
+# comb test: how far each line is from the mean of its neighbours (the other field) against the same within
+# one field (lines 2 apart), over the moving pixels of a few frames spread through the clip
+INTERLACE_SAMPLE_FRAMES = 12  # frame pairs tested
+INTERLACE_MOVE_GREY = 12.0  # grey levels: a pixel moves when frames k and k + 1 differ by more
+INTERLACE_MIN_MOVING = 2000  # moving pixels needed (over all pairs) to decide
+INTERLACE_COMB = 1.5  # comb ratio above this: interlaced; progressive footage gives 0.3-1.0
+INTERLACE_ORDER = 1.25  # field-order ratio: the later field is this x further from the next frame's other field
+
+
+def _field_order_ratio(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+    """(sum |B_a - T_b|, sum |T_a - B_b|) over `mask` for frames a, b (b after a), T/B the top/bottom
+    fields line-doubled. Top field first, B_a and T_b are half a frame apart and T_a, B_b 1.5 frames;
+    bottom first, the other way round."""
+    ta, ba = field_image(a, 0).astype(np.float32), field_image(a, 1).astype(np.float32)
+    tb, bb = field_image(b, 0).astype(np.float32), field_image(b, 1).astype(np.float32)
+    return float(np.abs(ba - tb)[mask].sum()), float(np.abs(ta - bb)[mask].sum())
+
+
+def detect_interlace(frames, n_pairs: int = INTERLACE_SAMPLE_FRAMES) -> dict:
+    """Is this clip interlaced, and which field comes first? Tested on `n_pairs` frame pairs (k, k + 1)
+    spread through the clip, on the pixels that move between them (|I_k+1 - I_k| > INTERLACE_MOVE_GREY,
+    dilated by 2 px):
+
+    - comb ratio = mean |I(r) - (I(r-1) + I(r+1)) / 2| (each line against the other field's lines) over
+      mean |I(r) - (I(r-2) + I(r+2)) / 2| (against its own field's). Progressive frames are smooth across
+      lines: below 1 (0.5 at a sharp edge, 1 for pure noise). Two fields captured at different times
+      comb wherever something moves: well above 1;
+    - field-order ratio: the top field first, frame k's bottom field is half a frame from frame k+1's
+      top field and its top field 1.5 frames from frame k+1's bottom field (`_field_order_ratio`): the
+      sum of differences of the 1.5-frame pair over the 0.5-frame pair, > 1 for top first.
+
+    Returns {"result": "progressive" | "interlaced" | "undetermined", "field_order": "top" | "bottom" |
+    None, "confident": bool, "comb_ratio", "field_order_ratio", "moving_px", "frames_tested"}."""
+    n = len(frames)
+    out = {"result": "undetermined", "field_order": None, "confident": False, "comb_ratio": None,
+           "field_order_ratio": None, "moving_px": 0, "frames_tested": 0,
+           "test": f"comb ratio > {INTERLACE_COMB} over moving pixels; field order ratio beyond "
+                   f"{INTERLACE_ORDER} (or 1/{INTERLACE_ORDER})"}
+    if n < 2:
+        return out
+    ks = sorted({int(k) for k in np.linspace(0, n - 2, min(n_pairs, n - 1))})
+    cross = within = top_first = bottom_first = 0.0
+    moving = 0
+    kernel = np.ones((5, 5), np.uint8)
+
+    def moving_mask(a, b):
+        m = cv2.dilate((cv2.absdiff(a, b) > INTERLACE_MOVE_GREY).astype(np.uint8), kernel) > 0
+        m[:2], m[-2:] = False, False
+        return m
+
+    tested = []
+    for k in ks:
+        a, b = frames[k], frames[k + 1]
+        if a.shape[0] < 8:
+            continue
+        m = moving_mask(a, b)
+        if not m.any():
+            continue
+        af = a.astype(np.float32)
+        ex = np.zeros_like(af)
+        ew = np.zeros_like(af)
+        ex[1:-1] = np.abs(af[1:-1] - (af[:-2] + af[2:]) / 2)
+        ew[2:-2] = np.abs(af[2:-2] - (af[:-4] + af[4:]) / 2)
+        cross += float(ex[m].sum())
+        within += float(ew[m].sum())
+        moving += int(m.sum())
+        tested.append(k)
+    out["moving_px"], out["frames_tested"] = moving, len(tested)
+    if moving < INTERLACE_MIN_MOVING or within <= 0:
+        return out
+    comb = cross / within
+    out["comb_ratio"] = round(comb, 4)
+    if comb <= INTERLACE_COMB:
+        out.update(result="progressive", confident=True)
+        return out
+    for k in tested:  # interlaced: which field first (only then: 4 line-doubled fields a pair)
+        a, b = frames[k], frames[k + 1]
+        p, q = _field_order_ratio(a, b, moving_mask(a, b))
+        top_first += p
+        bottom_first += q
+    ratio = bottom_first / top_first if top_first > 0 else float("inf")
+    out.update(result="interlaced", field_order_ratio=round(ratio, 4))
+    if ratio >= INTERLACE_ORDER:
+        out.update(field_order="top", confident=True)
+    elif ratio <= 1 / INTERLACE_ORDER:
+        out.update(field_order="bottom", confident=True)
+    return out
+
+
+INTERLACE_MODES = ("auto", "none", "top", "bottom")
+_DETECTED = OrderedDict()  # (path, size, mtime, frames) -> detect_interlace result: each stage opens the clip
+
+
+def _detect_cached(video: Video) -> dict:
+    """detect_interlace of a clip, remembered per file (path, bytes, mtime, frame count) for this process."""
+    key = None
+    if video.path is not None and video._mem is None and video.path.is_file():
+        st = video.path.stat()
+        key = (str(video.path.resolve()), st.st_size, st.st_mtime_ns, len(video))
+        if key in _DETECTED:
+            return dict(_DETECTED[key])
+    det = detect_interlace(video.frames)
+    if key is not None:
+        _DETECTED[key] = dict(det)
+        while len(_DETECTED) > 32:
+            _DETECTED.popitem(last=False)
+    return det
+
+
+def interlace_view(video: Video, mode: str = "auto") -> Video:
+    """The clip as it is tracked: its fields (FieldVideo) when `mode` names the field order ("top" |
+    "bottom") or is "auto" and `detect_interlace` is confident that it is interlaced and of which field
+    order; else the frames. "none": frames, not tested. The test and the decision are in `.interlace`."""
+    if mode not in INTERLACE_MODES:
+        raise VidreconError(f"interlace: {mode!r}; one of {', '.join(INTERLACE_MODES)}")
+    video = video.frame_video
+    if mode == "none":
+        info = {"mode": mode, "tracked_per": "frame", "detected": None}
+    else:
+        det = _detect_cached(video)
+        order = mode if mode in FIELD_ORDERS else (det["field_order"] if det["confident"] else None)
+        info = {"mode": mode, "detected": det, "field_order": order, "tracked_per": "field" if order else "frame"}
+        if mode in FIELD_ORDERS and det["result"] == "interlaced" and det["field_order"] not in (None, mode):
+            info["warning"] = (f"interlace = \"{mode}\", but the clip's fields look {det['field_order']} field first "
+                               f"(field order ratio {det['field_order_ratio']}): check the case's interlace")
+        elif mode in FIELD_ORDERS and det["result"] == "progressive":
+            info["warning"] = (f"interlace = \"{mode}\", but the clip looks progressive (comb ratio "
+                               f"{det['comb_ratio']} <= {INTERLACE_COMB}): check the case's interlace")
+        elif mode == "auto" and det["result"] == "interlaced" and not order:
+            info["warning"] = ("the clip looks interlaced (comb ratio "
+                               f"{det['comb_ratio']}) but its field order is not clear (ratio "
+                               f"{det['field_order_ratio']}): tracked per frame; set interlace = \"top\" or "
+                               "\"bottom\" in the case to track per field")
+        if order:
+            video = FieldVideo(video, order)
+    video.interlace = info
+    return video
+
+
+def interlace_summary(info: dict | None) -> str:
+    """One line for the console: what the interlace test found and how the clip is tracked."""
+    if not info:
+        return "interlace: not tested"
+    det = info.get("detected") or {}
+    how = (f"tracked per field ({info['field_order']} field first, 2 samples per frame)"
+           if info["tracked_per"] == "field" else "tracked per frame")
+    if info["mode"] == "none":
+        return f"interlace: not tested (case interlace = \"none\"), {how}"
+    found = det.get("result", "undetermined")
+    if found == "interlaced":
+        found += f", {det['field_order']} field first" if det.get("field_order") else ", field order unclear"
+    nums = f"comb ratio {det.get('comb_ratio')}" + (f", field order ratio {det['field_order_ratio']}"
+                                                   if det.get("field_order_ratio") is not None else "")
+    return f"interlace: {found} ({nums}; case interlace = \"{info['mode']}\"), {how}"
+
+
 def frame_window(times_s, tracked_frames, margin_s: float) -> tuple[int, int]:
     """(first, last) frame index of the tracked window: from the first to the last frame in
     `tracked_frames` (frame numbers with a tracked row), widened by `margin_s` s of video time on
@@ -519,8 +790,9 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
 
 def open_case_video(case, **kw) -> Video:
     """The case's clip with the case's clock (its `fps`, if declared): the one place a stage opens
-    a case's video (keyword arguments as `open_video`)."""
-    return open_video(case.video, case.fps, **kw)
+    a case's video (keyword arguments as `open_video`). An interlaced clip (the case's `interlace`,
+    default "auto": `interlace_view`) comes as its fields, with the clock of its fields."""
+    return interlace_view(open_video(case.video, case.fps, **kw), getattr(case, "interlace", "auto"))
 
 
 # x264's rate-control lookahead (frames) per preset, and its memory per lookahead frame (bytes per

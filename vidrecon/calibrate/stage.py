@@ -149,7 +149,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     if missing and conf["require_all_picks"]:
         raise VidreconError(f"reference_points: {', '.join(missing)} have no px yet: pick them with `vidrecon pick "
                             f"{case.path.name}`")
-    video = video or open_case_video(case)
+    # reference points are picked in whole frames (of an interlaced clip too: they do not move)
+    video = (video or open_case_video(case)).frame_video
     w, h = video.size
     names, world, px_raw, px, how = [], [], [], [], []
     blurred_cache = {}

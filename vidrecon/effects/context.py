@@ -77,7 +77,7 @@ class Context:
             for tp in self.case.track
             if tp.body == "static" and tp.name in self.tracks and len(self.tracks[tp.name]["frame"]) >= 3
         }
-        pts = reference_points_to_track(self.case, self.calib)
+        pts = reference_points_to_track(self.case, self.calib, self.video.clock.samples_per_frame)
         if pts and self.conf["track_reference_points"]:
             res = track_reference_points(self.video, pts, reference_track_conf(self.case))
             if "error" in res:
@@ -92,9 +92,10 @@ class Context:
 # --------------------------------------------------------------------------------------------
 # the reference points followed through the clip (static points of the diagnosis)
 # --------------------------------------------------------------------------------------------
-def reference_points_to_track(case, calib) -> list:
-    """The calibration's used reference points as track_points inputs, from their pick frames."""
-    frame_of = {r.name: r.frame for r in case.reference_points}
+def reference_points_to_track(case, calib, samples_per_frame=1) -> list:
+    """The calibration's used reference points as track_points inputs, from their pick frames (as
+    indices of a clip of `samples_per_frame` samples per frame: 2 for an interlaced clip's fields)."""
+    frame_of = {r.name: r.frame * int(samples_per_frame) for r in case.reference_points}
     return [
         {
             "name": f"ref:{r['name']}",

@@ -365,6 +365,35 @@ def _centre_at(kind, img, p, radius, conf, max_shift):
     return blob_refine(img, p, conf["blob_sigma_px"] or radius / 2.5, max_shift=max_shift)
 
 
+EXPOSURE_QUANTILES = np.linspace(10, 90, 17)  # % : grey-level quantiles matched between frames (exposure fit)
+
+
+def exposure_fit(prev, cur):
+    """Gain and offset (g, o) with cur ~ g x prev + o, from the frames' grey-level quantiles (10-90 %,
+    every 4th pixel; a straight line through the quantile pairs): an exposure or gain change acts on
+    the whole image, a moving object changes a few quantiles only. Also the largest change it makes
+    at the 10 % and 90 % quantiles of prev (grey levels)."""
+    qa = np.percentile(prev[::4, ::4], EXPOSURE_QUANTILES)
+    qb = np.percentile(cur[::4, ::4], EXPOSURE_QUANTILES)
+    if qa[-1] - qa[0] < 1.0:  # a flat frame: nothing to fit
+        return 1.0, 0.0, 0.0
+    g, o = np.polyfit(qa, qb, 1)
+    return float(g), float(o), float(max(abs((g - 1) * qa[0] + o), abs((g - 1) * qa[-1] + o)))
+
+
+def match_exposure(prev, cur, conf):
+    """`prev` mapped to `cur`'s exposure (g x prev + o, exposure_fit) when the frames' exposure differs
+    by more than `exposure_tol_grey` grey levels, for the Lucas-Kanade step, which assumes the same
+    brightness in both frames (the template match is zero-mean normalised already); else prev itself
+    (progressive footage of constant exposure: 0.1-3.9 grey levels between frames on the samples)."""
+    if not conf.get("exposure_normalise", True):
+        return prev
+    g, o, dev = exposure_fit(prev, cur)
+    if dev <= conf.get("exposure_tol_grey", 8.0) or g <= 0:
+        return prev
+    return cv2.convertScaleAbs(prev, alpha=g, beta=o)
+
+
 def _lk_predict(prev, cur, runs, conf, share=1):
     """Pyramidal LK for the runs' positions from `prev` to `cur`, checked forward-backward.
     `runs` are those of one repeat; `share` = the number of repeats (the whole-frame pyramid is
@@ -873,6 +902,8 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
                 continue
             img, prev = frames[k], frames[k - d]
             lk_of = {}
+            if conf["predictor"] == "lk" and any(r.gap == 0 and not r.static for r in act):
+                prev = match_exposure(prev, img, conf)  # LK assumes constant brightness: an exposure step breaks it
             for i in sorted({r.run for r in act}):
                 tracking = [r for r in act if r.gap == 0 and r.run == i and not r.static]
                 lk = (_lk_predict(prev, img, tracking, conf, n_rep) if conf["predictor"] == "lk"

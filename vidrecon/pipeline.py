@@ -32,7 +32,7 @@ from vidrecon.outputs import ensure_dir
 from vidrecon.rundir import RunDir
 from vidrecon.speedpoint import speed_label
 from vidrecon.track import tracking_summary
-from vidrecon.video import open_case_video
+from vidrecon.video import case_view, open_case_video
 
 STAGES = registry.DEFAULT_PIPELINE
 
@@ -151,7 +151,7 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
     if video is None and need_video:
         opened = open_case_video(case)
     else:
-        opened = contextlib.nullcontext(video)
+        opened = contextlib.nullcontext(video if video is None else case_view(case, video))
     with opened as video:
         for group in _groups(stages):
             if video is not None:

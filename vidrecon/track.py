@@ -26,7 +26,7 @@ from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance
 from vidrecon.rundir import LOST_COLUMNS, TRACK_COLUMNS, RunDir
 from vidrecon.tracker import LOST_REASONS, lost_counts, pick_frame_check, short_track_warning, track_points
-from vidrecon.video import interlace_summary, open_case_video
+from vidrecon.video import case_view, interlace_summary
 
 HEADER = TRACK_COLUMNS
 LOST_HEADER = LOST_COLUMNS
@@ -44,7 +44,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     conf = conf or stage_config("track", case.config)
     rd = RunDir(out_dir)
     cam = rd.camera()
-    video = video or open_case_video(case)
+    video = case_view(case, video)  # an interlaced clip: its fields (the case's interlace)
     todo = [t for t in case.track if t.px is not None]
     missing = [t.name for t in case.track if t.px is None]
     if missing:

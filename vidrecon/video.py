@@ -788,6 +788,14 @@ def open_video(path, fps: float | None = None, max_frames: int | None = None, pr
     return Video(path, Clock.from_stamps(stamps, reader.container_fps, fps), reader)
 
 
+def case_view(case, video: Video | None = None) -> Video:
+    """The clip a stage tracks for `case`: `video` (frames handed in, e.g. Video.from_frames) seen with the
+    case's `interlace` (interlace_view) unless that was done already; None: open_case_video(case)."""
+    if video is None:
+        return open_case_video(case)
+    return interlace_view(video, getattr(case, "interlace", "auto")) if video.interlace is None else video
+
+
 def open_case_video(case, **kw) -> Video:
     """The case's clip with the case's clock (its `fps`, if declared): the one place a stage opens
     a case's video (keyword arguments as `open_video`). An interlaced clip (the case's `interlace`,

@@ -77,14 +77,18 @@ class Context:
             for tp in self.case.track
             if tp.body == "static" and tp.name in self.tracks and len(self.tracks[tp.name]["frame"]) >= 3
         }
-        pts = reference_points_to_track(self.case, self.calib, self.video.clock.samples_per_frame)
+        pts = reference_points_to_track(self.case, self.calib)
         if pts and self.conf["track_reference_points"]:
-            res = track_reference_points(self.video, pts, reference_track_conf(self.case))
+            # in whole frames, also for a clip tracked per field: a static point gains nothing from the
+            # fields' times, and a field has half the rows (its v would alternate with the field);
+            # frame k's rows then stand at its first field's sample (and time)
+            res = track_reference_points(self.video.frame_video, pts, reference_track_conf(self.case))
             if "error" in res:
                 self.cache["static_warning"] = f"tracking the reference points failed: {res['error']}"
+            spf = self.clock.samples_per_frame
             for name, (fr, u, v) in res.get("tracks", {}).items():
                 if len(fr) >= 3:
-                    out[name] = {"frame": fr, "t": self.clock.times(fr), "u": u, "v": v}
+                    out[name] = {"frame": fr * spf, "t": self.clock.times(fr * spf), "u": u, "v": v}
         self.cache["static"] = out
         return out
 
@@ -92,10 +96,9 @@ class Context:
 # --------------------------------------------------------------------------------------------
 # the reference points followed through the clip (static points of the diagnosis)
 # --------------------------------------------------------------------------------------------
-def reference_points_to_track(case, calib, samples_per_frame=1) -> list:
-    """The calibration's used reference points as track_points inputs, from their pick frames (as
-    indices of a clip of `samples_per_frame` samples per frame: 2 for an interlaced clip's fields)."""
-    frame_of = {r.name: r.frame * int(samples_per_frame) for r in case.reference_points}
+def reference_points_to_track(case, calib) -> list:
+    """The calibration's used reference points as track_points inputs, from their pick frames."""
+    frame_of = {r.name: r.frame for r in case.reference_points}
     return [
         {
             "name": f"ref:{r['name']}",

@@ -555,7 +555,7 @@ def section_calibration(run: Run, video, conf) -> str:
         for f, pts in list(_ref_points_by_frame(run.case, cal).items())[: int(conf["calibration_frames"])]:
             if not 0 <= f < len(video):
                 continue
-            img = run.frame(video, f)
+            img = run.frame(video, video.index_of_frame(f))  # a case frame (of a clip of fields: its first)
             im, mag = calibration_still(img, cam, pts)
             out.append(figure(jpeg_uri(im), f"reference points on frame {f}",
                               f"Frame {f}: {len(pts)} reference points. Green +: the measured (picked and refined) "
@@ -568,7 +568,7 @@ def section_calibration(run: Run, video, conf) -> str:
             if not 0 <= f < len(video):
                 continue
             q = cam.project(np.array([p["world"]], float))[0]
-            img = run.frame(video, f)
+            img = run.frame(video, video.index_of_frame(f))
             t = point_tile(img, [("cross", *p["px_picked"], YELLOW), ("cross", *p["px_used"], GREEN),
                                  ("ring", *q, MAGENTA if p.get("used", True) else ORANGE)], p["px_used"], 10, 8)
             tiles.append(figure(jpeg_uri(t, 90), f"reference point {p['name']}",
@@ -616,7 +616,7 @@ def section_tracking(run: Run, video, conf) -> str:
         for n in names:
             tp, d = run.case.track_point(n), run.tracks.get(n)
             if tp is not None and tp.px is not None and 0 <= int(tp.frame) < len(video):
-                img = run.frame(video, tp.frame)
+                img = run.frame(video, video.index_of_frame(tp.frame))
                 t = point_tile(img, [("cross", tp.px[0], tp.px[1], YELLOW)], tp.px, half, sc)
                 pics.append(figure(jpeg_uri(t), f"{n} at its pick",
                                    f"<b>{esc(n)}</b> picked: frame {int(tp.frame)}, "

@@ -99,6 +99,9 @@ def test_detects_interlace_and_field_order(renders):
         assert np.array_equal(w.frames[4][first::2], v.frames[2][first::2])
         assert np.array_equal(w.frames[5][1 - first::2], v.frames[2][1 - first::2])
         assert [k for k, _ in w.iter_frames(3, 8)] == [3, 4, 5, 6, 7]
+        again = w.frames.source().open()  # what a worker process opens (repeats tracked in parallel)
+        assert len(again) == len(w) and np.array_equal(again[7], w.frames[7])
+        again.close()
         # a declared order the clip contradicts is tracked as declared, with a warning
         other = interlace_view(v, "bottom" if order == "top" else "top")
         assert isinstance(other, FieldVideo) and "warning" in other.interlace

@@ -4,6 +4,8 @@
     python bench/interval_coverage.py --kind cctv-dd --seeds 20    # CCTV with 1-2 duplicated and 1-2 dropped frames
     python bench/interval_coverage.py --kind staged --seeds 20 --frames 60
                                       # staged 250 fps, odd seeds brake 10 ms after impact
+    python bench/interval_coverage.py --kind cctv-interlaced --seeds 6 [--per-frame]
+                                      # CCTV interlaced (top field first), tracked per field (or per frame)
     python bench/interval_coverage.py --kind cctv --seeds 10 --recode hevc
                                       # the same renders re-encoded (samples/recode.py: mjpeg, hevc,
                                       # vp9, gamma, soft): footage unlike the generator's own noise
@@ -41,13 +43,13 @@ def render(kind, seed, frames, out):
     if kind == "cctv-dd":  # two repeated and two lost source frames while the hub is in view
         pick = np.random.default_rng(1000 + seed).choice(np.arange(7, 26), size=4, replace=False)
         dup, drop = sorted(int(x) for x in pick[:2]), sorted(int(x) for x in pick[2:])
-    spec = CctvSpec(seed=seed, drop=drop, dup=dup)
+    spec = CctvSpec(seed=seed, drop=drop, dup=dup, interlace="top" if kind == "cctv-interlaced" else None)
     if frames:
         spec.frames = frames
     render_cctv(spec, out, progress=False)
 
 
-def one(kind, seed, frames, work: Path, override=None, reuse=False, recode=None):
+def one(kind, seed, frames, work: Path, override=None, reuse=False, recode=None, per_frame=False):
     out = work / f"{kind}_{seed}" if not recode else work / f"{kind}_{seed}_{recode}"
     if reuse and (out / "out/tracks.csv").exists():
         run(out / "case.json", out / "out", override=override, stages=("motion",), quiet=True)
@@ -57,6 +59,9 @@ def one(kind, seed, frames, work: Path, override=None, reuse=False, recode=None)
             from samples.recode import recode_case
 
             recode_case(out, recode, seed=seed)
+        if per_frame:  # an interlaced clip tracked as frames (the case says it is not interlaced)
+            case = json.loads((out / "case.json").read_text())
+            (out / "case.json").write_text(json.dumps({**case, "interlace": "none"}))
         run(out / "case.json", out / "out", override=override, stages=("calibrate", "track", "motion"), quiet=True)
     m = json.loads((out / "out/motion.json").read_text())
     t = json.loads((out / "truth.json").read_text())
@@ -95,7 +100,8 @@ def one(kind, seed, frames, work: Path, override=None, reuse=False, recode=None)
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--kind", choices=["cctv", "cctv-dd", "staged"], default="cctv")
+    p.add_argument("--kind", choices=["cctv", "cctv-dd", "cctv-interlaced", "staged"], default="cctv")
+    p.add_argument("--per-frame", action="store_true", help="track per frame (case interlace = none)")
     p.add_argument("--seeds", type=int, default=20)
     p.add_argument("--first-seed", type=int, default=1)
     p.add_argument("--frames", type=int)
@@ -111,7 +117,7 @@ def main(argv=None):
         work = Path(a.work or tmp)
         for s in range(a.first_seed, a.first_seed + a.seeds):
             try:
-                r = one(a.kind, s, a.frames, work, reuse=a.reuse, recode=a.recode)
+                r = one(a.kind, s, a.frames, work, reuse=a.reuse, recode=a.recode, per_frame=a.per_frame)
             except VidreconError as e:  # a clip the tool cannot measure counts as a miss, with its reason
                 print(f"seed {s:3d}: FAILED: {e}", flush=True)
                 failed.append({"seed": s, "error": str(e)})
@@ -127,7 +133,7 @@ def main(argv=None):
     cov = sum(r["covered"] for r in rows) / (len(rows) + len(failed))
     err = np.array([r["err_pct"] for r in rows])
     z = np.array([r["z"] for r in rows])
-    label = a.kind + (f" recoded {a.recode}" if a.recode else "")
+    label = a.kind + (f" recoded {a.recode}" if a.recode else "") + (" per frame" if a.per_frame else "")
     n_cov, n_all = sum(r["covered"] for r in rows), len(rows) + len(failed)
     print(f"{label}: coverage {100 * cov:.0f} % ({n_cov}/{n_all}, {len(failed)} failed) of the 95 % interval; "
           f"speed error mean {err.mean():+.3f} %, max |err| {np.abs(err).max():.3f} %, RMS z "

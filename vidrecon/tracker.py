@@ -365,7 +365,16 @@ def _centre_at(kind, img, p, radius, conf, max_shift):
     return blob_refine(img, p, conf["blob_sigma_px"] or radius / 2.5, max_shift=max_shift)
 
 
-EXPOSURE_QUANTILES = np.linspace(10, 90, 17)  # % : grey-level quantiles matched between frames (exposure fit)
+EXPOSURE_QUANTILES = np.linspace(0.1, 0.9, 17)  # grey-level quantiles matched between frames (exposure fit)
+
+
+def _grey_quantiles(img):
+    """EXPOSURE_QUANTILES of a uint8 image's grey levels (every 4th pixel each way), from its histogram,
+    interpolated within a level's bin (~0.1 ms against ~3 ms for a sort at 720p)."""
+    h = np.bincount(np.ascontiguousarray(img[::4, ::4]).ravel(), minlength=256).astype(float)
+    cdf = np.cumsum(h) / h.sum()
+    lev = np.minimum(np.searchsorted(cdf, EXPOSURE_QUANTILES), 255)
+    return lev + 0.5 - (cdf[lev] - EXPOSURE_QUANTILES) / np.maximum(h[lev] / h.sum(), 1e-12)
 
 
 def exposure_fit(prev, cur):
@@ -373,19 +382,21 @@ def exposure_fit(prev, cur):
     every 4th pixel; a straight line through the quantile pairs): an exposure or gain change acts on
     the whole image, a moving object changes a few quantiles only. Also the largest change it makes
     at the 10 % and 90 % quantiles of prev (grey levels)."""
-    qa = np.percentile(prev[::4, ::4], EXPOSURE_QUANTILES)
-    qb = np.percentile(cur[::4, ::4], EXPOSURE_QUANTILES)
+    qa, qb = _grey_quantiles(prev), _grey_quantiles(cur)
     if qa[-1] - qa[0] < 1.0:  # a flat frame: nothing to fit
         return 1.0, 0.0, 0.0
-    g, o = np.polyfit(qa, qb, 1)
-    return float(g), float(o), float(max(abs((g - 1) * qa[0] + o), abs((g - 1) * qa[-1] + o)))
+    da = qa - qa.mean()
+    g = float(da @ (qb - qb.mean()) / (da @ da))  # least-squares line qb = g qa + o
+    o = float(qb.mean() - g * qa.mean())
+    return g, o, float(max(abs((g - 1) * qa[0] + o), abs((g - 1) * qa[-1] + o)))
 
 
 def match_exposure(prev, cur, conf):
     """`prev` mapped to `cur`'s exposure (g x prev + o, exposure_fit) when the frames' exposure differs
     by more than `exposure_tol_grey` grey levels, for the Lucas-Kanade step, which assumes the same
     brightness in both frames (the template match is zero-mean normalised already); else prev itself
-    (progressive footage of constant exposure: 0.1-3.9 grey levels between frames on the samples)."""
+    (frames of constant exposure: 0.05-3.5 grey levels on the samples, a car entering the view included; 0.5-2.0
+    on the real clips of tests/data)."""
     if not conf.get("exposure_normalise", True):
         return prev
     g, o, dev = exposure_fit(prev, cur)

@@ -79,12 +79,16 @@ class Context:
         }
         pts = reference_points_to_track(self.case, self.calib)
         if pts and self.conf["track_reference_points"]:
-            res = track_reference_points(self.video, pts, reference_track_conf(self.case))
+            # in whole frames, also for a clip tracked per field: a static point gains nothing from the
+            # fields' times, and a field has half the rows (its v would alternate with the field);
+            # frame k's rows then stand at its first field's sample (and time)
+            res = track_reference_points(self.video.frame_video, pts, reference_track_conf(self.case))
             if "error" in res:
                 self.cache["static_warning"] = f"tracking the reference points failed: {res['error']}"
+            spf = self.clock.samples_per_frame
             for name, (fr, u, v) in res.get("tracks", {}).items():
                 if len(fr) >= 3:
-                    out[name] = {"frame": fr, "t": self.clock.times(fr), "u": u, "v": v}
+                    out[name] = {"frame": fr * spf, "t": self.clock.times(fr * spf), "u": u, "v": v}
         self.cache["static"] = out
         return out
 

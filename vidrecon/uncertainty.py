@@ -65,7 +65,7 @@ def jackknife_cameras(calib):
     known = None if intr_free else Camera(cam.fx, cam.fy, cam.cx, cam.cy, dist=cam.dist, width=cam.width,
                                           height=cam.height)
     dist_free = [k for k in ("k1", "k2", "p1", "p2", "k3") if k in free]
-    distortion = model_name(dist_free)  # e.g. "none", "k2", "k1k2p1"
+    distortion = "equidistant" if cam.lens == "equidistant" else model_name(dist_free)  # e.g. "none", "k1k2p1"
     W = np.array([r["world"] for r in refs], float)
     P = np.array([r["px_used"] for r in refs], float)
     size = tuple(calib.get("image_size_px") or (cam.width, cam.height))
@@ -236,18 +236,42 @@ class _Draw(Mapping):
         return len(self.geo.nominal())
 
 
+def with_unrepeated_noise(sigma_track, fit):
+    """Per-sample sigma of the repeated tracking plus the noise the repeats do not see, from the
+    residuals of `fit` (an unweighted fit of the same samples): sqrt(s_i^2 + s0^2), s0^2 = the
+    residual variance in excess of the mean repeat variance (>= 0).
+
+    A few repeats of the tracker on the same frames share the image noise, the codec and the
+    target's appearance, so their spread is a small part of the error (on the test bed 1/600 of
+    the residual) and, from 3 repeats, a poor estimate of it (2 degrees of freedom: some samples
+    get a spread near 0). Weights 1/s_i^2 alone let those few samples set the curve (a staged
+    speed 0.3 % off on 80 frames); the excess residual variance is common to the samples, so it
+    keeps the weights near equal unless the repeats really differ by more than it."""
+    s = np.asarray(sigma_track, float)
+    r = np.asarray(fit.residuals, float)
+    s2_res = float(r @ r) / max(1.0, len(r) - fit.n_params)
+    s0_2 = max(0.0, s2_res - float(np.mean(s**2)))
+    return np.sqrt(s**2 + s0_2)
+
+
 class Measured:
-    """A coordinate y(t) = extract(world tracks), fitted with model selection."""
+    """A coordinate y(t) = extract(world tracks), fitted with model selection (samples weighted by
+    their tracking sigma: the repeats' spread plus the excess residual variance, with_unrepeated_noise)."""
 
     def __init__(self, geo: Geometry, t, extract, names, candidates, conf, fixed=None, what=""):
         self.geo, self.t, self.extract, self.names, self.conf = geo, np.asarray(t, float), extract, names, conf
         self.y = extract(geo.nominal())
         self.sigma_track = geo.track_sigma(extract, names)
-        w = 1.0 / self.sigma_track**2 if self.sigma_track is not None else np.ones_like(self.y)
-        self.w = w / np.mean(w)
+        self.w = np.ones_like(self.y)
         try:
             self.sel = select(self.t, self.y, self.w, candidates, conf["cv_block"], conf["cv_folds"], fixed,
                               conf["selection_rule"])
+            if self.sigma_track is not None:
+                self.sigma_track = with_unrepeated_noise(self.sigma_track, self.sel.winner)
+                w = 1.0 / self.sigma_track**2
+                self.w = w / np.mean(w)
+                self.sel = select(self.t, self.y, self.w, candidates, conf["cv_block"], conf["cv_folds"], fixed,
+                                  conf["selection_rule"])
         except VidreconError as e:
             raise VidreconError(f"{what}: {e}") from None
         self.fit = self.sel.winner

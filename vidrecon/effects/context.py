@@ -84,7 +84,8 @@ class Context:
                 self.cache["static_warning"] = f"tracking the reference points failed: {res['error']}"
             for name, (fr, u, v) in res.get("tracks", {}).items():
                 if len(fr) >= 3:
-                    out[name] = {"frame": fr, "t": self.clock.times(fr), "u": u, "v": v}
+                    out[name] = {"frame": fr, "t": self.clock.times(fr), "u": u, "v": v,
+                                 "target": res.get("kinds", {}).get(name)}
         self.cache["static"] = out
         return out
 
@@ -117,21 +118,23 @@ def reference_track_conf(case) -> dict:
 
 
 def track_reference_points(video, pts, tconf) -> dict:
-    """{"tracks": {name: (frames, u, v) arrays}} of the reference points followed through `video`
-    (vidrecon.tracker.track_points), or {"error": why} when tracking them fails."""
+    """{"tracks": {name: (frames, u, v) arrays}, "kinds": {name: target kind}} of the reference points
+    followed through `video` (vidrecon.tracker.track_points; kind "texture": the pick's patch is
+    followed, so the track keeps the pick's offset from the point), or {"error": why} when tracking
+    them fails."""
     try:
         res = track_points(video.frames, pts, tconf)
     except (VidreconError, ValueError) as e:
         return {"error": str(e)}
-    out = {}
+    out, kinds = {}, {}
     for p in pts:
-        samples = res.get(p["name"], ([], None))[0]
+        samples, kinds[p["name"]] = res.get(p["name"], ([], None))
         out[p["name"]] = (
             np.array([s.frame for s in samples], dtype=int),
             np.array([s.u for s in samples], float),
             np.array([s.v for s in samples], float),
         )
-    return {"tracks": out}
+    return {"tracks": out, "kinds": kinds}
 
 
 

@@ -93,6 +93,12 @@ def test_default_calibration_of_opencv_sample(default_run, published):
     assert set(std) == {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"}
     assert 0 < std["fx"] < 1.0 and 0 < std["cy"] < 1.0
     assert (cam["width"], cam["height"]) == (640, 480) and len(cam["dist"]) == 5
+    # the equidistant fisheye is weighed by BIC and loses: this is a Brown lens (k1 about -0.27)
+    sel = prof["lens_selection"]
+    rows = {r["model"]: r for r in sel["candidates"]}
+    assert sel["chosen"] == "brown" and "lens" not in cam
+    assert rows["equidistant"]["bic"] > rows[prof["model"]]["bic"] + 10
+    assert -0.30 < cam["dist"][0] < -0.24
     # the board never reaches the image corners in these photos: reported, not hidden
     assert prof["coverage"]["radius_reached_frac"] < 0.8
     assert any("extrapolated" in w for w in prof["warnings"])

@@ -2,7 +2,10 @@
 
 Pose convention (OpenCV): X_cam = R @ X_world + t, camera x right, y down, z forward.
 Pixels: OpenCV convention, origin at the centre of the top-left pixel.
-Distortion: OpenCV [k1, k2, p1, p2, k3] or the rational [k1, k2, p1, p2, k3, k4, k5, k6].
+Distortion: OpenCV [k1, k2, p1, p2, k3] or the rational [k1, k2, p1, p2, k3, k4, k5, k6] (lens
+"brown"), or the equidistant fisheye (lens "equidistant": a ray at angle theta from the optical
+axis lands at radius f theta_d, theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4
+theta^8), OpenCV's fisheye model, dist[:4] = k1..k4).
 """
 from __future__ import annotations
 
@@ -12,6 +15,8 @@ import cv2
 import numpy as np
 
 from vidrecon.errors import VidreconError
+
+LENSES = ("brown", "equidistant")
 
 
 def distort_normalized(xn, dist) -> np.ndarray:
@@ -29,6 +34,43 @@ def distort_normalized(xn, dist) -> np.ndarray:
     return np.column_stack([xd, yd])
 
 
+def _theta_d(theta, k):
+    t2 = theta * theta
+    return theta * (1 + t2 * (k[0] + t2 * (k[1] + t2 * (k[2] + t2 * k[3]))))
+
+
+def fisheye_distort(xn, dist) -> np.ndarray:
+    """Equidistant fisheye (OpenCV's cv2.fisheye model, k1..k4 = dist[:4]) on ideal normalised
+    coordinates (N,2) -> distorted normalised (N,2)."""
+    k = np.zeros(4)
+    src = np.asarray(dist, float).ravel()[:4]
+    k[: src.size] = src
+    r = np.hypot(xn[:, 0], xn[:, 1])
+    th = np.arctan(r)
+    s = np.where(r > 1e-12, _theta_d(th, k) / np.where(r > 1e-12, r, 1.0), 1.0)
+    return xn * s[:, None]
+
+
+def fisheye_undistort(xd, dist) -> np.ndarray:
+    """Inverse of fisheye_distort: distorted normalised (N,2) -> ideal normalised (N,2) (Newton on
+    theta, to 1e-15 rad)."""
+    k = np.zeros(4)
+    src = np.asarray(dist, float).ravel()[:4]
+    k[: src.size] = src
+    rd = np.hypot(xd[:, 0], xd[:, 1])
+    th = rd.copy()
+    for _ in range(30):
+        t2 = th * th
+        f = _theta_d(th, k) - rd
+        df = 1 + t2 * (3 * k[0] + t2 * (5 * k[1] + t2 * (7 * k[2] + t2 * 9 * k[3])))
+        step = f / df
+        th = th - step
+        if np.all(np.abs(step) < 1e-15):
+            break
+    s = np.where(rd > 1e-12, np.tan(th) / np.where(rd > 1e-12, rd, 1.0), 1.0)
+    return xd * s[:, None]
+
+
 @dataclass
 class Camera:
     fx: float
@@ -40,8 +82,11 @@ class Camera:
     tvec: np.ndarray = field(default_factory=lambda: np.zeros(3))
     width: int | None = None
     height: int | None = None
+    lens: str = "brown"  # "brown" (OpenCV radial-tangential) | "equidistant" (fisheye, dist[:4] = k1..k4)
 
     def __post_init__(self):
+        if self.lens not in LENSES:
+            raise VidreconError(f"camera.lens: '{self.lens}' is not one of {', '.join(LENSES)}")
         src = np.asarray(self.dist if self.dist is not None else [], float).ravel()
         if src.size > 8:
             raise VidreconError(
@@ -72,13 +117,14 @@ class Camera:
         pose = d.get("pose", {})
         return cls(d["fx"], d["fy"], d["cx"], d["cy"], dist=d.get("dist", []),
                    rvec=pose.get("rvec", [0, 0, 0]), tvec=pose.get("tvec", [0, 0, 0]),
-                   width=d.get("width"), height=d.get("height"))
+                   width=d.get("width"), height=d.get("height"), lens=d.get("lens", "brown"))
 
     def to_dict(self) -> dict:
         R = self.R
         return {
             "fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy,
             "dist": self.dist.tolist(), "width": self.width, "height": self.height,
+            **({"lens": self.lens} if self.lens != "brown" else {}),
             "pose": {"rvec": self.rvec.tolist(), "tvec": self.tvec.tolist(), "R": R.tolist(),
                      "position_m": self.position.tolist()},
         }
@@ -100,6 +146,10 @@ class Camera:
     def project(self, world) -> np.ndarray:
         """World points (N,3) m -> pixels (N,2), with distortion."""
         world = np.asarray(world, float).reshape(-1, 3)
+        if self.lens == "equidistant":
+            pc = world @ self.R.T + self.tvec
+            xd = fisheye_distort(pc[:, :2] / pc[:, 2:3], self.dist)
+            return xd * [self.fx, self.fy] + [self.cx, self.cy]
         px, _ = cv2.projectPoints(world, self.rvec, self.tvec, self.K, self.dist)
         return px.reshape(-1, 2)
 
@@ -111,6 +161,8 @@ class Camera:
     def undistort_normalized(self, px) -> np.ndarray:
         """Pixels (N,2) -> ideal normalised image coordinates (N,2) (distortion removed)."""
         px = np.asarray(px, float).reshape(-1, 1, 2)
+        if self.lens == "equidistant":
+            return fisheye_undistort((px.reshape(-1, 2) - [self.cx, self.cy]) / [self.fx, self.fy], self.dist)
         if not np.any(self.dist):
             out = (px.reshape(-1, 2) - [self.cx, self.cy]) / [self.fx, self.fy]
             return out

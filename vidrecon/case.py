@@ -13,7 +13,7 @@ Contract (extend, do not break):
   impact_frame     optional int
   pedestrian       optional {height_m, mass_kg}
   calibration      optional {method: auto|scale_bar|two_pair|homography|pnp|dlt,
-                   distortion: auto|none|k1|k1k2|k1k2p1|...|full, refine: scipy|pycolmap,
+                   distortion: auto|none|k1|k1k2|k1k2p1|...|full|equidistant, refine: scipy|pycolmap,
                    points[2] (scale_bar: the two reference points of the bar),
                    pairs[2][2] (two_pair: [[a1, a2], [a3, a4]]), plane[4] (scale_bar/two_pair:
                    the plane the scale applies in; default the vehicle reference's plane),
@@ -97,6 +97,9 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
                 "cy": _num("principal point v (px)"),
                 "dist": _arr("OpenCV distortion [k1, k2, p1, p2, k3] (or 8 with k4..k6); missing entries are 0",
                              _NUM, minItems=0, maxItems=8),
+                "lens": {"enum": ["brown", "equidistant"],
+                         "description": "lens model of dist: brown (OpenCV radial-tangential, the default) or "
+                                        "equidistant (fisheye, OpenCV's cv2.fisheye: dist = [k1, k2, k3, k4])"},
                 "width": {"type": "integer", "minimum": 1, "description": "image width the intrinsics belong to (px)"},
                 "height": {"type": "integer", "minimum": 1,
                            "description": "image height the intrinsics belong to (px)"},
@@ -156,10 +159,12 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
     "calibration": _obj("how to calibrate (docs/calibration.md)", {
         "method": {"enum": ["auto", "scale_bar", "two_pair", "homography", "pnp", "dlt"],
                    "description": "auto picks pnp (intrinsics known), homography (coplanar points) or dlt"},
-        "distortion": {"type": "string", "minLength": 2, "pattern": "^(auto|none|full|(k1)?(k2)?(k3)?(p1)?(p2)?)$",
-                       "description": "lens model fitted: auto (chosen coefficient by coefficient by F-tests), none, "
-                                      "full, or the coefficients' names joined in this order, e.g. k1, k1k2, k2, "
-                                      "k1k2p1"},
+        "distortion": {"type": "string", "minLength": 2,
+                       "pattern": "^(auto|none|full|equidistant|(k1)?(k2)?(k3)?(p1)?(p2)?)$",
+                       "description": "lens model fitted: auto (chosen coefficient by coefficient by F-tests, then "
+                                      "the equidistant fisheye by BIC against it), none, full, equidistant (fisheye "
+                                      "r = f theta), or the coefficients' names joined in this order, e.g. k1, k1k2, "
+                                      "k2, k1k2p1"},
         "refine": {"enum": ["scipy", "pycolmap"], "description": "refinement back-end"},
         "points": _arr("scale_bar: the two reference points of the bar", _NAME, 2),
         "pairs": _arr("two_pair: [[a1, a2], [a3, a4]]", _arr("one pair of reference points", _NAME, 2), 2),

@@ -137,8 +137,10 @@ def calibration_fields(cam, size) -> dict:
     K[0, 2] += FOXGLOVE_PX_OFFSET
     K[1, 2] += FOXGLOVE_PX_OFFSET
     return dict(frame_id="camera", width=int(size[0]), height=int(size[1]),
-                distortion_model="rational_polynomial" if len(cam.dist) == 8 else "plumb_bob",
-                D=[float(x) for x in cam.dist], K=K.ravel().tolist(), R=np.eye(3).ravel().tolist(),
+                distortion_model="equidistant" if cam.lens == "equidistant" else
+                "rational_polynomial" if len(cam.dist) == 8 else "plumb_bob",
+                D=[float(x) for x in (cam.dist[:4] if cam.lens == "equidistant" else cam.dist)],
+                K=K.ravel().tolist(), R=np.eye(3).ravel().tolist(),
                 P=np.column_stack([K, np.zeros(3)]).ravel().tolist())
 
 

@@ -141,12 +141,15 @@ def mirror_test(cam, world, px):
     """For too few points for a DLT (4-5, non-coplanar) with the camera's intrinsics: RMS (px) of
     the best pose for the set as given and for its mirror image (y negated)."""
     out = []
+    dist = cam.dist
+    if cam.lens != "brown":  # another lens model: the ideal (undistorted) pixels
+        px, dist = cam.undistort_normalized(px) * [cam.fx, cam.fy] + [cam.cx, cam.cy], None
     for W in (world, world * np.array([1.0, -1.0, 1.0])):
-        ok, rvec, tvec = cv2.solvePnP(W, px, cam.K, cam.dist, flags=cv2.SOLVEPNP_SQPNP)
+        ok, rvec, tvec = cv2.solvePnP(W, px, cam.K, dist, flags=cv2.SOLVEPNP_SQPNP)
         if not ok:
             out.append(float("inf"))
             continue
-        proj, _ = cv2.projectPoints(W, rvec, tvec, cam.K, cam.dist)
+        proj, _ = cv2.projectPoints(W, rvec, tvec, cam.K, dist)
         out.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - px) ** 2, 1)))))
     return out[0], out[1]
 

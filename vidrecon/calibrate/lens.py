@@ -24,6 +24,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from vidrecon.calibrate.tacal import register_import
+from vidrecon.camera import Camera
 from vidrecon.commands import load_override
 from vidrecon.config import stage_config
 from vidrecon.errors import VidreconError
@@ -197,13 +198,29 @@ def calibrate_lens(images, board: tuple[int, int], square_m: float, conf: dict, 
     if conf["fix_principal_point"]:
         std.pop("cx"), std.pop("cy")
 
+    lens, selection = "brown", None
+    if conf.get("fisheye_candidate", False):
+        n_free_in = (1 if conf["fix_aspect_ratio"] else 2) + (0 if conf["fix_principal_point"] else 2)
+        selection = _fisheye_selection(obj_pts, img_pts, (W, H), K, float(rms), n_free_in + len(dist_names),
+                                       model, conf)
+        if selection["chosen"] == "equidistant":
+            fe = selection.pop("_fit")
+            lens, model, K, rvecs, tvecs, rms = "equidistant", "fisheye", fe["K"], fe["rvecs"], fe["tvecs"], fe["rms"]
+            dist_names, dist_out = ["k1", "k2", "k3", "k4"], [float(x) for x in fe["D"]] + [0.0]
+            std = {}  # cv2.fisheye.calibrate gives no parameter uncertainty
+        selection.pop("_fit", None)
+
     # per-view errors, tilt and distance
     centre = obj.mean(axis=0).astype(float)
     per = []
     all_px = []
-    for v, rv, tv, e in zip(views, rvecs, tvecs, per_view.ravel()):
-        proj, _ = cv2.projectPoints(obj, rv, tv, K, dist)
-        err = np.linalg.norm(proj.reshape(-1, 2) - v["corners"], axis=1)
+    errs_view = [None] * len(views)
+    for i, (v, rv, tv) in enumerate(zip(views, rvecs, tvecs)):
+        c = Camera(K[0, 0], K[1, 1], K[0, 2], K[1, 2], dist=dist_out, rvec=np.ravel(rv), tvec=np.ravel(tv), lens=lens)
+        errs_view[i] = np.linalg.norm(c.project(obj) - v["corners"], axis=1)
+    if lens != "brown":
+        per_view = np.array([np.sqrt(np.mean(e**2)) for e in errs_view])
+    for v, rv, tv, e, err in zip(views, rvecs, tvecs, per_view.ravel(), errs_view):
         R = cv2.Rodrigues(rv)[0]
         tilt = math.degrees(math.acos(min(1.0, abs(R[2, 2]))))
         per.append({
@@ -219,9 +236,11 @@ def calibrate_lens(images, board: tuple[int, int], square_m: float, conf: dict, 
     warnings = _lens_warnings(conf, views, not_found, per, coverage, dist_names, dist_out, std, model)
 
     return {
-        "camera": {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "dist": dist_out, "width": W, "height": H, "name": name},
+        "camera": {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "dist": dist_out, "width": W, "height": H, "name": name,
+                   **({"lens": lens} if lens != "brown" else {})},
         "model": model,
-        "method": "chessboard (cv2.calibrateCameraExtended)",
+        "method": "chessboard (cv2.calibrateCameraExtended" + (", cv2.fisheye.calibrate)" if lens != "brown" else ")"),
+        **({"lens_selection": selection} if selection else {}),
         "rms_px": float(rms),
         "std": std,
         "n_views": len(views),
@@ -232,6 +251,43 @@ def calibrate_lens(images, board: tuple[int, int], square_m: float, conf: dict, 
         "board": {"inner_corners": f"{cols}x{rows}", "cols": cols, "rows": rows, "square_m": float(square_m)},
         "settings": conf,
     }
+
+
+def _fisheye_selection(obj_pts, img_pts, size, K, rms_brown, n_intr_brown, model, conf):
+    """The Brown fit (`model`, rms_brown px, n_intr_brown intrinsic parameters) against the
+    equidistant fisheye (cv2.fisheye.calibrate, fx fy cx cy k1..k4) by BIC on the corner residuals:
+    {"criterion", "candidates": [rows], "chosen", "_fit": the fisheye fit}."""
+    n_views = len(obj_pts)
+    n_pts = sum(len(o) for o in obj_pts)
+    n_obs = 2 * n_pts
+
+    def row(name, rms, n_par):
+        rss = rms**2 * n_pts
+        return {"model": name, "rms_px": float(rms), "parameters": int(n_par),
+                "bic": float(n_obs * np.log(max(rss, 1e-12) / n_obs) + n_par * np.log(n_obs))}
+
+    rows = [row(model, rms_brown, n_intr_brown + 6 * n_views)]
+    out = {"criterion": f"BIC, the equidistant fisheye kept when lower by more than {conf['fisheye_bic_margin']:g}",
+           "candidates": rows, "chosen": "brown"}
+    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
+    if conf["fix_principal_point"]:
+        flags |= cv2.fisheye.CALIB_FIX_PRINCIPAL_POINT
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    try:
+        rms, Kf, D, rv, tv = cv2.fisheye.calibrate([o.reshape(-1, 1, 3).astype(np.float64) for o in obj_pts],
+                                                   [p.reshape(-1, 1, 2).astype(np.float64) for p in img_pts], size,
+                                                   K.copy(), np.zeros((4, 1)), flags=flags, criteria=crit)
+    except cv2.error as e:
+        out["equidistant"] = f"cv2.fisheye.calibrate failed: {str(e).strip().splitlines()[-1]}"
+        return out
+    n_intr = 4 + 4 - (2 if conf["fix_principal_point"] else 0)
+    fe = row("equidistant", rms, n_intr + 6 * n_views)
+    fe["delta_bic"] = fe["bic"] - rows[0]["bic"]
+    rows.append(fe)
+    if fe["bic"] < rows[0]["bic"] - conf["fisheye_bic_margin"]:
+        out["chosen"] = "equidistant"
+    out["_fit"] = {"rms": float(rms), "K": Kf, "D": np.ravel(D), "rvecs": rv, "tvecs": tv}
+    return out
 
 
 def _coverage(px, W, H, cx, cy, grid):
@@ -558,12 +614,16 @@ def format_lens_report(prof: dict) -> str:
     cam, std = prof["camera"], prof["std"]
     L = [f"camera '{cam['name']}': {cam['width']}x{cam['height']} px, model {prof['model']}, "
          f"{prof['n_views']} views, overall RMS {prof['rms_px']:.3f} px"]
+    fisheye = cam.get("lens") == "equidistant"
     for k in ("fx", "fy", "cx", "cy"):
-        s = f" +/- {std[k]:.2f}" if k in std else " (fixed)"
+        s = f" +/- {std[k]:.2f}" if k in std else " (no std: cv2.fisheye)" if fisheye else " (fixed)"
         L.append(f"  {k:3s} = {cam[k]:10.3f}{s} px")
-    dn = MODELS[prof["model"]][1]
+    dn = ["k1", "k2", "k3", "k4"] if fisheye else MODELS[prof["model"]][1]
     for i, k in enumerate(dn):
-        L.append(f"  {k:3s} = {cam['dist'][i]:10.5f} +/- {std[k]:.5f}")
+        L.append(f"  {k:3s} = {cam['dist'][i]:10.5f}" + (f" +/- {std[k]:.5f}" if k in std else ""))
+    for r in (prof.get("lens_selection") or {}).get("candidates", []):
+        L.append(f"  lens {r['model']:12s} rms {r['rms_px']:.3f} px  BIC {r['bic']:.1f}"
+                 + ("  (chosen)" if (r["model"] == "equidistant") == fisheye else ""))
     L.append("  image                 det     win  rms_px  max_px  tilt_deg  dist_m")
     for p in prof["per_view"]:
         L.append(f"  {p['image'][:21]:21s} {p['detector']:7s} {str(p['subpix_half_window_px']):>4s}  {p['rms_px']:6.3f}"

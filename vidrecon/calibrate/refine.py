@@ -2,7 +2,8 @@
 parameter covariance at the solution (Gauss-Newton, residual variance from the fit).
 
 Parameters by name (PARAMS): f (one focal length, square pixels), fx, fy, cx, cy (px), k1, k2, p1,
-p2, k3 (OpenCV distortion), rx, ry, rz (Rodrigues, rad), tx, ty, tz (m); X_cam = R X_world + t.
+p2, k3 (OpenCV distortion; an equidistant lens: k1 its first fisheye coefficient), rx, ry, rz
+(Rodrigues, rad), tx, ty, tz (m); X_cam = R X_world + t.
 """
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ def unpack_camera(vals: dict, base: Camera) -> Camera:
     return Camera(fx, fy, vals.get("cx", base.cx), vals.get("cy", base.cy), dist=dist,
                   rvec=[vals.get("rx", base.rvec[0]), vals.get("ry", base.rvec[1]), vals.get("rz", base.rvec[2])],
                   tvec=[vals.get("tx", base.tvec[0]), vals.get("ty", base.tvec[1]), vals.get("tz", base.tvec[2])],
-                  width=base.width, height=base.height)
+                  width=base.width, height=base.height, lens=base.lens)
 
 
 def camera_with(cam: Camera, free, x) -> Camera:

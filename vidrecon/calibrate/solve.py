@@ -32,6 +32,9 @@ DIST_ORDER = ("k1", "k2", "p1", "p2", "k3")  # OpenCV's order of Camera.dist
 LENS_TERMS = ("k1", "k2", "k3", "p1", "p2")  # the coefficients the forward selection may add, in name order
 
 
+EQUIDISTANT = "equidistant"  # the fisheye r = f theta (no coefficient; Camera lens "equidistant"), weighed by BIC
+
+
 AUTO_CANDIDATES = ("none", "k1", "k1k2")  # the nested sequence pycolmap can refine (radial k1, then k2)
 
 
@@ -49,7 +52,10 @@ def model_name(terms) -> str:
 
 
 def model_terms(name: str) -> list:
-    """Coefficients of lens model `name` (a DISTORTION_MODELS key or a name like "k2p1"); raises for other names."""
+    """Coefficients of lens model `name` (a DISTORTION_MODELS key, "equidistant" (none) or a name like "k2p1");
+    raises for other names."""
+    if name == EQUIDISTANT:
+        return []
     if name in DISTORTION_MODELS:
         return list(DISTORTION_MODELS[name])
     terms = re.findall(r"k1|k2|k3|p1|p2", name)
@@ -136,9 +142,12 @@ def initial_camera(world, px, size, known: Camera | None, method, coplanar, fix_
     if method == "pnp":
         if known is None:
             raise VidreconError("calibration.method: 'pnp' needs known intrinsics: set camera {fx, fy, cx, cy}")
-        cam = Camera(known.fx, known.fy, known.cx, known.cy, dist=known.dist, width=w, height=h)
+        cam = Camera(known.fx, known.fy, known.cx, known.cy, dist=known.dist, width=w, height=h, lens=known.lens)
         flag = cv2.SOLVEPNP_IPPE if coplanar else cv2.SOLVEPNP_SQPNP
-        ok, rvec, tvec = cv2.solvePnP(world, px, cam.K, cam.dist, flags=flag)
+        if cam.lens == "brown":
+            ok, rvec, tvec = cv2.solvePnP(world, px, cam.K, cam.dist, flags=flag)
+        else:  # another lens model: PnP on the ideal normalised coordinates
+            ok, rvec, tvec = cv2.solvePnP(world, cam.undistort_normalized(px), np.eye(3), None, flags=flag)
         if not ok:
             raise VidreconError("reference_points: PnP found no pose; check the picks against the world coordinates")
         cam.rvec, cam.tvec = rvec.ravel(), tvec.ravel()
@@ -206,7 +215,7 @@ def _ftest(row, vs, dp, n_obs):
 
 
 def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", alpha=0.01, min_reach=0.4,
-                      bic_margin=2.0, terms=LENS_TERMS):
+                      bic_margin=2.0, terms=LENS_TERMS, fisheye=True):
     """Choose the lens model coefficient by coefficient: forward selection over `terms` (k1, k2, k3,
     p1, p2), each step adding the coefficient that lowers the reprojection RSS most (the lowest-order
     one among those within 2 residual variances of the best: k2 before k3), kept when it
@@ -214,8 +223,11 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
     alpha / (coefficients still untried) (Bonferroni over the candidates of the step), or by BIC
     (lower by more than `bic_margin`) -- then backward elimination: a chosen coefficient whose
     removal the same test does not reject (at alpha) is dropped. `terms` = AUTO_CANDIDATES's
-    nested k1, k2 (pycolmap): k1 first, then k2. Returns (chosen, fits {model: refine tuple}, table:
-    one row per model fitted, with its step, F-test against the model it extends and p-value)."""
+    nested k1, k2 (pycolmap): k1 first, then k2. With `fisheye`, the equidistant lens (r = f theta,
+    no coefficient) is fitted too, where distortion is observable, and replaces the Brown model
+    chosen when its BIC is lower by more than `bic_margin` (the forms are not nested: no F-test).
+    Returns (chosen, fits {model: refine tuple}, table: one row per model fitted, with its step,
+    F-test against the model it extends and p-value)."""
     if criterion not in ("ftest", "bic"):
         raise VidreconError(f"config.calibrate.distortion_criterion: '{criterion}' (bic, ftest)")
     n_obs, n_pts = 2 * len(world), len(world)
@@ -291,6 +303,20 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
         chosen.remove(worst[1])
         cur_row = next(r for r in table if r["model"] == model_name(chosen))
     chosen_name = model_name(chosen)
+    if fisheye and not nested and n_pts >= min_points_for(1) and reach >= min_reach:
+        start = copy.deepcopy(fits[chosen_name][0])  # the chosen Brown camera's pose and intrinsics
+        start.lens, start.dist = EQUIDISTANT, np.zeros(5)
+        try:
+            fits[EQUIDISTANT] = refiner(start, world, px, list(base_free))
+        except (VidreconError, ValueError, np.linalg.LinAlgError):
+            fits.pop(EQUIDISTANT, None)
+        if EQUIDISTANT in fits:
+            row = _lens_row(fits[EQUIDISTANT], EQUIDISTANT, len(base_free), n_obs, n_pts)
+            row.update({"versus": f"{chosen_name} (BIC; not nested)", "delta_bic": row["bic"] - cur_row["bic"],
+                        "bic_margin": bic_margin})
+            table.append(row)
+            if row["bic"] < cur_row["bic"] - bic_margin:
+                chosen_name = EQUIDISTANT
     for r in table:
         r["chosen"] = r["model"] == chosen_name
     return chosen_name, fits, table
@@ -323,12 +349,18 @@ def solve(world, px, size, known: Camera | None, method="auto", distortion="none
         chosen, fits, table = select_distortion(cam0, world, px, base_free, refiner, criterion, alpha, terms=terms)
         info["distortion_selection"] = {"criterion": criterion, "alpha": alpha if criterion == "ftest" else None,
                                         "method": "forward selection over " + ", ".join(terms)
-                                        + " then backward elimination" * (len(terms) > 2),
+                                        + " then backward elimination" * (len(terms) > 2)
+                                        + "; the equidistant fisheye by BIC against it" * (len(terms) > 2),
                                         "chosen": chosen, "candidates": table}
         info["distortion_model"] = chosen
         cam, res, cov, free, sigma = fits[chosen]
     else:
         free = base_free + model_terms(distortion)
+        if distortion == EQUIDISTANT:
+            if refine_with != "scipy":
+                raise VidreconError("calibration.distortion: the equidistant lens is refined by scipy only "
+                                    "(\"refine\": \"scipy\")")
+            cam0.lens, cam0.dist = EQUIDISTANT, np.zeros(5)
         if 2 * len(world) <= len(free):
             raise VidreconError(f"reference_points: {len(world)} points are too few to solve {len(free)} camera "
                                 f"parameters ({', '.join(free)}); add points or give more intrinsics")

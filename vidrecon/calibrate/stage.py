@@ -96,7 +96,7 @@ def _intrinsics_from_case(case, w, h):
     if c is None:
         return None
     return Camera(float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]), dist=c.get("dist") or [0] * 5,
-                  width=w, height=h)
+                  width=w, height=h, lens=c.get("lens", "brown"))
 
 
 def _given_pose(case, known, world, px, w, h, conf):

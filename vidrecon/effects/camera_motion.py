@@ -1,18 +1,25 @@
-"""Effect `camera_motion`: the camera turns (pans, tilts, shakes) during the clip.
+"""Effect `camera_motion`: the camera turns (pans, tilts, shakes) or moves (hand-held, vehicle-mounted)
+during the clip.
 
 SIGNATURE  static points (the reference points, tracked through the clip by diagnose, and any
            `body: static` track points) move in the image, all together: a residual common to all
            static points, frame by frame.
 PARAMS     per frame k a small rotation of the camera about its own centre, omega_k = (tilt about
            the image x axis, pan about the image y axis, roll about the optical axis) in rad,
-           relative to the first frame (omega_0 = 0); a translation of the camera is not modelled.
-FIT        alternating least squares: per-frame rotations given each static point's ray, then the
-           rays given the rotations (undistorted normalised coordinates, errors in px).
+           relative to the first frame (omega_0 = 0); or, when the camera translates, its pose per
+           frame (the same rotations and the centre's move, m, relative to the first frame).
+FIT        rotation: alternating least squares, per-frame rotations given each static point's ray,
+           then the rays given the rotations (undistorted normalised coordinates, errors in px).
+           Translation: per-frame pose (cv2.solvePnP) from the tracked reference points and their
+           world coordinates (parallax included), each track less its pick's offset from its point
+           (the calibration's residual there).
 TEST       dBIC (vidrecon.effects) of the rotations against the declared static camera (each
            point at a fixed ray), k = 3 per frame, and at least one frame's rotation outside its
-           95 % interval.
+           95 % interval; the pose replaces the rotations when it earns its place over them (dBIC,
+           k = 3 more per frame) and its centre moves by more than camera_translation_min_m.
 APPLY      every tracked pixel is mapped to the first frame's camera (u' = K R_k^T K^-1 u, with the
-           lens model), reference picks made in other frames too; calibrate and motion re-run.
+           lens model; translation: back-projected with frame k's pose onto its plane), reference
+           picks made in other frames too; calibrate and motion re-run.
 """
 
 from __future__ import annotations
@@ -329,15 +336,21 @@ def _K(cam):
     return np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1.0]])
 
 
-def fit_poses(cam, static, world_of, frames, min_points=4):
+def fit_poses(cam, static, world_of, frames, min_points=4, offsets=None):
     """Per-frame camera pose from the static points whose world coordinates are known
     (`world_of` {static name: world xyz, m}; the reference points): cv2.solvePnP with the calibrated
     intrinsics and lens, initialised from the previous frame's pose (parallax included: the camera
-    may translate). A frame with fewer than `min_points` such points, or with them on a line, is
-    left undetermined. Returns {"poses": {frame: (rvec, tvec)}, "std": {frame: (6,) std of rvec,
-    tvec}, "residual_px": (n, 2), "undetermined": [frames], "why": {frame: reason}}."""
+    may translate). `offsets` {name: (2,) px}: each track's constant offset from its world point's
+    image (a tracked pick is off the point by the pick's error: the calibration's residual there),
+    taken off before the fit. A frame with fewer than `min_points` such points, or with them on a
+    line, is left undetermined. Returns {"poses": {frame: (rvec, tvec)}, "std": {frame: (6,) std of
+    rvec, tvec}, "residual_px": (n, 2), "undetermined": [frames], "why": {frame: reason}}."""
     names = [n for n in static if n in world_of]
+    offsets = offsets or {}
     K, dist = _K(cam), np.asarray(cam.dist, float)
+    ideal = cam.lens != "brown"  # another lens model: PnP on the ideal (undistorted) pixels
+    if ideal:
+        dist = None
     rv, tv = np.asarray(cam.rvec, float).copy(), np.asarray(cam.tvec, float).copy()
     poses, stds, res, und, why = {}, {}, [], [], {}
     for k in np.asarray(frames, int):
@@ -347,8 +360,11 @@ def fit_poses(cam, static, world_of, frames, min_points=4):
             i = np.flatnonzero(np.asarray(d["frame"]) == k)
             if len(i):
                 W.append(world_of[n])
-                uv.append([d["u"][i[0]], d["v"][i[0]]])
+                o = offsets.get(n, (0.0, 0.0))
+                uv.append([d["u"][i[0]] - o[0], d["v"][i[0]] - o[1]])
         W, uv = np.asarray(W, float).reshape(-1, 3), np.asarray(uv, float).reshape(-1, 2)
+        if ideal and len(uv):
+            uv = cam.undistort_normalized(uv) * [cam.fx, cam.fy] + [cam.cx, cam.cy]
         if len(W) < min_points:
             und.append(int(k))
             why[int(k)] = f"{len(W)} points with known world coordinates (needs {min_points})"
@@ -390,7 +406,14 @@ def translation_test(ctx, conf, static, frames):
     sub = {n: d for n, d in static.items() if n in world_of}
     if len(sub) < 3:
         return {"status": f"{len(sub)} tracked points with known world coordinates: no pose per frame"}
-    fp = fit_poses(ctx.cam, sub, world_of, frames)
+    # a reference point tracked as a texture follows its pick's patch, which is off the point by the
+    # pick's error: the calibration's residual there (the calibrated camera is the pick frame's
+    # pose); a target whose centre the tracker finds (circle, quadrant, blob) has no such offset
+    picked = {f"ref:{r['name']}": np.asarray(r["px_used"], float)
+              for r in ctx.calib.get("reference_points", []) if r.get("used", True)}
+    offsets = {n: picked[n] - ctx.cam.project(world_of[n][None])[0] for n, d in sub.items()
+               if n in picked and d.get("target", "texture") == "texture"}
+    fp = fit_poses(ctx.cam, sub, world_of, frames, offsets=offsets)
     det = sorted(fp["poses"])
     if len(det) < 3:
         return {"status": "the pose is determined in fewer than 3 frames", "undetermined": fp["undetermined"],

@@ -3,13 +3,16 @@ one, a lens model without the coefficients the data need, or none at all: calibr
 
 SIGNATURE  reference-point residuals of the calibration grow with the distance from the image
            centre (radial: k1 k2 k3) or skew across it (tangential: p1 p2).
-PARAMS     the coefficients chosen (any of k1, k2, k3, p1, p2; OpenCV model, dimensionless).
+PARAMS     the coefficients chosen (any of k1, k2, k3, p1, p2; OpenCV model, dimensionless), or the
+           equidistant fisheye lens (r = f theta, no coefficient: params {"lens": "equidistant"}).
 FIT        the calibration re-solved from the same picks with the lens chosen coefficient by
            coefficient (vidrecon.calibrate.solve.select_distortion: forward selection, each
-           coefficient kept only when it earns its place on its own, then backward elimination).
+           coefficient kept only when it earns its place on its own, then backward elimination),
+           then the equidistant fisheye against it by BIC (not nested in Brown: no F-test).
 TEST       the chosen lens is not the declared one and an F-test of the chosen against the
            declared lens on the reprojection sums of squares rejects the declared one at lens_alpha
-           (picks are independent, so the F-test is exact for Gaussian pick noise); distortion is
+           (picks are independent, so the F-test is exact for Gaussian pick noise; the equidistant
+           lens, not nested: its BIC below the declared lens's by more than bic_threshold); distortion is
            only tested where it is identifiable (>= 6 points reaching >= 40 % of the half-diagonal:
            otherwise the finding says it is not).
 APPLY      the case's lens becomes the chosen model; calibrate and motion re-run. A case that states
@@ -23,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from vidrecon.calibrate.solve import LENS_TERMS, min_points_for, model_name, model_terms, solve
+from vidrecon.calibrate.solve import EQUIDISTANT, LENS_TERMS, min_points_for, model_name, model_terms, solve
 from vidrecon.camera import Camera
 from vidrecon.effects import Finding, param
 
@@ -110,21 +113,26 @@ def detect(ctx, conf):
     rss0 = float(np.sum(res0**2))
     rss1 = rows[chosen]["rss_px2"] if chosen in rows else rss0
     p0, p1 = len(info0["free_parameters"]), len(info["free_parameters"])
-    other = set(model_terms(chosen)) != set(declared_terms)
-    if other and p1 > p0 and rss1 < rss0:
-        F = ((rss0 - rss1) / (p1 - p0)) / (max(rss1, 1e-12) / (n_obs - p1))
-        p_value = float(stats.f.sf(F, p1 - p0, n_obs - p1))
+    other = chosen != declared
+    F, p_value, dbic = None, 1.0, None
+    if other and chosen == EQUIDISTANT:  # not nested in the declared Brown lens: BIC
+        dbic = float(n_obs * np.log(max(rss0, 1e-12) / max(rss1, 1e-12)) - (p1 - p0) * np.log(n_obs))
+        claimed = dbic > conf["bic_threshold"]
     else:
-        F, p_value = None, 1.0
-    claimed = other and p_value < conf["lens_alpha"]
+        if other and p1 > p0 and rss1 < rss0:
+            F = ((rss0 - rss1) / (p1 - p0)) / (max(rss1, 1e-12) / (n_obs - p1))
+            p_value = float(stats.f.sf(F, p1 - p0, n_obs - p1))
+        claimed = other and p_value < conf["lens_alpha"]
     params = _coefficients(cam1, info["free_parameters"], info["covariance"]) if chosen != "none" else {}
+    if chosen == EQUIDISTANT:
+        params["lens"] = "equidistant (fisheye r = f theta)"
     before = float(np.sqrt(rss0 / len(refs)))
     after = float(np.sqrt(rss1 / len(refs))) if claimed else before
     evidence = _evidence(
         cal, sel["candidates"], chosen, declared, before, after,
         f"coefficient-by-coefficient selection (F-tests at alpha {conf['lens_alpha']}, Bonferroni per step), then "
-        "an F-test of the chosen against the declared lens", claimed,
-        f_statistic=F, p_value=p_value,
+        "an F-test of the chosen against the declared lens (the equidistant fisheye: BIC)", claimed,
+        f_statistic=F, p_value=p_value, delta_bic=dbic,
     )
     return Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=["calibrate", "motion"],
                    apply={"distortion": chosen})
@@ -137,6 +145,8 @@ def _auto_selected(cal, sel):
     std = cal.get("parameter_std", {})
     dist = np.asarray(cal["camera"]["dist"], float)
     params = {k: param(dist[DIST_INDEX[k]], std.get(k, 0.0), UNIT) for k in model_terms(chosen)}
+    if chosen == EQUIDISTANT:
+        params["lens"] = "equidistant (fisheye r = f theta)"
     before = rows.get("none", {}).get("rms_px", cal["rms_px"])
     after = rows.get(chosen, {}).get("rms_px", cal["rms_px"])
     evidence = _evidence(

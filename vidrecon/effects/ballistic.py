@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import least_squares
 
-from vidrecon.curves import fit_onset
+from vidrecon.curves import Z95, fit_onset
 from vidrecon.effects import earns, lag1, lsq_covariance, n_effective, param, rms
 
 ALTERNATIVES = {"depth": ("offset_m", "velocity_mps"), "time": ("time_factor",), "rolling": ("s_per_row",)}
@@ -177,7 +177,8 @@ def weigh(ctx, cmp_) -> None:
                offset and normal velocity pay (offset / offset_prior_m)^2 + (velocity / velocity_prior_mps)^2
                ([out_of_plane]: an offset of 0.7 m from a declared plane is implausible);
       rolling  a read-out time (|r| x rows) longer than max_readout_frames frame periods is
-               impossible ([rolling_shutter]): not admissible;
+               impossible ([rolling_shutter]): not admissible when even the low end of its 95 %
+               interval is longer;
       time     the container's timestamps: a container rate that differs from the declared one and
                lies inside the fitted rate's interval (within 3 sigma) earns container_agrees_bic
                ([frame_timing]).
@@ -201,12 +202,16 @@ def weigh(ctx, cmp_) -> None:
                 r["why"].append("the focal length is nominal (not calibrated): the depth of a point off its "
                                 "plane is unidentifiable, so out_of_plane cannot be told from a wrong perspective")
         elif alt == "rolling":
-            rs, _ = r["fitted"]["s_per_row"]
-            frames = abs(rs) * ctx.size[1] / max(ctx.dt_frame, 1e-12)
-            if frames > conf["rolling_shutter"]["max_readout_frames"]:
+            rs, srs = r["fitted"]["s_per_row"]
+            per_frame = ctx.size[1] / max(ctx.dt_frame, 1e-12)
+            frames, lo = abs(rs) * per_frame, max(0.0, abs(rs) - Z95 * srs) * per_frame
+            if lo > conf["rolling_shutter"]["max_readout_frames"]:
                 r["admissible"] = False
-                r["why"].append(f"a read-out of {frames:.2f} frame periods is longer than the frame "
-                                f"(limit {conf['rolling_shutter']['max_readout_frames']})")
+                r["why"].append(f"a read-out of {frames:.2f} frame periods (95 % interval from {lo:.2f}) is longer "
+                                f"than the frame (limit {conf['rolling_shutter']['max_readout_frames']})")
+            elif frames > conf["rolling_shutter"]["max_readout_frames"]:
+                r["why"].append(f"a read-out of {frames:.2f} frame periods, but its 95 % interval reaches {lo:.2f} "
+                                f"(limit {conf['rolling_shutter']['max_readout_frames']}): admissible")
         elif alt == "time":
             c, sc = r["fitted"]["time_factor"]
             fps, sf = fps_used / c, fps_used * sc / c**2

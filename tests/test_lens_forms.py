@@ -1,6 +1,7 @@
 """Issue 22 forms outside the old library: the equidistant fisheye lens (Camera, calibrate's
 selection by BIC against Brown), a translating camera's pose from tracks that keep their pick's
-offset, and motion's sample weights when the tracking repeats underrate the noise."""
+offset, motion's sample weights when the tracking repeats underrate the noise, and the rolling
+read-out limit weighed with the read-out's interval."""
 from __future__ import annotations
 
 import cv2
@@ -99,3 +100,24 @@ def test_weights_from_few_repeats_do_not_set_the_curve():
             slopes[key].append(fit_polynomial(t, y, w / w.mean(), 3)(np.array([0.08]), 1)[0])
     sd = {k: np.std(v) for k, v in slopes.items()}
     assert sd["repeats"] > 2 * sd["with"], sd
+
+
+@pytest.mark.parametrize("std, admissible", [(0.2e-5, True), (0.02e-5, False)])
+def test_rolling_readout_limit_uses_its_interval(std, admissible):
+    """A fitted read-out of 1.06 frame periods (limit 1.0) is ruled out only when its 95 % interval
+    stays above the limit: with r = -2.94e-5 +/- 2e-6 s/row (360 rows, 100 fps) it stays admissible,
+    with +/- 2e-7 it does not."""
+    from types import SimpleNamespace
+
+    from vidrecon.config import stage_config
+    from vidrecon.effects.ballistic import weigh
+
+    ctx = SimpleNamespace(conf=stage_config("diagnose"), calib={"notes": {}}, fps_used=100.0,
+                          clock=SimpleNamespace(container_fps=100.0), size=(640, 360), dt_frame=0.01)
+    cmp_ = {"depth": {"fitted": {"offset_m": (0.0, 0.1), "velocity_mps": (0.0, 0.1)}, "bic": 0.0, "earns": True},
+            "time": {"fitted": {"time_factor": (1.0, 0.01)}, "bic": 0.0, "earns": True},
+            "rolling": {"fitted": {"s_per_row": (-2.94e-5, std)}, "bic": -20.0, "earns": True}}
+    weigh(ctx, cmp_)
+    assert cmp_["rolling"]["admissible"] is admissible
+    assert "1.06 frame periods" in cmp_["rolling"]["why"][0]
+    assert (cmp_["rolling"]["weight"] > 0.9) is admissible

@@ -197,3 +197,29 @@ def test_static_point_lost_often_warns_what_to_try():
     s2 = Track([None] * 197)
     s2.lost = {f: "static_check" for f in range(3)}
     assert short_track_warning("mark", "static", s2, 200, conf) is None
+
+
+def test_bikes_wheel_hub_followed_while_visible():
+    """bikes (25 fps, hand-held, H.264): the rear hub of the dark car that crosses behind the street fence,
+    its alloy rim seen obliquely (an ellipse ~9 x 31 px with spokes), moving ~6 px/frame. Picked in frame 18
+    (where the whole rim is clear), on frames 10-30 of the clip: followed in every visible annotated frame
+    (16-22), every row there within 2.5 px of the picks (0 identity errors) and RMS <= 1.5 px. Not yet the
+    Done-when figure (RMS <= picking noise + 0.3 px; the RMS is ~1.05 px, most of it at frame 16, where a fence
+    bar cuts the rim's lower edge in the crops the picks were read from); see bench/track_real.py."""
+    d = bench.load_picks("bikes")
+    p = d["points"]["car_hub"]
+    v = open_video(ROOT / d["clip"])
+    f_lo, f_hi = 10, 31
+    frames = [v.frames[f] for f in range(f_lo, f_hi)]
+    f0 = int(p["start_frame"])
+    (s, kind), = track_points(frames, [{"name": "hub", "frame": f0 - f_lo, "px": p["picks"][str(f0)],
+                                        "body": p["body"], "radius": p["template_radius_px"]}], _conf()).values()
+    rows = {x.frame + f_lo: (x.u, x.v) for x in s}
+    part = {**p, "visibility": {f: lab for f, lab in p["visibility"].items() if f_lo <= int(f) < f_hi}}
+    sc = bench.score_point(part, rows, d["fps"])
+    print(f"bikes car_hub ({kind}): {sc['found']}/{sc['visible']}, RMS {sc['rms_px']:.2f} px (picking noise "
+          f"{sc['picking_noise_px']:.2f}), max {sc['max_px']:.2f}, id errors {sc['identity_errors']}, rows at "
+          f"{sorted(rows)}")
+    assert sc["visible"] == 7 and sc["coverage"] >= 0.9 and not sc["identity_errors"]
+    assert sc["max_px"] < 2.5 and sc["rms_px"] <= 1.5
+    assert set(s.lost.values()) <= set(LOST_REASONS)

@@ -121,7 +121,9 @@ def main():
                     o = out["points"].setdefault(pt, {
                         "body": d["body"], "kind": d["kind"], "template_radius_px": d["radius"],
                         "description": d["description"], "visibility": d["visibility"],
-                        **({"start_frame": d["start_frame"]} if "start_frame" in d else {})})
+                        **({"start_frame": d["start_frame"]} if "start_frame" in d else {}),
+                        # points added later by another picker say who and how
+                        **({k: d[k] for k in ("picked_by", "method") if k in d})})
                     key = "picks" if pas == "A" else "repeat_picks"
                     o[key] = {str(f): [round(float(a), 3) for a in px]
                               for n, (f, px) in sorted(got.items(), key=lambda kv: kv[1][0])

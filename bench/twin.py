@@ -9,16 +9,19 @@ must recover it within its interval with the forehead RMSE down >= 3x.
 The clips and steps are samples/effect_cases.twin_case; the fit is
 vidrecon.effects.sim_parameters.fit_parameter (what `diagnose` runs with simulation_parameters set).
 
-    python bench/twin.py --attribution [--n 10] [--outside 3] [--seed 0] [--scenario ...test05.toml]
+    python bench/twin.py --attribution [--n 10] [--outside 3] [--seed 0] [--only 0,3] [--workers 2]
+                         [--scenario ...test05.toml]
 
 Twin experiments of the attribution (vidrecon/simulate/attribution.py), on the simulated forehead
 series directly (NOT rendered into a clip: a render + track per twin costs minutes on this machine):
-each twin draws one or two priors (vidrecon/defaults/sim_priors.toml) at random, uniform within
-their ranges, simulates the scenario with them, and hands the tool the events (sigma 5 ms) and the
-forehead X, Z every 50 ms (sigma 10 mm) as [measured]; the tool searches every prior (no candidate
-list) and must name the changed inputs with intervals covering the truth and the forehead RMSE
-down >= 3x. The `--outside` twins change the joint damping and the search leaves it out: nothing
-may be claimed.
+each twin draws one or two priors (vidrecon/defaults/sim_priors.toml) at random (seeded), uniform
+within their ranges, simulates the scenario with them, and hands the tool the events (sigma 5 ms)
+and the forehead X, Z every 50 ms to 1.0 s (sigma 10 mm) as [measured]; the tool searches every
+prior (no candidate list) and must name the changed inputs with intervals covering the truth and
+the forehead RMSE down >= 3x. The `--outside` twins change an input the search does not have:
+joint damping x4 (the search leaves that prior out), joint friction x3 and the contact damping x3
+(no prior at all): nothing may be claimed. One twin at a time (each attribution on --workers);
+every row is printed and out/twin/twins_attribution.json rewritten as it finishes.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,6 +42,30 @@ SHORT = {"sim.duration_after_contact_s": 1.2, "sim.stop_at_rest": False}
 EV_SIGMA_S = 0.005
 FH_SIGMA_M = 0.010
 FH_T = [round(0.05 * i, 3) for i in range(21)]
+# causes outside the candidate set: (override key, value, the prior the search must leave out or None)
+OUTSIDE = [("pedestrian.joint_damping_scale", 4.0, "joint_damping"),
+           ("pedestrian.joint_friction_scale", 3.0, None),
+           ("contact.damping_scale", 3.0, None)]
+
+
+def draw_twins(pri_all: dict, n: int, outside: int, seed: int) -> list[dict]:
+    """n twins with one or two priors drawn uniform within their ranges (seeded), then `outside`
+    twins with a cause outside the candidates (OUTSIDE, cycled)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    names = [nm for nm in pri_all if nm != "joint_damping"]
+    twins = []
+    for _ in range(n):
+        k = 1 + int(rng.integers(0, 2))
+        chosen = [str(c) for c in rng.choice(names, size=k, replace=False)]
+        truth = {nm: float(rng.uniform(pri_all[nm]["low"], pri_all[nm]["high"])) for nm in chosen}
+        twins.append({"truth": truth, "set": {pri_all[nm]["key"]: v for nm, v in truth.items()}, "outside": False,
+                      "exclude": None})
+    for i in range(outside):
+        key, v, excl = OUTSIDE[i % len(OUTSIDE)]
+        twins.append({"truth": {key: v}, "set": {key: v}, "outside": True, "exclude": excl})
+    return twins
 
 
 def attribution_twins(a) -> int:
@@ -47,53 +75,59 @@ def attribution_twins(a) -> int:
     from vidrecon.sweep import run_many
 
     raw, _, pri_all, x0_all = at.load_case_priors(a.scenario)
-    rng = np.random.default_rng(a.seed)
-    names = [n for n in pri_all if n != "joint_damping"]
-    twins = []
-    for i in range(a.n + a.outside):
-        if i < a.n:
-            k = 1 + int(rng.integers(0, 2))
-            chosen = list(rng.choice(names, size=k, replace=False))
-        else:
-            chosen = ["joint_damping"]
-        truth = {nm: float(rng.uniform(pri_all[nm]["low"], pri_all[nm]["high"])) for nm in chosen}
-        twins.append({"truth": truth, "outside": i >= a.n})
+    twins = draw_twins(pri_all, a.n, a.outside, a.seed)
+    only = [int(x) for x in a.only.split(",")] if a.only else list(range(len(twins)))
     base = {"scenario": str(Path(a.scenario).resolve()), **SHORT}
-    truth_runs = [({**base, **{pri_all[nm]["key"]: v for nm, v in tw["truth"].items()}, "_forehead_t_s": FH_T}, 0)
-                  for tw in twins]
-    res, _ = run_many(at.RUNNER, truth_runs, a.workers, None, False)
-    rows = []
-    for tw, (sc_, err) in zip(twins, res):
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jpath = out / "twins_attribution.json"
+    rows = json.loads(jpath.read_text()) if a.only and jpath.exists() else []
+    rows = [r for r in rows if r.get("index") not in only]
+    print(f"{len(only)} twins of {a.scenario} (seed {a.seed}); {len(pri_all)} priors searched", flush=True)
+    for i in only:
+        tw = twins[i]
+        t0 = time.perf_counter()
+        (sc_, err), = run_many(at.RUNNER, [({**base, **tw["set"], "_forehead_t_s": FH_T}, 0)], 1, None, False)[0]
         if err:
-            rows.append({**tw, "error": err})
+            rows.append({"index": i, **tw, "error": err})
+            print(f"twin {i}: the truth run failed: {err}", flush=True)
             continue
-        fs = sc_
-        m = {"events": {}, "forehead": {"t_s": FH_T, "x_m": [fs[f"forehead_x_m@{t:g}"] for t in FH_T],
-                                        "z_m": [fs[f"forehead_z_m@{t:g}"] for t in FH_T], "sigma_m": FH_SIGMA_M}}
+        m = {"events": {}, "forehead": {"t_s": FH_T, "x_m": [sc_[f"forehead_x_m@{t:g}"] for t in FH_T],
+                                        "z_m": [sc_[f"forehead_z_m@{t:g}"] for t in FH_T], "sigma_m": FH_SIGMA_M}}
         for e in ms.EVENTS:
             v = sc_.get(ms.SIM_KEY.get(e, e))
             m["events"][e] = {"absent": True} if v is None else {"value": v, "sigma": EV_SIGMA_S}
         items = ms.measured_items(ms.validate_measured(m))
-        cands = [n for n in pri_all if n != "joint_damping"] if tw["outside"] else None
+        cands = [nm for nm in pri_all if nm != tw["exclude"]] if tw["exclude"] else None
         d = at.attribute(at.RUNNER, base, items, pri_all, x0_all, cands, a.workers, None, False)
         claim = {c["input"]: c for c in d.get("claim") or []}
-        fh = [i for i, it in enumerate(items) if it["name"].startswith("forehead_")]
+        fh = [j for j, it in enumerate(items) if it["name"].startswith("forehead_")]
         q = d["quantities"]
-        rms_b = float(np.sqrt(np.mean([(q[i]["residual_sigma_before"] * FH_SIGMA_M) ** 2 for i in fh])))
-        rms_a = (float(np.sqrt(np.mean([(q[i]["residual_sigma_after"] * FH_SIGMA_M) ** 2 for i in fh])))
+        rms_b = float(np.sqrt(np.mean([(q[j]["residual_sigma_before"] * FH_SIGMA_M) ** 2 for j in fh])))
+        rms_a = (float(np.sqrt(np.mean([(q[j]["residual_sigma_after"] * FH_SIGMA_M) ** 2 for j in fh])))
                  if "residual_sigma_after" in q[fh[0]] else None)
         named = set(tw["truth"]) <= set(claim) if not tw["outside"] else not claim
         covered = (all(nm in claim and claim[nm]["ci95"][0] <= v <= claim[nm]["ci95"][1]
                        for nm, v in tw["truth"].items()) if not tw["outside"] else None)
-        row = {**tw, "status": d["status"], "claim": {k: [c["fitted"], c["ci95"]] for k, c in claim.items()},
+        wall = time.perf_counter() - t0
+        row = {"index": i, **tw, "status": d["status"],
+               "claim": {k: [c["fitted"], c["ci95"]] for k, c in claim.items()},
+               "fitted": {c["input"]: [c["fitted"], c["ci95"]] for c in d.get("fitted") or []},
                "named": named, "covered": covered, "forehead_rmse_m_before": rms_b, "forehead_rmse_m_after": rms_a,
-               "simulations": d["simulations"], "chi2": [d["chi2_before"], d.get("chi2_after")]}
+               "simulations": d["simulations"], "wall_s": round(wall, 1),
+               "chi2": [d["chi2_before"], d.get("chi2_after")], "cost": d["cost"]}
         rows.append(row)
+        rows.sort(key=lambda r: r["index"])
+        jpath.write_text(json.dumps(rows, indent=1))
         tr = ", ".join(f"{k}={v:.4g}" for k, v in tw["truth"].items())
-        cl = ", ".join(f"{k}={c[0]:.4g} [{c[1][0]:.4g}, {c[1][1]:.4g}]" for k, c in row["claim"].items()) or "-"
-        print(f"{'outside' if tw['outside'] else 'twin   '} truth {tr}: {d['status']}; claimed {cl}; named "
-              f"{named}, covered {covered}; forehead RMSE {1000 * rms_b:.1f} -> "
-              f"{'-' if rms_a is None else f'{1000 * rms_a:.1f}'} mm; {d['simulations']} simulations", flush=True)
+        cl = ", ".join(f"{k}={c[0]:.4g} [{c[1][0]:.4g}, {c[1][1]:.4g}]" for k, c in row["fitted"].items()) or "-"
+        ratio = "" if rms_a is None else f" (x{rms_b / max(rms_a, 1e-12):.0f})"
+        what = "claimed" if claim else "fitted, not claimed" if d.get("fitted") else "fitted"
+        print(f"{'outside' if tw['outside'] else 'twin   '} {i:2d} truth {tr}: {d['status']} (chi2 "
+              f"{d['chi2_before']:.4g} -> {d.get('chi2_after')}); {what} {cl}; named {named}, "
+              f"covered {covered}; forehead RMSE {1000 * rms_b:.1f} -> "
+              f"{'-' if rms_a is None else f'{1000 * rms_a:.1f}'} mm{ratio}; {d['simulations']} simulations, "
+              f"{wall:.0f} s wall", flush=True)
     ins = [r for r in rows if not r["outside"] and "error" not in r]
     outs = [r for r in rows if r["outside"] and "error" not in r]
     ratio_ok = [r for r in ins if r["forehead_rmse_m_after"] is not None
@@ -101,8 +135,6 @@ def attribution_twins(a) -> int:
     print(f"{len(ins)} twins: named {sum(r['named'] for r in ins)}, intervals cover the truth "
           f"{sum(bool(r['covered']) for r in ins)}, forehead RMSE after <= before/3 in {len(ratio_ok)}; "
           f"{len(outs)} with a cause outside the set: nothing claimed in {sum(r['named'] for r in outs)}")
-    Path(a.out).mkdir(parents=True, exist_ok=True)
-    (Path(a.out) / "twins_attribution.json").write_text(json.dumps(rows, indent=1))
     return 0
 
 
@@ -121,6 +153,8 @@ def main(argv=None):
     p.add_argument("--n", type=int, default=10)
     p.add_argument("--outside", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--only", help="--attribution: run only these twin indices (comma-separated; 0-based, the "
+                                  "outside twins after the --n random ones), merging into the JSON")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--scenario", default=str(ROOT / "pipelines/scenarios/shang2020_test05.toml"))
     a = p.parse_args(argv)

@@ -28,3 +28,10 @@ def ishigami(params: dict, seed: int) -> dict:
     x1, x2, x3 = params["x1"], params["x2"], params["x3"]
     y = math.sin(x1) + 7.0 * math.sin(x2) ** 2 + 0.1 * x3 ** 4 * math.sin(x1)
     return {"y": y, "y_if_x1_pos": y if x1 > 0 else None}
+
+
+def pid_runner(params: dict, seed: int) -> dict:
+    """The worker's process id (which process ran the run) and 2 x."""
+    import os
+
+    return {"pid": os.getpid(), "value": params["x"] * 2.0}

@@ -49,6 +49,42 @@ def test_names_the_changed_input_with_an_interval_covering_it():
     assert "b" in d["left_alone"]
 
 
+def test_profile_ends_are_checked_points_outside_the_threshold():
+    """The interval's ends are simulations whose chi2 exceeds chi2_min + 3.84 B^2 (conservative), the
+    fitted value is the truth to 1 % of the range, and the cost report counts every simulation."""
+    from sim_attr_helpers import events
+
+    items = _measured({"a": 0.55, "b": -0.3})
+    d = at.attribute(RUNNER, {}, items, PRIORS, {k: 0.0 for k in PRIORS}, ["a", "b"], workers=1)
+    got = {c["input"]: c for c in d["claim"]}
+    thr = d["chi2_after"] + 3.841 * d["birge_ratio_squared"]
+    fitted = {k: c["fitted"] for k, c in got.items()}
+    for nm, truth in (("a", 0.55), ("b", -0.3)):
+        c = got[nm]
+        assert c["fitted"] == pytest.approx(truth, abs=0.02) and c["ci95"][0] < truth < c["ci95"][1]
+        for end in c["ci95"]:
+            r = ms.residual(items, events({**fitted, nm: end}, 0))
+            assert sum(x * x for x in r) > thr - 1e-6, (nm, end)
+    stages = d["cost"]["per_stage"]
+    assert sum(v["simulations"] for v in stages.values()) == d["simulations"] == d["cost"]["simulations"]
+    assert {"baseline", "jacobian", "single_scan", "single_fits", "pair_fits", "profiles"} <= set(stages)
+
+
+def test_a_run_cut_short_censors_the_events_it_has_not_had():
+    items = ms.measured_items({"events": {"separation_s": {"value": 0.8, "sigma": 0.02},
+                                          "head_ground_contact_s": {"value": 1.0, "sigma": 0.01}}})
+    cut = {"stop_reason": "duration_after_contact", "t_end_s": 1.4, "last_vehicle_contact_before_landing_s": 0.9}
+    assert ms.residual(items, cut) == pytest.approx([5.0, 40.0])  # head-ground after 1.4 s at the earliest
+    assert ms.residual(items, {**cut, "t_end_s": 0.9}) == pytest.approx([5.0, ms.ABSENT_PENALTY])
+    at_rest = {**cut, "stop_reason": "at_rest"}  # a finished run without the event: absent
+    assert ms.residual(items, at_rest) == pytest.approx([5.0, ms.ABSENT_PENALTY])
+    assert at.window_s(items) == pytest.approx(1.0 + at.WINDOW_MARGIN_S)
+    fh = ms.measured_items({"forehead": {"t_s": [0.0, 1.7], "x_m": [0, 0], "z_m": [1, 1], "sigma_m": 0.01}})
+    assert at.window_s(items + fh) == pytest.approx(1.7 + at.WINDOW_MARGIN_S)
+    thrown = ms.measured_items({"throw_distance_m": {"value": 9.0, "sigma": 0.5}})
+    assert at.window_s(items + thrown) is None  # the throw needs the body at rest: full run
+
+
 def test_a_pair_is_selected_when_both_inputs_changed():
     d = _run({"a": -0.5, "b": 0.8}, ["a", "b"])
     assert d["status"] == "explained"

@@ -8,7 +8,7 @@ import pytest
 
 from vidrecon.cli import main
 from vidrecon.errors import VidreconError
-from vidrecon.sweep import expand, load_sweep, run_sweep
+from vidrecon.sweep import WarmPool, expand, load_sweep, run_many, run_sweep
 
 SWEEP = """
 runner = "vidrecon.throw.sweeps:sweep_runner"
@@ -97,6 +97,23 @@ def test_serial_pool_ray_identical(sweep_file, tmp_path, ray_local):
     t = pq.read_table(tmp_path / "ray" / "results.parquet")
     assert t.column("throw_mean_m").to_pylist() == [float(r["throw_mean_m"]) for r in rows]
     assert t.column("seed").to_pylist() == [int(r["seed"]) for r in rows]
+
+
+def test_warm_pool_keeps_its_workers_across_batches():
+    """A WarmPool runs several batches on the same two worker processes (spawned once), with the
+    results of a serial run, in input order."""
+    runs = [({"x": float(i)}, i) for i in range(6)]
+    serial, eng = run_many("sweep_helpers:pid_runner", runs, workers=1, progress=False)
+    assert eng == "serial"
+    with WarmPool("sweep_helpers:pid_runner", 2) as pool:
+        a, eng = run_many("sweep_helpers:pid_runner", runs, progress=False, pool=pool)
+        b, _ = run_many("sweep_helpers:pid_runner", runs[:2], progress=False, pool=pool)
+        with pytest.raises(VidreconError, match="the pool runs"):
+            run_many("sweep_helpers:recording_runner", runs, progress=False, pool=pool)
+    assert eng == "warm process pool (2 workers)"
+    assert [r["value"] for r, _ in a] == [r["value"] for r, _ in serial] == [2.0 * i for i in range(6)]
+    pids = {r["pid"] for r, _ in a + b}
+    assert len(pids) <= 2 and os.getpid() not in pids
 
 
 def test_failed_runs_are_recorded(tmp_path):

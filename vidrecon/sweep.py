@@ -233,6 +233,55 @@ def _run_pool(runner_path, runs, workers, progress):
     return out
 
 
+def _warm_worker(runner_path: str, preload: tuple) -> None:
+    """Pool initializer: import the runner and the modules it will need once per worker."""
+    load_runner(runner_path)
+    for mod in preload:
+        importlib.import_module(mod)
+
+
+class WarmPool:
+    """A process pool kept across several run_many calls (pool=): each worker is spawned once,
+    imports the runner and `preload` modules in its initializer, and stays warm for every later
+    batch (a pool per batch costs an interpreter start, the imports and the first-run compile per
+    worker each time). Use as a context manager; close() shuts the workers down."""
+
+    def __init__(self, runner_path: str, workers: int, preload=()):
+        load_runner(runner_path)
+        self.runner_path, self.workers = runner_path, int(workers)
+        # single-threaded BLAS/OpenMP in the workers (as _run_pool), restored on close
+        self._saved = {k: os.environ.get(k) for k in THREAD_VARS}
+        for k in THREAD_VARS:
+            os.environ.setdefault(k, "1")
+        self._ex = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                          initializer=_warm_worker, initargs=(runner_path, tuple(preload)))
+
+    def run(self, runs, progress: bool = False) -> list[tuple[dict, str]]:
+        out = [None] * len(runs)
+        futs = {self._ex.submit(run_one, self.runner_path, p, s): i for i, (p, s) in enumerate(runs)}
+        with _progress(len(runs), progress) as bar:
+            for f in cf.as_completed(futs):
+                out[futs[f]] = f.result()
+                bar.update(1)
+        return out
+
+    def close(self) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+            self._ex = None
+            for k, v in self._saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 def _ray_init(address: str, workers: int | None):
     # lazy import: Ray only with --ray-address
     import ray
@@ -270,13 +319,18 @@ def _run_ray(runner_path, runs, address, workers, progress):
 
 
 def run_many(runner_path: str, runs: list[tuple[dict, int]], workers: int | None = None, ray_address: str | None = None,
-             progress: bool = True) -> tuple[list[tuple[dict, str]], str]:
+             progress: bool = True, pool: WarmPool | None = None) -> tuple[list[tuple[dict, str]], str]:
     """Run explicit (params, seed) pairs on the serial / pool / Ray engine (as run_sweep does).
+    pool: a WarmPool of this runner, used instead of a new process pool (its workers stay warm).
     Returns ([(results, error message or "")] in input order, engine description)."""
     load_runner(runner_path)
     workers = workers or os.cpu_count() or 1
     if ray_address:
         return _run_ray(runner_path, runs, ray_address, workers, progress), f"ray ({ray_address})"
+    if pool is not None:
+        if pool.runner_path != runner_path:
+            raise VidreconError(f"run_many: the pool runs {pool.runner_path}, not {runner_path}")
+        return pool.run(runs, progress), f"warm process pool ({pool.workers} workers)"
     if workers == 1 or len(runs) == 1:
         return _run_serial(runner_path, runs, progress), "serial"
     return _run_pool(runner_path, runs, workers, progress), f"process pool ({workers} workers)"

@@ -5,29 +5,44 @@
 
 The scenario's [measured] table (vidrecon.simulate.measured) gives the residual r = (simulated -
 measured) / sigma per quantity; its [priors] (defaults vidrecon/defaults/sim_priors.toml) give the
-candidates (every approximated input) and their bounds. Steps, all simulations through
-vidrecon.sweep.run_many (process pool or Ray):
+candidates (every approximated input) and their bounds. All simulations go through
+vidrecon.sweep.run_many: one warm process pool for the whole attribution (vidrecon.sweep.WarmPool:
+workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior range throughout.
+  0. window: without a throw distance or rest position to compare, every run stops WINDOW_MARGIN_S
+     after the last measured event or forehead sample (it stops earlier at rest); an event a run has
+     not had by its end is censored (vidrecon.simulate.measured.residual). An explicit
+     sim.duration_after_contact_s in the parameters is kept.
   1. baseline: chi2_0 = |r|^2 over n quantities. chi2_0 <= chi2_95(n): within uncertainty, nothing claimed.
   2. Jacobian of r by central differences (+-JAC_STEP of each prior range): per candidate its effect
-     (|dr| over the whole range, sigma); SVD of the Jacobian in prior-range units: directions with
-     a singular value below SEPARABLE_FRACTION of the largest are combinations the data cannot
-     separate (named with their weights); candidates whose effect is < MIN_EFFECT sigma are left alone.
-  3. forward selection by BIC = chi2 + k ln n: every single candidate fitted within its bounds
-     (grid of GRID points, then two refinements around the best), then the pairs the linearised
-     model ranks best (grid of PAIR_GRID^2, refined); the model with the lowest BIC wins if it
-     beats the baseline by >= CLAIM_DBIC.
+     (|dr| over the whole range, sigma); SVD of the Jacobian: directions with a singular value below
+     SEPARABLE_FRACTION of the largest are combinations the data cannot separate (named with their
+     weights); candidates whose effect is < MIN_EFFECT sigma are left alone.
+  3. forward selection by BIC = chi2 + k ln n. Singles: every candidate at the ends and the middle of
+     its range and at its linearised optimum (the Jacobian's runs count as points too); the
+     N_REFINE best are fitted by a bounded Levenberg-Marquardt (Gauss-Newton on r, forward
+     differences of FD_STEP, at most LM_ITERS steps). Pairs, only if the best single still leaves
+     chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best and the pair
+     of the two best singles, each fitted by the same LM from the best of its linearised optimum and
+     the single fits combined. The model with the lowest BIC wins if it beats the baseline by
+     >= CLAIM_DBIC.
   4. profile intervals (95 %): the set where chi2 <= chi2_min + 3.84 B^2, B^2 = max(1, chi2_min / (n - k))
-     (the Birge ratio inflates the interval when the fitted model still misses), bracketed by
-     evaluated points outside it (conservative: bisected twice).
+     (the Birge ratio inflates the interval when the fitted model still misses). The Gauss-Newton
+     curvature at the optimum predicts each end (half-width sqrt(3.84 B^2 C_ii), C = (J^T J)^-1; for
+     a pair along the line where the other input follows its conditional optimum); two simulations
+     per side check it: at the predicted end, then at half of it (if the end is outside) or twice
+     it (if inside); the reported end is the nearest checked point outside (conservative), or the
+     prior bound when none is.
   status: within_uncertainty | explained (claim: the inputs changed, with intervals) |
           partly_explained (BIC earns, but chi2 after > chi2_95(n - k): values given for calibration,
           no cause claimed) | unexplained (no candidate earns its place: nothing claimed).
+attribution.json "cost": simulations, wall time and per-simulation CPU / wall per stage.
 Deterministic (the simulation is; the design has no randomness).
 """
 from __future__ import annotations
 
 import itertools
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,26 +51,32 @@ from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance, write_bytes_atomic, write_json_atomic
 from vidrecon.simulate import measured as ms, scenario as sc
 from vidrecon.simulate.sensitivity import scenario_value
-from vidrecon.sweep import run_many
+from vidrecon.sweep import WarmPool, run_many
 
 RUNNER = "vidrecon.simulate.attribution:runner"
+PRELOAD = ("vidrecon.simulate.run",)  # what a warm worker imports before its first run
 JAC_STEP = 0.1          # central-difference half step, fraction of the prior range
 SEPARABLE_FRACTION = 0.1
 MIN_EFFECT = 0.5        # sigma over the whole prior range (linearised)
-GRID = 7
-PAIR_GRID = 5
-MAX_PAIRS = 2
+GRID_U = (0.0, 0.5, 1.0)  # single-candidate scan (plus the linearised optimum and the Jacobian's points)
+N_REFINE = 3            # singles refined by Levenberg-Marquardt
+MAX_PAIRS = 2           # pairs ranked by the linearised model (plus the pair of the two best singles)
+LM_ITERS = 6
+FD_STEP = 0.02          # forward-difference step of the LM Jacobian, fraction of the prior range
+WINDOW_MARGIN_S = 0.6   # runs stop this long after the last measured event / forehead sample
 CLAIM_DBIC = 6.0        # "strong" evidence (Kass and Raftery 1995)
 Q95_1DOF = 3.841
 
 
 def runner(params: dict, seed: int) -> dict:
-    """Sweep runner: one simulation (vidrecon.simulate.sweeps.sweep_runner) plus the rest position
-    and the forehead (X, Z) at params["_forehead_t_s"] (s from the first contact) as scalars
-    "forehead_x_m@T", "forehead_z_m@T"."""
+    """Sweep runner: one simulation (vidrecon.simulate.sweeps.sweep_runner) plus the rest position,
+    the forehead (X, Z) at params["_forehead_t_s"] (s from the first contact) as scalars
+    "forehead_x_m@T", "forehead_z_m@T", the run's end (t_end_s from the first contact, stop_reason)
+    and its cost (sim_wall_s, sim_cpu_s)."""
     # lazy import: the simulation only in the worker
     from vidrecon.simulate.run import run_scenario, summary_scalars
 
+    t0, c0 = time.perf_counter(), time.process_time()
     params = dict(params)
     path = params.pop("scenario")
     ts = params.pop("_forehead_t_s", None) or []
@@ -68,6 +89,8 @@ def runner(params: dict, seed: int) -> dict:
     rp = th.get("rest_position_com_m") or [None, None]
     out["rest_position_x_m"], out["rest_position_y_m"] = rp[0], rp[1]
     s = doc.get("series")
+    out["stop_reason"] = doc["run"]["stop_reason"]
+    out["t_end_s"] = float(s["t_s"][-1]) if s and s["t_s"] else None
     if ts and s:
         t = np.asarray(s["t_s"], float)
         for ax in ("x", "z"):  # scalars (the sweep engines accept only scalar results)
@@ -75,11 +98,15 @@ def runner(params: dict, seed: int) -> dict:
             for ti, vi in zip(ts, v):
                 out[f"forehead_{ax}_m@{ti:g}"] = float(vi)
     out["seed"] = int(seed)
+    out["sim_wall_s"] = time.perf_counter() - t0
+    out["sim_cpu_s"] = time.process_time() - c0
     return out
 
 
 class Problem:
-    """Residual evaluations of one scenario with a cache keyed by the parameter values."""
+    """Residual evaluations of one scenario with a cache keyed by the parameter values. Holds one
+    warm process pool (workers > 1, no Ray) for all its batches; close() ends it. Counts the
+    simulations, their wall / CPU time and the batches' wall time per stage (self.stage)."""
 
     def __init__(self, runner_path, base_params, items, priors, workers=None, ray_address=None, progress=False):
         self.runner, self.base, self.items, self.priors = runner_path, dict(base_params), items, priors
@@ -87,6 +114,9 @@ class Problem:
         self.cache: dict = {}
         self.n_runs = 0
         self.engine = None
+        self.pool = None
+        self.stage = "baseline"
+        self.cost: dict = {}
         ft = ms.forehead_times(items)
         if ft:
             self.base["_forehead_t_s"] = ft
@@ -100,24 +130,55 @@ class Problem:
             p[self.priors[name]["key"]] = float(v)
         return p
 
+    def _run(self, runs):
+        if self.ray or (self.workers or 0) == 1:
+            return run_many(self.runner, runs, self.workers, self.ray, self.progress)
+        if self.pool is None:
+            # the simulation modules are preloaded only for the simulation runner
+            pre = PRELOAD if self.runner == RUNNER else ()
+            self.pool = WarmPool(self.runner, self.workers or 2, pre)
+        return run_many(self.runner, runs, self.workers, None, self.progress, pool=self.pool)
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.close()
+            self.pool = None
+
     def evaluate(self, points: list[dict]) -> list[dict]:
         """[{name: value}] -> [{"r": residual list, "chi2", "scalars"}] (cached)."""
-        todo = []
+        todo, seen = [], set()
         for pt in points:
             k = self.key(pt)
-            if k not in self.cache and k not in {self.key(t) for t in todo}:
+            if k not in self.cache and k not in seen:
                 todo.append(pt)
+                seen.add(k)
         if todo:
-            res, self.engine = run_many(self.runner, [(self.params(pt), 0) for pt in todo], self.workers,
-                                        self.ray, self.progress)
+            t0 = time.perf_counter()
+            res, self.engine = self._run([(self.params(pt), 0) for pt in todo])
+            c = self.cost.setdefault(self.stage, {"simulations": 0, "batches": 0, "wall_s": 0.0,
+                                                  "sim_wall_s": 0.0, "sim_cpu_s": 0.0})
+            c["simulations"] += len(todo)
+            c["batches"] += 1
+            c["wall_s"] += time.perf_counter() - t0
             self.n_runs += len(todo)
             for pt, (scal, err) in zip(todo, res):
+                c["sim_wall_s"] += float(scal.get("sim_wall_s") or 0.0)
+                c["sim_cpu_s"] += float(scal.get("sim_cpu_s") or 0.0)
                 if err:
                     self.cache[self.key(pt)] = {"r": None, "chi2": math.inf, "scalars": {}, "error": err}
                     continue
                 r = ms.residual(self.items, scal)
                 self.cache[self.key(pt)] = {"r": r, "chi2": float(np.dot(r, r)), "scalars": scal}
         return [self.cache[self.key(pt)] for pt in points]
+
+    def cost_report(self) -> dict:
+        out = {}
+        for st, c in self.cost.items():
+            n = max(c["simulations"], 1)
+            out[st] = {"simulations": c["simulations"], "batches": c["batches"], "wall_s": round(c["wall_s"], 2),
+                       "cpu_s_per_simulation": round(c["sim_cpu_s"] / n, 3),
+                       "wall_s_per_simulation": round(c["sim_wall_s"] / n, 3)}
+        return out
 
 
 def _u(prior, x):
@@ -154,7 +215,7 @@ def jacobian(prob: Problem, names, x0: dict) -> tuple[np.ndarray, list]:
         ua, ub = max(0.0, u0 - JAC_STEP), min(1.0, u0 + JAC_STEP)
         pts += [{**x0, nm: _x(p, ua)}, {**x0, nm: _x(p, ub)}]
         steps.append(ub - ua)
-    ev = prob.evaluate(pts)
+    ev = [dict(e, x=p[nm]) for e, p, nm in zip(prob.evaluate(pts), pts, [m for m in names for _ in (0, 1)])]
     n = len(prob.items)
     J = np.zeros((n, len(names)))
     for j in range(len(names)):
@@ -199,109 +260,200 @@ def identifiability(J: np.ndarray, names) -> dict:
             "not_separable": weak, "alike": alike}
 
 
-def _fit1_all(prob: Problem, x0: dict, names) -> dict:
-    """Bounded 1-D fit of every candidate alone (grid of GRID points, then two refinements around the
-    best), all candidates in the same batches. {name: {u: chi2}}."""
-    evs = {nm: {} for nm in names}
+class _LM:
+    """One bounded Levenberg-Marquardt fit of `names` (positions u in their prior ranges; every other
+    candidate at the scenario's value): the best point so far (u, r, chi2), the forward-difference
+    Jacobian there (J, n x k) and the next point to try."""
 
-    def run(req):
-        pts = [{**x0, nm: _x(prob.priors[nm], u)} for nm, u in req]
-        for (nm, u), e in zip(req, prob.evaluate(pts)):
-            evs[nm][round(float(u), 9)] = e["chi2"]
+    def __init__(self, names, u_start):
+        self.names = list(names)
+        self.k = len(self.names)
+        self.u = np.clip(np.asarray(u_start, float), 0.0, 1.0)
+        self.next = self.u.copy()
+        self.r = self.J = None
+        self.chi2 = math.inf
+        self.lam = 1e-3
+        self.done = False
+        self.steps = 0
 
-    run([(nm, u) for nm in names for u in [*np.linspace(0.0, 1.0, GRID), _u(prob.priors[nm], x0[nm])]])
-    h = 0.5 / (GRID - 1)
-    for _ in range(2):
-        req = []
-        for nm in names:
-            ub = min(evs[nm], key=evs[nm].get)
-            req += [(nm, min(1.0, ub + h)), (nm, max(0.0, ub - h))]
-        run(req)
-        h *= 0.5
-    return evs
+    def points(self, u):
+        """u, then u + h e_j per input (h = FD_STEP, backwards at the upper bound)."""
+        us, hs = [u], []
+        for j in range(self.k):
+            h = FD_STEP if u[j] + FD_STEP <= 1.0 else -FD_STEP
+            v = u.copy()
+            v[j] += h
+            us.append(v)
+            hs.append(h)
+        return us, hs
 
-
-def _fit2(prob: Problem, x0: dict, a: str, b: str) -> dict:
-    pa, pb = prob.priors[a], prob.priors[b]
-    g = np.linspace(0.0, 1.0, PAIR_GRID)
-    evs = {}
-
-    def run(pairs):
-        for (ua, ub), e in zip(pairs, prob.evaluate([{**x0, a: _x(pa, ua), b: _x(pb, ub)} for ua, ub in pairs])):
-            evs[(round(float(ua), 9), round(float(ub), 9))] = e["chi2"]
-
-    run([(ua, ub) for ua in g for ub in g] + [(_u(pa, x0[a]), _u(pb, x0[b]))])
-    h = 0.5 / (PAIR_GRID - 1)
-    for _ in range(2):
-        ua, ub = min(evs, key=evs.get)
-        run([(min(1.0, max(0.0, ua + da)), min(1.0, max(0.0, ub + db))) for da in (-h, 0, h) for db in (-h, 0, h)
-             if (da, db) != (0, 0)])
-        h *= 0.5
-    return evs
-
-
-def _interval_1d(prob, x0, nm, evs: dict, thr: float, refine: bool = True):
-    """Conservative profile interval in u: bracketed by the nearest evaluated points above thr."""
-    p = prob.priors[nm]
-    for _ in range(2 if refine else 0):
-        us = sorted(evs)
-        acc = [u for u in us if evs[u] <= thr]
-        if not acc:
-            break
-        new = []
-        lo_i, hi_i = us.index(acc[0]), us.index(acc[-1])
-        if lo_i > 0:
-            new.append(0.5 * (us[lo_i - 1] + us[lo_i]))
-        if hi_i < len(us) - 1:
-            new.append(0.5 * (us[hi_i] + us[hi_i + 1]))
-        for u, e in zip(new, prob.evaluate([{**x0, nm: _x(p, u)} for u in new])):
-            evs[round(float(u), 9)] = e["chi2"]
-    us = sorted(evs)
-    acc = [u for u in us if evs[u] <= thr]
-    lo_i, hi_i = us.index(acc[0]), us.index(acc[-1])
-    lo = us[lo_i - 1] if lo_i > 0 else 0.0
-    hi = us[hi_i + 1] if hi_i < len(us) - 1 else 1.0
-    return _x(p, lo), _x(p, hi), lo_i == 0 and us[0] <= 0.0, hi_i == len(us) - 1 and us[-1] >= 1.0
+    def propose(self):
+        """Damped Gauss-Newton step from the best point; an input at a bound that the step pushes
+        outwards stays there (the others re-solved); converged when the step is < 1e-4."""
+        A, g = self.J.T @ self.J, self.J.T @ self.r
+        free = list(range(self.k))
+        du = np.zeros(self.k)
+        while free:
+            Af = A[np.ix_(free, free)]
+            d = np.linalg.solve(Af + self.lam * np.diag(np.maximum(np.diag(Af), 1e-12)), -g[free])
+            out = [free[i] for i, di in enumerate(d) if (self.u[free[i]] <= 0.0 and di < 0)
+                   or (self.u[free[i]] >= 1.0 and di > 0)]
+            if not out:
+                du[free] = d
+                break
+            free = [f for f in free if f not in out]
+        u_new = np.clip(self.u + du, 0.0, 1.0)
+        if np.max(np.abs(u_new - self.u)) < 1e-4 or self.chi2 < 1e-9 or self.steps >= LM_ITERS:
+            self.done = True
+        self.next = u_new
+        self.steps += 1
 
 
-def _interval_2d(prob, names, evs: dict, thr: float, axis: int):
-    p = prob.priors[names[axis]]
-    vals = sorted({k[axis] for k in evs})
-    prof = {v: min(c for k, c in evs.items() if k[axis] == v) for v in vals}
-    acc = [v for v in vals if prof[v] <= thr]
-    lo_i, hi_i = vals.index(acc[0]), vals.index(acc[-1])
-    lo = vals[lo_i - 1] if lo_i > 0 else 0.0
-    hi = vals[hi_i + 1] if hi_i < len(vals) - 1 else 1.0
-    return _x(p, lo), _x(p, hi), lo_i == 0 and vals[0] <= 0.0, hi_i == len(vals) - 1 and vals[-1] >= 1.0
+def _point(prob, x0, names, u) -> dict:
+    return {**x0, **{nm: _x(prob.priors[nm], ui) for nm, ui in zip(names, u)}}
 
 
-def _linear_pair_chi2(J, r0, u0, i, j):
-    """Bounded linear least squares of r0 + J[:, (i, j)] du, du within [-u0, 1 - u0]."""
+def _lm_fits(prob: Problem, x0: dict, fits) -> None:
+    """Run the fits together: each iteration batches every open fit's trial point and its k
+    forward-difference points (speculatively: wasted if the point is rejected, but one round of
+    the pool instead of two)."""
+    n = len(prob.items)
+    while True:
+        req, meta = [], []
+        for f in fits:
+            if f.done:
+                continue
+            us, hs = f.points(f.next)
+            meta.append((f, f.next, hs, len(req), len(us)))
+            req += [_point(prob, x0, f.names, u) for u in us]
+        if not req:
+            return
+        ev = prob.evaluate(req)
+        for f, u, hs, i, m in meta:
+            e = ev[i:i + m]
+            if e[0]["r"] is not None and e[0]["chi2"] < f.chi2:
+                r = np.asarray(e[0]["r"])
+                J = np.zeros((n, f.k))
+                for j in range(f.k):
+                    if e[1 + j]["r"] is not None:
+                        J[:, j] = (np.asarray(e[1 + j]["r"]) - r) / hs[j]
+                f.u, f.r, f.chi2, f.J = u.copy(), r, e[0]["chi2"], J
+                f.lam = max(f.lam / 3.0, 1e-7)
+            else:
+                f.lam *= 4.0
+                if f.r is None or f.lam > 1e3:
+                    f.done = True
+                    continue
+            f.propose()
+
+
+def _profile(prob: Problem, x0: dict, fit: _LM, thr: float) -> dict:
+    """95 % profile interval per input in u: {name: (lo_u, hi_u, lo_at_bound, hi_at_bound)} (module
+    docstring, step 4)."""
+    k, u = fit.k, fit.u
+    if fit.J is None:
+        return {nm: (0.0, 1.0, True, True) for nm in fit.names}
+    C = np.linalg.pinv(fit.J.T @ fit.J)
+    dchi = max(thr - fit.chi2, 0.0)
+    sides = []
+    for i in range(k):
+        cii = float(C[i, i])
+        v = C[:, i] / cii if cii > 1e-300 else np.eye(k)[i]
+        half = math.sqrt(dchi * cii) if cii > 1e-300 else math.inf
+        for sgn in (-1.0, 1.0):
+            tmax = float(u[i]) if sgn < 0 else float(1.0 - u[i])
+            sides.append({"i": i, "sgn": sgn, "v": v, "tmax": tmax, "t1": min(half, tmax), "t2": None})
+
+    def pt(sd, t):
+        return _point(prob, x0, fit.names, np.clip(u + sd["sgn"] * t * sd["v"], 0.0, 1.0))
+
+    ev = prob.evaluate([pt(sd, sd["t1"]) for sd in sides])
+    req = []
+    for sd, e in zip(sides, ev):
+        sd["out1"] = e["chi2"] > thr
+        if sd["out1"]:
+            sd["t2"] = 0.5 * sd["t1"]
+        elif sd["t1"] < sd["tmax"]:
+            sd["t2"] = min(2.0 * sd["t1"], sd["tmax"])
+        if sd["t2"] is not None:
+            req.append(sd)
+    for sd, e in zip(req, prob.evaluate([pt(sd, sd["t2"]) for sd in req])):
+        sd["out2"] = e["chi2"] > thr
+    out = {}
+    for i, nm in enumerate(fit.names):
+        ends = []
+        for sd in (s_ for s_ in sides if s_["i"] == i):
+            if sd["out1"]:
+                t, bound = (sd["t2"] if sd["out2"] else sd["t1"]), False
+            elif sd["t2"] is not None and sd["out2"]:
+                t, bound = sd["t2"], False
+            else:
+                t, bound = sd["tmax"], True
+            ends.append((float(np.clip(u[i] + sd["sgn"] * t, 0.0, 1.0)), bound))
+        (lo, blo), (hi, bhi) = ends
+        out[nm] = (lo, hi, blo, bhi)
+    return out
+
+
+def _linear_pair(J, r0, u0, i, j):
+    """Bounded linear least squares of r0 + J[:, (i, j)] du, du within [-u0, 1 - u0]: (chi2, u0 + du)."""
     # lazy import: scipy.optimize only for a pair ranking
     from scipy.optimize import lsq_linear
 
     A = J[:, [i, j]]
     if not np.any(A):
-        return math.inf
+        return math.inf, np.array([u0[i], u0[j]])
     lb = np.array([-u0[i], -u0[j]])
     ub = np.array([1 - u0[i], 1 - u0[j]])
     res = lsq_linear(A, -r0, bounds=(lb - 1e-12, ub + 1e-12))
-    return float(np.sum((r0 + A @ res.x) ** 2))
+    return float(np.sum((r0 + A @ res.x) ** 2)), np.clip(np.array([u0[i], u0[j]]) + res.x, 0.0, 1.0)
+
+
+def window_s(items: list[dict]) -> float | None:
+    """Simulated time after the first contact the measured quantities need: the last measured event
+    or forehead sample + WINDOW_MARGIN_S; None (a full run) when a throw distance or rest position is
+    measured (they need the body at rest)."""
+    if any(it["name"] in ("throw_distance_m", "rest_position_x_m", "rest_position_y_m") for it in items):
+        return None
+    ts = [float(it["value"]) for it in items if it["name"] in ms.EVENTS and "value" in it]
+    ts += [float(it["t_s"]) for it in items if "t_s" in it]
+    return round(max(ts, default=0.0) + WINDOW_MARGIN_S, 3)
 
 
 def attribute(runner_path: str, base_params: dict, items: list[dict], priors: dict, x0: dict,
               candidates=None, workers=None, ray_address=None, progress=False, pairs: bool = True) -> dict:
     """The attribution of one case (module docstring). x0: the scenario's value of every prior."""
-    # lazy import: scipy.stats (~0.3 s) only when an attribution runs, not for `vidrecon --help`
-    from scipy.stats import chi2 as chi2_dist
-
     if not items:
         raise VidreconError("measured: no measured quantity to compare with (add a [measured] table)")
     for n in candidates or ():
         if n not in priors:
             raise VidreconError(f"candidate {n}: not a prior (known: {', '.join(priors)})")
-    names = list(candidates) if candidates else [n for n in priors if priors[n].get("candidate", True)]
+    base_params = dict(base_params)
+    win = None
+    if "sim.duration_after_contact_s" not in base_params:
+        win = window_s(items)
+        if win is not None:
+            base_params["sim.duration_after_contact_s"] = win
     prob = Problem(runner_path, base_params, items, priors, workers, ray_address, progress)
+    t0 = time.perf_counter()
+    try:
+        out = _attribute(prob, items, priors, x0, candidates, pairs)
+    finally:
+        prob.close()
+    out["cost"] = {"simulations": prob.n_runs, "wall_s": round(time.perf_counter() - t0, 1),
+                   "window_after_contact_s": base_params.get("sim.duration_after_contact_s"),
+                   "window_rule": (f"last measured event / forehead sample + {WINDOW_MARGIN_S:g} s" if win is not None
+                                   else "as given" if "sim.duration_after_contact_s" in base_params else
+                                   "full run (a throw distance or rest position is measured)"),
+                   "per_stage": prob.cost_report()}
+    return out
+
+
+def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
+    # lazy import: scipy.stats (~0.3 s) only when an attribution runs, not for `vidrecon --help`
+    from scipy.stats import chi2 as chi2_dist
+
+    names = list(candidates) if candidates else [n for n in priors if priors[n].get("candidate", True)]
     x0 = {n: x0[n] for n in names}
     base = prob.evaluate([x0])[0]
     if base["r"] is None:
@@ -317,30 +469,73 @@ def attribute(runner_path: str, base_params: dict, items: list[dict], priors: di
                    note="the measured quantities lie within their uncertainty of the baseline: nothing is claimed",
                    simulations=prob.n_runs, engine=prob.engine)
         return out
-    J, _ = jacobian(prob, names, x0)
+    prob.stage = "jacobian"
+    J, jev = jacobian(prob, names, x0)
     effect = {nm: float(np.linalg.norm(J[:, j])) for j, nm in enumerate(names)}
     out["effect_sigma_per_range"] = {k: round(v, 3) for k, v in effect.items()}
     out["identifiability"] = identifiability(J, names)
+    out["jacobian_sigma_per_range"] = {"quantities": [it["name"] for it in items],
+                                       "columns": {nm: [round(float(x), 3) for x in J[:, j]]
+                                                   for j, nm in enumerate(names)}}
     active = [nm for nm in names if effect[nm] >= MIN_EFFECT]
     left = {nm: f"no effect: the whole prior range moves the residual by {effect[nm]:.2f} sigma "
                 f"(< {MIN_EFFECT:g}, linearised)" for nm in names if nm not in active}
     lnn = math.log(n)
-    models = {(): {"chi2": chi2_0, "bic": chi2_0, "evals": None}}
-    fits = _fit1_all(prob, x0, active)
+    u0 = np.array([_u(priors[nm], x0[nm]) for nm in names])
+    r0 = np.asarray(base["r"])
+    models = {(): {"chi2": chi2_0, "bic": chi2_0, "fit": None}}
+    # singles: scan (ends, middle, linearised optimum, the Jacobian's points), then LM on the best
+    prob.stage = "single_scan"
+    scan = {nm: {round(float(u0[names.index(nm)]), 9): chi2_0} for nm in active}
+    for j, nm in enumerate(names):
+        if nm in active:
+            for side in (0, 1):
+                e = jev[2 * j + side]
+                scan[nm][round(_u(priors[nm], e["x"]), 9)] = e["chi2"]
+    req = []
     for nm in active:
-        evs = fits[nm]
-        c = min(evs.values())
-        models[(nm,)] = {"chi2": c, "bic": c + lnn, "evals": evs}
-    if pairs and len(active) >= 2:
-        u0 = np.array([_u(priors[nm], x0[nm]) for nm in names])
-        r0 = np.asarray(base["r"])
-        best1 = min(m["chi2"] for k, m in models.items() if len(k) == 1)
-        ranked = sorted((_linear_pair_chi2(J, r0, u0, names.index(a), names.index(b)), a, b)
+        j = names.index(nm)
+        col = J[:, j]
+        us = list(GRID_U)
+        if col @ col > 0:
+            us.append(float(np.clip(u0[j] - col @ r0 / (col @ col), 0.0, 1.0)))
+        req += [(nm, u) for u in us]
+    for (nm, u), e in zip(req, prob.evaluate([{**x0, nm: _x(priors[nm], u)} for nm, u in req])):
+        scan[nm][round(float(u), 9)] = e["chi2"]
+    prob.stage = "single_fits"
+    top = sorted(active, key=lambda nm: min(scan[nm].values()))[:N_REFINE]
+    fits1 = {nm: _LM([nm], [min(scan[nm], key=scan[nm].get)]) for nm in top}
+    _lm_fits(prob, x0, list(fits1.values()))
+    for nm in active:
+        f = fits1.get(nm)
+        c = min(min(scan[nm].values()), f.chi2 if f else math.inf)
+        models[(nm,)] = {"chi2": c, "bic": c + lnn, "fit": f}
+    best1 = min((m["chi2"] for k, m in models.items() if len(k) == 1), default=math.inf)
+    if pairs and len(active) >= 2 and best1 > lnn:  # else no pair can beat the best single by BIC
+        prob.stage = "pair_fits"
+        ranked = sorted((_linear_pair(J, r0, u0, names.index(a), names.index(b)), a, b)
                         for a, b in itertools.combinations(active, 2))
-        for c_lin, a, b in [t for t in ranked if t[0] < best1][:MAX_PAIRS]:
-            evs = _fit2(prob, x0, a, b)
-            c = min(evs.values())
-            models[(a, b)] = {"chi2": c, "bic": c + 2 * lnn, "evals": evs, "chi2_linearised": c_lin}
+        chosen = {(a, b): lin[1] for lin, a, b in ranked[:MAX_PAIRS]}
+        if len(top) >= 2:
+            a, b = sorted(top[:2], key=active.index)
+            chosen.setdefault((a, b), _linear_pair(J, r0, u0, names.index(a), names.index(b))[1])
+
+        def u_best(nm):
+            f = fits1.get(nm)
+            return float(f.u[0]) if f is not None and f.r is not None else min(scan[nm], key=scan[nm].get)
+
+        starts = {pr: [ul, np.array([u_best(pr[0]), u_best(pr[1])])] for pr, ul in chosen.items()}
+        flat = [(pr, u) for pr, us in starts.items() for u in us]
+        ev = prob.evaluate([_point(prob, x0, pr, u) for pr, u in flat])
+        best_start = {}
+        for (pr, u), e in zip(flat, ev):
+            if pr not in best_start or e["chi2"] < best_start[pr][1]:
+                best_start[pr] = (u, e["chi2"])
+        fits2 = {pr: _LM(pr, best_start[pr][0]) for pr in chosen}
+        _lm_fits(prob, x0, list(fits2.values()))
+        for pr, f in fits2.items():
+            models[pr] = {"chi2": f.chi2, "bic": f.chi2 + 2 * lnn, "fit": f,
+                          "chi2_linearised": next(lin[0] for lin, a, b in ranked if (a, b) == pr)}
     out["models"] = [{"inputs": list(k), "chi2": round(m["chi2"], 4), "bic": round(m["bic"], 4),
                       "delta_bic_vs_baseline": round(chi2_0 - m["bic"], 4)}
                      for k, m in sorted(models.items(), key=lambda kv: kv[1]["bic"])]
@@ -362,16 +557,11 @@ def attribute(runner_path: str, base_params: dict, items: list[dict], priors: di
     crit = float(chi2_dist.ppf(0.95, max(dof, 1)))
     birge2 = max(1.0, chi2_min / dof) if dof > 0 else 1.0
     thr = chi2_min + Q95_1DOF * birge2
-    evs = best["evals"]
-    if k == 1:
-        ub = min(evs, key=evs.get)
-        xb = {best_k[0]: _x(priors[best_k[0]], ub)}
-        lo, hi, alo, ahi = _interval_1d(prob, x0, best_k[0], evs, thr)
-        iv = {best_k[0]: (lo, hi, alo, ahi)}
-    else:
-        ub = min(evs, key=evs.get)
-        xb = {nm: _x(priors[nm], ub[i]) for i, nm in enumerate(best_k)}
-        iv = {nm: _interval_2d(prob, best_k, evs, thr, i) for i, nm in enumerate(best_k)}
+    fit = best["fit"]
+    prob.stage = "profiles"
+    xb = {nm: _x(priors[nm], fit.u[i]) for i, nm in enumerate(best_k)}
+    iv_u = _profile(prob, x0, fit, thr)
+    iv = {nm: (_x(priors[nm], lo), _x(priors[nm], hi), alo, ahi) for nm, (lo, hi, alo, ahi) in iv_u.items()}
     after_ev = prob.evaluate([{**x0, **xb}])[0]
     consistent = chi2_min <= crit
     changed = []
@@ -463,6 +653,13 @@ def markdown(doc: dict) -> str:
          f"chi2 {doc['chi2_before']:.2f} over {doc['n_measured']} measured quantities (95 %: "
          f"{doc['chi2_95_before']:.2f})" + (f" -> {doc['chi2_after']:.2f}" if "chi2_after" in doc else "")
          + f"; {doc.get('simulations', '?')} simulations ({doc.get('engine')})", ""]
+    cost = doc.get("cost")
+    if cost:
+        per = ", ".join(f"{st} {c['simulations']}" for st, c in cost["per_stage"].items())
+        cpu = [c["cpu_s_per_simulation"] for c in cost["per_stage"].values() if c["simulations"]]
+        L += [f"Cost: {cost['simulations']} simulations ({per}) in {cost['wall_s']:g} s wall, "
+              f"{min(cpu):.2f}-{max(cpu):.2f} s CPU per simulation; window {cost['window_after_contact_s']} s after "
+              f"the first contact ({cost['window_rule']})", ""]
     if doc.get("note"):
         L += [doc["note"], ""]
     L += ["| quantity | measured | sigma | before | after |", "|---|---|---|---|---|"]

@@ -14,7 +14,8 @@
     [measured.forehead]          {t_s = [...], x_m = [...], z_m = [...], sigma_m}  from first contact
 The residual of a run is the vector of (simulated - measured) / sigma over every item (forehead:
 X and Z at each sample). An event measured absent but simulated (or the reverse) counts
-ABSENT_PENALTY sigma; a mechanism that does not match counts MECHANISM_PENALTY sigma.
+ABSENT_PENALTY sigma; a mechanism that does not match counts MECHANISM_PENALTY sigma. A run cut
+short by its duration before a measured event is censored: at least (end of the run - measured) / sigma.
 
 [priors.NAME]  one approximated input: key (scenario override key), low, high (bounds of the
     fit and of a uniform prior), optional dist = "normal" with mean/sd, group = vehicle | rig |
@@ -161,7 +162,11 @@ def simulated_value(item: dict, scalars: dict):
 
 
 def residual(items: list[dict], scalars: dict) -> list[float]:
-    """(simulated - measured) / sigma per item (see the module docstring for absent events / mechanism)."""
+    """(simulated - measured) / sigma per item (see the module docstring for absent events / mechanism).
+    A run cut short by its duration (scalars stop_reason "duration_after_contact", t_end_s = its last
+    time from the first contact) that has not yet had a measured event is censored: the event comes
+    after t_end_s at the earliest, so its residual is max(ABSENT_PENALTY, (t_end_s - measured) / sigma)."""
+    t_end = scalars.get("t_end_s") if scalars.get("stop_reason") == "duration_after_contact" else None
     r = []
     for it in items:
         s = simulated_value(it, scalars)
@@ -169,6 +174,8 @@ def residual(items: list[dict], scalars: dict) -> list[float]:
             r.append(0.0 if s in it["matches"] else MECHANISM_PENALTY)
         elif it.get("absent"):
             r.append(0.0 if s is None else ABSENT_PENALTY)
+        elif s is None and t_end is not None and it["name"] in EVENTS:
+            r.append(max(ABSENT_PENALTY, (float(t_end) - float(it["value"])) / float(it["sigma"])))
         elif s is None:
             r.append(ABSENT_PENALTY)
         else:

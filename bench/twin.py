@@ -115,7 +115,9 @@ def attribution_twins(a) -> int:
                "fitted": {c["input"]: [c["fitted"], c["ci95"]] for c in d.get("fitted") or []},
                "named": named, "covered": covered, "forehead_rmse_m_before": rms_b, "forehead_rmse_m_after": rms_a,
                "simulations": d["simulations"], "wall_s": round(wall, 1),
-               "chi2": [d["chi2_before"], d.get("chi2_after")], "cost": d["cost"]}
+               "chi2": [d["chi2_before"], d.get("chi2_after")], "cost": d["cost"],
+               "models": (d.get("models") or [])[:6], "effect_sigma_per_range": d.get("effect_sigma_per_range"),
+               "left_alone": {k: v for k, v in (d.get("left_alone") or {}).items() if k in tw["truth"]}}
         rows.append(row)
         rows.sort(key=lambda r: r["index"])
         jpath.write_text(json.dumps(rows, indent=1))

@@ -21,9 +21,11 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      its range and at its linearised optimum (the Jacobian's runs count as points too); the
      N_REFINE best are fitted by a bounded Levenberg-Marquardt (Gauss-Newton on r, forward
      differences of FD_STEP, at most LM_ITERS steps). Pairs, only if the best single still leaves
-     chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best and the pair
-     of the two best singles, each fitted by the same LM from the best of its linearised optimum and
-     the single fits combined. The model with the lowest BIC wins if it beats the baseline by
+     chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best, the pair of
+     the two best singles, and the best single with each of the FORWARD_PAIRS inputs that best fit
+     the residual it leaves (linearised: the baseline Jacobian's columns against the residual at the
+     single's fit); each fitted by the same LM from the better of its linearised optimum and the
+     single fits combined. The model with the lowest BIC wins if it beats the baseline by
      >= CLAIM_DBIC.
   4. profile intervals (95 %): the set where chi2 <= chi2_min + 3.84 B^2, B^2 = max(1, chi2_min / (n - k))
      (the Birge ratio inflates the interval when the fitted model still misses). The Gauss-Newton
@@ -60,7 +62,8 @@ SEPARABLE_FRACTION = 0.1
 MIN_EFFECT = 0.5        # sigma over the whole prior range (linearised)
 GRID_U = (0.0, 0.5, 1.0)  # single-candidate scan (plus the linearised optimum and the Jacobian's points)
 N_REFINE = 3            # singles refined by Levenberg-Marquardt
-MAX_PAIRS = 2           # pairs ranked by the linearised model (plus the pair of the two best singles)
+MAX_PAIRS = 1           # pairs ranked best by the linearised model at the baseline
+FORWARD_PAIRS = 2       # the best single + the inputs that best fit what it leaves
 LM_ITERS = 6
 FD_STEP = 0.02          # forward-difference step of the LM Jacobian, fraction of the prior range
 WINDOW_MARGIN_S = 0.6   # runs stop this long after the last measured event / forehead sample
@@ -524,6 +527,23 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
             f = fits1.get(nm)
             return float(f.u[0]) if f is not None and f.r is not None else min(scan[nm], key=scan[nm].get)
 
+        # forward step: the best single plus the inputs that best fit what it leaves (the residual at
+        # its fit, the baseline Jacobian's columns, bounded linear least squares)
+        s1 = min(fits1, key=lambda nm: fits1[nm].chi2) if fits1 else None
+        if s1 is not None and fits1[s1].r is not None:
+            r1 = fits1[s1].r
+            fwd = []
+            for nm in active:
+                j = names.index(nm)
+                col = J[:, j]
+                if nm == s1 or not col @ col > 0:
+                    continue
+                du = float(np.clip(-(col @ r1) / (col @ col), -u0[j], 1.0 - u0[j]))
+                fwd.append((float(np.sum((r1 + col * du) ** 2)), nm, u0[j] + du))
+            for _, nm, u2 in sorted(fwd)[:FORWARD_PAIRS]:
+                pr = tuple(sorted((s1, nm), key=active.index))
+                chosen.setdefault(pr, np.array([u_best(s1) if x == s1 else u2 for x in pr]))
+
         starts = {pr: [ul, np.array([u_best(pr[0]), u_best(pr[1])])] for pr, ul in chosen.items()}
         flat = [(pr, u) for pr, us in starts.items() for u in us]
         ev = prob.evaluate([_point(prob, x0, pr, u) for pr, u in flat])
@@ -535,7 +555,7 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         _lm_fits(prob, x0, list(fits2.values()))
         for pr, f in fits2.items():
             models[pr] = {"chi2": f.chi2, "bic": f.chi2 + 2 * lnn, "fit": f,
-                          "chi2_linearised": next(lin[0] for lin, a, b in ranked if (a, b) == pr)}
+                          "chi2_linearised": next((lin[0] for lin, a, b in ranked if (a, b) == pr), None)}
     out["models"] = [{"inputs": list(k), "chi2": round(m["chi2"], 4), "bic": round(m["bic"], 4),
                       "delta_bic_vs_baseline": round(chi2_0 - m["bic"], 4)}
                      for k, m in sorted(models.items(), key=lambda kv: kv[1]["bic"])]

@@ -24,8 +24,8 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best, the pair of
      the two best singles, and the best single with each of the FORWARD_PAIRS inputs that best fit
      the residual it leaves (linearised: the baseline Jacobian's columns against the residual at the
-     single's fit); each fitted by the same LM from the better of its linearised optimum and the
-     single fits combined. The model with the lowest BIC wins if it beats the baseline by
+     single's fit); each fitted by the same LM from the best of its linearised optimum, the single
+     fits combined and the PAIR_START_GRID^2 points. The model with the lowest BIC wins if it beats the baseline by
      >= CLAIM_DBIC.
   4. profile intervals (95 %): the set where chi2 <= chi2_min + 3.84 B^2, B^2 = max(1, chi2_min / (n - k))
      (the Birge ratio inflates the interval when the fitted model still misses). The Gauss-Newton
@@ -64,6 +64,7 @@ GRID_U = (0.0, 0.5, 1.0)  # single-candidate scan (plus the linearised optimum a
 N_REFINE = 3            # singles refined by Levenberg-Marquardt
 MAX_PAIRS = 1           # pairs ranked best by the linearised model at the baseline
 FORWARD_PAIRS = 2       # the best single + the inputs that best fit what it leaves
+PAIR_START_GRID = (0.0, 0.5, 1.0)  # a pair's LM starts from the best of this grid^2 and its linearised starts
 LM_ITERS = 6
 FD_STEP = 0.02          # forward-difference step of the LM Jacobian, fraction of the prior range
 WINDOW_MARGIN_S = 0.6   # runs stop this long after the last measured event / forehead sample
@@ -544,7 +545,8 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
                 pr = tuple(sorted((s1, nm), key=active.index))
                 chosen.setdefault(pr, np.array([u_best(s1) if x == s1 else u2 for x in pr]))
 
-        starts = {pr: [ul, np.array([u_best(pr[0]), u_best(pr[1])])] for pr, ul in chosen.items()}
+        grid = [np.array(g) for g in itertools.product(PAIR_START_GRID, PAIR_START_GRID)]
+        starts = {pr: [ul, np.array([u_best(pr[0]), u_best(pr[1])]), *grid] for pr, ul in chosen.items()}
         flat = [(pr, u) for pr, us in starts.items() for u in us]
         ev = prob.evaluate([_point(prob, x0, pr, u) for pr, u in flat])
         best_start = {}

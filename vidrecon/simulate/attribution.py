@@ -25,7 +25,8 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      the two best singles, and the best single with each of the FORWARD_PAIRS inputs that best fit
      the residual it leaves (linearised: the baseline Jacobian's columns against the residual at the
      single's fit); each fitted by the same LM from the best of its linearised optimum, the single
-     fits combined and the PAIR_START_GRID^2 points. The model with the lowest BIC wins if it beats the baseline by
+     fits combined, each single fit alone (so a pair never ends worse than its singles) and the
+     PAIR_START_GRID^2 points. The model with the lowest BIC wins if it beats the baseline by
      >= CLAIM_DBIC.
   4. profile intervals (95 %): the set where chi2 <= chi2_min + 3.84 B^2, B^2 = max(1, chi2_min / (n - k))
      (the Birge ratio inflates the interval when the fitted model still misses). The Gauss-Newton
@@ -546,7 +547,10 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
                 chosen.setdefault(pr, np.array([u_best(s1) if x == s1 else u2 for x in pr]))
 
         grid = [np.array(g) for g in itertools.product(PAIR_START_GRID, PAIR_START_GRID)]
-        starts = {pr: [ul, np.array([u_best(pr[0]), u_best(pr[1])]), *grid] for pr, ul in chosen.items()}
+        i_of = {nm: names.index(nm) for nm in active}
+        starts = {pr: [ul, np.array([u_best(pr[0]), u_best(pr[1])]), np.array([u_best(pr[0]), u0[i_of[pr[1]]]]),
+                       np.array([u0[i_of[pr[0]]], u_best(pr[1])]), *grid]  # the two single fits: cached
+                  for pr, ul in chosen.items()}
         flat = [(pr, u) for pr, us in starts.items() for u in us]
         ev = prob.evaluate([_point(prob, x0, pr, u) for pr, u in flat])
         best_start = {}

@@ -707,4 +707,4 @@ def markdown(doc: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-__all__ = ["attribute", "identifiability", "load_case", "markdown", "run_for_scenario", "runner"]
+__all__ = ["attribute", "identifiability", "load_case", "markdown", "run_for_scenario", "runner", "window_s"]

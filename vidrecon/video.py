@@ -167,6 +167,15 @@ def luma_lut(fr):
         return None
 
 
+
+def _from_tee(view, start: int, stop: int):
+    """The frames start..stop-1 of `view` from the decode it shares with other views (`Video.tee`)
+    when this is its first full pass, else None."""
+    if view._tee is None:
+        return None
+    tee, i = view._tee
+    return tee.consume(i) if tee.claim(i, start, stop) else None
+
 class Frames(Sequence):
     """Lazy, read-only sequence of a clip's frames (or of a subset of them, by frame number):
     `frames[k]` decodes on demand (cached), iteration is one sequential decode pass."""
@@ -346,11 +355,10 @@ class Video:
         """(k, grey frame) for k in start..stop-1, decoded once in order. The first full pass of a
         view made by `tee` comes from the decode shared with the other views."""
         stop = len(self) if stop is None else min(int(stop), len(self))
-        if self._tee is not None:
-            tee, i = self._tee
-            if tee.claim(i, int(start), stop):
-                yield from tee.consume(i)
-                return
+        shared = _from_tee(self, int(start), stop)
+        if shared is not None:
+            yield from shared
+            return
         for k in range(int(start), stop):
             yield k, self.frame(k, keep=k + 1 >= stop)
 
@@ -568,11 +576,10 @@ class FieldVideo(Video):
 
     def iter_frames(self, start: int = 0, stop: int | None = None):
         stop = len(self) if stop is None else min(int(stop), len(self))
-        if self._tee is not None:
-            tee, i = self._tee
-            if tee.claim(i, int(start), stop):
-                yield from tee.consume(i)
-                return
+        shared = _from_tee(self, int(start), stop)
+        if shared is not None:
+            yield from shared
+            return
         for k, im in self._base.iter_frames(int(start) // 2, (stop + 1) // 2):
             for j in (2 * k, 2 * k + 1):
                 if start <= j < stop:

@@ -10,7 +10,9 @@ flat in the clip length: a 3000-frame 1080p clip needs what a 100-frame one need
 from __future__ import annotations
 
 import bisect
+import ctypes
 import itertools
+import os
 import queue
 import re
 import threading
@@ -105,12 +107,40 @@ def sequence_bit_depth(files) -> int:
     return depth
 
 
+# glibc's malloc serves a block of at least its mmap threshold (128 KiB at start) by its own mmap,
+# handed back to the system when freed; but every such block freed raises the threshold to the
+# block's size (up to 32 MiB), and from then on frame-sized buffers (decoded frames, BGR overlay
+# frames, their YUV copies for x264) are cut from the heap, between small long-lived blocks that keep
+# it from shrinking. With x264's frame threads encoding the drawn overlay this grew the heap by
+# ~1.5 MiB per frame: `run` on 3000 frames of 1920x1080 peaked at 2.2 GiB in log + report (issue 26;
+# docs/performance.md). A fixed threshold (mallopt) keeps such buffers on their own mappings.
+MMAP_THRESHOLD_B = 512 * 1024  # below a 1280x720 grey frame (900 KiB), above small arrays
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_MALLOC_FIXED = False
+
+
+def fix_malloc_threshold():
+    """Fix glibc's mmap threshold at MMAP_THRESHOLD_B (and its trim threshold at twice that, glibc's
+    own ratio) for this process, once; nothing on other C libraries or when the user set
+    MALLOC_MMAP_THRESHOLD_ / MALLOC_TRIM_THRESHOLD_ in the environment. Changes where memory comes
+    from, not what is computed."""
+    global _MALLOC_FIXED
+    if _MALLOC_FIXED:
+        return
+    _MALLOC_FIXED = True
+    if os.environ.get("MALLOC_MMAP_THRESHOLD_") or os.environ.get("MALLOC_TRIM_THRESHOLD_"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_B)
+        libc.mallopt(M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_B)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
 def _trim_heap():
     """Return freed heap memory to the OS (glibc keeps freed frame-sized blocks otherwise)."""
     try:
-        # lazy import: ctypes only to return freed memory to the OS (glibc)
-        import ctypes
-
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):  # not glibc
         pass
@@ -840,6 +870,7 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     # lazy import: PyAV (~0.15 s) only where frames are decoded or encoded
     import av
 
+    fix_malloc_threshold()
     path = Path(path)
     it = iter(frames)
     try:
@@ -904,6 +935,7 @@ class FrameReader:
     timestamps are decoded once to count their frames and then read by decoding from the start."""
 
     def __init__(self, path, cache_frames: int | None = None, cache_mb: float = CACHE_MB, progress=None):
+        fix_malloc_threshold()
         self.path = Path(path)
         if not self.path.exists():
             raise VidreconError(f"{self.path}: video not found")

@@ -70,7 +70,13 @@ def _text_size(txt: str, scale: float, thick: int) -> tuple[int, int, int]:
     return w, h, base
 
 
-@functools.lru_cache(maxsize=4096)
+# OUTLINE_CACHE masks (~36 KiB each at 1080p): enough for the labels that repeat every frame (names,
+# legend, inputs, scale bar); the frame/time line is new in every frame and only passes through. At
+# 4096 the frame lines of a 3000-frame 1080p overlay kept ~100 MiB (issue 26).
+OUTLINE_CACHE = 256
+
+
+@functools.lru_cache(maxsize=OUTLINE_CACHE)
 def _outline(txt: str, scale: float, thick: int) -> tuple[np.ndarray, int, int]:
     """The dark outline of txt (255 on its glyphs dilated by the stroke width, 0 elsewhere;
     (h, w, 3) uint8, subtracted with saturation to black) and its offset (px) left of and above

@@ -905,13 +905,15 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
         if convert not in ("swscale", "opencv"):
             raise ValueError(f"convert must be 'swscale' or 'opencv', not {convert!r}")
         cv_yuv = convert == "opencv"
+        yuv = None  # one I420 buffer for every frame (from_ndarray copies it): no frame-sized block per frame
         for im in frames:
             if im.shape[:2] != (h0, w0):
                 raise VidreconError(f"{path}: frame of {im.shape[1]}x{im.shape[0]} px in a video of {w0}x{h0} px")
             if pad_b or pad_r:
                 im = cv2.copyMakeBorder(im, 0, pad_b, 0, pad_r, cv2.BORDER_REPLICATE)
             if cv_yuv and im.ndim == 3:
-                vf = av.VideoFrame.from_ndarray(cv2.cvtColor(im, cv2.COLOR_BGR2YUV_I420), format="yuv420p")
+                yuv = cv2.cvtColor(im, cv2.COLOR_BGR2YUV_I420, dst=yuv)
+                vf = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
             else:
                 fmt = "gray" if im.ndim == 2 else "bgr24"
                 vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format=fmt)

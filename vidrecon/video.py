@@ -112,7 +112,7 @@ def sequence_bit_depth(files) -> int:
 # block's size (up to 32 MiB), and from then on frame-sized buffers (decoded frames, BGR overlay
 # frames, their YUV copies for x264) are cut from the heap, between small long-lived blocks that keep
 # it from shrinking. With x264's frame threads encoding the drawn overlay this grew the heap by
-# ~1.5 MiB per frame: `run` on 3000 frames of 1920x1080 peaked at 2.2 GiB in log + report (issue 26;
+# ~1-1.6 MiB per frame: `run` on 3000 frames of 1920x1080 peaked at 2.2 GiB in log + report (issue 26;
 # docs/performance.md). A fixed threshold (mallopt) keeps such buffers on their own mappings.
 MMAP_THRESHOLD_B = 512 * 1024  # below a 1280x720 grey frame (900 KiB), above small arrays
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)

@@ -32,7 +32,7 @@ from vidrecon.outputs import ensure_dir
 from vidrecon.rundir import RunDir
 from vidrecon.speedpoint import speed_label
 from vidrecon.track import tracking_summary
-from vidrecon.video import case_view, fix_malloc_threshold, open_case_video
+from vidrecon.video import case_view, open_case_video
 
 STAGES = registry.DEFAULT_PIPELINE
 
@@ -127,7 +127,6 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
     The stages share one `Video` (frames decoded on demand, bounded cache); `log` and `report` run
     side by side on one decode (`concurrent=False`: one after the other). Outputs do not depend
     on either. `video` replaces the case's video file (e.g. `Video.from_frames`)."""
-    fix_malloc_threshold()  # frame-sized buffers on their own mappings: memory flat in clip length
     case = load_case(case_path)
     stages = with_comparison(stages, case)
     for name in stages:

@@ -117,6 +117,10 @@ def sequence_bit_depth(files) -> int:
 MMAP_THRESHOLD_B = 512 * 1024  # below a 1280x720 grey frame (900 KiB), above small arrays
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
 _MALLOC_FIXED = False
+# the threshold is fixed only for a clip beyond the overlay's small-clip limit (report.OVERLAY_MEDIUM_*:
+# 400 frames of 1280x720): each frame-sized buffer on its own mapping costs page faults (~8 ms a 1080p
+# frame drawn and encoded; +1.5 s system time on samples/staged), and a small clip's heap stays small
+LARGE_CLIP_PIXEL_FRAMES = 400 * 1280 * 720
 
 
 def fix_malloc_threshold():
@@ -877,7 +881,8 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
     # lazy import: PyAV (~0.15 s) only where frames are decoded or encoded
     import av
 
-    fix_malloc_threshold()
+    if threads > 1:  # the overlay of a large clip (report.overlay_encoding): x264's frame threads grew the heap
+        fix_malloc_threshold()
     path = Path(path)
     it = iter(frames)
     try:
@@ -944,7 +949,6 @@ class FrameReader:
     timestamps are decoded once to count their frames and then read by decoding from the start."""
 
     def __init__(self, path, cache_frames: int | None = None, cache_mb: float = CACHE_MB, progress=None):
-        fix_malloc_threshold()
         self.path = Path(path)
         if not self.path.exists():
             raise VidreconError(f"{self.path}: video not found")
@@ -1037,6 +1041,9 @@ class FrameReader:
         if not self._n:
             self.close()
             raise VidreconError(f"{self.path}: no frames could be decoded")
+        cc = self._stream.codec_context
+        if self._n * (cc.width or 0) * (cc.height or 0) > LARGE_CLIP_PIXEL_FRAMES:
+            fix_malloc_threshold()
         try:
             self._seek_to(None)
             self._first()

@@ -223,3 +223,32 @@ def test_bikes_wheel_hub_followed_while_visible():
     assert sc["visible"] == 7 and sc["coverage"] >= 0.9 and not sc["identity_errors"]
     assert sc["max_px"] < 2.5 and sc["rms_px"] <= 1.5
     assert set(s.lost.values()) <= set(LOST_REASONS)
+
+
+def test_dublin_car_corner_reacquired_on_its_own_pixels():
+    """Dublin (30 fps): the corner of the red car's boot lid (body vehicle, texture) is tracked from frame 0; the
+    car drives away and stops (from ~120), a cyclist hides the corner in 160-165, and people pass behind it
+    after. Its template is half background, which changes. The pixels that moved with the corner while the
+    car drove (vehicle_mask) are its own: with them it is re-acquired after the cyclist (at least 4 of the 5
+    annotated frames 195-215 within 1.5 px of the picks) and held in >= 80 % of its visible annotated frames
+    (36 of 42 here); without them it is never re-acquired (31 of 42, all before frame 160). 0 identity
+    errors either way."""
+    d = bench.load_picks("dublin")
+    p = d["points"]["car_corner"]
+    v = open_video(ROOT / d["clip"])
+    pt = {"name": "car_corner", "frame": 0, "px": p["picks"]["0"], "body": "vehicle",
+          "radius": p["template_radius_px"]}
+    out = {}
+    for mask in (True, False):
+        conf = {**_conf(), "vehicle_mask": mask}
+        (s, kind), = track_points(v.frames, [pt], conf).values()
+        rows = {x.frame: (x.u, x.v) for x in s}
+        sc = bench.score_point(p, rows, d["fps"])
+        late = [f for f in range(195, 216, 5) if f in rows
+                and np.hypot(*(np.subtract(rows[f], p["picks"][str(f)]))) <= 1.5]
+        print(f"Dublin car_corner ({kind}, vehicle_mask {mask}): {sc['found']}/{sc['visible']}, RMS "
+              f"{sc['rms_px']:.2f} px, id errors {sc['identity_errors']}, after the cyclist {late}")
+        assert kind == "texture" and not sc["identity_errors"] and set(s.lost.values()) <= set(LOST_REASONS)
+        out[mask] = sc, late
+    assert out[True][0]["coverage"] >= 0.8 and len(out[True][1]) >= 4
+    assert out[False][1] == [] and out[False][0]["coverage"] < out[True][0]["coverage"]

@@ -12,6 +12,9 @@ Per point and frame, forwards and backwards in time from the pick (all points of
    image (vidrecon.subpixel.saddle_refine, rotation invariant); a texture target is re-aligned to
    the first template with an affine ECC warp (Evangelidis & Psarakis 2008). The template is then
    re-cut at the anchored position, so it follows rotation and scale without accumulating drift;
+   a vehicle texture point falls back on the template pixels that moved with it (its rigid-body
+   support, learnt from its own motion: _update_mask) when the whole template fails, and is searched
+   for with those only once lost (the background round a corner changes);
 4. check: NCC >= `min_ncc`; quadrant: saddle strength, point symmetry of the image around the
    centre (an occluder's edge breaks it before it biases the saddle) and agreement with the
    Lucas-Kanade prediction; texture: ECC correlation with the first template. A failed frame is
@@ -114,9 +117,10 @@ MIN_TEMPLATE_STD = 0.5  # grey levels: a pick's template flatter than this canno
 MAX_NCC_CANDIDATES = 64  # local NCC maxima kept per template in a wide search
 
 
-def _ncc_map(img, tmpl, centre, search):
+def _ncc_map(img, tmpl, centre, search, mask=None):
     """NCC of `tmpl` over centres within `search` px of `centre`: (map, x0 + r, y0 + r) or None
-    when the window does not fit in the image (map[i, j] is the score at centre (x0 + r + j, y0 + r + i))."""
+    when the window does not fit in the image (map[i, j] is the score at centre (x0 + r + j, y0 + r + i)).
+    `mask` (float32, the template's shape, 0/1): only its pixels count (a vehicle point's rigid-body support)."""
     h, w = img.shape
     r = tmpl.shape[0] // 2
     cx, cy = int(round(centre[0])), int(round(centre[1]))
@@ -124,7 +128,11 @@ def _ncc_map(img, tmpl, centre, search):
     y0, y1 = max(0, cy - search - r), min(h, cy + search + r + 1)
     if x1 - x0 < 2 * r + 3 or y1 - y0 < 2 * r + 3:
         return None
-    return cv2.matchTemplate(img[y0:y1, x0:x1].astype(np.float32), tmpl, cv2.TM_CCOEFF_NORMED), x0 + r, y0 + r
+    win = img[y0:y1, x0:x1].astype(np.float32)
+    if mask is None:
+        return cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED), x0 + r, y0 + r
+    res = cv2.matchTemplate(win, tmpl, cv2.TM_CCOEFF_NORMED, mask=mask)
+    return np.nan_to_num(res, nan=-1.0, posinf=-1.0, neginf=-1.0), x0 + r, y0 + r
 
 
 def _parabolic(res, i, j):
@@ -141,9 +149,9 @@ def _parabolic(res, i, j):
     return dx, dy
 
 
-def _ncc_peak(img, tmpl, centre, search):
+def _ncc_peak(img, tmpl, centre, search, mask=None):
     """Best NCC match of `tmpl` with its centre within `search` px of `centre`; (p, score) or (None, -1)."""
-    m = _ncc_map(img, tmpl, centre, search)
+    m = _ncc_map(img, tmpl, centre, search, mask)
     if m is None:
         return None, -1.0
     res, ox, oy = m
@@ -152,11 +160,11 @@ def _ncc_peak(img, tmpl, centre, search):
     return np.array([ox + j + dx, oy + i + dy]), float(score)
 
 
-def _ncc_candidates(img, tmpl, centre, search, above):
+def _ncc_candidates(img, tmpl, centre, search, above, mask=None):
     """All local NCC maxima scoring at least `above` within `search` px of `centre` (in a wide
     search several identical targets may be in view), or the best match alone when none does:
     list of (p, score); empty when the window does not fit in the image."""
-    m = _ncc_map(img, tmpl, centre, search)
+    m = _ncc_map(img, tmpl, centre, search, mask)
     if m is None:
         return []
     res, ox, oy = m
@@ -174,10 +182,11 @@ def _ncc_candidates(img, tmpl, centre, search, above):
     return out
 
 
-def _ecc_to_reference(img, ref, p, lin, margin=6):
+def _ecc_to_reference(img, ref, p, lin, margin=6, mask=None):
     """Align the first template to the image near p with an affine ECC warp (Evangelidis &
     Psarakis 2008), so a texture target's position stays tied to the original pick instead of
-    drifting with template updates. Returns (p, linear part, correlation) or (None, lin, 0)."""
+    drifting with template updates; `mask` (the template's shape, 0/1): only its pixels count.
+    Returns (p, linear part, correlation) or (None, lin, 0)."""
     r = ref.shape[0] // 2
     x0, y0 = int(round(p[0])) - r - margin, int(round(p[1])) - r - margin
     n = 2 * (r + margin) + 1
@@ -190,8 +199,12 @@ def _ecc_to_reference(img, ref, p, lin, margin=6):
     t = (np.asarray(p, np.float32) - [x0, y0]) - lin @ c
     W = np.column_stack([lin, t]).astype(np.float32)
     try:
-        cc, W = cv2.findTransformECC(ref, patch, W, cv2.MOTION_AFFINE,
-                                     (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-5), None, 1)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-5)
+        if mask is None:
+            cc, W = cv2.findTransformECC(ref, patch, W, cv2.MOTION_AFFINE, crit, None, 1)
+        else:
+            cc, W = cv2.findTransformECCWithMask(ref, patch, (mask > 0).astype(np.uint8) * 255,
+                                                 np.full(patch.shape, 255, np.uint8), W, cv2.MOTION_AFFINE, crit, 1)
     except cv2.error:
         return None, lin, 0.0
     q = W[:, :2] @ c + W[:, 2] + [x0, y0]
@@ -323,6 +336,10 @@ class _Run:
     pick_px: np.ndarray | None = None  # static: the pick (the position along an edge-like target)
     ref_frame: int | None = None  # static: frame the template was taken from, when not the pick's
     edge: bool = False  # static: the template is edge-like (judged along its normal only)
+    vehicle: bool = False  # body vehicle: a texture target's template pixels are weighted by rigid-body support
+    mask_stack: list = field(default_factory=list)  # vehicle texture: normalised ref-aligned patches (_update_mask)
+    mask_at: np.ndarray | None = None  # ... position of the last patch kept (px)
+    mask: np.ndarray | None = None  # ... 0/1 float32 template weights: the pixels that move with the point
 
 
 def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_offset, vary):
@@ -547,6 +564,12 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
         cands = [(p, score)]
     elif not wide:
         p, score = _ncc_peak(img, run.tmpl, pred, search)
+        if p is not None and score < conf["min_ncc"] and run.mask is not None:
+            # the background round a vehicle point changed: its own pixels only, of the current template or of
+            # the first one as it looks now
+            mask = _in_image_frame(run, run.mask, nearest=True)
+            p, score = max((_ncc_peak(img, t, pred, search, mask) for t in (run.tmpl, _in_image_frame(run, run.ref))),
+                           key=lambda c: c[1])
         if p is None:
             return None, "outside_image"
         if score < conf["min_ncc"]:
@@ -554,12 +577,18 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
         cands = [(p, score)]
     else:
         near = conf["head_reacquire_ncc"] if run.kind == "head" else conf["reacquire_ncc"]
+        if run.mask is not None:  # a vehicle point whose own pixels are known: its masked ECC check decides
+            near = conf["mask_reacquire_ncc"]
         tmpls = [run.tmpl, run.ref]
         if run.kind == "head":
             tmpls = _head_templates(run, conf, True)
         if run.kind == "quadrant":
             tmpls += [_rotated(run.tmpl, a) for a in conf["reacquire_rotations_deg"] if a]
-        found = [c for t in tmpls for c in _ncc_candidates(img, t, pred, search, near)]
+        mask = _in_image_frame(run, run.mask, nearest=True)
+        if run.vehicle and run.kind == "texture" and conf["vehicle_mask"]:
+            # a rigid body: the first template also as it looked when last seen (its affine part)
+            tmpls.append(_in_image_frame(run, run.ref))
+        found = [c for t in tmpls for c in _ncc_candidates(img, t, pred, search, near, mask)]
         if not found:
             return None, "outside_image"
         found = sorted((c for c in found if c[1] >= near), key=lambda c: np.hypot(*(c[0] - pred)))
@@ -644,7 +673,11 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
         run.sigma_next = sg
         return (q, score, float(min(1.0, st * sg * sg / max(ref, 1e-9))), None), None
     if conf["drift_correction"]:
-        q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin)
+        mask = run.mask if wide else None  # re-acquisition: the pixels that move with the point only
+        q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin, mask=mask)
+        if (q is None or cc < conf["drift_ref_ncc"]) and mask is None and run.mask is not None:
+            mask = run.mask  # tracking: the background round a vehicle point changed; its own pixels only
+            q, lin, cc = _ecc_to_reference(img, run.ref, p, run.lin, mask=mask)
         if q is None or cc < conf["drift_ref_ncc"] or np.hypot(*(q - p)) >= conf["drift_max_px"]:
             return None, "occluded"
         return (q, score, cc, lin), None
@@ -828,7 +861,8 @@ def _step(run, img, k, lk_pred, conf, others):
         if lost:
             run.snap = {"pos": run.pos.copy(), "vel": run.vel.copy(), "hist": list(run.hist), "last_img": run.last_img,
                         "tmpl": run.tmpl, "lin": run.lin.copy(), "steps": run.steps, "first": k,
-                        "blob_sigma": run.blob_sigma, "step_shift": run.step_shift}
+                        "blob_sigma": run.blob_sigma, "step_shift": run.step_shift,
+                        "mask": (list(run.mask_stack), run.mask_at, run.mask)}
         run.seg += 1
         run.reacquired[run.seg] = float(np.hypot(*(p - pred)))
     run.seg_of[k] = run.seg
@@ -843,6 +877,8 @@ def _step(run, img, k, lk_pred, conf, others):
     run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score) * anchor))
     run.hist.append((_abscissa(run, k), float(p[0]), float(p[1])))
     run.last_img = img
+    if run.vehicle and run.kind == "texture" and conf["vehicle_mask"]:
+        _update_mask(run, img, p, conf)
     if score >= conf["update_ncc"]:
         if run.kind == "head":  # templates of the last frames: the one at the loss may show the occluder's edge
             run.tmpl_hist = (run.tmpl_hist + [run.tmpl])[-int(conf["head_memory_frames"]):]
@@ -859,9 +895,48 @@ def _step(run, img, k, lk_pred, conf, others):
             run.pos, run.vel, run.hist, run.last_img = snap["pos"], snap["vel"], snap["hist"], snap["last_img"]
             run.tmpl, run.lin, run.steps, run.step_shift = snap["tmpl"], snap["lin"], snap["steps"], snap["step_shift"]
             run.blob_sigma = snap["blob_sigma"]
+            run.mask_stack, run.mask_at, run.mask = snap["mask"]
             run.gap = int(round(abs(_abscissa(run, k) - snap["hist"][-1][0])))
             return None
     return p
+
+
+def _in_image_frame(run, a, nearest=False):
+    """A first-template-frame array (the first template; its mask, `nearest`) as it lies in the image now:
+    warped about the centre by the run's affine part (the ECC's; texture targets); None stays None."""
+    if a is None or np.allclose(run.lin, np.eye(2), atol=1e-6):
+        return a
+    c = np.array([run.r, run.r], np.float32)
+    M = np.column_stack([run.lin, c - run.lin @ c]).astype(np.float32)
+    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.warpAffine(a, M, a.shape[::-1], flags=flags, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _update_mask(run, img, p, conf):
+    """Rigid-body support of a vehicle point's texture template (the pixels that move with the point, not
+    the background seen behind it or round its corner): the image around the point, warped into the first
+    template's frame (the ECC's affine part: scale change cancelled) and normalised to zero mean and unit
+    variance, is kept each time the point has moved `mask_step_px` since the last one kept (the last
+    `mask_max_patches`). Once `mask_min_patches` are kept, a pixel whose normalised grey level varies by
+    less than `mask_max_std` over them moves with the point; when at least `mask_min_share` of the template
+    does, only those pixels count in its NCC matches and its ECC re-alignment (else all do). A point that has
+    not moved against its background yet keeps the whole template."""
+    if run.mask_at is not None and np.hypot(*(p - run.mask_at)) < conf["mask_step_px"]:
+        return
+    r = run.r
+    c = np.array([r, r], float)
+    W = np.column_stack([run.lin, np.asarray(p, float) - run.lin @ c]).astype(np.float32)
+    P = cv2.warpAffine(np.asarray(img, np.float32), W, (2 * r + 1, 2 * r + 1),
+                       flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    sd = float(P.std())
+    if sd < MIN_TEMPLATE_STD:
+        return
+    run.mask_stack = (run.mask_stack + [(P - float(P.mean())) / sd])[-int(conf["mask_max_patches"]):]
+    run.mask_at = np.asarray(p, float).copy()
+    if len(run.mask_stack) < conf["mask_min_patches"]:
+        return
+    m = (np.std(run.mask_stack, axis=0) < conf["mask_max_std"]).astype(np.float32)
+    run.mask = m if float(m.mean()) >= conf["mask_min_share"] else None
 
 
 def _stopped_dead(run, snap, k, conf):
@@ -1066,6 +1141,7 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
                                    pt.get("radius"), i, off, conf["vary_windows"])
             for r in rs:
                 r.moving = pt.get("body") in MOVING_BODIES
+                r.vehicle = pt.get("body") == "vehicle"
                 r.static = (pt.get("body") == "static" and conf["static_model"]
                             and (kinds.get(pt["name"], kind) in STATIC_MODEL_KINDS))
                 r.start_pos = r.pos.copy()
@@ -1166,7 +1242,7 @@ def _pass_worker(source, runs, conf, clear_of, n_rep):
     finally:
         frames.close()
     for r in runs:  # only the results travel back (and a static point's template and images: _static_finish)
-        r.last_img, r.snap, r.tmpl = None, None, None
+        r.last_img, r.snap, r.tmpl, r.mask_stack = None, None, None, []
         if not r.static:
             r.ref = None
     return runs

@@ -1,12 +1,12 @@
 """Benchmark: vidrecon's tracker on real footage, scored against hand picks (tests/data/real/).
 
-    python bench/track_real.py [--clips dublin,vtest,bikes] [--repeats N] [--json out.json]
+    python bench/track_real.py [--clips dublin,vtest,bikes] [--repeats N] [--target NAME=KIND ...] [--json out.json]
 
 Each clip's points (tests/data/real/<clip>/picks.json) are tracked together, as a user would, with
 the default [track] settings (vidrecon/defaults/track.toml), each from its pass-A pick in its
 `start_frame` (the frame a user would pick it in; default its first pick) with its declared body
-and template radius. Scored on the annotated frames (every 5th frame, plus a few
-extra) by their visibility label:
+and template radius, and its `target` (default auto; --target overrides it). Scored on the
+annotated frames (every 5th frame, plus a few extra) by their visibility label:
 
 - cover: visible annotated frames that have a row, of all visible annotated frames;
 - RMS: px error of those rows against the pick (a static point: against the mean of its picks),
@@ -43,6 +43,7 @@ DATA = ROOT / "tests/data/real"
 CLIPS = ("dublin", "vtest", "bikes")
 GATE_PX = 5.0  # a row further than this from the pick is on the wrong object (targets are >= 5 px apart)
 LABELS = ("visible", "occluded", "outside", "ambiguous")
+TARGETS = ("auto", "quadrant", "circle", "ellipse", "blob", "texture", "wheel")  # a point's target kind (default auto)
 
 
 def load_picks(clip: str) -> dict:
@@ -65,6 +66,8 @@ def load_picks(clip: str) -> dict:
                     raise ValueError(f"{where}.{key}.{f}: a pick in a frame not labelled visible")
                 if len(uv) != 2 or not all(math.isfinite(a) and a >= -0.5 for a in uv):
                     raise ValueError(f"{where}.{key}.{f}: {uv}")
+        if p.get("target", "auto") not in TARGETS:
+            raise ValueError(f"{where}.target: {p['target']!r}; one of {TARGETS}")
         if "start_frame" in p and str(p["start_frame"]) not in p["picks"]:
             raise ValueError(f"{where}.start_frame: {p['start_frame']} has no pick")
         want = [f for f, v in vis.items() if v == "visible"]
@@ -157,7 +160,7 @@ def found_any(s):
     return s["found"] > len(s["identity_errors"])
 
 
-def run_clip(clip: str, conf: dict, repeats=None) -> dict:
+def run_clip(clip: str, conf: dict, repeats=None, targets=None) -> dict:
     d = load_picks(clip)
     v = open_video(ROOT / d["clip"])
     if len(v) != d["frames"]:
@@ -166,7 +169,8 @@ def run_clip(clip: str, conf: dict, repeats=None) -> dict:
     for name, p in d["points"].items():
         f0 = int(p.get("start_frame", min(int(f) for f in p["picks"])))
         pts.append({"name": name, "frame": f0, "px": p["picks"][str(f0)], "body": p["body"],
-                    "radius": p.get("template_radius_px"), "target": "auto"})
+                    "radius": p.get("template_radius_px"),
+                    "target": (targets or {}).get(name, p.get("target", "auto"))})
     t0 = time.perf_counter()
     res = track_points(v.frames, pts, conf, repeats=repeats)
     dt = time.perf_counter() - t0
@@ -191,6 +195,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clips", default=",".join(CLIPS))
     ap.add_argument("--repeats", type=int, default=None, help="tracking repeats (default: track.toml)")
+    ap.add_argument("--target", action="append", default=[], metavar="NAME=KIND",
+                    help="track point NAME as target KIND (e.g. car_hub=wheel) instead of its picks file's")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
     conf = load_defaults("track")
@@ -200,7 +206,10 @@ def main(argv=None):
     print(f"identity gate {GATE_PX:.1f} px; figures on annotated frames (every 5th + extras), "
           "see tests/data/real/README.md")
     for clip in args.clips.split(","):
-        r = run_clip(clip, conf, args.repeats)
+        targets = dict(t.split("=", 1) for t in args.target)
+        if set(targets.values()) - set(TARGETS):
+            ap.error(f"--target: kinds are {TARGETS}")
+        r = run_clip(clip, conf, args.repeats, targets)
         allres[clip] = r
         print(f"\n{clip}: {r['frames']} frames, tracked in {r['seconds']:.1f} s")
         print(f"  {'point':<13}{'body':<16}{'kind':<9}{'cover':>12}{'RMS px':>8}{'pick px':>8}{'max px':>8}"

@@ -137,12 +137,14 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
                   + "; vehicle side at y = -0.85: [0, 1, 0, -0.85]; wheel hub at 0.33 m: [0, 0, 1, 0.33]"},
         "body": {"enum": list(BODIES), "description": "what the point is on: vehicle, pedestrian_head, static (camera "
                                                       "stability), free (a loose part in free flight: gravity check)"},
-        "target": {"enum": ["auto", "quadrant", "circle", "ellipse", "blob", "texture"],
+        "target": {"enum": ["auto", "quadrant", "circle", "ellipse", "blob", "texture", "wheel"],
                    "description": "target kind: quadrant (black/white crash-test marker, saddle-point centre), circle "
                                   "(wheel hub or rim, round marker: radial-symmetry centre), ellipse (hub or rim seen "
                                   "obliquely: point-symmetry centre), blob (unmarked head: LoG extremum), texture (any "
-                                  "patch: NCC + affine ECC), auto (quadrant, circle, ellipse or texture, decided from "
-                                  "the pick frame; default)"},
+                                  "patch: NCC + affine ECC), wheel (a real wheel's hub, turning, with spokes, partly "
+                                  "occluded: its rim ellipse's polar image matched over any turn, an occluded sector "
+                                  "left out; never chosen by auto), auto (quadrant, circle, ellipse or texture, "
+                                  "decided from the pick frame; default)"},
         "template_radius_px": {"type": "integer", "minimum": 3, "maximum": 64,
                                "description": "template half-size (px) for this point; default config.track."
                                               "template_radius_px"},

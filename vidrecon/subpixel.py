@@ -297,3 +297,112 @@ def blob_refine(img, p, sigma_px: float = 4.0, iters: int = 8, max_shift: float 
         if math.hypot(su, sv) < 1e-4:
             break
     return q + [x0, y0], strength
+
+
+def wheel_shape(img, p, radius: float, n_angles: int = 72):
+    """Shape of a wheel's rim ellipse about its pick p (u, v) px: (a, b, theta) semi-axes px along the
+    ellipse's own x and y axes and its turn (rad), or None. Along rays from p (every 360 / n_angles degrees,
+    out to 2.5 x `radius`, image smoothed by 1 px) the strongest edge of the rim's polarity (bright rim on a
+    dark tyre when the centre is brighter than the ring at 2.5 x radius, else the reverse) is taken, and a
+    centred ellipse is fitted to those points by least squares, keeping the 70 % that fit best (spokes,
+    an occluder or another edge on the other rays)."""
+    sm = cv2.GaussianBlur(np.asarray(img, np.float32), (0, 0), 1.0)
+    t = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)
+    rr = np.arange(1.5, 2.5 * radius, 0.25)
+    x = (p[0] + np.cos(t)[:, None] * rr[None]).astype(np.float32)
+    y = (p[1] + np.sin(t)[:, None] * rr[None]).astype(np.float32)
+    s = cv2.remap(sm, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    sign = -1.0 if s[:, :4].mean() > s[:, -4:].mean() else 1.0  # bright centre: the rim edge goes bright -> dark
+    rad = rr[np.argmax(np.diff(s, axis=1) * sign, axis=1)] + 0.125
+    ex, ey = np.cos(t) * rad, np.sin(t) * rad
+    m = np.column_stack([ex * ex, 2 * ex * ey, ey * ey])
+    keep = np.ones(n_angles, bool)
+    for _ in range(4):
+        coef = np.linalg.lstsq(m[keep], np.ones(int(keep.sum())), rcond=None)[0]
+        res = np.abs(m @ coef - 1)
+        keep = res <= np.quantile(res, 0.7)
+    ev, vec = np.linalg.eigh(np.array([[coef[0], coef[1]], [coef[1], coef[2]]]))
+    if ev[0] <= 0:
+        return None
+    # ev ascending: the long axis (1 / sqrt(ev[0])) along vec[:, 0]; the shape's y axis is its long axis
+    b, a = 1 / np.sqrt(ev)
+    theta = (math.atan2(vec[1, 0], vec[0, 0]) - math.pi / 2 + math.pi / 2) % math.pi - math.pi / 2  # -pi/2..pi/2
+    return float(a), float(b), float(theta)
+
+
+def wheel_grid(shape, rho_max: float = 1.25, n_radii: int = 14, n_angles: int = 72):
+    """Offsets (dx, dy) px, each (n_radii, n_angles) float32, of the elliptical polar grid of a wheel of
+    `shape` (a, b, theta): rho = 0 .. rho_max of the rim ellipse (row) x the ellipse's parametric angle
+    (column). A wheel's turn about its axle is a shift along the columns (an affine view keeps the
+    parametric angle), and an occluder crossing the wheel covers a range of columns."""
+    a, b, th = shape
+    rho = np.linspace(0.0, rho_max, n_radii)[:, None]
+    t = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)[None, :]
+    x, y = rho * a * np.cos(t), rho * b * np.sin(t)
+    c, s = math.cos(th), math.sin(th)
+    return (c * x - s * y).astype(np.float32), (s * x + c * y).astype(np.float32)
+
+
+def wheel_polar(img, p, grid) -> np.ndarray | None:
+    """The image sampled on the wheel grid centred at p (bilinear), normalised to zero mean and unit std
+    (exposure), or None when the grid leaves the image or the patch is flat."""
+    h, w = img.shape[:2]
+    x, y = grid[0] + np.float32(p[0]), grid[1] + np.float32(p[1])
+    if x.min() < 0 or y.min() < 0 or x.max() > w - 1 or y.max() > h - 1:
+        return None
+    s = cv2.remap(np.asarray(img, np.float32), x, y, cv2.INTER_LINEAR)
+    s = s - s.mean()
+    sd = float(s.std())
+    return s / sd if sd > 1e-6 else None
+
+
+def wheel_match(img, p, grid, ref, keep: float = 0.5, turn: bool = True) -> float:
+    """Correlation (-1..1) of the wheel's polar image at p with its reference `ref`, over the `keep`
+    fraction of angle columns that match best (an occluder covering a sector, glare on part of the rim, are
+    left out): 1 - mean squared difference of those columns / (2 x rows); with `turn`, the best over every
+    turn of the wheel (cyclic shift of the columns: spokes and a hubcap turn with it). -1 outside the image."""
+    s = wheel_polar(img, p, grid)
+    if s is None:
+        return -1.0
+    n = ref.shape[1]
+    k = max(1, int(round(keep * n)))
+    if not turn:
+        col = ((s - ref) ** 2).sum(axis=0)
+        return float(1.0 - np.sort(col)[:k].mean() / (2 * ref.shape[0]))
+    # col[t, j] = |s_j|^2 + |ref_(j - t)|^2 - 2 s_j . ref_(j - t), for every turn t (rows) and column j
+    idx = (np.arange(n)[None, :] - np.arange(n)[:, None]) % n
+    cross = s.T @ ref  # (j, m): column j of s . column m of ref
+    col = (s * s).sum(axis=0)[None, :] + (ref * ref).sum(axis=0)[idx] - 2 * cross[np.arange(n)[None, :], idx]
+    best = np.partition(col, k - 1, axis=1)[:, :k].mean(axis=1).min()
+    return float(1.0 - best / (2 * ref.shape[0]))
+
+
+def wheel_center(img, p, grid, ref, keep: float = 0.5, max_shift: float = 3.0):
+    """Centre of a wheel near p (u, v) px: the position whose polar image (wheel_grid) best matches the
+    reference polar image `ref` (the wheel in its pick frame, centred on the pick) over its best `keep`
+    columns, any turn (wheel_match). A grid search at 1 px within `max_shift`, then pattern steps of 0.5, 0.25,
+    0.1 and 0.05 px. Returns (q, correlation) or (None, -1) when nothing inside the image matched."""
+    img = np.asarray(img, np.float32)
+    p = np.asarray(p, float)
+    xs = np.arange(-math.floor(max_shift), math.floor(max_shift) + 1e-9, 1.0)
+    best, q = -np.inf, None
+    for dy in xs:
+        for dx in xs:
+            if dx * dx + dy * dy <= max_shift * max_shift:
+                v = wheel_match(img, p + (dx, dy), grid, ref, keep)
+                if v > best:
+                    best, q = v, p + (dx, dy)
+    if q is None or best <= -1.0:
+        return None, -1.0
+    for step in (0.5, 0.25, 0.1, 0.05):
+        moved = True
+        while moved:
+            moved = False
+            for d in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
+                c = q + d
+                if math.hypot(*(c - p)) > max_shift:
+                    continue
+                v = wheel_match(img, c, grid, ref, keep)
+                if v > best + 1e-12:
+                    best, q, moved = v, c, True
+    return q, float(best)

@@ -5,7 +5,8 @@ tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs,target,segment (pl
   point's declared plane; quality 0..1 = NCC peak x anchor score (point symmetry for quadrant
   targets, ECC correlation for texture targets), mean over runs; u_std, v_std px = standard
   deviation over the runs that found the point in that frame (nan for a single run); n_runs =
-  how many runs were averaged; target = the target kind tracked (quadrant | circle | blob | texture);
+  how many runs were averaged; target = the target kind tracked (quadrant | circle | ellipse | blob | head | texture |
+  wheel);
   segment = index (0, 1, ...) of the run of consecutive frames (a new one after lost frames).
 tracks_lost.csv: name,frame,t,reason for every frame of every point without a row (LOST_REASONS).
 tracks.meta.json (sidecar): provenance (tool version, input sha256), column units, settings used,
@@ -139,7 +140,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             "u_std": "px, spread (std) over the n_runs runs averaged (nan for one run)",
             "v_std": "px, as u_std",
             "n_runs": "runs averaged in this frame",
-            "target": "target kind tracked: quadrant | circle | ellipse | blob | head | texture",
+            "target": "target kind tracked: quadrant | circle | ellipse | blob | head | texture | wheel",
             "segment": "index (0, 1, ...) of the run of consecutive frames; a new segment follows lost frames",
         },
         "lost_frames": {

@@ -42,7 +42,8 @@ import cv2
 import numpy as np
 
 from vidrecon.errors import VidreconError
-from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine, symmetry_center
+from vidrecon.subpixel import (blob_refine, point_symmetry, radial_center, saddle_refine, symmetry_center, wheel_center,
+                               wheel_grid, wheel_match, wheel_polar, wheel_shape)
 
 # why a frame has no row (tracks_lost.csv); with the settings that may help when it happens often
 LOST_REASONS = {
@@ -340,6 +341,8 @@ class _Run:
     mask_stack: list = field(default_factory=list)  # vehicle texture: normalised ref-aligned patches (_update_mask)
     mask_at: np.ndarray | None = None  # ... position of the last patch kept (px)
     mask: np.ndarray | None = None  # ... 0/1 float32 template weights: the pixels that move with the point
+    wheel_grid: tuple | None = None  # wheel: offsets of its elliptical polar grid (subpixel.wheel_grid)
+    wheel_ref: np.ndarray | None = None  # wheel: its polar image in the start frame, centred on the pick
 
 
 def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_offset, vary):
@@ -354,7 +357,7 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
     if vary and run > 0:
         r = max(4, r + (0, -1, 1, -2, 2)[run % 5])
     p = np.asarray(px, float) + rng_offset
-    if target in ("quadrant", "texture", "circle", "ellipse", "blob", "head"):
+    if target in ("quadrant", "texture", "circle", "ellipse", "blob", "head", "wheel"):
         kind = target
         if kind == "quadrant":
             q, _ = locate_saddle(img0, p, conf, sigma, srad)
@@ -386,9 +389,22 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
         sym = _centre_at(kind, img0, p, r, conf, 1.0)[1]  # blob strength at the pick
     else:
         sym = 1.0
+    wgrid = wref = None
+    if kind == "wheel":  # tied to its pick: the rim ellipse's shape there, and its polar image about the pick
+        shape = wheel_shape(img0, p, r)
+        wgrid = None if shape is None else wheel_grid(shape, conf["wheel_rho_max"], conf["wheel_radii"],
+                                                      conf["wheel_angles"])
+        wref = None if wgrid is None else wheel_polar(img0, p, wgrid)
+        if wref is None:
+            raise VidreconError(
+                f"track {name}: target wheel: no rim ellipse found round its pick (frame {start_frame}, px "
+                f"{np.round(px, 1).tolist()}, within 2.5 x {r} px), or it reaches out of the image. Pick the hub "
+                "where the whole wheel is in the image, set template_radius_px to about the rim's half width, "
+                'or use target "ellipse" or "texture"')
     runs = []
     for d in (+1, -1):
-        runs.append(_Run(name, run, kind, d, start_frame, r, sigma, srad, ref, ref.copy(), p.copy(), sym))
+        runs.append(_Run(name, run, kind, d, start_frame, r, sigma, srad, ref, ref.copy(), p.copy(), sym,
+                         wheel_grid=wgrid, wheel_ref=wref))
     q0 = 1.0 if kind == "blob" else max(0.0, sym)
     runs[0].out[start_frame] = (float(p[0]), float(p[1]), float(q0))  # quality at the pick: the anchor score
     for rr in runs:
@@ -562,6 +578,15 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
         if score < conf["min_ncc"]:
             return None, "low_ncc"
         cands = [(p, score)]
+    elif not wide and run.kind == "wheel":
+        # near the prediction and near the current template's best match (a turning wheel's template may miss it)
+        starts = [np.asarray(pred, float), _ncc_peak(img, run.tmpl, pred, search)[0]]
+        p, score = max((_wheel_peak(run, img, q, conf) for q in starts if q is not None), key=lambda c: c[1])
+        if p is None:
+            return None, "outside_image"
+        if score < conf["wheel_min_ncc"]:
+            return None, "low_ncc"
+        cands = [(p, score)]
     elif not wide:
         p, score = _ncc_peak(img, run.tmpl, pred, search)
         if p is not None and score < conf["min_ncc"] and run.mask is not None:
@@ -589,6 +614,9 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
             # a rigid body: the first template also as it looked when last seen (its affine part)
             tmpls.append(_in_image_frame(run, run.ref))
         found = [c for t in tmpls for c in _ncc_candidates(img, t, pred, search, near, mask)]
+        if run.kind == "wheel":  # its turn-invariant polar image too (a turning wheel's template does not match)
+            q, sc = _wheel_peak(run, img, pred, conf)
+            found += [] if q is None else [(q, max(sc, near))]
         if not found:
             return None, "outside_image"
         found = sorted((c for c in found if c[1] >= near), key=lambda c: np.hypot(*(c[0] - pred)))
@@ -611,6 +639,23 @@ def _measure(run, img, pred, search, wide, lk_pred, conf, ident=None):
                 continue
         return m, None
     return None, ("identity_gate" if "identity_gate" in reasons else reasons[0])
+
+
+def _wheel_peak(run, img, pred, conf):
+    """Wheel target: the best polar-image match (subpixel.wheel_match, every turn) on a 1 px grid within
+    `wheel_search_px` of `pred`: (p, correlation) or (None, -1) when the wheel does not fit in the image there."""
+    img = np.asarray(img, np.float32)
+    best, q = -1.0, None
+    search = conf["wheel_search_px"]
+    s = int(math.ceil(search))
+    for dy in range(-s, s + 1):
+        for dx in range(-s, s + 1):
+            if dx * dx + dy * dy <= search * search:
+                c = np.asarray(pred, float) + (dx, dy)
+                v = wheel_match(img, c, run.wheel_grid, run.wheel_ref, conf["wheel_keep"])
+                if v > best:
+                    best, q = v, c
+    return (q, best) if best > -1.0 else (None, -1.0)
 
 
 def _anchor(run, img, p, score, wide, lk_pred, conf):
@@ -652,6 +697,11 @@ def _anchor(run, img, p, score, wide, lk_pred, conf):
         if rel < conf["blob_min_strength"]:
             return None, "occluded"
         return (q, score, float(min(1.0, rel)), None), None
+    if run.kind == "wheel":  # the polar image that matches the pick frame's best, an occluded sector left out
+        q, cc = wheel_center(img, p, run.wheel_grid, run.wheel_ref, conf["wheel_keep"], conf["drift_max_px"])
+        if q is None or cc < conf["wheel_reacquire_ncc" if wide else "wheel_min_ncc"]:
+            return None, "occluded"
+        return (q, score, cc, None), None
     if run.kind == "head":  # a turning head has no fixed appearance to re-align to: its centre is the blob's
         # at the head's scale, which follows the head (walking towards or away from the camera): of the
         # LoG scales sigma / head_sigma_step, sigma, sigma x head_sigma_step, the strongest scale-normalised

@@ -4,8 +4,9 @@ SIGNATURE  after the effects found, a residual series (static points' common mot
            reference's X and Z against their model, a CCTV track, a free body's flight) still has
            a shape: a trend (straight line), a step (two levels), or a periodic component
            (sinusoid). "common to all points": the static points' frame-by-frame mean.
-PARAMS     the shape, the series it is in, its size (RMS of the shape component, in the level's
-           unit) and its parameters (slope, step time and height, period and amplitude).
+PARAMS     the shape, the series it is in, its size (RMS of the shape component at the samples, in
+           the level's unit) and its parameters (slope, step time and height, period and amplitude:
+           sqrt 2 x the periodic component's RMS at the samples).
 TEST       dBIC (vidrecon.effects) of the shape against a constant: k = 1 (trend), 2 (step: time and
            height), 3 (periodic: frequency, amplitude, phase), and the shape's RMS above the
            level's floor (unexplained_floor_px / unexplained_floor_mm): noise-sized structure is
@@ -77,13 +78,17 @@ def shapes(t, r, threshold):
     if best is not None:
         rss1, f, c, e = best
         d, _, ok = earns(rss0, rss1, n, 3, lag1(e), threshold)
+        # the size is the sinusoid's RMS at the samples, not hypot(c1, c2) / sqrt 2: near the Nyquist
+        # rate the cosine and sine columns are nearly collinear and their coefficients are huge and
+        # cancel (clean seed 19: "amplitude" 5e12 mm for a component under 0.5 mm)
+        comp = rms(r - e - c[0])
         out.append(
             (
                 "periodic",
                 d,
                 ok,
-                float(np.hypot(c[1], c[2]) / np.sqrt(2)),
-                {"period_s": float(1 / f), "amplitude": float(np.hypot(c[1], c[2]))},
+                comp,
+                {"period_s": float(1 / f), "amplitude": float(np.sqrt(2) * comp)},
             )
         )
     return out

@@ -224,8 +224,10 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
     (lower by more than `bic_margin`) -- then backward elimination: a chosen coefficient whose
     removal the same test does not reject (at alpha) is dropped. `terms` = AUTO_CANDIDATES's
     nested k1, k2 (pycolmap): k1 first, then k2. With `fisheye`, the equidistant lens (r = f theta,
-    no coefficient) is fitted too, where distortion is observable, and replaces the Brown model
-    chosen when its BIC is lower by more than `bic_margin` (the forms are not nested: no F-test).
+    no coefficient) is fitted too, where distortion is observable; it must earn its place as a
+    coefficient does -- its F-test against the ideal lens, the form counted as one parameter, at
+    alpha / (coefficients + 1) (it joins step 1's Bonferroni family) -- and then replaces the
+    Brown model chosen when its BIC is lower by more than `bic_margin` (not nested: no F-test).
     Returns (chosen, fits {model: refine tuple}, table: one row per model fitted, with its step,
     F-test against the model it extends and p-value)."""
     if criterion not in ("ftest", "bic"):
@@ -255,8 +257,12 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
         return _ftest(row, vs, dp, n_obs)[1] < level
 
     _, cur_row = fit([], cam0)
+    none_row = cur_row
     chosen = []
     step = 0
+    # the equidistant fisheye is one more one-parameter departure from the ideal lens (the form
+    # counted as a parameter): step 1's Bonferroni family is the coefficients and the fisheye
+    try_fisheye = fisheye and not nested and n_pts >= min_points_for(1) and reach >= min_reach
     while True:
         left = [t for t in terms if t not in chosen][: 1 if nested else None]
         if not left:
@@ -274,19 +280,20 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
                        "skipped": why} for t in left]
             break
         step += 1
+        family = len(left) + (1 if step == 1 and try_fisheye else 0)
         tried = []
         for t in left:
             _, row = fit(chosen + [t], fits[model_name(chosen)][0])
             F, p = _ftest(row, cur_row, 1, n_obs)
             row.update({"step": step, "f_test_vs": cur_row["model"], "f_statistic": F, "p_value": p,
-                        "bonferroni_alpha": alpha / len(left)})
+                        "bonferroni_alpha": alpha / family})
             tried.append((row["rss_px2"], t, row))
         rss_min, _, row_min = min(tried, key=lambda x: x[0])
         # near-collinear terms (k2 / k3 over the points' radii) fit alike: the lowest-order term whose
         # RSS is within 2 residual variances of the best (a BIC difference of 2 or less) is taken
         s2 = rss_min / max(n_obs - row_min["parameters"], 1)
         _, t_best, row_best = next(x for x in tried if x[0] <= rss_min + 2.0 * s2)
-        if not better(row_best, cur_row, 1, alpha / len(left)):
+        if not better(row_best, cur_row, 1, alpha / family):
             break
         chosen.append(t_best)
         cur_row = row_best
@@ -303,7 +310,7 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
         chosen.remove(worst[1])
         cur_row = next(r for r in table if r["model"] == model_name(chosen))
     chosen_name = model_name(chosen)
-    if fisheye and not nested and n_pts >= min_points_for(1) and reach >= min_reach:
+    if try_fisheye:
         start = copy.deepcopy(fits[chosen_name][0])  # the chosen Brown camera's pose and intrinsics
         start.lens, start.dist = EQUIDISTANT, np.zeros(5)
         try:
@@ -312,10 +319,20 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
             fits.pop(EQUIDISTANT, None)
         if EQUIDISTANT in fits:
             row = _lens_row(fits[EQUIDISTANT], EQUIDISTANT, len(base_free), n_obs, n_pts)
-            row.update({"versus": f"{chosen_name} (BIC; not nested)", "delta_bic": row["bic"] - cur_row["bic"],
+            # first the standard a Brown coefficient meets: against the ideal lens, the form counted
+            # as one parameter (r = f tan(a theta) / a runs from the pinhole, a = 1, to it, a -> 0),
+            # at step 1's Bonferroni level; then by BIC against the Brown lens chosen (not nested)
+            as_one = dict(row, parameters=row["parameters"] + 1,
+                          bic=row["bic"] + np.log(n_obs))
+            F, p = _ftest(as_one, none_row, 1, n_obs)
+            level = alpha / (len(terms) + 1)
+            earned = better(as_one, none_row, 1, level)
+            row.update({"f_test_vs": "none (the form counted as one parameter)", "f_statistic": F, "p_value": p,
+                        "bonferroni_alpha": level, "earns_place": bool(earned),
+                        "versus": f"{chosen_name} (BIC; not nested)", "delta_bic": row["bic"] - cur_row["bic"],
                         "bic_margin": bic_margin})
             table.append(row)
-            if row["bic"] < cur_row["bic"] - bic_margin:
+            if earned and row["bic"] < cur_row["bic"] - bic_margin:
                 chosen_name = EQUIDISTANT
     for r in table:
         r["chosen"] = r["model"] == chosen_name

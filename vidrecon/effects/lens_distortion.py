@@ -9,12 +9,17 @@ FIT        the calibration re-solved from the same picks with the lens chosen co
            coefficient (vidrecon.calibrate.solve.select_distortion: forward selection, each
            coefficient kept only when it earns its place on its own, then backward elimination),
            then the equidistant fisheye against it by BIC (not nested in Brown: no F-test).
-TEST       the chosen lens is not the declared one and an F-test of the chosen against the
-           declared lens on the reprojection sums of squares rejects the declared one at lens_alpha
-           (picks are independent, so the F-test is exact for Gaussian pick noise; the equidistant
-           lens, not nested: its BIC below the declared lens's by more than bic_threshold); distortion is
-           only tested where it is identifiable (>= 6 points reaching >= 40 % of the half-diagonal:
-           otherwise the finding says it is not).
+TEST       the chosen lens is not the declared one, an F-test of the chosen against the declared
+           lens on the reprojection sums of squares rejects the declared one at lens_alpha (the
+           equidistant lens, not nested: its BIC below the declared lens's by more than
+           bic_threshold), and the held-out evidence agrees: each reference point predicted by both
+           lenses fitted without it (leave-one-out), the chosen lens's squared prediction error
+           lower on average by a one-sided paired t-test at heldout_alpha (a Diebold-Mariano test
+           of equal predictive accuracy). The F-test is exact only for independent Gaussian pick
+           errors; refined picks on a clean render carry small systematic errors that a coefficient
+           fits in-sample (3.5 % of its p-values under 0.01 on 40 clean renders) but that do not
+           predict the held-out points. Distortion is only tested where it is identifiable (>= 6
+           points reaching >= 40 % of the half-diagonal: otherwise the finding says it is not).
 APPLY      the case's lens becomes the chosen model; calibrate and motion re-run. A case that states
            no lens model lets calibrate choose one itself (distortion "auto", the same selection):
            the effect is then named with calibrate's table as its evidence and the ideal lens's
@@ -29,6 +34,7 @@ from scipy import stats
 from vidrecon.calibrate.solve import EQUIDISTANT, LENS_TERMS, min_points_for, model_name, model_terms, solve
 from vidrecon.camera import Camera
 from vidrecon.effects import Finding, param
+from vidrecon.errors import VidreconError
 
 NAME = "lens_distortion"
 LEVEL = "image"
@@ -74,6 +80,30 @@ def _evidence(cal, candidates, chosen, declared, before, after, test, passed, **
         "residual_after": {"reference_points_rms_px": float(after)},
         "level_unit": "px",
     }
+
+
+def heldout_test(world, px, size, known, method, fix_pp, declared, chosen):
+    """Leave-one-out check of the chosen lens against the declared one on the reference points: each
+    point's squared prediction error (px^2) from both lenses fitted without it; the one-sided paired
+    t-test that the chosen lens predicts better (Diebold-Mariano on the loss differences).
+    Returns {"points", "press_declared_px2", "press_chosen_px2", "t_statistic", "p_value"}."""
+    world, px = np.asarray(world, float), np.asarray(px, float)
+    diff, e0, e1 = [], 0.0, 0.0
+    for i in range(len(world)):
+        keep = np.arange(len(world)) != i
+        try:
+            err = [float(np.sum((solve(world[keep], px[keep], size, known, method, m, fix_pp)[0]
+                                 .project(world[i:i + 1])[0] - px[i]) ** 2)) for m in (declared, chosen)]
+        except (VidreconError, ValueError, np.linalg.LinAlgError):  # a point the others cannot solve without
+            continue
+        diff.append(err[0] - err[1])
+        e0, e1 = e0 + err[0], e1 + err[1]
+    d = np.asarray(diff, float)
+    out = {"points": len(d), "press_declared_px2": e0, "press_chosen_px2": e1, "t_statistic": None, "p_value": 1.0}
+    if len(d) >= 3 and np.std(d, ddof=1) > 0:
+        t = float(d.mean() / (np.std(d, ddof=1) / np.sqrt(len(d))))
+        out.update({"t_statistic": t, "p_value": float(stats.t.sf(t, len(d) - 1))})
+    return out
 
 
 def detect(ctx, conf):
@@ -123,6 +153,10 @@ def detect(ctx, conf):
             F = ((rss0 - rss1) / (p1 - p0)) / (max(rss1, 1e-12) / (n_obs - p1))
             p_value = float(stats.f.sf(F, p1 - p0, n_obs - p1))
         claimed = other and p_value < conf["lens_alpha"]
+    heldout = None
+    if claimed:  # the in-sample test passed: the points the fit did not use must agree
+        heldout = heldout_test(world, px, ctx.size, known, cal["method"], fix_pp, declared, chosen)
+        claimed = heldout["p_value"] < conf["heldout_alpha"]
     params = _coefficients(cam1, info["free_parameters"], info["covariance"]) if chosen != "none" else {}
     if chosen == EQUIDISTANT:
         params["lens"] = "equidistant (fisheye r = f theta)"
@@ -131,8 +165,9 @@ def detect(ctx, conf):
     evidence = _evidence(
         cal, sel["candidates"], chosen, declared, before, after,
         f"coefficient-by-coefficient selection (F-tests at alpha {conf['lens_alpha']}, Bonferroni per step), then "
-        "an F-test of the chosen against the declared lens (the equidistant fisheye: BIC)", claimed,
-        f_statistic=F, p_value=p_value, delta_bic=dbic,
+        "an F-test of the chosen against the declared lens (the equidistant fisheye: BIC), then the held-out "
+        f"points (leave-one-out, paired t-test at alpha {conf['heldout_alpha']})", claimed,
+        f_statistic=F, p_value=p_value, delta_bic=dbic, heldout=heldout,
     )
     return Finding(NAME, "image", params, evidence, claimed=bool(claimed), rerun=["calibrate", "motion"],
                    apply={"distortion": chosen})

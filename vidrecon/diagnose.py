@@ -16,7 +16,8 @@ one module each with its signature, parameters, fit and test) are tried level by
     motion  vehicle_braking                    -> motion re-run with the braking model
 
 An effect is added only when it earns its place (held-out-free information criterion with the
-sample count corrected for serial correlation, or calibrate's F-test for the lens; thresholds in
+sample count corrected for serial correlation, or calibrate's F-test for the lens and a
+leave-one-out check on the reference points it did not fit; thresholds in
 vidrecon/defaults/diagnose.toml). A residual that stays structured (trend, step, periodic) is
 reported as `unexplained` with its shape -- it is never absorbed into a higher polynomial degree.
 

@@ -18,6 +18,7 @@ Staged: side-view camera at Y = -9 m looking along +Y; vehicle near side in plan
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,8 +178,6 @@ _HEAD_PATHS = {}
 
 
 def _head_path(spec):
-    import json
-
     if spec.head_path not in _HEAD_PATHS:
         d = json.loads(Path(spec.head_path).read_text())
         _HEAD_PATHS[spec.head_path] = {k: np.asarray(v, float) for k, v in d.items() if isinstance(v, list)}
@@ -478,6 +477,11 @@ def render_staged(spec: StagedSpec, out: Path, progress=True, on_frames=None):
         truth["rolling_shutter_s_per_row"] = rs
     if spec.debris and spec.debris_vy_mps:
         truth["debris_vy_mps"] = spec.debris_vy_mps
+    if spec.head_path:
+        # what the head path says about its origin (e.g. samples/physical_staged.py: the MuJoCo run and the one
+        # input that differs from the scenario's declared value): every entry of its JSON that is not a series
+        src = json.loads(Path(spec.head_path).read_text())
+        truth["head_path_source"] = {k: v for k, v in src.items() if not isinstance(v, list)}
     cam = cam0  # picks and the case refer to the first frame's camera
     # the case: what a user knows
     ref_entries = []

@@ -28,7 +28,7 @@ from vidrecon.compare import format_summary
 from vidrecon.config import deep_merge, load_defaults, load_toml
 from vidrecon.diagnose import format_report
 from vidrecon.errors import VidreconError
-from vidrecon.outputs import ensure_dir
+from vidrecon.outputs import ensure_dir, write_bytes_atomic, write_json_atomic
 from vidrecon.rundir import RunDir
 from vidrecon.speedpoint import speed_label
 from vidrecon.track import tracking_summary
@@ -248,6 +248,68 @@ def _s(t):
     return "none" if t is None else f"{t:.3f} s"
 
 
+def _rmse(cmp: dict) -> str:
+    s = cmp.get("summary") or {}
+    return (f"{1000 * s['forehead_rmse_m']:.1f} mm (X {1000 * s['forehead_x_rmse_m']:.1f}, "
+            f"Z {1000 * s['forehead_z_rmse_m']:.1f} mm)") if s else "n/a"
+
+
+def simulation_level(case, out, truth: dict, cmp_before: dict) -> dict:
+    """The loop's simulation level on a sample run (after simulate, compare): which approximated
+    inputs explain the tracked forehead (vidrecon.effects.sim_parameters.attribute_case: every prior
+    of vidrecon/defaults/sim_priors.toml, no candidate list), then the case simulated again with the
+    inputs found and compared again (OUT/simulation_level/: attribution.json, attribution.md, sim.json,
+    compare.json, compare.png). Prints before -> after and, when the sample's truth.json names the
+    input its generator changed (head_path_source), whether the interval covers its value."""
+    # lazy imports: MuJoCo and the attribution only when the demo reaches the simulation level
+    # (`vidrecon run` imports this module and need not load them)
+    from vidrecon.effects.sim_parameters import attribute_case, corrected_run
+    from vidrecon.simulate.attribution import markdown
+
+    folder = ensure_dir(Path(out) / "simulation_level")
+    doc = attribute_case(case.path, out)
+    write_json_atomic(folder / "attribution.json", doc)
+    write_bytes_atomic(folder / "attribution.md", markdown(doc).encode())
+    cost = doc["cost"]
+    print(f"simulation level: which approximated inputs explain the tracked forehead? ({doc['measured_definition']}; "
+          f"all {len(doc['candidates'])} priors of vidrecon/defaults/sim_priors.toml searched, no candidate list)")
+    print(f"  {doc['status']}: chi2 {doc['chi2_before']:.1f} -> "
+          + (f"{doc['chi2_after']:.2f}" if doc.get("chi2_after") is not None else "-")
+          + f" over {doc['n_measured']} quantities (95 %: {doc['chi2_95_before']:.1f}); {cost['simulations']} "
+          f"simulations, {cost['wall_s']:.0f} s wall")
+    found = doc.get("claim") or doc.get("fitted") or []
+    for f in found:
+        lo, hi = f["ci95"]
+        print(f"  input {'found' if doc.get('claim') else 'fitted (no cause claimed)'}: {f['input']} ({f['key']}) "
+              f"declared {f['declared']:g} -> {f['fitted']:.4g}, 95% [{lo:.4g}, {hi:.4g}]")
+    by_reason: dict = {}
+    for k, v in (doc.get("left_alone") or {}).items():
+        by_reason.setdefault(v.split(":")[0], []).append(k)
+    if by_reason:
+        print("  left alone: " + "; ".join(f"{r}: {', '.join(ks)}" for r, ks in by_reason.items())
+              + f" (why: {folder / 'attribution.md'})")
+    ns = (doc.get("identifiability") or {}).get("not_separable", [])
+    if ns:
+        print(f"  identifiability: {len(ns)} combinations of inputs these data cannot separate (Jacobian SVD), "
+              "e.g. " + ", ".join(f"{w:+.2f} {k}" for k, w in ns[0]["combination"].items()))
+    src = truth.get("head_path_source") or {}
+    if src.get("key"):
+        hit = next((f for f in found if f["key"] == src["key"]), None)
+        verdict = ("not found" if hit is None else "inside the 95 % interval"
+                   if hit["ci95"][0] <= src["value"] <= hit["ci95"][1] else "OUTSIDE the 95 % interval")
+        print(f"  truth (truth.json head_path_source): {src['key']} = {src['value']:g} in the generator's MuJoCo run "
+              f"(declared {src.get('declared')}) -> {verdict}")
+    if not found:
+        print(f"  forehead RMSE (compare): {_rmse(cmp_before)}; nothing to correct")
+        return doc
+    corrected_run(case.path, out, folder, found)
+    cmp = RunDir(registry.run_stage("compare", case, folder, {"compare": {"video": False, "mcap": False}}).parent
+                 ).read_doc("compare")
+    print(f"  forehead RMSE (compare): {_rmse(cmp_before)} with the declared inputs -> {_rmse(cmp)} with the "
+          f"inputs found -> {folder / 'compare.json'}, {folder / 'compare.png'}")
+    return doc
+
+
 def demo(out_root, samples=("staged", "cctv")) -> int:
     """Run the pipeline on bundled samples and compare with their ground truth."""
     root = project_root() / "samples"
@@ -287,6 +349,9 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
             print("\n".join("  " + ln for ln in lines))
             print(f"  -> {rd.compare}, {rd.compare_mp4.name}, {rd.compare_png.name}, {rd.compare_mcap.name} "
                   "(Foxglove layout: pipelines/foxglove/compare_layout.json)")
+            if c.track and any(t.body == "pedestrian_head" for t in c.track) and (cmp.get("comparable") or {}).get(
+                    "pedestrian", True):
+                simulation_level(c, out, truth, cmp)
             registry.run_stage("dossier", c, out)  # report.html again, now with the comparison
         print(f"report: {rd.report_html} (the run in one page)")
     return 0

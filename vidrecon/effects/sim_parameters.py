@@ -12,11 +12,19 @@ FIT        scipy minimize_scalar (bounded, Brent) of the forehead RSS over the p
 TEST       dBIC (vidrecon.effects) of the fitted against the scenario's value, k = 1; the 95 %
            interval is where n_eff ln(RSS / RSS_min) rises by 3.84 (profile, chi-square 1 dof), read
            from a parabola through the evaluations around the minimum.
+
+attribute_case: the same question with no parameter listed -- every prior of
+vidrecon/defaults/sim_priors.toml searched by vidrecon.simulate.attribution.attribute (Jacobian,
+identifiability, BIC forward selection, profile intervals), each evaluation a run of the case
+(case_runner: vidrecon.simulate.casefile.run_case over the clip), the measured quantities the
+tracked forehead (X, Z every ATTR_STEP_FRAMES frames, sigma ATTR_SIGMA_M) at its video times.
 """
 from __future__ import annotations
 
 import shutil
 import tempfile
+import time
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -26,7 +34,9 @@ from vidrecon.clock import Clock
 from vidrecon.effects import Finding, earns, lag1, param, rms
 from vidrecon.errors import VidreconError
 from vidrecon.rundir import RunDir
-from vidrecon.simulate.casefile import run_case
+from vidrecon.simulate import attribution as at, measured as ms, scenario as sc
+from vidrecon.simulate.casefile import case_scenario, read_tracks, run_case
+from vidrecon.simulate.run import summary_scalars
 
 NAME = "simulation_parameter"
 LEVEL = "simulation"
@@ -66,8 +76,9 @@ def _set(overrides: dict, key: str, value: float, base: dict):
     return overrides
 
 
-def simulate(case_path, run_dir, key, value, base_overrides=None, work=None):
-    """One simulation with `key` = value in a scratch copy of the run folder; returns sim.json content."""
+def simulate(case_path, run_dir, key, value, base_overrides=None, work=None, conf=None):
+    """One simulation with `key` = value in a scratch copy of the run folder; returns sim.json content.
+    conf: [simulate] settings instead of FAST."""
     src = RunDir(run_dir)
     with tempfile.TemporaryDirectory(dir=work) as tmp:
         dst = RunDir(tmp)
@@ -77,7 +88,7 @@ def simulate(case_path, run_dir, key, value, base_overrides=None, work=None):
         ov = dict(base_overrides or {})
         if value is not None:
             ov = _set(ov, key, value, {"pedestrian.velocity_mps": [0.0, 0.0, 0.0], **ov})
-        return run_case(case_path, tmp, dict(FAST), ov or None)
+        return run_case(case_path, tmp, dict(FAST if conf is None else conf), ov or None)
 
 
 def fit_parameter(case_path, run_dir, key, bounds, declared, head=None, max_sims=12, threshold=10.0):
@@ -122,6 +133,100 @@ def fit_parameter(case_path, run_dir, key, bounds, declared, head=None, max_sims
             "test": {"criterion": "dBIC of the fitted parameter vs the scenario's value, k = 1", "delta_bic": dbic,
                      "n_eff": ne, "threshold": threshold, "passed": bool(ok)},
             "evaluations": [{"value": float(p), "forehead_rms_mm": rms(evals[p])} for p in ps]}
+
+
+CASE_RUNNER = "vidrecon.effects.sim_parameters:case_runner"
+ATTR_STEP_FRAMES = 10     # forehead samples of attribute_case: every 10th tracked frame
+ATTR_SIGMA_M = 0.003      # their 1-sigma (m): sub-pixel tracking of the forehead target (1 px ~ 8 mm at 9 m)
+ATTR_MARGIN_S = 0.02      # each run stops this long after the last tracked forehead sample
+
+
+def case_runner(params: dict, seed: int) -> dict:
+    """Sweep runner of attribute_case: one run of the case (params "case", "run_dir"; scenario
+    override keys as values; "sim.*" keys are [simulate] settings) -> summary scalars plus the
+    forehead (X, Z) at table times params["_forehead_t0_s"] + params["_forehead_t_s"] as
+    "forehead_x_m@T", "forehead_z_m@T" (T as given: s from the impact frame), stop_reason, t_end_s."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    p = dict(params)
+    case_path, run_dir = p.pop("case"), p.pop("run_dir")
+    ts = np.asarray(p.pop("_forehead_t_s", None) or [], float)
+    t_ref = float(p.pop("_forehead_t0_s", 0.0))
+    conf = dict(FAST)
+    over = {}
+    for k, v in p.items():
+        if k.startswith("sim."):
+            conf[k[4:]] = v
+        elif not k.startswith("_"):
+            over[k] = v
+    sim = simulate(case_path, run_dir, None, None, base_overrides=over, conf=conf)
+    out = summary_scalars(sim)
+    out["stop_reason"] = sim["run"]["stop_reason"]
+    s = sim.get("series") or {}
+    out["t_end_s"] = float(s["t_s"][-1]) if s.get("t_s") else None
+    if len(ts):
+        xz = forehead_series(sim, t_ref + ts)
+        for ax, col in (("x", 0), ("z", 1)):
+            for ti, vi in zip(ts, xz[:, col]):
+                out[f"forehead_{ax}_m@{ti:g}"] = float(vi)
+    out["seed"] = int(seed)
+    out["sim_wall_s"] = time.perf_counter() - t0
+    out["sim_cpu_s"] = time.process_time() - c0
+    return out
+
+
+def case_measured(case, run_dir, head: str, t_ref: float) -> dict:
+    """The tracked forehead as a [measured] table (vidrecon.simulate.measured): X, Z every
+    ATTR_STEP_FRAMES frames, times from t_ref (the impact frame's table time)."""
+    d = read_tracks(RunDir(run_dir).tracks)[head]
+    sl = slice(0, None, ATTR_STEP_FRAMES)
+    return {"source": f"{RunDir(run_dir).tracks} ({head}, every {ATTR_STEP_FRAMES} frames)",
+            "forehead": {"t_s": [round(float(t) - t_ref, 6) for t in d["t"][sl]], "x_m": [float(x) for x in d["x"][sl]],
+                         "z_m": [float(z) for z in d["z"][sl]], "sigma_m": ATTR_SIGMA_M}}
+
+
+def attribute_case(case_path, run_dir, candidates=None, workers=2, progress=False) -> dict:
+    """Which approximated inputs explain the tracked forehead (module docstring): the attribution
+    document of vidrecon.simulate.attribution.attribute, plus "case", "head", "priors" and
+    "measured_definition". Needs run_dir's vehicle_motion.csv, tracks.csv and motion.json."""
+    case = load_case(case_path)
+    head = next((t.name for t in case.track if t.body == "pedestrian_head"), None)
+    if head is None:
+        raise VidreconError(f"{case.path}: no tracked pedestrian_head point: nothing to attribute")
+    rd = RunDir(run_dir)
+    mo = rd.read_motion()
+    t_ref = float(mo["t_impact_s"])
+    m = ms.validate_measured(case_measured(case, run_dir, head, t_ref), f"{case.path.name}: forehead")
+    items = ms.measured_items(m)
+    scn = case_scenario(case, Path(run_dir))
+    pri_all = ms.priors_for(scn)
+    # the vehicle's motion is measured (vehicle_motion.csv drives the simulated vehicle): its priors do not apply
+    pri = {k: v for k, v in pri_all.items() if not v["key"].startswith("vehicle.motion.")}
+    x0 = at.baseline_values(sc.merged(scn), pri)
+    base = {"case": str(case.path), "run_dir": str(Path(run_dir).resolve()), "_forehead_t0_s": t_ref,
+            "sim.duration_after_contact_s": round(max(m["forehead"]["t_s"]) + ATTR_MARGIN_S, 3)}
+    doc = at.attribute(CASE_RUNNER, base, items, pri, x0, candidates, workers, None, progress)
+    return {"case": str(case.path), "head": head, "priors": pri,
+            "priors_left_out": {k: "the vehicle's motion is measured (vehicle_motion.csv), not a scenario input"
+                                for k in pri_all if k not in pri},
+            "measured_definition": (f"tracked forehead {head} (world X, Z) every {ATTR_STEP_FRAMES} frames, sigma "
+                                    f"{1000 * ATTR_SIGMA_M:g} mm, times from the impact frame (t = {t_ref:.4f} s)"),
+            **doc}
+
+
+RUN_INPUTS = ("calibration", "vehicle_motion", "vehicle_motion_meta", "tracks", "tracks_meta", "motion")
+
+
+def corrected_run(case_path, run_dir, out_dir, fitted: list[dict]) -> Path:
+    """The case simulated again with the fitted inputs ([{"key", "fitted"}], e.g. attribute_case's
+    "claim") in out_dir, with copies of run_dir's calibration, tracks and motion (so `compare` runs
+    there) and the run's own [simulate] settings; returns the path of out_dir's sim.json."""
+    src, dst = RunDir(run_dir), RunDir(out_dir)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    for art in RUN_INPUTS:
+        if src.exists(art):
+            shutil.copy(src.path(art), dst.path(art))
+    run_case(case_path, out_dir, None, {f["key"]: float(f["fitted"]) for f in fitted} or None)
+    return dst.sim
 
 
 def sim_forehead_path(sim: dict, fps: float, frames: int) -> dict:
@@ -177,5 +282,5 @@ def apply(finding, state):
     """Nothing later depends on it: the fitted parameter is reported (the simulate stage re-ran)."""
 
 
-__all__ = ["apply", "detect", "fit_parameter", "forehead_residual_mm", "forehead_series", "sim_forehead_path",
-           "simulate"]
+__all__ = ["apply", "attribute_case", "case_measured", "case_runner", "corrected_run", "detect", "fit_parameter",
+           "forehead_residual_mm", "forehead_series", "sim_forehead_path", "simulate"]

@@ -178,11 +178,15 @@ def test_runner_residual_on_a_short_simulation(tmp_path):
 def test_compare_says_when_the_videos_pedestrian_cannot_be_compared(tmp_path):
     from vidrecon.compare.stage import comparability, format_summary
 
-    c = comparability(ROOT / "samples/staged/truth.json", {"compared_extrapolated_fraction": 0.0})
-    assert c["pedestrian"] is False and "kinematic figure" in c["reasons"][0]  # the bundled sample's cartoon
+    cartoon = tmp_path / "cartoon.json"
+    cartoon.write_text('{"kind": "staged", "spec": {"head_path": null}}')  # generate.py's kinematic figure
+    c = comparability(cartoon, {"compared_extrapolated_fraction": 0.0})
+    assert c["pedestrian"] is False and "kinematic figure" in c["reasons"][0]
     t = tmp_path / "truth.json"
     t.write_text('{"kind": "staged", "spec": {"head_path": "head.json"}}')  # a twin: head from a MuJoCo run
     assert comparability(t, {"compared_extrapolated_fraction": 0.2}) == {**c, "pedestrian": True, "reasons": []}
+    # the bundled sample's pedestrian is a MuJoCo run (samples/physical_staged.py): comparable
+    assert comparability(ROOT / "samples/staged/truth.json", {"compared_extrapolated_fraction": 0.0})["pedestrian"]
     c3 = comparability(tmp_path / "none.json", {"compared_extrapolated_fraction": 0.6})  # real case, extrapolated
     assert c3["pedestrian"] is False and c3["reasons"][0].startswith("60 % of the compared time")
     doc = {"clock": {"method": "m", "offset_s": 0.0}, "quantities": {}, "extrapolation": {}, "comparable": c}

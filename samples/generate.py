@@ -478,10 +478,11 @@ def render_staged(spec: StagedSpec, out: Path, progress=True, on_frames=None):
     if spec.debris and spec.debris_vy_mps:
         truth["debris_vy_mps"] = spec.debris_vy_mps
     if spec.head_path:
-        # what the head path says about its origin (e.g. samples/physical_staged.py: the MuJoCo run and the one
-        # input that differs from the scenario's declared value): every entry of its JSON that is not a series
-        src = json.loads(Path(spec.head_path).read_text())
-        truth["head_path_source"] = {k: v for k, v in src.items() if not isinstance(v, list)}
+        # what the head path says about its origin, its JSON's "source" (e.g. samples/physical_staged.py: the
+        # MuJoCo run and the one input that differs from the scenario's declared value)
+        src = json.loads(Path(spec.head_path).read_text()).get("source")
+        if src is not None:
+            truth["head_path_source"] = src
     cam = cam0  # picks and the case refer to the first frame's camera
     # the case: what a user knows
     ref_entries = []

@@ -303,10 +303,9 @@ def simulation_level(case, out, truth: dict, cmp_before: dict) -> dict:
         print(f"  forehead RMSE (compare): {_rmse(cmp_before)}; nothing to correct")
         return doc
     corrected_run(case.path, out, folder, found)
-    cmp = RunDir(registry.run_stage("compare", case, folder, {"compare": {"video": False, "mcap": False}}).parent
-                 ).read_doc("compare")
-    print(f"  forehead RMSE (compare): {_rmse(cmp_before)} with the declared inputs -> {_rmse(cmp)} with the "
-          f"inputs found -> {folder / 'compare.json'}, {folder / 'compare.png'}")
+    rd = RunDir(registry.run_stage("compare", case, folder, {"compare": {"video": False, "mcap": False}}).parent)
+    print(f"  forehead RMSE (compare): {_rmse(cmp_before)} with the declared inputs -> "
+          f"{_rmse(rd.read_doc('compare'))} with the inputs found -> {rd.compare}, {rd.compare_png}")
     return doc
 
 

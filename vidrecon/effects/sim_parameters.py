@@ -194,6 +194,9 @@ def attribute_case(case_path, run_dir, candidates=None, workers=2, progress=Fals
         raise VidreconError(f"{case.path}: no tracked pedestrian_head point: nothing to attribute")
     rd = RunDir(run_dir)
     mo = rd.read_motion()
+    if mo.get("t_impact_s") is None:
+        raise VidreconError(f"{rd.motion}: no impact time (the case's impact_frame): the forehead samples are timed "
+                            "from it")
     t_ref = float(mo["t_impact_s"])
     m = ms.validate_measured(case_measured(case, run_dir, head, t_ref), f"{case.path.name}: forehead")
     items = ms.measured_items(m)
@@ -205,7 +208,8 @@ def attribute_case(case_path, run_dir, candidates=None, workers=2, progress=Fals
     base = {"case": str(case.path), "run_dir": str(Path(run_dir).resolve()), "_forehead_t0_s": t_ref,
             "sim.duration_after_contact_s": round(max(m["forehead"]["t_s"]) + ATTR_MARGIN_S, 3)}
     doc = at.attribute(CASE_RUNNER, base, items, pri, x0, candidates, workers, None, progress)
-    return {"case": str(case.path), "head": head, "priors": pri,
+    return {"case": str(case.path), "scenario": f"{case.path.parent.name}/{case.path.name} (case run)", "head": head,
+            "priors": pri,
             "priors_left_out": {k: "the vehicle's motion is measured (vehicle_motion.csv), not a scenario input"
                                 for k in pri_all if k not in pri},
             "measured_definition": (f"tracked forehead {head} (world X, Z) every {ATTR_STEP_FRAMES} frames, sigma "

@@ -342,14 +342,17 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
             for w in sim.get("warnings") or []:
                 print(f"simulation: warning: {w}")
             cmp = RunDir(registry.run_stage("compare", c, out).parent).read_doc("compare")
-            print("comparison with the video (simulated vs tracked):")
+            print("comparison with the video (simulated with the scenario's declared inputs vs tracked):")
             shown = {f"warning: simulation: {w}" for w in sim.get("warnings") or []}  # printed just above
             lines = [ln for ln in format_summary(cmp).splitlines() if ln not in shown]
             print("\n".join("  " + ln for ln in lines))
             print(f"  -> {rd.compare}, {rd.compare_mp4.name}, {rd.compare_png.name}, {rd.compare_mcap.name} "
                   "(Foxglove layout: pipelines/foxglove/compare_layout.json)")
-            if c.track and any(t.body == "pedestrian_head" for t in c.track) and (cmp.get("comparable") or {}).get(
-                    "pedestrian", True):
+            if not any(t.body == "pedestrian_head" for t in c.track or ()):
+                print("simulation level: skipped (no tracked pedestrian_head point)")
+            elif not (cmp.get("comparable") or {}).get("pedestrian", True):
+                print("simulation level: skipped (the video's pedestrian cannot be compared, see above)")
+            else:
                 simulation_level(c, out, truth, cmp)
             registry.run_stage("dossier", c, out)  # report.html again, now with the comparison
         print(f"report: {rd.report_html} (the run in one page)")

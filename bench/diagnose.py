@@ -11,10 +11,13 @@ track, then diagnose; score against truth.json (samples/testbed/score.py). Print
 variant, none left out:
   named right / seeds, wrong-named count (a named effect other than the expected; `unexplained`
   is counted apart), residual before/after ratio (median, min) of the expected effect's evidence,
+  the same ratio of the structured residual (the white-noise floor removed: the effect's
+  `residual_structured`, where it reports one; the verdict's ratio, else the raw one),
   final speed error vs truth (% median, max |.|), 95 % interval coverage of the true speed,
   the claimed effect's parameters inside their 95 % interval (where the truth has them), seconds
   per seed; and the issue-22 "Done when" verdict per variant (named right >= 90 %, never wrongly
-  named, residual after <= before / 3, speed within 0.3 % staged / 1 % otherwise, coverage >= 90 %;
+  named, residual after <= before / 3 (structured where reported), speed within 0.3 % staged /
+  1 % otherwise, coverage >= 90 %;
   clean: no claim at all; a form outside the library: `unexplained` >= 90 %, never wrongly named).
 Every row is also in OUT/results.json (written after each case; rows of variants not run now are
 kept; --resume keeps this run's finished (variant, seed) rows and skips them: use it only with the
@@ -122,6 +125,11 @@ def summarize(rows: list, name: str, effect, kind: str) -> dict:
     wrong = sum(r["wrong_named"] for r in ok)
     unexpl = sum("unexplained" in r["named"] for r in ok)
     ratios = [r["residual"]["ratio"] for r in ok if r.get("residual") and effect is not None and r["named_right"]]
+    # the verdict's ratio: the structured one (white-noise floor removed) where the effect reports it, else the raw
+    ratios_v = [r["residual"].get("ratio_structured", r["residual"]["ratio"]) for r in ok
+                if r.get("residual") and effect is not None and r["named_right"]]
+    n_struct = sum("ratio_structured" in r["residual"] for r in ok
+                   if r.get("residual") and effect is not None and r["named_right"])
     errs = [r["speed_error_pct"] for r in ok if r.get("speed_error_pct") is not None]
     cov = sum(r["covered"] for r in ok)
     with_p = [r for r in ok if any("inside" in v for v in (r.get("params") or {}).values())]
@@ -129,7 +137,9 @@ def summarize(rows: list, name: str, effect, kind: str) -> dict:
     sp_ok = sum(r["speed_ok"] for r in ok)
     s = {"variant": name, "effect": effect, "kind": kind, "seeds": n, "errors": n - len(ok), "named_right": right,
          "wrong_named": wrong, "unexplained": unexpl, "ratio_median": _median(ratios),
-         "ratio_min": min(ratios) if ratios else None, "speed_err_median_pct": _median(errs),
+         "ratio_min": min(ratios) if ratios else None, "ratio_verdict_median": _median(ratios_v),
+         "ratio_verdict_min": min(ratios_v) if ratios_v else None, "ratio_structured_n": n_struct,
+         "speed_err_median_pct": _median(errs),
          "speed_err_max_abs_pct": max((abs(e) for e in errs), default=None), "speed_ok": sp_ok, "covered": cov,
          "params_checked": len(with_p), "params_inside": p_in,
          "seconds_mean": sum(r["seconds"] for r in rows) / max(n, 1)}
@@ -138,8 +148,8 @@ def summarize(rows: list, name: str, effect, kind: str) -> dict:
     elif effect == "unexplained":  # reported, never absorbed: no residual cut, no corrected speed expected
         s["done"] = bool(n and right >= 0.9 * n and wrong == 0)
     else:
-        s["done"] = bool(n and right >= 0.9 * n and wrong == 0 and len(ratios) == right and ratios
-                         and min(ratios) >= 3 and sp_ok == n and cov >= 0.9 * n)
+        s["done"] = bool(n and right >= 0.9 * n and wrong == 0 and len(ratios_v) == right and ratios_v
+                         and min(ratios_v) >= 3 and sp_ok == n and cov >= 0.9 * n)
     return s
 
 
@@ -151,20 +161,27 @@ def _f(x, fmt):
     return "-".rjust(int(width) if width else 1)
 
 
+def _struct(s, which):
+    """The structured ratio's median / min of a summary, or None when no seed's effect reports one."""
+    return s.get(f"ratio_verdict_{which}") if s.get("ratio_structured_n") else None
+
+
 def _frac(s):
     return f"{s['params_inside']}/{s['params_checked']}" if s["params_checked"] else ""
 
 
 def print_table(summaries: list, file=sys.stdout):
     hdr = (f"{'variant':27s} {'kind':6s} {'expected':16s} {'seeds':>5s} {'right':>5s} {'wrong':>5s} {'unexp':>5s} "
-           f"{'ratio med':>9s} {'ratio min':>9s} {'v err med%':>10s} {'|v err| max%':>12s} {'v ok':>5s} "
+           f"{'ratio med':>9s} {'ratio min':>9s} {'struct med':>10s} {'struct min':>10s} "
+           f"{'v err med%':>10s} {'|v err| max%':>12s} {'v ok':>5s} "
            f"{'cover':>5s} {'par in':>6s} {'s/seed':>6s}  done")
     print(hdr, file=file)
     print("-" * len(hdr), file=file)
     for s in summaries:
         print(f"{s['variant']:27s} {s['kind']:6s} {str(s['effect']):16s} {s['seeds']:5d} {s['named_right']:5d} "
               f"{s['wrong_named']:5d} {s['unexplained']:5d} {_f(s['ratio_median'], '9.1f')} "
-              f"{_f(s['ratio_min'], '9.1f')} {_f(s['speed_err_median_pct'], '+10.3f')} "
+              f"{_f(s['ratio_min'], '9.1f')} {_f(_struct(s, 'median'), '10.1f')} {_f(_struct(s, 'min'), '10.1f')} "
+              f"{_f(s['speed_err_median_pct'], '+10.3f')} "
               f"{_f(s['speed_err_max_abs_pct'], '12.3f')} {s['speed_ok']:5d} {s['covered']:5d} "
               f"{_frac(s) or '-':>6s} "
               f"{s['seconds_mean']:6.0f}  {'yes' if s['done'] else 'NO'}"
@@ -174,12 +191,14 @@ def print_table(summaries: list, file=sys.stdout):
 def print_markdown(summaries: list, file=sys.stdout):
     """The table as Markdown (for docs/diagnose.md)."""
     print("| variant | kind | expected | seeds | named right | wrong | unexplained | residual ratio median (min) | "
-          "speed error median % (max abs) | within limit | 95 % covers | params in 95 % | s/seed | done |", file=file)
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", file=file)
+          "structured ratio median (min) | speed error median % (max abs) | within limit | 95 % covers | "
+          "params in 95 % | s/seed | done |", file=file)
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", file=file)
     for s in summaries:
         print(f"| `{s['variant']}` | {s['kind']} | {s['effect'] or '—'} | {s['seeds']} | {s['named_right']} | "
               f"{s['wrong_named']} | {s['unexplained']} | "
               f"{_f(s['ratio_median'], '.1f')} ({_f(s['ratio_min'], '.1f')}) | "
+              f"{_f(_struct(s, 'median'), '.1f')} ({_f(_struct(s, 'min'), '.1f')}) | "
               f"{_f(s['speed_err_median_pct'], '+.3f')} ({_f(s['speed_err_max_abs_pct'], '.3f')}) | {s['speed_ok']} | "
               f"{s['covered']} | {_frac(s) or '—'} | "
               f"{s['seconds_mean']:.0f} | {'yes' if s['done'] else 'no'} |", file=file)

@@ -372,7 +372,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
 
     # --- what is left: unexplained structure --------------------------------------------------------
     left = unexplained.detect(ctx, effects.settings(conf, "unexplained"), braking=braking,
-                              flight_alt=state.flight_alt)
+                              flight_alt=state.flight_alt, speed_t_s=(m_final or {}).get("speed_t_s"))
     tested += left
     claimed += [f for f in left if f.claimed]
 
@@ -426,6 +426,7 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
     if "final_mps" in doc["speed"]:
         _average_speed(doc["speed"], ballistic.speed_factors(claimed), ctx.fps_used)
         doc["speed"]["headline"] = _headline(doc["speed"], claimed, ctx0.rd)
+        _widen_for_unexplained(doc["speed"], [f for f in left if f.claimed])
     if ctx0.cache.get("static_warning"):
         doc["warnings"] = [ctx0.cache["static_warning"]]
     return doc, claimed
@@ -467,6 +468,33 @@ def _average_speed(sp, factors, fps_final):
     sp["model_averaged"] = {"mean_mps": m, "std_mps": s, "alternatives": [
         {"weight": w, "speed_mps": x} for w, x, _ in rows],
         "note": "the finding is ambiguous: the interval spans the competing explanations (BIC weights)"}
+
+
+def _widen_for_unexplained(sp, left):
+    """A shape left unexplained in the speed's own series (unexplained SPEED: `speed_model_error_mps`,
+    the shape's rate at the speed's time) is a model error of the speed: the final interval (and the
+    headline's) is widened to span both the declared form's interval and the same interval shifted
+    by that error (the speed the declared form would give with the shape added). The speed itself
+    is not corrected: an unexplained residual is never absorbed."""
+    errs = [(f.params["speed_model_error_mps"], f.params["series"], f.params["shape"]) for f in left
+            if isinstance(f.params.get("speed_model_error_mps"), float)]
+    if not errs:
+        return
+    e = max((x[0] for x in errs), key=abs)
+    v = sp["final_mps"]
+    shift = e if v >= 0 else -e  # e changes the speed's magnitude
+    lo, hi = sp["final_ci95_mps"]
+    sp.setdefault("final_ci95_this_model_mps", [lo, hi])
+    sp["final_ci95_mps"] = [min(lo, lo + shift), max(hi, hi + shift)]
+    sp["unexplained_model_error"] = {
+        "speed_error_mps": float(e), "shifted_mps": float(v + shift),
+        "from": [{"series": x[1], "shape": x[2], "speed_error_mps": float(x[0])} for x in errs],
+        "note": "a shape left unexplained in the speed's series: the interval spans the speed with its rate added"}
+    h = sp.get("headline")
+    if h and h.get("ci95_mps"):
+        hl, hh = h["ci95_mps"]
+        h["ci95_this_model_mps"] = [hl, hh]
+        h["ci95_mps"] = [min(hl, lo + shift), max(hh, hi + shift)]
 
 
 def _final_run(ctx, final: Path, claimed, state):

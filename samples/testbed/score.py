@@ -4,6 +4,8 @@ named_right: the expected effect is among the claimed ones (clean: nothing claim
 `unexplained`); wrong_named: a named effect other than the expected one (`unexplained` is not a
 wrong name, but it is a claim on a clean case); residual: before -> after of the expected effect's
 own evidence when it is claimed, else the largest before/after ratio over the diagnosis' residuals;
+with `ratio_structured` (and its before/after) when the effect's evidence gives the residual with the
+white-noise floor removed (`residual_structured`: vidrecon.effects.structured_residual);
 speed: final speed error (% of the truth), its 95 % interval covering the truth, and the limit
 (staged 0.3 %, others 1 %).
 """
@@ -78,6 +80,11 @@ def score(case_dir, diag: dict, expected=..., variant=None, seed=None, kind=None
         key = next((k for k in rb if isinstance(rb[k], (int, float)) and isinstance(ra.get(k), (int, float))), None)
         if key:
             res = {"quantity": key, "before": float(rb[key]), "after": float(ra[key]), "source": "effect evidence"}
+            st = eff.get("evidence", {}).get("residual_structured", {}).get(key)
+            if isinstance(st, dict) and "ratio" in st:  # the same with the white-noise floor removed
+                res.update(structured_before=float(st["before"]), structured_after=float(st["after"]),
+                           white_floor=float(st["white_floor"]), at_floor=bool(st["at_floor"]),
+                           ratio_structured=float(st["ratio"]))
         out["params"] = effect_params_vs_truth(eff, truth)
     if res is None:
         pairs = sorted(_residual_pairs(diag), key=lambda x: -x[1] / max(x[2], 1e-12))

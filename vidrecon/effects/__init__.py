@@ -86,6 +86,37 @@ def rms(x) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else 0.0
 
 
+def white_floor(r) -> float:
+    """The white-noise floor (RMS) of a residual series r (n,) or (n, m) (columns separate series, e.g. u
+    and v) from its first differences: sqrt(mean(diff^2) / 2) -- a smooth structure hardly shows in
+    them. Serially correlated noise biases it (low for rho > 0, high for rho < 0)."""
+    r = np.asarray(r, float)
+    r = r.reshape(len(r), -1)
+    if len(r) < 3:
+        return 0.0
+    return float(np.sqrt(np.mean(np.diff(r, axis=0) ** 2) / 2))
+
+
+def structured_residual(r_before, r_after) -> dict:
+    """The structured part of a residual before and after an effect: RMS with the white-noise floor
+    (`white_floor` of the after residual, the same tracks' noise) removed in quadrature,
+    s = sqrt(RMS^2 - floor^2). An after residual at the floor is bounded below by the floor's
+    own sampling error (floor^2 sqrt(5 / n): the mean square and the differences' estimate, n
+    samples), so the ratio stays finite: `at_floor` says so."""
+    r0, r1 = np.asarray(r_before, float).ravel(), np.asarray(r_after, float)
+    fl = white_floor(r1)
+    r1 = r1.ravel()
+    n = max(r1.size, 1)
+    s0 = float(np.sqrt(max(rms(r0) ** 2 - fl**2, 0.0)))
+    d1 = rms(r1) ** 2 - fl**2
+    bound = fl**2 * np.sqrt(5.0 / n)
+    s1 = float(np.sqrt(max(d1, bound)))
+    return {"before": s0, "after": s1, "white_floor": fl, "at_floor": bool(d1 <= bound),
+            "ratio": s0 / max(s1, 1e-300),
+            "method": "RMS with the white-noise floor (first differences of the after residual) removed in "
+                      "quadrature; an after at the floor is bounded by the floor's sampling error"}
+
+
 def lsq_covariance(J, r, rho=0.0):
     """Parameter covariance of a least-squares fit: s^2 (J^T J)^-1, s^2 = RSS / (n - p), inflated
     by (1 + rho) / (1 - rho) for serially correlated residuals."""

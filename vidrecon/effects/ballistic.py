@@ -9,6 +9,8 @@ parameters), tau = t - t_release with the nominal frame times, global shutter. A
   time      tau = c (t - t_release): the frame times are off by a factor (+1: c = fps_used / fps_true)
   rolling   each row is exposed later: tau = t + r v - t_release (+1: r s/row, v the pixel row)
 The release time comes from a free-flight onset fit of the declared world Z (vidrecon.curves).
+Every fit weighs a sample by the tracker's spread over its repeats (FreeFlight._weights; ~1 where
+the repeats agree); the alternatives are ranked by a BIC on one sample count (`n_eff_compare`).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from vidrecon.curves import Z95, fit_onset
-from vidrecon.effects import earns, lag1, lsq_covariance, n_effective, param, rms
+from vidrecon.effects import earns, lag1, lsq_covariance, n_effective, param, rms, structured_residual, white_floor
 
 ALTERNATIVES = {"depth": ("offset_m", "velocity_mps"), "time": ("time_factor",), "rolling": ("s_per_row",)}
 
@@ -58,6 +60,10 @@ class FreeFlight:
             return
         self.t_release = ton
         self.t, self.uv = t_all[keep], uv_all[keep]
+        # the tracker's own spread over its repeated runs (u_std, v_std; nan or absent: one run)
+        sd = np.column_stack([np.asarray(track.get(k, np.zeros(len(t_all))), float)[keep] for k in ("u_std", "v_std")])
+        self.sd = np.nan_to_num(sd, nan=0.0)
+        self.w = np.ones_like(self.uv)
         self.frames = np.asarray(track["frame"])[keep]
         self.p0, self.e1, self.e2, self.n = plane_basis(plane)
         self.gv = np.array([0, 0, -self.g])
@@ -84,7 +90,22 @@ class FreeFlight:
         return P0 + tau[:, None] * V + 0.5 * tau[:, None] ** 2 * self.gv
 
     def _res(self, x, alt):
-        return (self.cam.project(self._world(x, alt, self.uv[:, 1])) - self.uv).ravel()
+        return ((self.cam.project(self._world(x, alt, self.uv[:, 1])) - self.uv) * self.w).ravel()
+
+    def _weights(self, r):
+        """Per-sample weights s0 / sqrt(sd^2 + s0^2) per axis (as motion's `with_unrepeated_noise`):
+        sd the tracker's spread over its repeats, s0^2 the white-noise floor of the unweighted
+        declared residual r (first differences) in excess of the mean repeat variance (at least a
+        quarter of the floor's). A sample whose repeats agree weighs ~1 (the residual stays in px);
+        one the tracker is unsure of (a partly occluded ball: repeats 0.1-0.3 px apart) weighs less."""
+        r = r.reshape(-1, 2)
+        w = np.ones_like(self.uv)
+        for j in range(2):
+            fl2 = white_floor(r[:, j]) ** 2
+            s0_2 = max(fl2 - float(np.mean(self.sd[:, j] ** 2)), 0.25 * fl2)
+            if s0_2 > 0:
+                w[:, j] = np.sqrt(s0_2 / (self.sd[:, j] ** 2 + s0_2))
+        return w
 
     def _fit_all(self, Wk):
         tau = self.t - self.t_release
@@ -101,6 +122,9 @@ class FreeFlight:
         c0 = float(np.sqrt(np.clip(-2 * q[0] / self.g, 1e-4, 1e4)))
         self.fits = {}
         decl = least_squares(self._res, x0, args=("declared",), method="lm", x_scale="jac")
+        self.w = self._weights(decl.fun)
+        if np.any(self.w < 1):  # the fits weigh each sample by the tracker's own uncertainty
+            decl = least_squares(self._res, decl.x, args=("declared",), method="lm", x_scale="jac")
         self.fits["declared"] = decl
         xd = decl.x
         starts = {
@@ -118,11 +142,18 @@ class FreeFlight:
         return 0.5 * (lag1(r[:, 0]) + lag1(r[:, 1]))
 
     def compare(self, threshold):
-        """Declared vs each alternative: rss, dBIC, passes, fitted parameters with intervals."""
+        """Declared vs each alternative: rss, dBIC, passes, fitted parameters with intervals. Each
+        alternative's dBIC against the declared flight (whether it earns its place) uses the sample
+        count of its own residual's serial correlation; the `bic` the alternatives are compared by
+        uses one count for all (`n_eff_compare`: the best-fitting alternative's, its residual the
+        closest to the noise): BICs with different sample counts are not comparable (a model whose
+        residual keeps a little structure would gain n_eff ln(RSS/n) for it)."""
         d = self.fits["declared"]
         rss0 = float(d.fun @ d.fun)
         n = d.fun.size
         out = {"declared": {"rms_px": rms(d.fun), "rss_px2": rss0, "parameters": 4}}
+        best = min(ALTERNATIVES, key=lambda a: float(self.fits[a].fun @ self.fits[a].fun))
+        ne_c = n_effective(n, self.rho(best))
         for alt, names in ALTERNATIVES.items():
             f = self.fits[alt]
             rss1 = float(f.fun @ f.fun)
@@ -138,7 +169,8 @@ class FreeFlight:
                 "n_eff": ne,
                 "earns": ok,
                 "fitted": ps,
-                "bic": ne * np.log(max(rss1, 1e-300) / n) + (4 + len(names)) * np.log(ne),
+                "bic": ne_c * np.log(max(rss1, 1e-300) / n) + (4 + len(names)) * np.log(ne_c),
+                "n_eff_compare": ne_c,
             }
         return out
 
@@ -322,6 +354,9 @@ def alternative_evidence(signature, criterion, name, cmp_, best, alternative, th
             f"{name}_rms_px": cmp_[alternative]["rms_px"],
             f"{name}_rms_mm": ff.residual_mm(alternative),
         },
+        # the px residual with the white-noise floor removed (the body's tracking noise)
+        "residual_structured": {f"{name}_rms_px": structured_residual(ff.fits["declared"].fun.reshape(-1, 2),
+                                                                      ff.fits[alternative].fun.reshape(-1, 2))},
         "level_unit": "px",
     }
 

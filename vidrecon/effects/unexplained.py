@@ -13,11 +13,16 @@ TEST       dBIC (vidrecon.effects) of the shape against a constant: k = 1 (trend
            even when no shape earns its place ("excess (<best shape>-like ...)", with its peak): a
            residual many times the floor never ends as "no effect found". Nothing is re-fitted and
            no degree is raised: the residual stays visible.
+SPEED      a shape left in the series the speed is read from (the vehicle reference's X, a CCTV
+           track) is a model error of that speed: the declared polynomial's dX/dt misses the
+           shape's own rate at the speed's time, d shape/dt (`rate_at_speed_t_per_s`, in the
+           series' unit per s; diagnose widens the speed's interval to span it).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from vidrecon.curves import fit_onset
 from vidrecon.effects import Finding, earns, lag1, rms
@@ -28,7 +33,9 @@ NAME = "unexplained"
 
 
 def shapes(t, r, threshold):
-    """Best-supported shape of residual series r(t): list of (shape, dBIC, component rms, params)."""
+    """Best-supported shape of residual series r(t): list of (shape, dBIC, earns, component rms, params,
+    component), `component` the fitted shape at the samples (r's unit). The sizes are the RMS of the
+    component at the samples (a sinusoid near the Nyquist rate has huge, cancelling coefficients)."""
     t, r = np.asarray(t, float), np.asarray(r, float)
     n = len(r)
     if n < 10:
@@ -42,7 +49,8 @@ def shapes(t, r, threshold):
     c = np.linalg.lstsq(A, r, rcond=None)[0]
     e = r - A @ c
     d, _, ok = earns(rss0, e @ e, n, 1, lag1(e), threshold)
-    out.append(("trend", d, ok, rms(A @ c), {"slope_per_s": float(c[1] / max(np.ptp(t), 1e-12))}))
+    slope = float(c[1] / max(np.ptp(t), 1e-12))
+    out.append(("trend", d, ok, rms(A @ c), {"slope_per_s": slope}, A @ c))
     # step
     best = None
     cs = np.cumsum(r)
@@ -62,34 +70,58 @@ def shapes(t, r, threshold):
                 ok,
                 rms(np.where(np.arange(n) < k, m1, m2)),
                 {"at_s": float(0.5 * (t[k - 1] + t[k])), "height": float(m2 - m1)},
+                np.where(np.arange(n) < k, m1, m2),
             )
         )
     # periodic
     T = max(np.ptp(t), 1e-12)
     dt = float(np.median(np.diff(t))) if n > 1 else 1.0
     best = None
-    for f in np.linspace(1.5 / T, 0.5 / dt, 200):
+
+    def sinusoid(f):
         A = np.column_stack([np.ones(n), np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)])
         c = np.linalg.lstsq(A, r, rcond=None)[0]
         e = r - A @ c
-        if best is None or e @ e < best[0]:
-            best = (float(e @ e), f, c, e)
-    if best is not None:
+        return float(e @ e), f, c, e
+
+    grid = np.linspace(1.5 / T, 0.5 / dt, 200)
+    for f in grid:
+        fit = sinusoid(f)
+        if best is None or fit[0] < best[0]:
+            best = fit
+    if best is not None:  # the frequency refined between the grid's neighbours (the phase follows it)
+        step = grid[1] - grid[0]
+        ref = minimize_scalar(lambda f: sinusoid(f)[0], bounds=(max(grid[0], best[1] - step),
+                              min(grid[-1], best[1] + step)), method="bounded", options={"xatol": 1e-4 * step})
+        if ref.success and ref.fun < best[0]:
+            best = sinusoid(float(ref.x))
         rss1, f, c, e = best
         d, _, ok = earns(rss0, rss1, n, 3, lag1(e), threshold)
+        comp = r - e - c[0]
         out.append(
             (
                 "periodic",
                 d,
                 ok,
-                float(np.hypot(c[1], c[2]) / np.sqrt(2)),
-                {"period_s": float(1 / f), "amplitude": float(np.hypot(c[1], c[2]))},
+                rms(comp),
+                {"period_s": float(1 / f), "amplitude": float(np.sqrt(2) * rms(comp))},
+                comp,
             )
         )
     return out
 
 
+def rate_at(t, comp, t0):
+    """d comp / dt at the sample nearest t0: a central difference of the samples (one-sided at an end)."""
+    t, comp = np.asarray(t, float), np.asarray(comp, float)
+    k = int(np.argmin(np.abs(t - t0)))
+    a, b = max(0, k - 1), min(len(t) - 1, k + 1)
+    return float((comp[b] - comp[a]) / max(t[b] - t[a], 1e-12)) if b > a else 0.0
+
+
 def _series(ctx, braking, flight_alt):
+    """[(label, unit, t, residual, direction)]: direction is +-1 for a series the speed is read from
+    (the sign of the motion along it: the speed's magnitude grows with +direction x the series), else 0."""
     out = []
     static = ctx.cache.get("static") or {}
     if len(static) >= 3:
@@ -107,6 +139,7 @@ def _series(ctx, braking, flight_alt):
                         "px",
                         ctx.clock.times(ks),
                         np.array([np.mean(acc[k]) for k in ks]),
+                        0,
                     )
                 )
     ref = ctx.vehicle_ref
@@ -120,9 +153,9 @@ def _series(ctx, braking, flight_alt):
                 x = 1000 * fit_onset(t, W[:, 0], np.ones_like(t), "braking").residuals
             else:
                 x = 1000 * (W[:, 0] - np.polyval(np.polyfit(tt, W[:, 0], int(ctx.motion_conf["degree_x"])), tt))
-            out.append((f"vehicle {ref} X", "mm", t, x))
+            out.append((f"vehicle {ref} X", "mm", t, x, 1 if W[-1, 0] >= W[0, 0] else -1))
             dz = min(int(ctx.motion_conf["degree_z"]), len(t) - 3)
-            out.append((f"vehicle {ref} Z", "mm", t, 1000 * (W[:, 2] - np.polyval(np.polyfit(tt, W[:, 2], dz), tt))))
+            out.append((f"vehicle {ref} Z", "mm", t, 1000 * (W[:, 2] - np.polyval(np.polyfit(tt, W[:, 2], dz), tt)), 0))
         else:
             out.append(
                 (
@@ -130,22 +163,25 @@ def _series(ctx, braking, flight_alt):
                     "mm",
                     t,
                     poly_residual(t, 1000 * along_track_m(W), int(ctx.motion_conf["degree_x"])),
+                    1,  # along_track_m points along the motion
                 )
             )
     for n, ff in flights(ctx).items():
         if ff.ok:
             alt = (flight_alt or {}).get(n, "declared")
             r = ff.fits[alt].fun.reshape(-1, 2)
-            out.append((f"free body {n} flight u ({alt})", "px", ff.t, r[:, 0]))
-            out.append((f"free body {n} flight v ({alt})", "px", ff.t, r[:, 1]))
+            out.append((f"free body {n} flight u ({alt})", "px", ff.t, r[:, 0], 0))
+            out.append((f"free body {n} flight v ({alt})", "px", ff.t, r[:, 1], 0))
     return out
 
 
-def detect(ctx, conf, braking=False, flight_alt=None):
-    """One Finding per series whose residual keeps a shape (claimed) -- usually none."""
+def detect(ctx, conf, braking=False, flight_alt=None, speed_t_s=None):
+    """One Finding per series whose residual keeps a shape (claimed) -- usually none. `speed_t_s`: the
+    time the speed is read at; a shape in the speed's own series gets its rate there (SPEED)."""
     found = []
     thr = conf["unexplained_bic_threshold"]
-    for label, unit, t, r in _series(ctx, braking, flight_alt):
+    for label, unit, t, r, *rest in _series(ctx, braking, flight_alt):
+        direction = rest[0] if rest else 0
         floor = conf["unexplained_floor_px"] if unit == "px" else conf["unexplained_floor_mm"]
         sh = shapes(t, r, thr)
         cands = [s for s in sh if s[2] and s[3] > floor]
@@ -153,15 +189,20 @@ def detect(ctx, conf, braking=False, flight_alt=None):
         if not cands and sh and size_all > conf["unexplained_excess_ratio"] * floor:
             # many times the floor, yet no trend, step or periodic shape earns its place: never "no
             # effect found" -- reported with the shape that fits it best and where it is largest
-            shape, d, _, _, p = max(sh, key=lambda s: s[1])
+            shape, d, _, _, p, comp = max(sh, key=lambda s: s[1])
             rr = np.abs(np.asarray(r, float) - np.mean(r))
             k = int(np.argmax(rr))
             p = dict(p, best_shape_delta_bic=float(d), peak_at_s=float(np.asarray(t, float)[k]),
                      peak=float(rr[k]), excess_over_floor=float(size_all / floor))
-            cands = [(f"excess ({shape}-like, no shape earns its place)", d, True, size_all, p)]
+            cands = [(f"excess ({shape}-like, no shape earns its place)", d, True, size_all, p, comp)]
         if not cands:
             continue
-        shape, d, _, size, p = max(cands, key=lambda s: s[1])
+        shape, d, _, size, p, comp = max(cands, key=lambda s: s[1])
+        speed = {}
+        if direction and speed_t_s is not None and unit == "mm":
+            v = rate_at(t, comp, float(speed_t_s))
+            p = dict(p, rate_at_speed_t_per_s=v, speed_t_s=float(speed_t_s))
+            speed = {"speed_model_error_mps": direction * v / 1000.0}
         found.append(
             Finding(
                 NAME,
@@ -174,6 +215,7 @@ def detect(ctx, conf, braking=False, flight_alt=None):
                     "shape_params": p,
                     "common_to_all_points": label.startswith("static points"),
                     "level": "image" if unit == "px" else "motion",
+                    **speed,
                 },
                 {
                     "signature": f"{shape} left in the residual of {label}",

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from vidrecon.curves import fit_onset, fit_polynomial
-from vidrecon.effects import Finding, earns, lag1, lsq_covariance, param, rms
+from vidrecon.effects import Finding, earns, lag1, lsq_covariance, param, rms, structured_residual
 
 NAME = "vehicle_braking"
 LEVEL = "motion"
@@ -102,6 +102,8 @@ def detect(ctx, conf, times=None):
         "other_points": others,
         "residual_before": {"vehicle_x_rms_mm": rms(r0)},
         "residual_after": {"vehicle_x_rms_mm": rms(r1)},
+        # the same with the white-noise floor removed: the after residual sits at the track's noise
+        "residual_structured": {"vehicle_x_rms_mm": structured_residual(r0, r1)},
         "level_unit": "mm",
     }
     return Finding(

@@ -79,7 +79,7 @@ def test_periodic_size_is_measured_at_the_samples():
     t = np.arange(n) * dt + rng.normal(0, 1e-6, n)  # timestamps a hair off the grid
     r = rng.normal(0, 0.4, n) + 0.2 * (-1.0) ** np.arange(n)  # alternating: period 2 dt
     found = {s[0]: s for s in shapes(t, r, 10.0)}
-    _, _, _, size, p = found["periodic"]
+    _, _, _, size, p, _ = found["periodic"]
     assert abs(p["period_s"] - 2 * dt) < 1e-5
     assert size <= rms(r - r.mean()) + 1e-12  # was 0.50 against the series' 0.38
     assert abs(p["amplitude"] - np.sqrt(2) * size) < 1e-12

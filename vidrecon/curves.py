@@ -152,15 +152,22 @@ def make_smoothing_spline(x, y, w=None, lam=None, _system=False):
     if y_shape1 != ():
         y = y.reshape((n, -1))
     X_bspl = BSpline.design_matrix(x, t, 3)
+    # every entry SciPy reads from the sparse design matrix, in one fancy-index call (one sparse
+    # __getitem__ costs ~50-170 us; SciPy made 11 per fit, ~0.8 s of motion on a 100-frame clip);
+    # the same stored values, so the same bits
+    m, nb = np.arange(n - 4), n + 2
+    rr = np.r_[m + 1, m + 2, m + 3, 0, 1, 1, 2, n - 3, n - 2, n - 2, n - 1]
+    cc = np.r_[m + 3, m + 3, m + 3, 0, 1, 2, 2, nb - 3, nb - 2, nb - 3, nb - 1]
+    vals = np.asarray(X_bspl[rr, cc], float).ravel()
+    diag, (b00, b11, b12, b22, bm3m3, bm2m2, bm2m3, bm1m1) = vals[:3 * (n - 4)].reshape(3, n - 4), vals[3 * (n - 4):]
     X = np.zeros((5, n))
-    for i in range(1, 4):
-        X[i, 2: -2] = X_bspl[i: i - 4, 3: -3][np.diag_indices(n - 4)]
-    X[1, 1] = X_bspl[0, 0]
-    X[2, :2] = ((x[2] + x[1] - 2 * x[0]) * X_bspl[0, 0], X_bspl[1, 1] + X_bspl[1, 2])
-    X[3, :2] = ((x[2] - x[0]) * X_bspl[1, 1], X_bspl[2, 2])
-    X[1, -2:] = (X_bspl[-3, -3], (x[-1] - x[-3]) * X_bspl[-2, -2])
-    X[2, -2:] = (X_bspl[-2, -3] + X_bspl[-2, -2], (2 * x[-1] - x[-2] - x[-3]) * X_bspl[-1, -1])
-    X[3, -2] = X_bspl[-1, -1]
+    X[1:4, 2: -2] = diag
+    X[1, 1] = b00
+    X[2, :2] = ((x[2] + x[1] - 2 * x[0]) * b00, b11 + b12)
+    X[3, :2] = ((x[2] - x[0]) * b11, b22)
+    X[1, -2:] = (bm3m3, (x[-1] - x[-3]) * bm2m2)
+    X[2, -2:] = (bm2m3 + bm2m2, (2 * x[-1] - x[-2] - x[-3]) * bm1m1)
+    X[3, -2] = bm1m1
     wE = np.zeros((5, n))
     wE[2:, 0] = _divided_diff_coeffs(x[:3]) / w[:3]
     wE[1:, 1] = _divided_diff_coeffs(x[:4]) / w[:4]

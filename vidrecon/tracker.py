@@ -40,6 +40,7 @@ import numpy as np
 
 from vidrecon.errors import VidreconError
 from vidrecon.subpixel import blob_refine, point_symmetry, radial_center, saddle_refine, symmetry_center
+from vidrecon.video import FrameRing, RingFrames
 
 # why a frame has no row (tracks_lost.csv); with the settings that may help when it happens often
 LOST_REASONS = {
@@ -1117,6 +1118,7 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
 
 
 PARALLEL_MIN_FRAMES = 300  # shorter clips track the repeats in this process (starting a worker costs ~1 s)
+SHARED_DECODE = True  # the parallel repeats read one decode of the clip (FrameRing), not one decoder each
 
 
 def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
@@ -1158,9 +1160,10 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
 
 
 def _pass_worker(source, runs, conf, clear_of, n_rep):
-    """_pass in a worker process on its own decoder (source: vidrecon.video.FramesSource)."""
+    """_pass in a worker process on the decode it shares with the others (source: vidrecon.video.RingFrames)
+    or on its own decoder (a vidrecon.video.FramesSource)."""
     cv2.setNumThreads(1)  # one core per worker: the repeats are the parallel work
-    frames = source.open()
+    frames = source if isinstance(source, RingFrames) else source.open()
     try:
         _pass(frames, runs, conf, clear_of, n_rep)
     finally:
@@ -1191,13 +1194,29 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
     for j, r in enumerate(runs):
         by_rep.setdefault(r.run, []).append(j)
     ctx = multiprocessing.get_context("spawn")  # not fork: the parent has decoder and OpenCV threads
-    with ProcessPoolExecutor(min(workers, len(by_rep) - 1), mp_context=ctx) as ex:
-        futures = {i: ex.submit(_pass_worker, source, [runs[j] for j in idx], conf, clear_of, n_rep)
-                   for i, idx in by_rep.items() if i != 0}
-        _pass(frames, [runs[j] for j in by_rep.get(0, [])], conf, clear_of, n_rep, progress)
-        for i, fut in futures.items():
-            for j, r in zip(by_rep[i], fut.result()):
-                runs[j] = r
+    # one decode for all repeats (vidrecon.video.FrameRing) when each has a process of its own (a repeat
+    # queued behind another would hold the shared decode up); the same frames, so the same tracks
+    first = frames[0]
+    ring = (FrameRing(source, len(by_rep), first.shape).start()
+            if SHARED_DECODE and len(by_rep) - 1 <= workers and first.ndim == 2 else None)
+    try:
+        with ProcessPoolExecutor(min(workers, len(by_rep) - 1), mp_context=ctx) as ex:
+            others = [i for i in by_rep if i != 0]
+            futures = {i: ex.submit(_pass_worker, source if ring is None else ring.reader(1 + m),
+                                    [runs[j] for j in by_rep[i]], conf, clear_of, n_rep)
+                       for m, i in enumerate(others)}
+            mine = frames if ring is None else ring.reader(0, frames)
+            try:
+                _pass(mine, [runs[j] for j in by_rep.get(0, [])], conf, clear_of, n_rep, progress)
+            finally:
+                if ring is not None:
+                    mine.close()  # the shared decode goes on for the workers without waiting for this pass
+            for i, fut in futures.items():
+                for j, r in zip(by_rep[i], fut.result()):
+                    runs[j] = r
+    finally:
+        if ring is not None:
+            ring.close()
 
 
 def _drop_mistaken_reacquisitions(runs, sep_px):

@@ -10,6 +10,7 @@ flat in the clip length: a 3000-frame 1080p clip needs what a 100-frame one need
 from __future__ import annotations
 
 import bisect
+import contextlib
 import ctypes
 import itertools
 import os
@@ -284,6 +285,177 @@ class FramesSource:
             v = FieldVideo(v, self.clock.field_order)
         v._owned = True
         return Frames(v, self.index)
+
+
+RING_SLOTS = 8  # frames the shared decode of FrameRing may run ahead of its slowest reader
+RING_WAIT_S = 10.0  # longest the decoder waits for a reader before going on without it
+RING_START_S = 60.0  # ... for a reader's first frames (a worker process starting)
+
+
+class FrameRing:
+    """One forward decode of a clip for several processes (the tracking repeats, vidrecon.tracker):
+    a thread of the process that makes it decodes frames 0, 1, ... once, on its own decoder
+    (`source`, Frames.source), into RING_SLOTS frames of shared memory, never overwriting a frame
+    a reader may still ask for. `reader(i, frames)` -> RingFrames, picklable: a reader takes frame
+    k from the ring while it is held there, else decodes it itself (`frames`, or `source` opened
+    when first needed: a backward pass, a frame the ring no longer holds), so the frames are the
+    same bytes either way; only the work differs (one decode instead of one per process). Call
+    start() before the readers read and close() after the last one is done."""
+
+    def __init__(self, source: FramesSource, readers: int, shape, slots: int = RING_SLOTS):
+        from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
+
+        self.source, self.readers, self.slots = source, int(readers), int(slots)
+        self.shape, self.n = tuple(int(s) for s in shape), int(source.n_frames)
+        self._head_words = 2 + self.slots + 2 * self.readers  # head, finished, tags, reader positions, misses
+        size = 8 * self._head_words + self.slots * int(np.prod(self.shape))
+        self.shm = shared_memory.SharedMemory(create=True, size=size)
+        self.name = self.shm.name
+        self._views()
+        self.words[:] = -1
+        self.words[1] = 0
+        self.words[2 + self.slots + self.readers:] = 0
+        self._stop = threading.Event()
+        self._thread = None
+
+    def _views(self):
+        self.words = np.ndarray((self._head_words,), np.int64, self.shm.buf)
+        self.buf = np.ndarray((self.slots, *self.shape), np.uint8, self.shm.buf, offset=8 * self._head_words)
+
+    def __getstate__(self):
+        return {"source": self.source, "readers": self.readers, "slots": self.slots, "shape": self.shape,
+                "n": self.n, "_head_words": self._head_words, "name": self.name}
+
+    def __setstate__(self, st):
+        from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
+
+        self.__dict__.update(st)
+        self.shm = shared_memory.SharedMemory(name=self.name)
+        self._views()
+        self._stop, self._thread = None, None
+
+    def start(self):
+        self._thread = threading.Thread(target=self._publish, name="vidrecon-ring", daemon=True)
+        self._thread.start()
+        return self
+
+    def _publish(self):
+        w, R, C = self.words, self.slots, self.readers
+        frames = self.source.open()
+        try:
+            pos = w[2 + R:2 + R + C]
+            for k in range(self.n):
+                # slot k % R holds frame k - R: wait until no reader may still ask for it; a reader that
+                # keeps it waiting longer than RING_WAIT_S (RING_START_S for the first frames: workers
+                # starting) is left behind (it decodes for itself from then on)
+                t0, nap = time.monotonic(), 1e-4
+                while k >= R and pos.min() <= k - R:
+                    if time.monotonic() - t0 > (RING_START_S if k == R else RING_WAIT_S):
+                        pos[pos <= k - R] = self.n
+                        break
+                    if self._stop.wait(nap):
+                        return
+                    nap = min(2 * nap, 2e-3)
+                if self._stop.is_set() or pos.min() >= self.n:
+                    return  # every reader is done with the ring
+                im = frames._video.frame(frames._frame_number(k), keep=False)
+                s = k % R
+                w[2 + s] = -1  # a reader copying this slot now sees the change and decodes k itself
+                self.buf[s] = im
+                w[2 + s] = k
+                w[0] = k
+        finally:
+            w[1] = 1
+            frames.close()
+
+    def reader(self, i: int, frames=None) -> RingFrames:
+        return RingFrames(self, int(i), frames)
+
+    def misses(self) -> list:
+        """Per reader, the frames it decoded itself (not found in the ring)."""
+        C = self.readers
+        return self.words[2 + self.slots + C:2 + self.slots + 2 * C].tolist()
+
+    def close(self):
+        if self._stop is not None:
+            self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self.words = self.buf = None
+        self.shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.shm.unlink()
+
+
+class RingFrames(Sequence):
+    """The frames of a FrameRing for reader i (a Frames-like sequence of grey frames); falls back
+    to its own decoder for a frame the ring does not hold. close() when done."""
+
+    def __init__(self, ring: FrameRing, i: int, frames=None):
+        self.ring, self.i, self._own = ring, i, frames
+        self._opened = False
+        self._last = OrderedDict()  # the two frames returned last (a pass reads k and k - 1)
+        self._prev_k = -1
+
+    def __getstate__(self):
+        return {"ring": self.ring, "i": self.i}
+
+    def __setstate__(self, st):
+        self.__init__(st["ring"], st["i"])
+
+    def __len__(self):
+        return self.ring.n
+
+    def _fallback(self, k):
+        if self._own is None:
+            self._own, self._opened = self.ring.source.open(), True
+        self.ring.words[2 + self.ring.slots + self.ring.readers + self.i] += 1
+        return self._own[k]
+
+    def _from_ring(self, k):
+        r = self.ring
+        w, R = r.words, r.slots
+        if k < self._prev_k - 1:  # going backwards: the ring only runs forward
+            w[2 + R + self.i] = r.n
+        self._prev_k = max(self._prev_k, k)
+        if w[2 + R + self.i] >= r.n:
+            return None
+        w[2 + R + self.i] = max(w[2 + R + self.i], k - 1)  # this reader may still ask for k - 1 and anything after
+        nap = 1e-4
+        while w[0] < k and not w[1]:  # the decoder waits for no reader for long (RING_WAIT_S): it gets here
+            time.sleep(nap)
+            nap = min(2 * nap, 2e-3)
+        s = k % R
+        if w[2 + s] != k:
+            return None
+        im = r.buf[s].copy()
+        return im if w[2 + s] == k else None
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            raise TypeError("RingFrames: no slices")
+        k = int(k) + (len(self) if int(k) < 0 else 0)
+        if k in self._last:
+            return self._last[k]
+        im = self._from_ring(k)
+        if im is None:
+            im = self._fallback(k)
+        self._last[k] = im
+        while len(self._last) > 2:
+            self._last.popitem(last=False)
+        return im
+
+    def close(self):
+        """Done with the ring (the decoder goes on without this reader) and with its own decoder."""
+        if self.ring.words is not None:
+            self.ring.words[2 + self.ring.slots + self.i] = self.ring.n
+        if self._opened:
+            self._own.close()
+        self._own, self._opened = None, False
+        self._last.clear()
+        if self.ring._stop is None:  # attached in another process
+            self.ring.words = self.ring.buf = None
+            self.ring.shm.close()
 
 
 class Video:

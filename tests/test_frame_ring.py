@@ -1,0 +1,58 @@
+"""FrameRing: one decode shared by several readers (the tracking repeats' processes) gives each
+reader exactly the frames its own decoder gives, decodes each frame once for readers that keep
+up, and neither loses frames nor hangs for a reader that goes backwards or never reads (issue 26)."""
+import threading
+
+import numpy as np
+
+from tests.test_frame_reader import _gop_video, decode_all
+from vidrecon import video as vmod
+from vidrecon.video import FrameRing, open_video
+
+
+def _read(frames, order, out):
+    out[:] = [np.array(frames[k]) for k in order]
+    frames.close()
+
+
+def test_readers_get_the_decoders_frames_from_one_decode(tmp_path):
+    path = _gop_video(tmp_path / "gop.mp4", n=40, gop=7)
+    ref, _ = decode_all(path)
+    with open_video(path) as v:
+        ring = FrameRing(v.frames.source(), 3, ref[0].shape, slots=4).start()
+        fwd = [k for k in range(1, 40) for k in (k, k - 1)]  # as a forward pass reads: frame k, then k - 1
+        back = list(range(39, -1, -1))  # a backward pass: not in the ring, decoded by the reader itself
+        orders = [fwd, fwd[:30] + back, fwd]
+        got = [[], [], []]
+        threads = [threading.Thread(target=_read, args=(ring.reader(i, v.frames if i == 0 else None), o, g))
+                   for i, (o, g) in enumerate(zip(orders, got))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+        misses = ring.misses()
+        ring.close()
+    for o, g in zip(orders, got):
+        assert len(g) == len(o)
+        for k, im in zip(o, g):
+            assert np.array_equal(im, ref[k]), f"frame {k}"
+    assert misses[0] == misses[2] == 0  # forward readers: every frame from the shared decode
+    assert misses[1] == 38  # the backward pass: 39, 38 still from the ring (forward), 37..0 from its own decoder
+
+
+def test_a_reader_that_never_reads_holds_nobody_up(tmp_path, monkeypatch):
+    monkeypatch.setattr(vmod, "RING_START_S", 0.5)
+    path = _gop_video(tmp_path / "gop.mp4", n=30, gop=7)
+    ref, _ = decode_all(path)
+    with open_video(path) as v:
+        ring = FrameRing(v.frames.source(), 2, ref[0].shape, slots=3).start()
+        got = []
+        t = threading.Thread(target=_read, args=(ring.reader(0, v.frames), list(range(30)), got))
+        t.start()
+        t.join(30)
+        alive = t.is_alive()
+        misses = ring.misses()
+        ring.close()
+    assert not alive
+    assert all(np.array_equal(im, ref[k]) for k, im in enumerate(got)) and len(got) == 30
+    assert misses == [0, 0]  # reader 1 was left behind after RING_START_S; reader 0 still read the ring

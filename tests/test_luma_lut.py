@@ -165,3 +165,25 @@ def test_odd_frame_sizes_are_encoded(tmp_path):
     write_video(tmp_path / "odd_grey.mp4", iter(g), 25)
     with pytest.raises(Exception, match="frame of 126x95"):
         write_video(tmp_path / "mixed.mp4", iter([frames[0], frames[1][:, :126]]), 25)
+
+
+def test_limited_range_table_is_applied_as_scale_and_offset(tmp_path):
+    """A limited-range table is a saturated scale and offset: applied by cv2.addWeighted (half the time of
+    cv2.LUT), the same byte at every level and column; a table that is not linear keeps cv2.LUT."""
+    from vidrecon.video import LinearLuma, linear_luma
+
+    path = _clip(tmp_path / "c.mp4", "libx264", "yuv420p")
+    with av.open(str(path)) as c:
+        fr = next(iter(c.decode(c.streams.video[0])))
+        lut = luma_lut(fr)
+    lin = linear_luma(lut, (fr.height, fr.width))
+    assert isinstance(lin, LinearLuma)
+    levels = np.tile(np.arange(256, dtype=np.uint8), (3, 5))
+    assert np.array_equal(lin(levels), lut[levels])
+    bent = lut.copy()
+    bent[100] += 1
+    assert linear_luma(bent, (fr.height, fr.width)) is None
+    v = open_video(path, fps=25.0)
+    v.frames[0]
+    assert any(isinstance(t, LinearLuma) for t in v._reader._luts.values())
+    v.close()

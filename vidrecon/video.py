@@ -278,6 +278,11 @@ class Frames(Sequence):
             for k in self._index:
                 yield self._video.frame(k)
 
+    def peek(self, j):
+        """Frame j like self[j], but neither it nor the frames decoded on the way to it are cached: a
+        frame sampled from the clip (a sequence that has no peek: `peek(frames, j)`)."""
+        return self._video.frame(self._frame_number(j), keep=False)
+
     def subset(self, index):
         """The frames at positions `index` of this sequence, as a new lazy sequence."""
         return Frames(self._video, [self._frame_number(j) for j in index])
@@ -852,6 +857,11 @@ def _field_order_ratio(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[
     return float(np.abs(ba - tb)[mask].sum()), float(np.abs(ta - bb)[mask].sum())
 
 
+def peek(frames, j):
+    """Frame j of `frames` without caching the frames decoded to reach it (Frames.peek), or frames[j]."""
+    return frames.peek(j) if isinstance(frames, Frames) else frames[j]
+
+
 def detect_interlace(frames, n_pairs: int = INTERLACE_SAMPLE_FRAMES) -> dict:
     """Is this clip interlaced, and which field comes first? Tested on `n_pairs` frame pairs (k, k + 1)
     spread through the clip, on the pixels that move between them (|I_k+1 - I_k| > INTERLACE_MOVE_GREY,
@@ -886,7 +896,7 @@ def detect_interlace(frames, n_pairs: int = INTERLACE_SAMPLE_FRAMES) -> dict:
 
     tested = []
     for k in ks:
-        a, b = frames[k], frames[k + 1]
+        a, b = peek(frames, k), peek(frames, k + 1)  # samples: the frames decoded on the way are not kept
         if a.shape[0] < 8:
             continue
         m = moving_mask(a, b)

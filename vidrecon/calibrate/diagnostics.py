@@ -9,6 +9,7 @@ import numpy as np
 from vidrecon.calibrate.refine import camera_with, jacobian, pack_camera
 from vidrecon.calibrate.solve import plane_fit
 from vidrecon.errors import VidreconError
+from vidrecon.video import peek
 
 def residual_pattern(cam, px, res, names, conf, used=None):
     """Per-point residual summary: outliers (named), radial trend (uncorrected distortion)."""
@@ -74,7 +75,7 @@ def covered_reference_points(frames, n_frames, names, picked_frames, px, res_nor
             wanted.setdefault(k, []).append(j)
     patches = {}
     for k in sorted(wanted):
-        img = np.asarray(frames[k])
+        img = np.asarray(peek(frames, k))  # samples: the frames decoded on the way are not kept
         for j in wanted[k]:
             patches[(j, k)] = cv2.getRectSubPix(img, (2 * r + 1, 2 * r + 1), (float(px[j][0]), float(px[j][1])),
                                                 patchType=cv2.CV_32F)

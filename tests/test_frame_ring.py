@@ -1,6 +1,7 @@
 """FrameRing: one decode shared by several readers (the tracking repeats' processes) gives each
 reader exactly the frames its own decoder gives, decodes each frame once for readers that keep
 up, and neither loses frames nor hangs for a reader that goes backwards or never reads (issue 26)."""
+import pickle
 import threading
 
 import numpy as np
@@ -24,8 +25,10 @@ def test_readers_get_the_decoders_frames_from_one_decode(tmp_path):
         back = list(range(39, -1, -1))  # a backward pass: not in the ring, decoded by the reader itself
         orders = [fwd, fwd[:30] + back, fwd]
         got = [[], [], []]
-        threads = [threading.Thread(target=_read, args=(ring.reader(i, v.frames if i == 0 else None), o, g))
-                   for i, (o, g) in enumerate(zip(orders, got))]
+        # reader 2 as a worker process gets it (pickled: the shared memory, not the decoding process's frames)
+        readers = [ring.reader(0, v.frames), ring.reader(1), pickle.loads(pickle.dumps(ring.reader(2)))]
+        assert readers[2].ring._local is None and readers[0].ring._local is not None
+        threads = [threading.Thread(target=_read, args=(r, o, g)) for r, o, g in zip(readers, orders, got)]
         for t in threads:
             t.start()
         for t in threads:

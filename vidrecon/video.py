@@ -356,6 +356,7 @@ class FrameRing:
         self.words[2 + self.slots + self.readers:] = 0
         self._stop = threading.Event()
         self._thread = None
+        self._local = {}  # k -> the decoded frame itself, for this process's reader (no copy)
 
     def _views(self):
         self.words = np.ndarray((self._head_words,), np.int64, self.shm.buf)
@@ -371,7 +372,7 @@ class FrameRing:
         self.__dict__.update(st)
         self.shm = shared_memory.SharedMemory(name=self.name)
         self._views()
-        self._stop, self._thread = None, None
+        self._stop, self._thread, self._local = None, None, None
 
     def start(self):
         self._thread = threading.Thread(target=self._publish, name="vidrecon-ring", daemon=True)
@@ -402,6 +403,8 @@ class FrameRing:
                 w[2 + s] = -1  # a reader copying this slot now sees the change and decodes k itself
                 self.buf[s] = im
                 w[2 + s] = k
+                self._local[k] = im
+                self._local.pop(k - R, None)
                 w[0] = k
         finally:
             w[1] = 1
@@ -421,6 +424,7 @@ class FrameRing:
         if self._thread is not None:
             self._thread.join()
         self.words = self.buf = None
+        self._local = {}
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):
             self.shm.unlink()
@@ -464,6 +468,8 @@ class RingFrames(Sequence):
         while w[0] < k and not w[1]:  # the decoder waits for no reader for long (RING_WAIT_S): it gets here
             time.sleep(nap)
             nap = min(2 * nap, 2e-3)
+        if r._local is not None:  # the decoding process: the frame itself
+            return r._local.get(k)
         s = k % R
         if w[2 + s] != k:
             return None

@@ -59,3 +59,25 @@ def test_a_reader_that_never_reads_holds_nobody_up(tmp_path, monkeypatch):
     assert not alive
     assert all(np.array_equal(im, ref[k]) for k, im in enumerate(got)) and len(got) == 30
     assert misses == [0, 0]  # reader 1 was left behind after RING_START_S; reader 0 still read the ring
+
+
+def test_the_decode_starts_at_the_readers_first_frame(tmp_path):
+    """Points picked late in the clip: the shared decode starts at their frame (no frames before it
+    decoded for nobody), and the readers still get every frame from it."""
+    path = _gop_video(tmp_path / "gop.mp4", n=30, gop=7)
+    ref, _ = decode_all(path)
+    with open_video(path) as v:
+        ring = FrameRing(v.frames.source(), 2, ref[0].shape, slots=3, first=12).start()
+        order = [k for k in range(13, 30) for k in (k, k - 1)]
+        got = [[], []]
+        readers = [ring.reader(0, v.frames), pickle.loads(pickle.dumps(ring.reader(1)))]
+        threads = [threading.Thread(target=_read, args=(r, order, g)) for r, g in zip(readers, got)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+        misses = ring.misses()
+        ring.close()
+    for g in got:
+        assert len(g) == len(order) and all(np.array_equal(im, ref[k]) for k, im in zip(order, g))
+    assert misses == [0, 0]

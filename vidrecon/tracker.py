@@ -1197,7 +1197,8 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
     # one decode for all repeats (vidrecon.video.FrameRing) when each has a process of its own (a repeat
     # queued behind another would hold the shared decode up); the same frames, so the same tracks
     first = frames[0]
-    ring = (FrameRing(source, len(by_rep), first.shape).start()
+    k0 = min((r.start for r in runs if r.direction > 0), default=0)  # the forward passes start there
+    ring = (FrameRing(source, len(by_rep), first.shape, first=k0).start()
             if SHARED_DECODE and len(by_rep) - 1 <= workers and first.ndim == 2 else None)
     try:
         with ProcessPoolExecutor(min(workers, len(by_rep) - 1), mp_context=ctx) as ex:

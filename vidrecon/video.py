@@ -341,11 +341,12 @@ class FrameRing:
     same bytes either way; only the work differs (one decode instead of one per process). Call
     start() before the readers read and close() after the last one is done."""
 
-    def __init__(self, source: FramesSource, readers: int, shape, slots: int = RING_SLOTS):
+    def __init__(self, source: FramesSource, readers: int, shape, slots: int = RING_SLOTS, first: int = 0):
         from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
 
         self.source, self.readers, self.slots = source, int(readers), int(slots)
         self.shape, self.n = tuple(int(s) for s in shape), int(source.n_frames)
+        self.first = max(0, int(first))  # the decode starts here (the readers' first frame)
         self._head_words = 2 + self.slots + 2 * self.readers  # head, finished, tags, reader positions, misses
         size = 8 * self._head_words + self.slots * int(np.prod(self.shape))
         self.shm = shared_memory.SharedMemory(create=True, size=size)
@@ -364,7 +365,7 @@ class FrameRing:
 
     def __getstate__(self):
         return {"source": self.source, "readers": self.readers, "slots": self.slots, "shape": self.shape,
-                "n": self.n, "_head_words": self._head_words, "name": self.name}
+                "n": self.n, "first": self.first, "_head_words": self._head_words, "name": self.name}
 
     def __setstate__(self, st):
         from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
@@ -384,13 +385,13 @@ class FrameRing:
         frames = self.source.open()
         try:
             pos = w[2 + R:2 + R + C]
-            for k in range(self.n):
+            for k in range(self.first, self.n):
                 # slot k % R holds frame k - R: wait until no reader may still ask for it; a reader that
                 # keeps it waiting longer than RING_WAIT_S (RING_START_S for the first frames: workers
                 # starting) is left behind (it decodes for itself from then on)
                 t0, nap = time.monotonic(), 1e-4
-                while k >= R and pos.min() <= k - R:
-                    if time.monotonic() - t0 > (RING_START_S if k == R else RING_WAIT_S):
+                while k - self.first >= R and pos.min() <= k - R:
+                    if time.monotonic() - t0 > (RING_START_S if k - self.first == R else RING_WAIT_S):
                         pos[pos <= k - R] = self.n
                         break
                     if self._stop.wait(nap):
@@ -398,7 +399,10 @@ class FrameRing:
                     nap = min(2 * nap, 2e-3)
                 if self._stop.is_set() or pos.min() >= self.n:
                     return  # every reader is done with the ring
-                im = frames._video.frame(frames._frame_number(k), keep=False)
+                try:
+                    im = frames._video.frame(frames._frame_number(k), keep=False)
+                except VidreconError:
+                    return  # a corrupt frame: each reader decodes it for itself and reports it
                 s = k % R
                 w[2 + s] = -1  # a reader copying this slot now sees the change and decodes k itself
                 self.buf[s] = im

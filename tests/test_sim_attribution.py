@@ -113,6 +113,29 @@ def test_inputs_acting_alike_are_reported_not_separable():
     assert d["status"] == "explained" and len(d["claim"]) == 1 and d["claim"][0]["input"] in ("a", "e")
 
 
+def test_an_input_the_data_cannot_locate_is_reported_not_identifiable_with_its_prior_as_interval():
+    pri = {**PRIORS, "w": {"key": "w", "low": -1.0, "high": 1.0, "group": "ground"}}
+    d = _run({"a": 0.5, "w": 0.9}, ["a", "b", "w"], pri)
+    assert d["status"] == "explained" and [c["input"] for c in d["claim"]] == ["a"]
+    (ni,) = d["not_identifiable"]
+    assert ni["input"] == "w" and ni["ci95"] == [-1.0, 1.0] and ni["effect_sigma_per_range"] < at.IDENT_EFFECT
+    assert d["left_alone"]["w"].startswith("not identifiable")
+
+
+def test_an_input_invisible_at_the_baseline_is_rechecked_at_the_fit():
+    """g has no effect while a = 0 (baseline Jacobian: 0 sigma): re-linearised at a's fit it acts, the
+    pair (a, g) is fitted and wins; both are named with intervals covering the truth."""
+    pri = {**PRIORS, "g": {"key": "g", "low": -1.0, "high": 1.0, "group": "vehicle"}}
+    d = _run({"a": 0.8, "g": 0.7}, ["a", "b", "g"], pri)
+    assert d["effect_sigma_per_range"]["g"] == 0.0
+    assert d["weak_recheck"]["g"]["effect_at_fit_sigma_per_range"] >= at.IDENT_EFFECT
+    got = {c["input"]: c for c in d["claim"]}
+    assert set(got) == {"a", "g"}
+    for nm, v in (("a", 0.8), ("g", 0.7)):
+        assert got[nm]["ci95"][0] <= v <= got[nm]["ci95"][1], (nm, got[nm])
+    assert not d["not_identifiable"]
+
+
 def test_measured_and_priors_tables_are_validated_naming_the_field():
     with pytest.raises(VidreconError, match=r"measured.events.separation_s"):
         ms.validate_measured({"events": {"separation_s": {"value": 0.7}}})

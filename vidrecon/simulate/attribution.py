@@ -61,11 +61,16 @@ PRELOAD = ("vidrecon.simulate.run",)  # what a warm worker imports before its fi
 JAC_STEP = 0.1          # central-difference half step, fraction of the prior range
 SEPARABLE_FRACTION = 0.1
 MIN_EFFECT = 0.5        # sigma over the whole prior range (linearised)
-GRID_U = (0.0, 0.5, 1.0)  # single-candidate scan (plus the linearised optimum and the Jacobian's points)
+GRID_U = (0.0, 0.25, 0.5, 0.75, 1.0)  # single-candidate scan (plus the linearised optimum and the Jacobian's points)
 N_REFINE = 3            # singles refined by Levenberg-Marquardt
 MAX_PAIRS = 1           # pairs ranked best by the linearised model at the baseline
 FORWARD_PAIRS = 2       # the best single + the inputs that best fit what it leaves
 PAIR_START_GRID = (0.0, 0.5, 1.0)  # a pair's LM starts from the best of this grid^2 and its linearised starts
+# events only (no forehead series): event times react to the inputs in steps (a landing switches segment, the
+# body leaves the bonnet or not), so the pair starts are a finer grid and LM runs from the best PAIR_LM_STARTS
+PAIR_START_GRID_EVENTS = (0.0, 0.25, 0.5, 0.75, 1.0)
+PAIR_LM_STARTS = 2
+IDENT_EFFECT = 1.96     # sigma over the whole prior range: below it an input cannot be located within its prior
 LM_ITERS = 6
 FD_STEP = 0.02          # forward-difference step of the LM Jacobian, fraction of the prior range
 WINDOW_MARGIN_S = 0.6   # runs stop this long after the last measured event / forehead sample
@@ -546,22 +551,31 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
                 pr = tuple(sorted((s1, nm), key=active.index))
                 chosen.setdefault(pr, np.array([u_best(s1) if x == s1 else u2 for x in pr]))
 
-        grid = [np.array(g) for g in itertools.product(PAIR_START_GRID, PAIR_START_GRID)]
+        events_only = not any("t_s" in it for it in items)
+        g1 = PAIR_START_GRID_EVENTS if events_only else PAIR_START_GRID
+        n_lm = PAIR_LM_STARTS if events_only else 1
+        grid = [np.array(g) for g in itertools.product(g1, g1)]
         i_of = {nm: names.index(nm) for nm in active}
         starts = {pr: [ul, np.array([u_best(pr[0]), u_best(pr[1])]), np.array([u_best(pr[0]), u0[i_of[pr[1]]]]),
                        np.array([u0[i_of[pr[0]]], u_best(pr[1])]), *grid]  # the two single fits: cached
                   for pr, ul in chosen.items()}
         flat = [(pr, u) for pr, us in starts.items() for u in us]
         ev = prob.evaluate([_point(prob, x0, pr, u) for pr, u in flat])
-        best_start = {}
+        tried = {}
         for (pr, u), e in zip(flat, ev):
-            if pr not in best_start or e["chi2"] < best_start[pr][1]:
-                best_start[pr] = (u, e["chi2"])
-        fits2 = {pr: _LM(pr, best_start[pr][0]) for pr in chosen}
-        _lm_fits(prob, x0, list(fits2.values()))
-        for pr, f in fits2.items():
+            tried.setdefault(pr, {}).setdefault(prob.key(dict(zip(pr, np.round(u, 9)))), (e["chi2"], u))
+        # LM from the best n_lm distinct starts of each pair; the pair keeps its best fit (never worse
+        # than its best start, since an LM fit begins with its start)
+        fits2 = {pr: [_LM(pr, u) for _, u in sorted(tried[pr].values(), key=lambda cu: cu[0])[:n_lm]]
+                 for pr in chosen}
+        _lm_fits(prob, x0, [f for fs in fits2.values() for f in fs])
+        for pr, fs in fits2.items():
+            f = min(fs, key=lambda f_: f_.chi2)
             models[pr] = {"chi2": f.chi2, "bic": f.chi2 + 2 * lnn, "fit": f,
                           "chi2_linearised": next((lin[0] for lin, a, b in ranked if (a, b) == pr), None)}
+    recheck = _weak_recheck(prob, x0, names, effect, models, scan, chi2_0, lnn)
+    if recheck:
+        out["weak_recheck"] = recheck
     out["models"] = [{"inputs": list(k), "chi2": round(m["chi2"], 4), "bic": round(m["bic"], 4),
                       "delta_bic_vs_baseline": round(chi2_0 - m["bic"], 4)}
                      for k, m in sorted(models.items(), key=lambda kv: kv[1]["bic"])]
@@ -573,6 +587,7 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         for nm in active:
             left.setdefault(nm, f"did not earn its place: best single fit chi2 {models[(nm,)]['chi2']:.2f} "
                                 f"(dBIC {chi2_0 - models[(nm,)]['bic']:.2f} < {CLAIM_DBIC:g})")
+        out["not_identifiable"] = _not_identifiable(priors, names, effect, recheck, (), left)
         out.update(status="unexplained", claim=None, quantities=before, left_alone=left,
                    note="no candidate (single or pair) explains the residual: nothing is claimed",
                    simulations=prob.n_runs, engine=prob.engine)
@@ -602,6 +617,7 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
             m = models.get((nm,))
             left.setdefault(nm, "not selected: " + (f"single fit chi2 {m['chi2']:.2f}, BIC {m['bic']:.2f} vs "
                                                     f"{best['bic']:.2f} of the selected model" if m else ""))
+    out["not_identifiable"] = _not_identifiable(priors, names, effect, recheck, best_k, left)
     weak = {nm for w in out["identifiability"]["not_separable"] for nm in w["combination"]}
     for nm in left:
         if nm in weak:
@@ -615,6 +631,93 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         out["note"] = (f"the selected inputs reduce chi2 {chi2_0:.1f} -> {chi2_min:.1f} but the fit still misses "
                        f"(> {crit:.1f}): their values are a calibration, not a claimed cause; the intervals are "
                        f"inflated by the Birge ratio (x{math.sqrt(birge2):.2f})")
+    return out
+
+
+def _best_u(models, scan, key):
+    """Positions u of a model's best point: its LM fit, or for a single the scan point when better."""
+    m = models[key]
+    f = m["fit"]
+    if f is not None and f.r is not None and f.chi2 <= m["chi2"] + 1e-9:
+        return np.asarray(f.u, float)
+    if len(key) == 1 and key[0] in scan:
+        return np.array([min(scan[key[0]], key=scan[key[0]].get)])
+    return None
+
+
+def _weak_recheck(prob, x0, names, effect, models, scan, chi2_0, lnn) -> dict:
+    """Inputs too weak at the baseline to be located within their prior (whole range < IDENT_EFFECT
+    sigma, linearised) are re-linearised at the best model's fit (central differences); one that acts
+    there (>= IDENT_EFFECT) is fitted with the selected input (if it is a single) and in place of each
+    selected input: from the others' fitted values and the weak input at GRID_U, then LM. The models
+    join the BIC comparison. Returns {input: {effect at the fit, models tried}}."""
+    weak = [nm for nm in names if effect[nm] < IDENT_EFFECT]
+    bk, bm = min(models.items(), key=lambda kv: kv[1]["bic"])
+    if not weak or not bk or chi2_0 - bm["bic"] < CLAIM_DBIC:
+        return {}
+    ub = _best_u(models, scan, bk)
+    wk = [nm for nm in weak if nm not in bk]
+    if ub is None or not wk:
+        return {}
+    prob.stage = "weak_recheck"
+    xf = _point(prob, x0, bk, ub)
+    Jw, _ = jacobian(prob, wk, xf)
+    out, new = {}, {}
+    for j, nm in enumerate(wk):
+        eff = float(np.linalg.norm(Jw[:, j]))
+        out[nm] = {"effect_at_fit_sigma_per_range": round(eff, 3), "at": list(bk), "models": []}
+        if eff < IDENT_EFFECT:
+            continue
+        cands = [tuple(x for x in bk if x != drop) + (nm,) for drop in bk]
+        if len(bk) == 1:
+            cands.append(tuple(bk) + (nm,))
+        for m in cands:
+            m = tuple(sorted(m, key=names.index))
+            if m not in models and m not in new:
+                new[m] = nm
+    if not new:
+        return out
+    fixed = dict(zip(bk, ub))
+    flat = [(m, np.array([float(fixed[x]) if x != w else gu for x in m]))
+            for m, w in new.items() for gu in GRID_U]
+    ev = prob.evaluate([_point(prob, x0, m, u) for m, u in flat])
+    start = {}
+    for (m, u), e in zip(flat, ev):
+        if m not in start or e["chi2"] < start[m][1]:
+            start[m] = (u, e["chi2"])
+    fits = {m: _LM(m, start[m][0]) for m in new}
+    _lm_fits(prob, x0, list(fits.values()))
+    for m, f in fits.items():
+        models[m] = {"chi2": f.chi2, "bic": f.chi2 + len(m) * lnn, "fit": f, "recheck": True}
+        out[new[m]]["models"].append({"inputs": list(m), "chi2": round(f.chi2, 4)})
+    return out
+
+
+def _not_identifiable(priors, names, effect, recheck, best_k, left) -> list[dict]:
+    """The candidates the data cannot locate within their prior (whole-range effect < IDENT_EFFECT sigma
+    at the baseline and, when re-checked, at the fit) and not selected: their 95 % interval is their
+    prior. Their left_alone reason says so."""
+    out = []
+    for nm in names:
+        if nm in best_k or effect[nm] >= IDENT_EFFECT:
+            continue
+        rc = recheck.get(nm)
+        if rc and rc["effect_at_fit_sigma_per_range"] >= IDENT_EFFECT:
+            tried = ", ".join(f"{'+'.join(m['inputs'])} chi2 {m['chi2']:.2f}" for m in rc["models"])
+            left[nm] = (f"weak at the baseline ({effect[nm]:.2f} sigma over its prior) but acts at the fit of "
+                        f"{'+'.join(rc['at'])} ({rc['effect_at_fit_sigma_per_range']:.2f} sigma); tried: {tried}; "
+                        "did not earn its place")
+            continue
+        p = priors[nm]
+        at_fit = f", {rc['effect_at_fit_sigma_per_range']:.2f} at the fit" if rc else ""
+        why = (f"not identifiable: its whole prior range moves the residual by {effect[nm]:.2f} sigma at the "
+               f"baseline{at_fit} (< {IDENT_EFFECT:g}: even alone the data cannot locate it within its prior); "
+               f"95 % interval = its prior [{p['low']:g}, {p['high']:g}]")
+        left[nm] = why
+        out.append({"input": nm, "key": p["key"], "group": p.get("group"),
+                    "effect_sigma_per_range": round(effect[nm], 3),
+                    "effect_at_fit_sigma_per_range": rc["effect_at_fit_sigma_per_range"] if rc else None,
+                    "ci95": [p["low"], p["high"]], "note": why})
     return out
 
 

@@ -1,7 +1,7 @@
 """Calibrate the vehicle / rig inputs on Shang et al. 2020 Tests 01, 03, 05 and predict Tests 02, 04, 06.
 
     python bench/shang.py [--out out/shang] [--workers 2] [--reuse] [--groups vehicle,rig,ground]
-                          [--write-scenarios]
+                          [--rerun 03] [--write-scenarios]
 
 1. For each measured test (01 Peugeot 307, 03 Citroen C4, 05 Renault Kangoo; measured event times in
    the scenario's [measured] table, from ../shared/data/shang2020-staged-events/events.json) the
@@ -157,6 +157,7 @@ def main(argv=None):
     p.add_argument("--out", default=str(ROOT / "out" / "shang"))
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--reuse", action="store_true", help="reuse attribution_testNN.json from --out")
+    p.add_argument("--rerun", default="", help="with --reuse: re-run these measured tests anyway (e.g. 03,05)")
     p.add_argument("--groups", default="vehicle,rig,ground")
     p.add_argument("--write-scenarios", action="store_true",
                    help="write the calibration into pipelines/scenarios/shang2020_test0N.toml (see above)")
@@ -168,7 +169,7 @@ def main(argv=None):
     for src, dst in PAIRS.items():
         t0 = time.perf_counter()
         jpath = out / f"attribution_test{src}.json"
-        if not (a.reuse and jpath.exists()):
+        if not (a.reuse and jpath.exists()) or src in a.rerun.split(","):
             d = out / f"test{src}"
             at.run_for_scenario(scen(src), d, groups=groups, workers=a.workers, progress=False)
             jpath.write_text((d / "attribution.json").read_text())

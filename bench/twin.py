@@ -19,9 +19,19 @@ within their ranges, simulates the scenario with them, and hands the tool the ev
 and the forehead X, Z every 50 ms to 1.0 s (sigma 10 mm) as [measured]; the tool searches every
 prior (no candidate list) and must name the changed inputs with intervals covering the truth and
 the forehead RMSE down >= 3x. The `--outside` twins change an input the search does not have:
-joint damping x4 (the search leaves that prior out), joint friction x3 and the contact damping x3
-(no prior at all): nothing may be claimed. One twin at a time (each attribution on --workers);
-every row is printed and out/twin/twins_attribution.json rewritten as it finishes.
+joint damping x4 (the search leaves that prior out), joint friction x3 and a contact damping of
+300 N s/m added to every contact (no prior at all; calib/contacts/default.toml sets none, so a
+scale on it would be inert): nothing may be claimed. One twin at a time (each attribution on
+--workers); every row is printed and out/twin/twins_attribution.json rewritten as it finishes.
+
+Score. Strict (as issue 23 states it): "named" = every changed input is claimed, "covered" = every
+changed input's claimed interval holds its true value. Identifiability-aware (printed beside it):
+the attribution may instead report a changed input `not_identifiable` — from its own Jacobian
+(whole prior range < 1.96 sigma at the baseline and at the fit), never from the twin's truth —
+with its prior as the interval; such an input counts as named and covered, but only if no input
+that did not change is claimed away from its declared value (claimed interval excluding it): a
+wrong name still fails. Both counts are printed; the issue's targets are read on the strict one
+unless stated.
 """
 
 from __future__ import annotations
@@ -42,19 +52,23 @@ SHORT = {"sim.duration_after_contact_s": 1.2, "sim.stop_at_rest": False}
 EV_SIGMA_S = 0.005
 FH_SIGMA_M = 0.010
 FH_T = [round(0.05 * i, 3) for i in range(21)]
+# priors a twin never draws (they stay candidates of the search): joint_damping is the first outside
+# cause's; joint_stiffness was added after the seed-0 twin set was first measured, and drawing from it
+# would change every draw (kept out so the rows stay comparable)
+NOT_DRAWN = ("joint_damping", "joint_stiffness")
 # causes outside the candidate set: (override key, value, the prior the search must leave out or None)
 OUTSIDE = [("pedestrian.joint_damping_scale", 4.0, "joint_damping"),
            ("pedestrian.joint_friction_scale", 3.0, None),
-           ("contact.damping_scale", 3.0, None)]
+           ("contact.damping_add_Nspm", 300.0, None)]
 
 
 def draw_twins(pri_all: dict, n: int, outside: int, seed: int) -> list[dict]:
-    """n twins with one or two priors drawn uniform within their ranges (seeded), then `outside`
+    """n twins with one or two priors (not NOT_DRAWN) drawn uniform within their ranges (seeded), then `outside`
     twins with a cause outside the candidates (OUTSIDE, cycled)."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
-    names = [nm for nm in pri_all if nm != "joint_damping"]
+    names = [nm for nm in pri_all if nm not in NOT_DRAWN]
     twins = []
     for _ in range(n):
         k = 1 + int(rng.integers(0, 2))
@@ -109,14 +123,23 @@ def attribution_twins(a) -> int:
         named = set(tw["truth"]) <= set(claim) if not tw["outside"] else not claim
         covered = (all(nm in claim and claim[nm]["ci95"][0] <= v <= claim[nm]["ci95"][1]
                        for nm, v in tw["truth"].items()) if not tw["outside"] else None)
+        ni = {x["input"]: x for x in d.get("not_identifiable") or []}
+        wrong = [nm for nm, c in claim.items() if nm not in tw["truth"] and c["excludes_declared"]]
+        named_ni = (all(nm in claim or nm in ni for nm in tw["truth"]) and not wrong) if not tw["outside"] else named
+        covered_ni = (named_ni and all((nm in claim and claim[nm]["ci95"][0] <= v <= claim[nm]["ci95"][1])
+                                       or (nm not in claim and nm in ni) for nm, v in tw["truth"].items())
+                      if not tw["outside"] else None)
         wall = time.perf_counter() - t0
         row = {"index": i, **tw, "status": d["status"],
                "claim": {k: [c["fitted"], c["ci95"]] for k, c in claim.items()},
                "fitted": {c["input"]: [c["fitted"], c["ci95"]] for c in d.get("fitted") or []},
-               "named": named, "covered": covered, "forehead_rmse_m_before": rms_b, "forehead_rmse_m_after": rms_a,
+               "named": named, "covered": covered, "named_or_not_identifiable": named_ni,
+               "covered_or_not_identifiable": covered_ni, "not_identifiable": sorted(ni), "wrong_names": wrong,
+               "forehead_rmse_m_before": rms_b, "forehead_rmse_m_after": rms_a,
                "simulations": d["simulations"], "wall_s": round(wall, 1),
                "chi2": [d["chi2_before"], d.get("chi2_after")], "cost": d["cost"],
                "models": (d.get("models") or [])[:6], "effect_sigma_per_range": d.get("effect_sigma_per_range"),
+               "weak_recheck": d.get("weak_recheck"),
                "left_alone": {k: v for k, v in (d.get("left_alone") or {}).items() if k in tw["truth"]}}
         rows.append(row)
         rows.sort(key=lambda r: r["index"])
@@ -127,7 +150,9 @@ def attribution_twins(a) -> int:
         what = "claimed" if claim else "fitted, not claimed" if d.get("fitted") else "fitted"
         print(f"{'outside' if tw['outside'] else 'twin   '} {i:2d} truth {tr}: {d['status']} (chi2 "
               f"{d['chi2_before']:.4g} -> {d.get('chi2_after')}); {what} {cl}; named {named}, "
-              f"covered {covered}; forehead RMSE {1000 * rms_b:.1f} -> "
+              f"covered {covered}" + (f" (not identifiable: {', '.join(sorted(ni))}; counted: named {named_ni}, "
+                                      f"covered {covered_ni})" if ni and not tw["outside"] else "")
+              + f"; forehead RMSE {1000 * rms_b:.1f} -> "
               f"{'-' if rms_a is None else f'{1000 * rms_a:.1f}'} mm{ratio}; {d['simulations']} simulations, "
               f"{wall:.0f} s wall", flush=True)
     ins = [r for r in rows if not r["outside"] and "error" not in r]
@@ -135,8 +160,11 @@ def attribution_twins(a) -> int:
     ratio_ok = [r for r in ins if r["forehead_rmse_m_after"] is not None
                 and r["forehead_rmse_m_after"] <= r["forehead_rmse_m_before"] / 3]
     print(f"{len(ins)} twins: named {sum(r['named'] for r in ins)}, intervals cover the truth "
-          f"{sum(bool(r['covered']) for r in ins)}, forehead RMSE after <= before/3 in {len(ratio_ok)}; "
-          f"{len(outs)} with a cause outside the set: nothing claimed in {sum(r['named'] for r in outs)}")
+          f"{sum(bool(r['covered']) for r in ins)} (strict; counting an input the tool reports not identifiable, "
+          f"with its prior as interval: named {sum(bool(r.get('named_or_not_identifiable')) for r in ins)}, "
+          f"covered {sum(bool(r.get('covered_or_not_identifiable')) for r in ins)}), forehead RMSE after <= "
+          f"before/3 in {len(ratio_ok)}; {len(outs)} with a cause outside the set: nothing claimed in "
+          f"{sum(r['named'] for r in outs)}")
     return 0
 
 

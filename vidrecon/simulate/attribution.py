@@ -16,18 +16,23 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
   2. Jacobian of r by central differences (+-JAC_STEP of each prior range): per candidate its effect
      (|dr| over the whole range, sigma); SVD of the Jacobian: directions with a singular value below
      SEPARABLE_FRACTION of the largest are combinations the data cannot separate (named with their
-     weights); candidates whose effect is < MIN_EFFECT sigma are left alone.
-  3. forward selection by BIC = chi2 + k ln n. Singles: every candidate at the ends and the middle of
+     weights); candidates whose effect is < MIN_EFFECT sigma are left alone. A candidate whose effect
+     is < IDENT_EFFECT sigma cannot be located within its prior even alone (end to end it changes
+     chi2 by < 3.84): unless selected it is reported not_identifiable, its 95 % interval its prior.
+  3. forward selection by BIC = chi2 + k ln n. Singles: every candidate at GRID_U of
      its range and at its linearised optimum (the Jacobian's runs count as points too); the
      N_REFINE best are fitted by a bounded Levenberg-Marquardt (Gauss-Newton on r, forward
      differences of FD_STEP, at most LM_ITERS steps). Pairs, only if the best single still leaves
-     chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best, the pair of
-     the two best singles, and the best single with each of the FORWARD_PAIRS inputs that best fit
+     chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best, the best
+     fitted single with each of the other N_REFINE - 1 refined singles, and the best single with each
+     of the FORWARD_PAIRS inputs that best fit
      the residual it leaves (linearised: the baseline Jacobian's columns against the residual at the
      single's fit); each fitted by the same LM from the best of its linearised optimum, the single
      fits combined, each single fit alone (so a pair never ends worse than its singles) and the
-     PAIR_START_GRID^2 points. The model with the lowest BIC wins if it beats the baseline by
-     >= CLAIM_DBIC.
+     PAIR_START_GRID^2 points (events only: PAIR_START_GRID_EVENTS^2, LM from the PAIR_LM_STARTS best
+     starts). Weak inputs (< IDENT_EFFECT) are re-linearised at the best model's fit; one acting there
+     is fitted with / in place of the selected inputs (_weak_recheck). The model with the lowest BIC
+     wins if it beats the baseline by >= CLAIM_DBIC.
   4. profile intervals (95 %): the set where chi2 <= chi2_min + 3.84 B^2, B^2 = max(1, chi2_min / (n - k))
      (the Birge ratio inflates the interval when the fitted model still misses). The Gauss-Newton
      curvature at the optimum predicts each end (half-width sqrt(3.84 B^2 C_ii), C = (J^T J)^-1; for
@@ -526,8 +531,10 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         ranked = sorted((_linear_pair(J, r0, u0, names.index(a), names.index(b)), a, b)
                         for a, b in itertools.combinations(active, 2))
         chosen = {(a, b): lin[1] for lin, a, b in ranked[:MAX_PAIRS]}
-        if len(top) >= 2:
-            a, b = sorted(top[:2], key=active.index)
+        # the best fitted single with each of the other refined singles
+        ranked1 = sorted(top, key=lambda nm: models[(nm,)]["chi2"])
+        for other in ranked1[1:]:
+            a, b = sorted((ranked1[0], other), key=active.index)
             chosen.setdefault((a, b), _linear_pair(J, r0, u0, names.index(a), names.index(b))[1])
 
         def u_best(nm):

@@ -338,6 +338,8 @@ class _Run:
     pick_px: np.ndarray | None = None  # static: the pick (the position along an edge-like target)
     ref_frame: int | None = None  # static: frame the template was taken from, when not the pick's
     edge: bool = False  # static: the template is edge-like (judged along its normal only)
+    shadow: bool = False  # static point's run 0 tracked as an ordinary point beside it (_static_drift), never placed
+    patches: dict = field(default_factory=dict)  # shadow: frame -> template-sized patch where it was found
     vehicle: bool = False  # body vehicle: a texture target's template pixels are weighted by rigid-body support
     mask_stack: list = field(default_factory=list)  # vehicle texture: normalised ref-aligned patches (_update_mask)
     mask_at: np.ndarray | None = None  # ... position of the last patch kept (px)
@@ -1154,6 +1156,41 @@ def _static_finish(runs, conf):
         run.crops = {}
 
 
+def _crop_patches(runs):
+    """(frames, template-sized patches at the fixed position) of a static point's runs (one repeat), from the
+    crops _static_crop kept."""
+    crops = {k: c for r in runs for k, c in r.crops.items()}
+    frames = sorted(crops)
+    return (frames, _static_patches(runs[0], crops, frames)) if frames else ([], [])
+
+
+def _static_drift(shadows, at_pick, pick_frame, conf, n_frames):
+    """(frame, px) when a static point moves in the image (the camera moves), else None. `shadows`: its run 0
+    tracked as an ordinary point (both directions), with the patches where it was found; `at_pick`: frame ->
+    patch at the fixed position. It moves when the shadow is found in at least `static_drift_share` of the frames
+    and, over the furthest tenth (>= 3 frames) of one direction's found frames, both its median distance from
+    the pick exceeds `static_drift_px` and the pick's template matches there better than at the pick by a median
+    NCC of `static_drift_ncc`: an edge-like point sliding along its edge, or a shadow carried off by a passer-by
+    while the pick shows the point again, does not; a shadow that follows something covering the pick is lost
+    when that leaves (found in too few frames). (The pick's template, not _static_finish's appearance in most
+    frames: under a moving camera the patches at the fixed position show whatever passes through it.)"""
+    found = sum(len(r.out) for r in shadows) - (len(shadows) > 1)  # the pick's frame is in both directions
+    if not shadows or found < conf["static_drift_share"] * n_frames:
+        return None
+    for r in shadows:
+        z = _unit_rows([r.ref])[0]  # the pick's template
+        fr = sorted((k for k in r.out if k != pick_frame and k in r.patches), key=lambda k: abs(k - pick_frame))
+        if len(fr) < 5:
+            continue
+        tail = fr[-max(3, len(fr) // 10):]
+        d = float(np.median([np.hypot(r.out[k][0] - r.start_pos[0], r.out[k][1] - r.start_pos[1]) for k in tail]))
+        there = _unit_rows([r.patches[k] for k in tail]) @ z
+        here = np.array([float(_unit_rows([at_pick[k]])[0] @ z) if k in at_pick else -1.0 for k in tail])
+        if d > conf["static_drift_px"] and float(np.median(there - here)) > conf["static_drift_ncc"]:
+            return tail[-1], d
+    return None
+
+
 MOVING_BODIES = ("vehicle", "pedestrian_head", "free")
 STATIC_MODEL_KINDS = ("texture", "blob")  # static points of these kinds are verified in place (quadrant and
 # circle targets keep their centre models, which refine them to ~0.05 px)
@@ -1183,10 +1220,11 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
     if n_rep < 1:
         raise VidreconError(f"config.track.repeats: {n_rep}; must be >= 1")
     rng = np.random.default_rng(conf["seed"])
-    runs, kinds = [], {}
+    runs, kinds, offsets = [], {}, {}
     for pt in points:
         for i in range(n_rep):
             off = np.zeros(2) if i == 0 else rng.normal(0, conf["pick_perturb_px"], 2)
+            offsets[pt["name"], i] = off
             target = pt.get("target", "auto") if i == 0 else kinds[pt["name"]]
             rs, kind = _start_runs(frames, pt["name"], pt["frame"], pt["px"], conf, target,
                                    pt.get("radius"), i, off, conf["vary_windows"])
@@ -1223,16 +1261,49 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
         own = np.asarray(pt["px"], float)
         clear_of[pt["name"]] = [q for nm, q in static
                                 if nm != pt["name"] and np.hypot(*(q - own)) >= 2 * conf["min_separation_px"]]
-    _track_repeats(frames, runs, conf, clear_of, n_rep, progress)
+    # a static point's run 0 is also tracked as an ordinary point (a shadow): when that drifts away from the pick,
+    # the camera moves and the point is not fixed in the image (_static_drift)
+    shadows = [] if conf["static_drift_px"] <= 0 else [
+        r for pt in points if any(q.static and q.name == pt["name"] for q in runs)
+        for r in _start_runs(frames, pt["name"], pt["frame"], pt["px"], conf, kinds[pt["name"]], pt.get("radius"), 0,
+                             np.zeros(2), conf["vary_windows"])[0]]
+    for r in shadows:
+        r.shadow, r.start_pos = True, r.pos.copy()
+    every = runs + shadows
+    _track_repeats(frames, every, conf, clear_of, n_rep, progress)
+    runs, shadows = every[:len(runs)], every[len(runs):]
+    drifting = {}
     for pt in points:  # static points: verified in every frame from the image kept around them
         mine = sorted((r for r in runs if r.name == pt["name"] and r.static), key=lambda r: (r.run, -r.direction))
-        if mine:
-            _static_finish(mine, conf)
+        if not mine:
+            continue
+        rep0 = [r for r in mine if r.run == 0]
+        at_pick = {k: p for k, p in zip(*_crop_patches(rep0))}  # before _static_finish: it drops the crops
+        _static_finish(mine, conf)
+        d = _static_drift([r for r in shadows if r.name == pt["name"]], at_pick, pt["frame"], conf, len(frames))
+        if d is not None:
+            drifting[pt["name"]] = d
+    if drifting:  # tracked again, every repeat, as ordinary points (the static model holds a point in place)
+        again = []
+        for pt in (q for q in points if q["name"] in drifting):
+            for i in range(n_rep):
+                rs, _ = _start_runs(frames, pt["name"], pt["frame"], pt["px"], conf, kinds[pt["name"]],
+                                    pt.get("radius"), i, offsets[pt["name"], i], conf["vary_windows"])
+                for r in rs:
+                    r.start_pos, r.pick_px = r.pos.copy(), np.asarray(pt["px"], float)
+                again += rs
+        _track_repeats(frames, again, conf, clear_of, n_rep, None)
+        runs = [r for r in runs if r.name not in drifting] + again
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
     out = {}
     for pt in points:
         mine = [r for r in runs if r.name == pt["name"]]
         out[pt["name"]] = (_merge(mine, n_rep, conf, len(frames)), kinds[pt["name"]])
+        if pt["name"] in drifting:
+            k, d_px = drifting[pt["name"]]
+            out[pt["name"]][0].notes.append(
+                f"track: {pt['name']} (static) moves in the image ({d_px:.1f} px from its pick by frame {k}): the "
+                "camera moves, so it is tracked as an ordinary point, not verified at its pick (static_drift_px)")
         r0 = next((r for r in mine if r.run == 0 and r.static), None)
         if r0 is not None and r0.ref_frame is not None:
             out[pt["name"]][0].notes.append(
@@ -1265,10 +1336,13 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
             if conf["predictor"] == "lk" and any(r.gap == 0 and not r.static for r in act):
                 prev = match_exposure(prev, img, conf)  # LK assumes constant brightness: an exposure step breaks it
             for i in sorted({r.run for r in act}):
-                tracking = [r for r in act if r.gap == 0 and r.run == i and not r.static]
+                tracking = [r for r in act if r.gap == 0 and r.run == i and not r.static and not r.shadow]
                 lk = (_lk_predict(prev, img, tracking, conf, n_rep) if conf["predictor"] == "lk"
                       else np.full((len(tracking), 2), np.nan))
                 lk_of.update({id(r): lk[j] for j, r in enumerate(tracking)})
+            shadows = [r for r in act if r.gap == 0 and r.shadow]  # their own LK call: the others' is unchanged
+            if shadows and conf["predictor"] == "lk":
+                lk_of.update({id(r): q for r, q in zip(shadows, _lk_predict(prev, img, shadows, conf, 1))})
             placed = {}  # run index -> list of positions found in frame k
             for r in sorted(act, key=lambda r: r.gap):  # tracked points first, then re-acquisitions
                 others = [q for (nm, q) in placed.get(r.run, []) if nm != r.name] + clear_of[r.name]
@@ -1278,9 +1352,11 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
                 else:
                     p = _step(r, img, k, lk_of.get(id(r), np.full(2, np.nan)), conf,
                               np.array(others, float).reshape(-1, 2))
-                if p is not None:
+                if p is not None and r.shadow:
+                    r.patches[k] = _patch(img, p, r.r)
+                elif p is not None:
                     placed.setdefault(r.run, []).append((r.name, p))
-                if progress and r.run == 0:
+                if progress and r.run == 0 and not r.shadow:
                     progress()
     return runs
 

@@ -16,6 +16,20 @@ def _read(frames, order, out):
     frames.close()
 
 
+def _read_all(ring, readers, orders):
+    """Each reader reads its order in a thread of its own; the frames each got and the ring's misses
+    (the ring is closed)."""
+    got = [[] for _ in readers]
+    threads = [threading.Thread(target=_read, args=(r, o, g)) for r, o, g in zip(readers, orders, got)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    misses = ring.misses()
+    ring.close()
+    return got, misses
+
+
 def test_readers_get_the_decoders_frames_from_one_decode(tmp_path):
     path = _gop_video(tmp_path / "gop.mp4", n=40, gop=7)
     ref, _ = decode_all(path)
@@ -24,17 +38,10 @@ def test_readers_get_the_decoders_frames_from_one_decode(tmp_path):
         fwd = [k for k in range(1, 40) for k in (k, k - 1)]  # as a forward pass reads: frame k, then k - 1
         back = list(range(39, -1, -1))  # a backward pass: not in the ring, decoded by the reader itself
         orders = [fwd, fwd[:30] + back, fwd]
-        got = [[], [], []]
         # reader 2 as a worker process gets it (pickled: the shared memory, not the decoding process's frames)
         readers = [ring.reader(0, v.frames), ring.reader(1), pickle.loads(pickle.dumps(ring.reader(2)))]
         assert readers[2].ring._local is None and readers[0].ring._local is not None
-        threads = [threading.Thread(target=_read, args=(r, o, g)) for r, o, g in zip(readers, orders, got)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(60)
-        misses = ring.misses()
-        ring.close()
+        got, misses = _read_all(ring, readers, orders)
     for o, g in zip(orders, got):
         assert len(g) == len(o)
         for k, im in zip(o, g):
@@ -69,15 +76,8 @@ def test_the_decode_starts_at_the_readers_first_frame(tmp_path):
     with open_video(path) as v:
         ring = FrameRing(v.frames.source(), 2, ref[0].shape, slots=3, first=12).start()
         order = [k for k in range(13, 30) for k in (k, k - 1)]
-        got = [[], []]
         readers = [ring.reader(0, v.frames), pickle.loads(pickle.dumps(ring.reader(1)))]
-        threads = [threading.Thread(target=_read, args=(r, order, g)) for r, g in zip(readers, got)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(60)
-        misses = ring.misses()
-        ring.close()
+        got, misses = _read_all(ring, readers, [order, order])
     for g in got:
         assert len(g) == len(order) and all(np.array_equal(im, ref[k]) for k, im in zip(order, g))
     assert misses == [0, 0]

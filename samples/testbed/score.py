@@ -72,7 +72,8 @@ def score(case_dir, diag: dict, expected=..., variant=None, seed=None, kind=None
     right = (not named) if expected is None else (expected in named)
     out = {"variant": truth["variant"], "seed": truth["seed"], "kind": truth["kind"], "expected": expected,
            "named": named, "named_right": bool(right), "wrong_named": bool(wrong),
-           "ambiguous": [e["name"] for e in diag.get("effects", []) if e.get("evidence", {}).get("ambiguous")]}
+           "ambiguous": [e["name"] for e in diag.get("effects", [])
+                         if e.get("evidence", {}).get("test", {}).get("ambiguous")]}
     eff = next((e for e in diag.get("effects", []) if e["name"] == expected), None)
     res = None
     if eff is not None:

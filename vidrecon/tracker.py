@@ -1554,7 +1554,8 @@ def short_track_warning(name, body, samples, n_frames, conf) -> str | None:
         tips = "; ".join(f"{k}: {LOST_REASONS[k][1]}" for k in list(c)[:3] if k in LOST_REASONS)
         return (f"track: {name} (static) has rows in only {len(samples)} of {n_frames} frames (lost: "
                 + ", ".join(f"{v} {k}" for k, v in c.items())
-                + f"). Something covers it in those frames, or the camera moves (then it is not static). "
+                + "). Something covers it in those frames, or the camera moves in a way the drift check "
+                "(static_drift_px) did not catch. "
                 f"Settings to try: {tips}.")
     if body not in MOVING_BODIES or len(samples) >= min(conf["warn_min_frames"], n_frames):
         return None

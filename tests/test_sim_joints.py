@@ -12,9 +12,9 @@ from vidrecon.simulate import joints as jt
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _pendulum(inertia, k_stop, zeta, omega0, dt=0.00025, lo_deg=-10.0, hi_deg=10.0, duration=0.08):
-    """One hinge (no gravity, no MuJoCo limit) swinging at omega0 against its upper stop; the stop
-    torque comes from the joints kernel. Returns t, theta, omega."""
+def _hinge(inertia, dt):
+    """One free hinge about Y (no gravity, no MuJoCo limit) with the given inertia: model, data and its
+    effective inertia (kg m^2, from the mass matrix)."""
     xml = f"""<mujoco><option timestep="{dt}" integrator="Euler" gravity="0 0 0"/>
 <worldbody><body><joint name="j" type="hinge" axis="0 1 0" limited="false"/>
 <inertial pos="0 0 -0.2" mass="1" diaginertia="{inertia} {inertia} {inertia}"/></body></worldbody></mujoco>"""
@@ -23,7 +23,13 @@ def _pendulum(inertia, k_stop, zeta, omega0, dt=0.00025, lo_deg=-10.0, hi_deg=10
     mujoco.mj_forward(m, d)
     M = np.zeros((1, 1))
     mujoco.mj_fullM(m, d, M)
-    ieff = float(M[0, 0])
+    return m, d, float(M[0, 0])
+
+
+def _pendulum(inertia, k_stop, zeta, omega0, dt=0.00025, lo_deg=-10.0, hi_deg=10.0, duration=0.08):
+    """One hinge (no gravity, no MuJoCo limit) swinging at omega0 against its upper stop; the stop
+    torque comes from the joints kernel. Returns t, theta, omega."""
+    m, d, ieff = _hinge(inertia, dt)
     lo, hi = math.radians(lo_deg), math.radians(hi_deg)
     c = 2 * zeta * math.sqrt(k_stop * ieff)
     js = jt.JointSet(
@@ -176,15 +182,7 @@ def test_drop_against_published_stop_returns_the_published_stiffness(joint, side
     q = sg * lim
     tau_lim = scale * abs(k1 * math.exp(k2 * (q - th2)) + k3 * math.exp(k4 * (q - th1)))
     inertia = max(0.05, 4.0 * (tau_lim * win + 0.5 * k_pub * win**2) / w_in**2)
-    xml = f"""<mujoco><option timestep="{dt}" integrator="Euler" gravity="0 0 0"/>
-<worldbody><body><joint name="j" type="hinge" axis="0 1 0" limited="false"/>
-<inertial pos="0 0 -0.2" mass="1" diaginertia="{inertia} {inertia} {inertia}"/></body></worldbody></mujoco>"""
-    m = mujoco.MjModel.from_xml_string(xml)
-    d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)
-    M = np.zeros((1, 1))
-    mujoco.mj_fullM(m, d, M)
-    ieff = float(M[0, 0])
+    m, d, ieff = _hinge(inertia, dt)
     one = jt.JointSet(
         ["j"], np.array([0]), np.array([0]), js.lo[j:j + 1].copy(), js.hi[j:j + 1].copy(), js.pk[j:j + 1].copy(),
         js.pth[j:j + 1].copy(), js.psign[j:j + 1].copy(), js.k_lo[j:j + 1].copy(), js.k_hi[j:j + 1].copy(),

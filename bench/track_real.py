@@ -17,7 +17,12 @@ annotated frames (every 5th frame, plus a few extra) by their visibility label:
 - re-acq: after each stretch of annotated frames where the point is not visible (occluded /
   ambiguous / outside), is the first visible annotated frame after it found within GATE_PX
   (k of n; "<1s" = those stretches shorter than 1 s);
-- lost: the tracker's reasons for the frames without rows (whole clip).
+- lost: the tracker's reasons for the frames without rows (whole clip);
+- derived: positions of a rigid-body point in frames where it has no row, derived from the body's other points
+  (vidrecon.tracker._rigid_fill; tracks_derived.csv, not measurements): how many fall in visible annotated frames,
+  their RMS and max px against the picks, identity errors, their median stated 1-sigma. "cover" counts the rows;
+  "+der" the visible annotated frames with a row or a derived position. The Done-when check of a vehicle point
+  counts both (coverage, RMS, identity errors over rows and derived positions together).
 
 Done-when figures of issue 27 are checked per point and printed as PASS / FAIL.
 """
@@ -103,8 +108,9 @@ def truth_at(p: dict, f: int):
     return None if uv is None else np.array(uv, float)
 
 
-def score_point(p: dict, rows: dict, fps: float) -> dict:
-    """Figures of one point. rows: {frame: (u, v)} from the tracker."""
+def score_point(p: dict, rows: dict, fps: float, derived: dict | None = None) -> dict:
+    """Figures of one point. rows: {frame: (u, v)} from the tracker; derived: {frame: (u, v, u_std, v_std)}, its
+    derived positions (Track.derived; none in frames with a row)."""
     vis = {int(f): v for f, v in p["visibility"].items()}
     frames = sorted(vis)
     visible = [f for f in frames if vis[f] == "visible"]
@@ -135,7 +141,23 @@ def score_point(p: dict, rows: dict, fps: float) -> dict:
             i += 1
     noise, n_noise = picking_noise(p)
     rms = math.sqrt(float(np.mean([e * e for _, e in err]))) if err else float("nan")
-    return {"visible": len(visible), "found": found, "coverage": found / len(visible) if visible else float("nan"),
+    d_err, d_ident, d_sd = [], [], []
+    for f in visible:
+        if f in (derived or {}) and f not in rows:
+            e = float(np.hypot(*(np.asarray(derived[f][:2]) - truth_at(p, f))))
+            (d_ident if e > GATE_PX else d_err).append((f, e))
+            d_sd.append(max(derived[f][2:4]))
+    both = [e for _, e in err + d_err]
+    der = {"derived_found": len(d_err) + len(d_ident), "derived_identity_errors": [f for f, _ in d_ident],
+           "derived_rms_px": math.sqrt(float(np.mean([e * e for _, e in d_err]))) if d_err else float("nan"),
+           "derived_max_px": max((e for _, e in d_err), default=float("nan")),
+           "derived_sigma_px": float(np.median(d_sd)) if d_sd else float("nan"),
+           "derived_hidden": [f for f in frames if vis[f] == "occluded" and f in (derived or {})],
+           "found_all": found + len(d_err) + len(d_ident),
+           "rms_all_px": math.sqrt(float(np.mean(np.square(both)))) if both else float("nan")}
+    der["coverage_all"] = der["found_all"] / len(visible) if visible else float("nan")
+    return {**der, "visible": len(visible), "found": found,
+            "coverage": found / len(visible) if visible else float("nan"),
             "rms_px": rms, "max_px": max((e for _, e in err), default=float("nan")),
             "identity_errors": [f for f, _ in ident], "hidden_rows": hidden, "ambiguous_rows": unscored,
             "stretches": stretches,
@@ -152,12 +174,14 @@ def done_when(p: dict, s: dict) -> tuple[bool, str]:
         ok = s["coverage"] >= 0.8 and not s["identity_errors"] and all(x["reacquired"] for x in short)
         return ok, "head: >= 80 %, re-acquired after every < 1 s occlusion, 0 id err"
     floor = s["picking_noise_px"] if math.isfinite(s["picking_noise_px"]) else 0.0
-    ok = s["coverage"] >= 0.9 and not s["identity_errors"] and (not found_any(s) or s["rms_px"] <= floor + 0.3)
-    return ok, f"vehicle point: >= 90 %, RMS <= pick noise + 0.3 = {floor + 0.3:.2f} px, 0 id err"
+    # rows and derived positions (marked as such in tracks_derived.csv) together
+    ident = s["identity_errors"] + s["derived_identity_errors"]
+    ok = s["coverage_all"] >= 0.9 and not ident and (not found_any(s) or s["rms_all_px"] <= floor + 0.3)
+    return ok, f"vehicle point: >= 90 %, RMS <= pick noise + 0.3 = {floor + 0.3:.2f} px, 0 id err (rows + derived)"
 
 
 def found_any(s):
-    return s["found"] > len(s["identity_errors"])
+    return s["found_all"] > len(s["identity_errors"]) + len(s["derived_identity_errors"])
 
 
 def run_clip(clip: str, conf: dict, repeats=None, targets=None) -> dict:
@@ -178,7 +202,9 @@ def run_clip(clip: str, conf: dict, repeats=None, targets=None) -> dict:
     for name, p in d["points"].items():
         samples, kind = res[name]
         rows = {s.frame: (s.u, s.v) for s in samples}
-        s = score_point(p, rows, float(d["fps"]))
+        derived = {x.frame: (x.u, x.v, x.u_std, x.v_std) for x in samples.derived}
+        s = score_point(p, rows, float(d["fps"]), derived)
+        s["derived_rows"] = len(derived)
         s["kind"], s["body"] = kind, p["body"]
         s["rows"], s["frames"] = len(samples), len(v)
         s["lost"] = lost_counts(samples.lost)
@@ -212,7 +238,7 @@ def main(argv=None):
         r = run_clip(clip, conf, args.repeats, targets)
         allres[clip] = r
         print(f"\n{clip}: {r['frames']} frames, tracked in {r['seconds']:.1f} s")
-        print(f"  {'point':<13}{'body':<16}{'kind':<9}{'cover':>12}{'RMS px':>8}{'pick px':>8}{'max px':>8}"
+        print(f"  {'point':<13}{'body':<16}{'kind':<9}{'cover':>12}{'+der':>6}{'RMS px':>8}{'pick px':>8}{'max px':>8}"
               f"{'id err':>7}{'hidden':>7}{'re-acq':>8}{'<1s':>6}  done-when")
         for name, s in r["points"].items():
             st = s["stretches"]
@@ -222,7 +248,7 @@ def main(argv=None):
             cover = f"{s['found']}/{s['visible']} {100 * s['coverage']:.0f}%"
             n_pass += s["done"]
             n_all += 1
-            print(f"  {name:<13}{s['body']:<16}{s['kind']:<9}{cover:>12}{_f(s['rms_px']):>8}"
+            print(f"  {name:<13}{s['body']:<16}{s['kind']:<9}{cover:>12}{s['found_all']:>6}{_f(s['rms_px']):>8}"
                   f"{_f(s['picking_noise_px']):>8}{_f(s['max_px']):>8}{len(s['identity_errors']):>7}"
                   f"{len(s['hidden_rows']):>7}{reacq:>8}{reacq_s:>6}  {'PASS' if s['done'] else 'FAIL'} ({s['rule']})")
             lost = ", ".join(f"{v} {k}" for k, v in s["lost"].items())
@@ -230,6 +256,12 @@ def main(argv=None):
                   + (f"; id err at {s['identity_errors']}" if s["identity_errors"] else "")
                   + (f"; rows while occluded at {s['hidden_rows']}" if s["hidden_rows"] else "")
                   + (f"; rows in unscored (ambiguous) frames at {s['ambiguous_rows']}" if s["ambiguous_rows"] else ""))
+            if s["derived_rows"]:
+                print(f"  {'':<13}derived (not measured, tracks_derived.csv): {s['derived_rows']} frames, "
+                      f"{s['derived_found']} of them visible annotated: RMS {_f(s['derived_rms_px'])} px, max "
+                      f"{_f(s['derived_max_px'])} px, id err {len(s['derived_identity_errors'])}, stated 1-sigma "
+                      f"{_f(s['derived_sigma_px'])} px; {len(s['derived_hidden'])} in occluded frames; rows + derived: "
+                      f"{s['found_all']}/{s['visible']} {100 * s['coverage_all']:.0f}%, RMS {_f(s['rms_all_px'])} px")
     print(f"\ndone-when: {n_pass} of {n_all} points pass")
     if args.json:
         Path(args.json).write_text(json.dumps(allres, indent=1, default=float) + "\n")

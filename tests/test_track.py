@@ -156,6 +156,26 @@ def test_occluded_marker_lost_then_reacquired(clip, tracked):
           f"{int(np.flatnonzero(have[back:])[0])} frames after the post cleared it; max error {e.max():.3f} px")
 
 
+def test_hidden_marker_derived_from_its_body(clip, tracked):
+    """While the post hides P0, the vehicle's other markers (P1, P2, Q1, Q2) are found: P0's position is derived
+    from their image motion (affine, Track.derived), never as a row. The derived positions cover every frame P0 is
+    hidden in and lie within 3 of their stated sigmas (and 0.5 px) of the truth; the sigmas are small (<= 0.5 px)."""
+    s, _ = tracked["P0"]
+    px = np.array(clip["truth"]["points"]["P0"]["px"])
+    hidden = np.flatnonzero(_fully_hidden(clip, "P0"))
+    der = {x.frame: x for x in s.derived}
+    assert set(hidden) <= set(der) and not set(der) & {x.frame for x in s}
+    e = np.array([[der[k].u - px[k, 0], der[k].v - px[k, 1]] for k in sorted(der)])
+    sd = np.array([[der[k].u_std, der[k].v_std] for k in sorted(der)])
+    print(f"P0 derived in {len(der)} frames ({len(hidden)} hidden): error RMS "
+          f"{np.sqrt(np.mean(e ** 2)) * 2 ** 0.5:.3f} px, max {np.hypot(*e.T).max():.3f} px; stated sigma "
+          f"{sd.min():.3f}-{sd.max():.3f} px")
+    assert {x.model for x in s.derived} == {"affine"} and {x.lost for x in s.derived} <= set(s.lost.values())
+    assert (np.abs(e) <= 3 * sd).all() and np.hypot(*e.T).max() <= 0.5 and sd.max() <= 0.5
+    for name in ("P1", "P2", "Q1", "Q2", "head"):  # the others: no derived position where their row is missing
+        assert all(k in tracked[name][0].lost for k in (x.frame for x in tracked[name][0].derived))
+
+
 def test_repeated_runs_spread(clip, tracked):
     """3 runs from perturbed picks: most frames averaged over all 3, with a small finite spread;
     a single run reports no spread."""

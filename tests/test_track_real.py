@@ -232,23 +232,40 @@ def test_dublin_car_corner_reacquired_on_its_own_pixels():
     car drove (vehicle_mask) are its own: with them it is re-acquired after the cyclist (at least 4 of the 5
     annotated frames 195-215 within 1.5 px of the picks) and held in >= 80 % of its visible annotated frames
     (36 of 42 here); without them it is never re-acquired (31 of 42, all before frame 160). 0 identity
-    errors either way."""
+    errors either way.
+    The same car's mark (body vehicle too) is tracked beside it and followed throughout. Where the corner's own
+    pixels no longer match (a cyclist, then a pedestrian at the corner, 155-193), its position is derived from the
+    mark's image motion (a translation from one point; Track.derived, not rows), with a stated 1-sigma: every
+    visible annotated frame then has a row or a derived position, the derived ones within 1.5 px of the picks (0
+    identity errors); the mark gets none (it has rows in every frame). With rigid_fill off there is none."""
     d = bench.load_picks("dublin")
     p = d["points"]["car_corner"]
     v = open_video(ROOT / d["clip"])
-    pt = {"name": "car_corner", "frame": 0, "px": p["picks"]["0"], "body": "vehicle",
-          "radius": p["template_radius_px"]}
+    pts = [{"name": n, "frame": 0, "px": d["points"][n]["picks"]["0"], "body": "vehicle",
+            "radius": d["points"][n]["template_radius_px"]} for n in ("car_corner", "car_mark")]
     out = {}
     for mask in (True, False):
-        conf = {**_conf(), "vehicle_mask": mask}
-        (s, kind), = track_points(v.frames, [pt], conf).values()
+        conf = {**_conf(), "vehicle_mask": mask, "rigid_fill": mask}
+        res = track_points(v.frames, pts, conf)
+        (s, kind), (m, _) = res["car_corner"], res["car_mark"]
         rows = {x.frame: (x.u, x.v) for x in s}
-        sc = bench.score_point(p, rows, d["fps"])
+        der = {x.frame: (x.u, x.v, x.u_std, x.v_std) for x in s.derived}
+        sc = bench.score_point(p, rows, d["fps"], der)
         late = [f for f in range(195, 216, 5) if f in rows
                 and np.hypot(*(np.subtract(rows[f], p["picks"][str(f)]))) <= 1.5]
         print(f"Dublin car_corner ({kind}, vehicle_mask {mask}): {sc['found']}/{sc['visible']}, RMS "
-              f"{sc['rms_px']:.2f} px, id errors {sc['identity_errors']}, after the cyclist {late}")
+              f"{sc['rms_px']:.2f} px, id errors {sc['identity_errors']}, after the cyclist {late}; derived in "
+              f"{len(der)} frames" + (f" ({min(der)}-{max(der)}), + derived {sc['found_all']}/{sc['visible']}, RMS "
+                                      f"{sc['derived_rms_px']:.2f} px, max {sc['derived_max_px']:.2f} px against the "
+                                      f"picks, stated sigma {sc['derived_sigma_px']:.2f} px" if der else ""))
         assert kind == "texture" and not sc["identity_errors"] and set(s.lost.values()) <= set(LOST_REASONS)
-        out[mask] = sc, late
+        assert not m.derived and len(m) == len(v)
+        out[mask] = sc, late, s
     assert out[True][0]["coverage"] >= 0.8 and len(out[True][1]) >= 4
     assert out[False][1] == [] and out[False][0]["coverage"] < out[True][0]["coverage"]
+    sc, _, s = out[True]
+    assert not out[False][2].derived and s.derived and {x.frame for x in s.derived} <= set(s.lost)
+    assert {(x.from_points, x.model) for x in s.derived} == {(("car_mark",), "translation")}
+    assert {x.lost for x in s.derived} <= {"occluded", "runs_disagree"}
+    assert sc["coverage_all"] >= 0.9 and not sc["derived_identity_errors"] and sc["derived_max_px"] <= 1.5
+    assert all(0 < x.u_std <= 1.0 and 0 < x.v_std <= 1.0 for x in s.derived)

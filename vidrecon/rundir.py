@@ -27,6 +27,7 @@ ARTIFACTS = {
     "tracks": "tracks.csv",
     "tracks_meta": "tracks.meta.json",
     "tracks_lost": "tracks_lost.csv",
+    "tracks_derived": "tracks_derived.csv",
     "motion": "motion.json",
     "vehicle_motion": "vehicle_motion.csv",
     "vehicle_motion_meta": "vehicle_motion.meta.json",
@@ -74,6 +75,10 @@ TRACK_COLUMNS = [
 # tracks_lost.csv: one row per frame without a row in tracks.csv, with the reason (vidrecon.tracker.LOST_REASONS);
 # documented in tracks.meta.json ("lost_frames")
 LOST_COLUMNS = ["name", "frame", "t", "reason"]
+# tracks_derived.csv: positions derived from a rigid body's other points where a point has no row (not measurements;
+# vidrecon.tracker._rigid_fill); documented in tracks.meta.json ("derived_positions")
+DERIVED_COLUMNS = ["name", "frame", "t", "u", "v", "x", "y", "z", "u_std", "v_std", "lost_reason", "from_points",
+                   "model", "n_refs"]
 VEHICLE_MOTION_COLUMNS = ["t_s", "x_m", "z_m", "pitch_rad"]
 
 
@@ -180,6 +185,19 @@ class RunDir:
     def write_tracks_lost(self, rows) -> Path:
         """tracks_lost.csv (plain CSV, columns LOST_COLUMNS; documented in tracks.meta.json)."""
         return write_csv_atomic(self.tracks_lost, LOST_COLUMNS, rows)
+
+    def write_tracks_derived(self, rows) -> Path:
+        """tracks_derived.csv (plain CSV, columns DERIVED_COLUMNS; documented in tracks.meta.json)."""
+        return write_csv_atomic(self.tracks_derived, DERIVED_COLUMNS, rows)
+
+    def read_tracks_derived(self) -> dict:
+        """tracks_derived.csv -> {name: {frame: row dict}} ({} when the run has none: older runs)."""
+        if not self.tracks_derived.exists():
+            return {}
+        out = {}
+        for r in _read_csv(self.tracks_derived):
+            out.setdefault(r["name"], {})[int(r["frame"])] = r
+        return out
 
     def read_tracks_lost(self) -> dict:
         """tracks_lost.csv -> {name: {frame: reason}} ({} when the run has none: older runs)."""

@@ -135,7 +135,8 @@ def producer(artifact: str) -> Stage:
 # --------------------------------------------------------------------------------------------
 register(Stage("calibrate", "vidrecon.calibrate.stage:main", reads=(), writes=("calibration",),
                help="camera pose/intrinsics from reference points -> calibration.json"))
-register(Stage("track", "vidrecon.track:main", reads=("calibration",), writes=("tracks", "tracks_meta", "tracks_lost"),
+register(Stage("track", "vidrecon.track:main", reads=("calibration",),
+               writes=("tracks", "tracks_meta", "tracks_lost", "tracks_derived"),
                help="track picked points through the video -> tracks.csv"))
 register(Stage("motion", "vidrecon.motion:main", reads=("calibration", "tracks"),
                writes=("motion", "vehicle_motion", "vehicle_motion_meta"),

@@ -9,6 +9,10 @@ tracks.csv: name,frame,t,u,v,x,y,z,quality,u_std,v_std,n_runs,target,segment (pl
   wheel);
   segment = index (0, 1, ...) of the run of consecutive frames (a new one after lost frames).
 tracks_lost.csv: name,frame,t,reason for every frame of every point without a row (LOST_REASONS).
+tracks_derived.csv: name,frame,t,u,v,x,y,z,u_std,v_std,lost_reason,from_points,model,n_refs: in some of those frames,
+  the position of a point on a rigid body (track.rigid_bodies) derived from the body's other points found there
+  (vidrecon.tracker._rigid_fill), with its 1-sigma uncertainty; not a measurement, so not in tracks.csv (the frame
+  stays in tracks_lost.csv with its reason).
 tracks.meta.json (sidecar): provenance (tool version, input sha256), column units, settings used,
   the lost-frame reasons and counts, warnings.
 """
@@ -86,7 +90,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         keep_clear=keep_clear,
     )
     bar.close()
-    rows, lost_rows, kinds, warnings, pick_checks = [], [], {}, [], {}
+    rows, lost_rows, derived_rows, kinds, warnings, pick_checks = [], [], [], {}, [], {}
     for i, t in enumerate(case.track):
         if t.px is None:
             continue
@@ -111,6 +115,12 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         if w:
             warnings.append(w)
             print(f"WARNING {w}", file=sys.stderr)
+        if samples.derived:
+            duv = np.array([[x.u, x.v] for x in samples.derived])
+            for x, p in zip(samples.derived, cam.backproject_to_plane(duv, t.plane)):
+                derived_rows.append([t.name, x.frame, f"{video.times_s[x.frame]:.6f}", f"{x.u:.4f}", f"{x.v:.4f}",
+                                     f"{p[0]:.5f}", f"{p[1]:.5f}", f"{p[2]:.5f}", f"{x.u_std:.4f}", f"{x.v_std:.4f}",
+                                     x.lost, "+".join(x.from_points), x.model, x.n_refs])
         if not samples:
             continue
         uv = np.array([[s.u, s.v] for s in samples])
@@ -149,6 +159,22 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             "reasons": {k: {"meaning": v[0], "settings_to_try": v[1]} for k, v in LOST_REASONS.items()},
             "counts": counts,
         },
+        "derived_positions": {
+            "file": rd.tracks_derived.name,
+            "meaning": "positions of points on a rigid body (settings rigid_bodies) in frames where they have no row, "
+                       "derived from the image motion of the body's other points found there (docs/tracking.md); not "
+                       "measurements: not in tracks.csv, and the frame stays in tracks_lost.csv",
+            "columns": {"name": "track point", "frame": "frame index", "t": "s", "u": "px, derived", "v": "px, as u",
+                        "x": "m, world, on the point's declared plane", "y": "m, as x", "z": "m, as x",
+                        "u_std": "px, 1-sigma of u: the same transfer's error between frames where the point was "
+                                 "found (as far as the others moved), with its spread over the runs",
+                        "v_std": "px, as u_std",
+                        "lost_reason": "why the point itself has no row in this frame (tracks_lost.csv)",
+                        "from_points": "the points it is derived from (+-separated)",
+                        "model": "image motion fitted on them: translation (1 point), similarity (2), affine (3+)",
+                        "n_refs": "frames (nearest, where all were found) it is carried from; the median is taken"},
+            "counts": {n: len(res[n][0].derived) for n in res if res[n][0].derived},
+        },
         "warnings": warnings + ([video.interlace["warning"]] if "warning" in (video.interlace or {}) else []),
         "interlace": video.interlace,
         "samples_per_frame": spf,
@@ -156,6 +182,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     if pick_checks:
         meta["pick_frame_checks"] = pick_checks
     rd.write_tracks_lost(lost_rows)
+    rd.write_tracks_derived(derived_rows)
     return rd.write_tracks(rows, meta, HEADER)
 
 

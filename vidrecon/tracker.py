@@ -34,6 +34,7 @@ fit windows varied by `vary_windows`; per frame the runs that found the point ar
 """
 from __future__ import annotations
 
+import itertools
 import math
 import os
 from dataclasses import dataclass, field
@@ -1196,16 +1197,149 @@ STATIC_MODEL_KINDS = ("texture", "blob")  # static points of these kinds are ver
 # circle targets keep their centre models, which refine them to ~0.05 px)
 
 
+@dataclass
+class Derived:
+    """A position of a point in a frame where it was not measured (it has no Sample there), derived from the
+    image motion of the other points of its rigid body (_rigid_fill): u, v px; u_std, v_std px its 1-sigma
+    uncertainty; lost = why the point itself has no row there (LOST_REASONS); from_points = the points it is
+    derived from; model = the image motion fitted on them (translation | similarity | affine); n_refs = frames it
+    is transferred from."""
+
+    frame: int
+    u: float
+    v: float
+    u_std: float
+    v_std: float
+    lost: str
+    from_points: tuple
+    model: str
+    n_refs: int
+
+
 class Track(list):
     """Samples of one point sorted by frame (a list of Sample), with `.lost` = {frame: reason}
-    for every frame of the clip that has no sample (reasons: LOST_REASONS), and `.notes`: warnings
-    about how it was tracked (a static point's template taken from another frame than the pick's)."""
+    for every frame of the clip that has no sample (reasons: LOST_REASONS), `.notes`: warnings
+    about how it was tracked (a static point's template taken from another frame than the pick's), and
+    `.derived`: Derived positions in some of its lost frames (not measurements: from its rigid body's other points)."""
 
     lost: dict
 
     def __init__(self, *a):
         super().__init__(*a)
         self.notes = []
+        self.derived = []
+
+
+RIGID_MODELS = {1: "translation", 2: "similarity"}  # image motion fitted on n points of a rigid body (3+: affine)
+
+
+def _rigid_map(src, dst, x):
+    """Map x (m, 2) by the image motion taking src (m, n, 2) to dst (m, n, 2), per row m: a translation (n = 1), a
+    similarity (n = 2, exact) or an affine map (n >= 3, least squares)."""
+    n = src.shape[1]
+    if n == 1:
+        return x + dst[:, 0] - src[:, 0]
+    if n == 2:
+        zs, zd = src[..., 0] + 1j * src[..., 1], dst[..., 0] + 1j * dst[..., 1]
+        base = zs[:, 1] - zs[:, 0]
+        s = (zd[:, 1] - zd[:, 0]) / np.where(np.abs(base) > 1e-9, base, 1e-9)
+        z = zd[:, 0] + s * (x[:, 0] + 1j * x[:, 1] - zs[:, 0])
+        return np.column_stack([z.real, z.imag])
+    X = np.concatenate([src, np.ones(src.shape[:2] + (1,))], axis=2)  # (m, n, 3)
+    M = np.linalg.pinv(X) @ dst  # (m, 3, 2)
+    return np.einsum("mi,mij->mj", np.column_stack([x, np.ones(len(x))]), M)
+
+
+def _rigid_fill(tracks, points, conf, shape):
+    """Derived positions (Track.derived) of the points on a rigid body (body in `rigid_bodies`) in the frames where
+    they have no row but other points of the same body do: the point's own pixels are covered, the body's other
+    points show how it moved. Per lost frame k of point P (not `outside_image`) and the set S of the body's other
+    points found in k: the `rigid_ref_frames` frames nearest k where P and all of S were found are the references;
+    from each, P is carried to k by the image motion fitted on S (translation for one point, similarity for two,
+    affine for more; _rigid_map); the median of those is P's derived position. Its uncertainty is measured, not
+    assumed: the same transfer between every pair (a, b) of reference-able frames (up to `rigid_max_pairs`) predicts
+    P(b) from P(a); the per-axis RMS error of the `rigid_check_pairs` pairs whose S moved at least as much (RMS px)
+    as from k's references to k (at least `rigid_min_pairs` of them, else no row), combined with P's spread over the
+    runs at the references. A row is kept when that is <= `rigid_max_sigma_px` on both axes and it lies in the
+    image; points of two bodies declared alike (two vehicles) do not move together, and their transfers fail
+    the check. The lost frame keeps its reason (the point was not measured there)."""
+    if not conf["rigid_fill"]:
+        return
+    bodies = set(conf["rigid_bodies"])
+    h, w = shape[:2]
+    for body in bodies:
+        names = [pt["name"] for pt in points if pt.get("body") == body]
+        if len(names) < 2:
+            continue
+        found = {n: {s.frame: s for s in tracks[n][0]} for n in names}
+        for name in names:
+            track = tracks[name][0]
+            others = [n for n in names if n != name]
+            cache = {}
+            for k in sorted(track.lost):
+                if track.lost[k] == "outside_image":
+                    continue
+                seen = tuple(n for n in others if k in found[n])
+                best = None
+                for sub in _subsets(seen):  # the others found in k, or some of them: the best-checked transfer
+                    if sub not in cache:
+                        cache[sub] = _rigid_check(found, name, sub, conf)
+                    d = cache[sub] and _rigid_derive(cache[sub], found, sub, k, conf)
+                    if d is not None and (best is None or d[1].max() < best[1][1].max()):
+                        best = (sub, d)
+                if best is None:
+                    continue
+                sub, (uv, sd, n_refs) = best
+                if sd.max() > conf["rigid_max_sigma_px"] or not (0 <= uv[0] <= w - 1 and 0 <= uv[1] <= h - 1):
+                    continue
+                track.derived.append(Derived(int(k), float(uv[0]), float(uv[1]), float(sd[0]), float(sd[1]),
+                                             track.lost[k], sub, RIGID_MODELS.get(len(sub), "affine"), n_refs))
+
+
+MAX_RIGID_SUBSETS = 32  # subsets of a body's other points tried per frame (largest first)
+
+
+def _subsets(names):
+    """Non-empty subsets of `names`, largest first (at most MAX_RIGID_SUBSETS)."""
+    out = [c for n in range(len(names), 0, -1) for c in itertools.combinations(names, n)]
+    return out[:MAX_RIGID_SUBSETS]
+
+
+def _rigid_derive(chk, found, sub, k, conf):
+    """(px (2,), 1-sigma px (2,), references) of the point in frame k carried from its references by the image motion
+    of the points `sub` (chk: _rigid_check's), or None when that transfer is not checked as far as `sub` moved."""
+    frames, P, Q, P_std, dq, res = chk
+    refs = np.argsort(np.abs(frames - k), kind="stable")[: int(conf["rigid_ref_frames"])]
+    Qk = np.array([[found[n][k].u, found[n][k].v] for n in sub], float)
+    pred = _rigid_map(Q[refs], np.broadcast_to(Qk, Q[refs].shape), P[refs])
+    d_k = float(np.median(np.sqrt(np.mean(np.sum((Q[refs] - Qk) ** 2, axis=2), axis=1))))
+    at_least = np.flatnonzero(dq >= d_k)
+    if len(at_least) < conf["rigid_min_pairs"]:
+        return None  # the points moved further than between any pairs of frames checked: not validated
+    sel = at_least[np.argsort(dq[at_least], kind="stable")[: int(conf["rigid_check_pairs"])]]
+    sd = np.sqrt(np.mean(res[sel] ** 2, axis=0) + np.median(P_std[refs], axis=0) ** 2)
+    return np.median(pred, axis=0), sd, len(refs)
+
+
+def _rigid_check(found, name, sub, conf):
+    """The reference-able frames of point `name` with the points `sub` (all found: frames (m,), P (m, 2), Q (m, n, 2),
+    P's spread over the runs (m, 2), 0 where unknown) and the transfer check over pairs of them: the RMS px the
+    points `sub` moved between the two frames (dq) and the error of P carried by their image motion (res, per axis).
+    None with fewer than 2 such frames."""
+    frames = np.array(sorted(set(found[name]).intersection(*(found[n] for n in sub))), int)
+    if len(frames) < 2:
+        return None
+    P = np.array([[found[name][f].u, found[name][f].v] for f in frames], float)
+    Q = np.array([[[found[n][f].u, found[n][f].v] for n in sub] for f in frames], float)
+    P_std = np.nan_to_num(np.array([[found[name][f].u_std, found[name][f].v_std] for f in frames], float))
+    ia, ib = np.triu_indices(len(frames), 1)
+    ia, ib = np.concatenate([ia, ib]), np.concatenate([ib, ia])  # both directions of time
+    if len(ia) > conf["rigid_max_pairs"]:  # evenly spaced subset: deterministic
+        keep = np.linspace(0, len(ia) - 1, int(conf["rigid_max_pairs"])).round().astype(int)
+        ia, ib = ia[keep], ib[keep]
+    dq = np.sqrt(np.mean(np.sum((Q[ib] - Q[ia]) ** 2, axis=2), axis=1))
+    res = P[ib] - _rigid_map(Q[ia], Q[ib], P[ia])
+    return frames, P, Q, P_std, dq, res
 
 
 def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None):
@@ -1299,6 +1433,9 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
     for pt in points:
         mine = [r for r in runs if r.name == pt["name"]]
         out[pt["name"]] = (_merge(mine, n_rep, conf, len(frames)), kinds[pt["name"]])
+    _rigid_fill(out, points, conf, np.shape(frames[0]))  # after the merge: from the rows of the others
+    for pt in points:
+        mine = [r for r in runs if r.name == pt["name"]]
         if pt["name"] in drifting:
             k, d_px = drifting[pt["name"]]
             out[pt["name"]][0].notes.append(

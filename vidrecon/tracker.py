@@ -1332,11 +1332,12 @@ def _rigid_check(found, name, sub, conf):
     P = np.array([[found[name][f].u, found[name][f].v] for f in frames], float)
     Q = np.array([[[found[n][f].u, found[n][f].v] for n in sub] for f in frames], float)
     P_std = np.nan_to_num(np.array([[found[name][f].u_std, found[name][f].v_std] for f in frames], float))
-    ia, ib = np.triu_indices(len(frames), 1)
-    ia, ib = np.concatenate([ia, ib]), np.concatenate([ib, ia])  # both directions of time
-    if len(ia) > conf["rigid_max_pairs"]:  # evenly spaced subset: deterministic
-        keep = np.linspace(0, len(ia) - 1, int(conf["rigid_max_pairs"])).round().astype(int)
-        ia, ib = ia[keep], ib[keep]
+    m = len(frames)
+    idx = np.arange(m * (m - 1))  # the ordered pairs (a, b), a != b (both directions of time), numbered
+    if len(idx) > conf["rigid_max_pairs"]:  # an evenly spaced subset of them (deterministic; long clips stay small)
+        idx = np.unique(np.linspace(0, m * (m - 1) - 1, int(conf["rigid_max_pairs"])).round().astype(np.int64))
+    ia, ib = idx // (m - 1), idx % (m - 1)
+    ib = ib + (ib >= ia)
     dq = np.sqrt(np.mean(np.sum((Q[ib] - Q[ia]) ** 2, axis=2), axis=1))
     res = P[ib] - _rigid_map(Q[ia], Q[ib], P[ia])
     return frames, P, Q, P_std, dq, res

@@ -10,7 +10,8 @@ from tests.conftest import edit_case
 from vidrecon.config import stage_config
 from vidrecon.subpixel import point_symmetry, radial_center
 from vidrecon.rundir import RunDir
-from vidrecon.track import HEADER
+from vidrecon.rundir import DERIVED_COLUMNS
+from vidrecon.track import HEADER, tracking_summary
 from vidrecon.tracker import track_points
 from vidrecon.video import open_video
 
@@ -242,7 +243,8 @@ def test_symmetry_check_catches_occlusion_before_it_biases():
 
 
 def test_tracks_csv_columns(clip, tmp_path):
-    """Stage output: the first columns unchanged, spread columns appended, lost frames absent."""
+    """Stage output: the first columns unchanged, spread columns appended, lost frames absent; P0's positions
+    derived from P2 (the same vehicle) while hidden are in tracks_derived.csv, not in tracks.csv."""
     import shutil
 
     from vidrecon.calibrate import main as calibrate
@@ -251,7 +253,7 @@ def test_tracks_csv_columns(clip, tmp_path):
     for f in ("case.json", "video.mp4"):
         shutil.copy(clip["dir"] / f, tmp_path / f)
     def keep(d):
-        d["track"] = [t for t in d["track"] if t["name"] in ("P0", "s_g2")]
+        d["track"] = [t for t in d["track"] if t["name"] in ("P0", "P2", "s_g2")]
         del d["vehicle"]
 
     case = edit_case(tmp_path / "case.json", keep)
@@ -266,6 +268,20 @@ def test_tracks_csv_columns(clip, tmp_path):
     assert not np.isin(np.flatnonzero(hidden), tr["P0"]["frame"]).any()
     assert len(tr["s_g2"]["frame"]) == FRAMES and tr["s_g2"]["n_runs"].max() == 3
     assert np.all((tr["P0"]["quality"] > 0.5) & (tr["P0"]["quality"] <= 1))
+    rd = RunDir(out)
+    head = rd.tracks_derived.read_text().splitlines()[0]
+    assert head == ",".join(DERIVED_COLUMNS)
+    der = rd.read_tracks_derived()
+    lost = rd.read_tracks_lost()
+    assert set(der) == {"P0"} and set(np.flatnonzero(hidden)) <= set(der["P0"]) <= set(lost["P0"])
+    px = np.array(clip["truth"]["points"]["P0"]["px"])
+    for k, r in der["P0"].items():
+        assert r["from_points"] == "P2" and r["model"] == "translation" and r["lost_reason"] == lost["P0"][k]
+        e = np.abs(np.array([float(r["u"]), float(r["v"])]) - px[k])
+        assert (e <= 3 * np.array([float(r["u_std"]), float(r["v_std"])])).all(), (k, e)
+    meta = json.loads(rd.tracks_meta.read_text())
+    assert meta["derived_positions"]["counts"] == {"P0": len(der["P0"])}
+    assert f"{len(der['P0'])} of the lost frames derived" in tracking_summary(out)
 
 
 def test_real_cctv_footage():

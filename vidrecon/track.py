@@ -187,10 +187,10 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
 
 
 def tracking_summary(out_dir) -> str:
-    """One line per tracked point: frames with a row of the clip's frames (coverage %) and the lost
-    frames counted by reason."""
+    """One line per tracked point: frames with a row of the clip's frames (coverage %), the lost
+    frames counted by reason, and how many of them have a derived position (tracks_derived.csv)."""
     rd = RunDir(out_dir)
-    tr, lost = rd.read_tracks(), rd.read_tracks_lost()
+    tr, lost, derived = rd.read_tracks(), rd.read_tracks_lost(), rd.read_tracks_derived()
     lines = []
     meta = rd.read_tracks_meta() if rd.tracks_meta.exists() else {}
     if meta.get("interlace"):
@@ -203,6 +203,8 @@ def tracking_summary(out_dir) -> str:
         lines.append(
             f"tracked {n}: {k}{cover}"
             + (" (lost " + ", ".join(f"{v} {r}" for r, v in c.items()) + ")" if c else "")
+            + (f"; {len(derived[n])} of the lost frames derived from its body's other points (tracks_derived.csv, "
+               "not measured)" if derived.get(n) else "")
         )
     return "\n".join(lines)
 

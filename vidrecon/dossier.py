@@ -601,6 +601,10 @@ def section_tracking(run: Run, video, conf) -> str:
         cov = f"{k} of {n_frames} ({100 * k / n_frames:.0f} %)" if n_frames else str(k)
         tp = run.case.track_point(n)
         lost = "; ".join(f"{v} {plain(r)}" for r, v in c.items()) or "none"
+        n_der = ((meta.get("derived_positions") or {}).get("counts") or {}).get(n)
+        if n_der:  # not measurements: positions carried from the body's other points (tracks_derived.csv)
+            lost += (f" ({n_der} of them with a position derived from the body's other points, not measured: "
+                     f"{ARTIFACTS['tracks_derived']})")
         rows.append([esc(n), esc(tp.body if tp else ""), esc(targets.get(n, "")), cov, span,
                      fnum(float(np.median(d["quality"])), 3) if k else "–", esc(lost)])
     out.append(table(["point", "body", "target kind", "frames tracked (of the clip)", "tracked frames",
@@ -909,7 +913,7 @@ def section_provenance(run: Run, conf) -> str:
         rec = "<br>".join(f"{esc(r)}: {esc(i.get('path'))} <span class=hash>{esc(i.get('sha256', ''))}</span>"
                           for r, i in sorted((prov.get("inputs") or {}).items()))
         if not rec:
-            rec = ("documented in " + ARTIFACTS["tracks_meta"] if a == "tracks_lost" else
+            rec = ("documented in " + ARTIFACTS["tracks_meta"] if a in ("tracks_lost", "tracks_derived") else
                    "recorded inside the file (PNG text, MP4 comment or MCAP metadata)" if embeds_provenance(p)
                    else "none recorded in the file: its sha256 identifies it")
         tool = f"{prov.get('tool', '')} {prov.get('version', '')}".strip()

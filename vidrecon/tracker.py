@@ -31,6 +31,10 @@ Repeated tracking (seed 000, Appendix B: "tracked three times and averaged"): `r
 run 0 from the pick, the others from the pick moved by N(0, `pick_perturb_px`) and with the
 fit windows varied by `vary_windows`; per frame the runs that found the point are averaged
 (runs more than `outlier_px` from their median are dropped) and their spread is written.
+
+Rigid bodies (after the merge, _rigid_fill): where a point of a body in `rigid_bodies` has no row but
+other points of the same body do, its position is derived from their image motion (Track.derived, with
+a measured uncertainty); not a measurement, so not a row (the track stage writes tracks_derived.csv).
 """
 from __future__ import annotations
 

@@ -296,3 +296,16 @@ def test_vidrecon_help_imports_no_command_module():
     loaded = set(_fresh_python(code).split())
     assert "numpy" not in loaded and "vidrecon.stages" in loaded
     assert loaded <= {"vidrecon", "vidrecon.cli", "vidrecon.stages", "vidrecon.errors"}, loaded
+
+
+def test_speed_pipeline_imports_no_module_it_does_not_use():
+    """`vidrecon run --pipeline speed` (cli, pipeline and its four stages' modules) does not load SciPy's signal
+    and stats packages (~1.5 s of every run's start; their two functions are replaced bit for bit:
+    tests/test_curves.py), the comparison (SciPy's spatial transforms) or diagnose (issue 26)."""
+    code = ("import sys\nimport vidrecon.cli, vidrecon.pipeline, vidrecon.calibrate.stage, vidrecon.track, "
+            "vidrecon.motion, vidrecon.speed, vidrecon.report\n"
+            "print(' '.join(sorted(m for m in sys.modules if m.startswith(('vidrecon', 'scipy')))))")
+    loaded = set(_fresh_python(code).split())
+    assert {"vidrecon.motion", "vidrecon.curves", "scipy.interpolate"} <= loaded  # the check sees what is loaded
+    unused = {"scipy.signal", "scipy.stats", "vidrecon.compare", "vidrecon.diagnose"}
+    assert not (loaded & unused), loaded & unused

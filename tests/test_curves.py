@@ -232,3 +232,28 @@ def test_long_track_noise_evenly_spaced(monkeypatch):
     assert dense_e.dense and not lean_e.dense
     assert np.allclose(lean_e.std(Ge, parts=True)[1], dense_e.std(Ge, parts=True)[1], rtol=1e-10, atol=0)
     assert np.allclose(lean_e.std(Ge), dense_e.std(Ge), rtol=1e-10, atol=0)
+
+
+def test_scipy_free_functions_are_scipys_bit_for_bit():
+    """The replacements that keep scipy.signal and scipy.stats out of a run's imports give SciPy's bits:
+    ar1_filter = lfilter([1], [1, -a], H, axis=1) (signed zeros included), student_t_ppf = stats.t.ppf,
+    f_sf = stats.f.sf (also for F <= 0 and invalid degrees of freedom)."""
+    from scipy import stats
+    from scipy.signal import lfilter
+
+    from vidrecon.calibrate.solve import f_sf
+    from vidrecon.curves import ar1_filter, student_t_ppf
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 601):
+        for a in (0.0, -0.0, 0.37, 0.95, float(np.exp(-0.004 / 0.03)), -0.2):
+            H = rng.normal(size=(9, n)) * rng.choice([1e-9, 1.0, 1e6])
+            H[:, ::5], H[:, ::7] = 0.0, -0.0
+            assert np.array_equal(ar1_filter(H, a).view(np.int64), lfilter([1.0], [1.0, -a], H, axis=1).view(np.int64))
+    for dof in [*rng.uniform(0.5, 3000, 200), 1.0, 2.0, 1e9, np.inf]:
+        assert student_t_ppf(0.975, dof) == stats.t.ppf(0.975, dof)
+    for F in (-3.0, -0.0, 0.0, 1e-300, 0.7, 4.2, 1e8, np.inf, np.nan):
+        for dfn, dfd in ((1, 1), (2, 17), (3, 0.5), (5, 1e6), (2, 0), (0, 4), (2, -1)):
+            want = float(stats.f.sf(F, dfn, dfd))
+            got = f_sf(F, dfn, dfd)
+            assert got == want or (np.isnan(got) and np.isnan(want)), (F, dfn, dfd, got, want)

@@ -39,13 +39,35 @@ from numpy.polynomial import Polynomial
 from scipy.interpolate import BSpline, make_smoothing_spline as scipy_spline
 from scipy.linalg import solve_banded
 from scipy.optimize import minimize_scalar
-from scipy.signal import lfilter
 import scipy.sparse as sp
-from scipy.stats import t as student_t
+from scipy.special import stdtrit
 
 from vidrecon.errors import VidreconError
 
 Z95 = 1.959963984540054
+
+
+def student_t_ppf(q, dof):
+    """Student's t quantile: scipy.stats.t.ppf(q, dof) for 0 < q < 1 (which calls scipy.special.stdtrit, so the
+    same bits), without importing scipy.stats (~0.5 s of every run's start)."""
+    return stdtrit(dof, q)
+
+
+def ar1_filter(H, a):
+    """f_j = h_j + a f_(j-1) along the rows of H (2-D): scipy.signal.lfilter([1], [1, -a], H, axis=1) with the
+    same floating-point operations in the same order (its direct form II transposed: y = x * 1 + z, z = x * 0 -
+    y * (-a)), so the same bits, signed zeros included (tests/test_curves.py), without importing scipy.signal
+    (~1 s of every run's start)."""
+    HT = np.ascontiguousarray(np.asarray(H, float).T)
+    f = np.empty_like(HT)
+    na = -a
+    z = np.zeros(HT.shape[1:])
+    for j in range(len(HT)):
+        x = HT[j]
+        y = x * 1.0 + z
+        f[j] = y
+        z = x * 0.0 - y * na
+    return f.T
 
 
 # --------------------------------------------------------------------------------------------
@@ -643,14 +665,14 @@ class Noise:
             hac = self.rho[0] * hh
             for lag in lags:
                 hac = hac + 2.0 * self.rho[lag] * np.einsum("ij,ij->i", H[:, :-lag], H[:, lag:])
-            f = lfilter([1.0], [1.0, -self.rho1], H, axis=1)  # f_j = h_j + rho1 f_(j-1)
+            f = ar1_filter(H, self.rho1)  # f_j = h_j + rho1 f_(j-1)
             ar1 = 2.0 * np.einsum("ij,ij->i", H, f) - hh
             slow = np.zeros(len(H))
             for J, t, tau in self._slow:
                 Hs = G[i:i + _ROW_BLOCK] * J[None, :]
                 a = np.exp(-np.diff(t) / tau)
                 if len(a) and np.ptp(a) <= 1e-12 * a[0]:  # evenly spaced: one constant-coefficient filter
-                    f = lfilter([1.0], [1.0, -a[0]], Hs, axis=1)
+                    f = ar1_filter(Hs, a[0])
                     q = np.einsum("ij,ij->i", Hs, f)
                 else:
                     acc = Hs[:, 0].copy()
@@ -713,7 +735,7 @@ def noise_covariance(fit: Fit, track_sigma=None, lags=0) -> Noise:
     info = {"source": source, "sigma_rms": float(np.sqrt(np.mean(sig**2))),
             "lag1_autocorr": float(acf[1]) if L >= 1 else 0.0,
             "ar1_rho_bias_corrected": rho1, "hac_lags": L, "effective_dof": float(dof),
-            "t_factor": float(student_t.ppf(0.975, dof) / Z95),
+            "t_factor": float(student_t_ppf(0.975, dof) / Z95),
             "model": "max(Bartlett-tapered residual autocorrelation (>= 0), AR(1) with bias-corrected lag-1); "
                      "std scaled by t(0.975, effective dof) / 1.96"}
     if chi2 is not None:

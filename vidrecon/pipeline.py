@@ -24,9 +24,7 @@ from pathlib import Path
 from vidrecon import stages as registry
 from vidrecon.case import load_case, project_root
 from vidrecon.commands import add_case_args, load_override
-from vidrecon.compare import format_summary
 from vidrecon.config import deep_merge, load_defaults, load_toml
-from vidrecon.diagnose import format_report
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import ensure_dir, write_bytes_atomic, write_json_atomic
 from vidrecon.rundir import RunDir
@@ -233,6 +231,9 @@ def summary(out_dir) -> str:
     if current(rd.speed):
         warnings += rd.read_speed().get("warnings", [])
     if current(rd.diagnosis):
+        # lazy import: diagnose (and the effect models it loads) only when a diagnosis was written
+        from vidrecon.diagnose import format_report
+
         dg = rd.read_doc("diagnosis")
         lines += ["diagnose: " + ln.strip() for ln in format_report(dg).splitlines()]
         warnings += dg.get("warnings", [])
@@ -341,6 +342,9 @@ def demo(out_root, samples=("staged", "cctv")) -> int:
                   + f" -> {rd.sim}, {rd.sim_mcap.name}")
             for w in sim.get("warnings") or []:
                 print(f"simulation: warning: {w}")
+            # lazy import: the comparison (SciPy's spatial transforms) only for a sample with a simulation
+            from vidrecon.compare import format_summary
+
             cmp = RunDir(registry.run_stage("compare", c, out).parent).read_doc("compare")
             print("comparison with the video (simulated with the scenario's declared inputs vs tracked):")
             shown = {f"warning: simulation: {w}" for w in sim.get("warnings") or []}  # printed just above

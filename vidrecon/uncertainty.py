@@ -20,12 +20,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy.stats import t as student_t
 
 from vidrecon.calibrate.refine import pack_camera, unpack_camera
 from vidrecon.calibrate.solve import model_name, solve
 from vidrecon.camera import Camera
-from vidrecon.curves import DENSE_MAX_SAMPLES, Z95, curve_doc, model_spread, noise_covariance, select
+from vidrecon.curves import DENSE_MAX_SAMPLES, Z95, curve_doc, model_spread, noise_covariance, select, student_t_ppf
 from vidrecon.errors import VidreconError
 
 CENTRE_MODEL_KINDS = ("circle", "ellipse", "blob")  # tracked target kinds located by a centre model (centre_sigma_px)
@@ -95,7 +94,7 @@ class Geometry:
         # the calibration covariance scales with the residual variance of 2N - p degrees of freedom
         dof = max(1, 2 * len(calib.get("reference_points", [])) - len(calib["covariance"]["names"]))
         self.calibration_dof = dof
-        self.calibration_t_factor = float(student_t.ppf(0.975, dof) / 1.959963984540054)
+        self.calibration_t_factor = float(student_t_ppf(0.975, dof) / 1.959963984540054)
         self._cache = {}
 
     def plane(self, name):

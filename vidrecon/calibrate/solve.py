@@ -10,7 +10,7 @@ import re
 
 import cv2
 import numpy as np
-from scipy import stats
+from scipy.special import fdtrc
 
 from vidrecon import frontal
 from vidrecon.calibrate.refine import POSE, jacobian, pack_camera, refine, refine_pycolmap
@@ -211,7 +211,15 @@ def _ftest(row, vs, dp, n_obs):
     dof = n_obs - row["parameters"]
     rss_eff = max(row["rss_px2"], n_obs * 1e-12)
     F = ((vs["rss_px2"] - row["rss_px2"]) / dp) / (rss_eff / dof)
-    return float(F), float(stats.f.sf(F, dp, dof))
+    return float(F), f_sf(F, dp, dof)
+
+
+def f_sf(F, dfn, dfd) -> float:
+    """Survival function of the F distribution: scipy.stats.f.sf(F, dfn, dfd) (1 for F <= 0 with valid degrees of
+    freedom, else scipy.special.fdtrc, which stats.f.sf calls: the same bits), without importing scipy.stats."""
+    if dfn > 0 and dfd > 0 and F <= 0:
+        return 1.0
+    return float(fdtrc(dfn, dfd, F))
 
 
 def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", alpha=0.01, min_reach=0.4,

@@ -257,3 +257,22 @@ def test_scipy_free_functions_are_scipys_bit_for_bit():
             want = float(stats.f.sf(F, dfn, dfd))
             got = f_sf(F, dfn, dfd)
             assert got == want or (np.isnan(got) and np.isnan(want)), (F, dfn, dfd, got, want)
+
+
+def test_spline_cv_scores_are_cv_mse_per_penalty():
+    """spline_cv_scores (one banded system per fold, solved for every penalty) gives cv_mse's scores for each
+    penalty bit for bit, on an irregular braking track, with the domain given and not."""
+    from vidrecon.curves import SPLINE_LAMS, cv_mse, folds_hblock, spline_cv_scores
+
+    t, x = braking_track(n=230, rho=0.5, seed=3)
+    t = t[np.r_[0:100, 103:230]]  # two missing samples
+    x = x[np.r_[0:100, 103:230]]
+    w = np.random.default_rng(4).uniform(0.5, 2.0, len(t))
+    fold, k = folds_hblock(len(t), 6, 5)
+    for domain in ((t[0], t[-1]), None):
+        got = spline_cv_scores(t, x, w, fold, k, domain, 6, SPLINE_LAMS)
+        want = [cv_mse(Candidate("smoothing_spline", lam_rel=L), t, x, w, fold, k, domain, 6) for L in SPLINE_LAMS]
+        assert got == want
+        assert all(np.isfinite(m) and m > 0 for m, _ in got)
+    few = folds_hblock(8, 1, 2)
+    assert spline_cv_scores(t[:8], x[:8], w[:8], *few, None, 1, SPLINE_LAMS[:3]) == [(np.inf, np.inf)] * 3

@@ -157,6 +157,32 @@ def make_smoothing_spline(x, y, w=None, lam=None, _system=False):
     against SciPy in tests/test_curves.py), ~100x faster on a 3000-sample track."""
     if lam is None or np.ndim(lam) != 0:
         return scipy_spline(x, y, w, lam=lam)
+    system = SplineSystem(x, y, w)
+    if lam < 0.0:
+        raise ValueError("Regularization parameter should be non-negative")
+    if _system:  # the banded system (5, n) and the knots, for SplineInfluence
+        return system.X + lam * system.wE, system.t
+    return system.spline(lam)
+
+
+class SplineSystem:
+    """What make_smoothing_spline(x, y, w, lam) computes before it uses lam: the banded design X and
+    penalty wE (5, n) and the knots t (_spline_system). `spline(lam)` then solves (X + lam wE) c = y
+    as make_smoothing_spline does, so the same bits, for any number of lam values on one system
+    (cross-validating the penalty: spline_cv_scores)."""
+
+    def __init__(self, x, y, w=None):
+        self.X, self.wE, self.t, self.y, self.y_shape1 = _spline_system(x, y, w)
+
+    def spline(self, lam):
+        """The BSpline make_smoothing_spline(x, y, w, lam=lam) returns (lam a scalar)."""
+        if lam < 0.0:
+            raise ValueError("Regularization parameter should be non-negative")
+        return _solve_spline(self.X, self.wE, self.t, self.y, self.y_shape1, lam)
+
+
+def _spline_system(x, y, w):
+    """make_smoothing_spline's checks and its lam-independent banded matrices: X, wE, t, y, y.shape[1:]."""
     x = np.ascontiguousarray(x, dtype=float)
     y = np.ascontiguousarray(y, dtype=float)
     if np.any(x[1:] - x[:-1] <= 0):
@@ -198,10 +224,11 @@ def make_smoothing_spline(x, y, w=None, lam=None, _system=False):
     wE[:-1, -2] = -_divided_diff_coeffs(x[-4:]) / w[-4:]
     wE[:-2, -1] = _divided_diff_coeffs(x[-3:]) / w[-3:]
     wE *= 6
-    if lam < 0.0:
-        raise ValueError("Regularization parameter should be non-negative")
-    if _system:  # the banded system (5, n) and the knots, for SplineInfluence
-        return X + lam * wE, t
+    return X, wE, t, y, y_shape1
+
+
+def _solve_spline(X, wE, t, y, y_shape1, lam):
+    """The rest of make_smoothing_spline: solve (X + lam wE) c = y, the BSpline of c."""
     c = solve_banded((2, 2), X + lam * wE, y)
     c = c.reshape((c.shape[0], *y_shape1))
     c0, c1 = c[0:1, ...], c[1:2, ...]
@@ -513,11 +540,49 @@ def cv_mse(cand: Candidate, t, y, w, fold, k, domain, block=1):
         except (VidreconError, np.linalg.LinAlgError, ValueError):
             return np.inf, np.inf
         e2[te] = (y[te] - fit(t[te])) ** 2
+    return _cv_score(e2, t, w, block)
+
+
+def _cv_score(e2, t, w, block):
+    """Weighted MSE of the held-out squared errors e2 and its standard error over blocks."""
     mse = float(np.sum(w * e2) / np.sum(w))
     blk = np.arange(len(t)) // max(1, int(block))
     per = np.array([np.sum((w * e2)[blk == b]) / np.sum(w[blk == b]) for b in np.unique(blk)])
     se = float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else 0.0
     return mse, se
+
+
+def spline_cv_scores(t, y, w, fold, k, domain, block, lams):
+    """[cv_mse(Candidate("smoothing_spline", lam_rel=L), t, y, w, fold, k, domain, block) for L in lams]:
+    each fold's banded system (fit_spline's scaling, SplineSystem) is built once and solved for every
+    penalty, instead of once per penalty; the same operations per fit, so the same numbers."""
+    cand = Candidate("smoothing_spline")
+    failed = [(np.inf, np.inf)] * len(lams)
+    e2 = np.full((len(lams), len(t)), np.nan)
+    ok = [True] * len(lams)
+    for f in range(k):
+        te = fold == f
+        tr = ~te
+        if tr.sum() < cand.min_samples() or not te.any():
+            return failed
+        tt, yy, ww = t[tr], y[tr], w[tr]
+        t0, t1 = _domain(tt, domain)  # fit_spline's scaling of the training samples
+        span = t1 - t0
+        try:
+            system = SplineSystem((tt - t0) / span, yy, ww / np.mean(ww))
+        except (VidreconError, np.linalg.LinAlgError, ValueError):
+            return failed
+        ue = (np.asarray(t[te], float) - t0) / span
+        for i, lam_rel in enumerate(lams):
+            if not ok[i]:
+                continue
+            try:
+                spl = system.spline(lam_rel * len(tt))
+            except (VidreconError, np.linalg.LinAlgError, ValueError):
+                ok[i] = False
+                continue
+            e2[i, te] = (y[te] - spl(ue) / span**0) ** 2  # Fit.__call__ of fit_spline's fit, order 0
+    return [_cv_score(e2[i], t, w, block) if ok[i] else (np.inf, np.inf) for i in range(len(lams))]
 
 
 def lag1(r) -> float:
@@ -569,8 +634,7 @@ def select(t, y, w, candidates: list[Candidate], block=0, k=5, fixed: str | None
         if n < c.min_samples() + 2:
             continue
         if c.family == "smoothing_spline":
-            scores = [(cv_mse(Candidate("smoothing_spline", lam_rel=L), t, y, w, fold, k, domain, block),
-                       L) for L in SPLINE_LAMS]
+            scores = list(zip(spline_cv_scores(t, y, w, fold, k, domain, block, SPLINE_LAMS), SPLINE_LAMS))
             (mse, se), lam = min(scores, key=lambda x: x[0][0])
             c = Candidate("smoothing_spline", lam_rel=float(lam))
         else:

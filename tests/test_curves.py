@@ -276,3 +276,22 @@ def test_spline_cv_scores_are_cv_mse_per_penalty():
         assert all(np.isfinite(m) and m > 0 for m, _ in got)
     few = folds_hblock(8, 1, 2)
     assert spline_cv_scores(t[:8], x[:8], w[:8], *few, None, 1, SPLINE_LAMS[:3]) == [(np.inf, np.inf)] * 3
+
+
+def test_solve_banded_22_is_scipys():
+    """solve_banded_22 (LAPACK gbsv called directly) gives scipy.linalg.solve_banded((2, 2), ...)'s bits, one and
+    several right-hand sides, and raises as it does on a singular or non-finite system."""
+    from scipy.linalg import solve_banded
+
+    from vidrecon.curves import solve_banded_22
+
+    rng = np.random.default_rng(6)
+    for n in (2, 5, 101, 1000):
+        ab = rng.normal(size=(5, n))
+        ab[2] += 6.0
+        for b in (rng.normal(size=n), rng.normal(size=(n, 3))):
+            assert np.array_equal(solve_banded_22(ab, b), solve_banded((2, 2), ab, b))
+    with pytest.raises(np.linalg.LinAlgError):
+        solve_banded_22(np.zeros((5, 6)), np.ones(6))
+    with pytest.raises(ValueError):
+        solve_banded_22(np.full((5, 6), np.nan), np.ones(6))

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.polynomial import Polynomial
 from scipy.interpolate import BSpline, make_smoothing_spline as scipy_spline
-from scipy.linalg import solve_banded
+from scipy.linalg import get_lapack_funcs, solve_banded
 from scipy.optimize import minimize_scalar
 import scipy.sparse as sp
 from scipy.special import stdtrit
@@ -181,6 +181,28 @@ class SplineSystem:
         return _solve_spline(self.X, self.wE, self.t, self.y, self.y_shape1, lam)
 
 
+_DGBSV, = get_lapack_funcs(("gbsv",), (np.zeros((5, 5)), np.zeros(5)))
+
+
+def solve_banded_22(ab, b):
+    """scipy.linalg.solve_banded((2, 2), ab, b) for a float64 band ab (5, n), n >= 2, and b (n,) or (n, m): its
+    checks (finite, shapes) and its LAPACK gbsv call with the same arguments, so the same bits, without the
+    ~0.15 ms a call of its generic wrapper costs (27 penalties x 5 folds per fitted quantity)."""
+    a1, b1 = np.asarray_chkfinite(ab), np.asarray_chkfinite(b)
+    if a1.dtype != np.float64 or b1.dtype != np.float64 or a1.shape[0] != 5 or a1.shape[-1] < 2:
+        return solve_banded((2, 2), ab, b)
+    if a1.shape[-1] != b1.shape[0]:
+        raise ValueError("shapes of ab and b are not compatible.")
+    a2 = np.zeros((7, a1.shape[1]))
+    a2[2:, :] = a1
+    _, _, x, info = _DGBSV(2, 2, a2, b1, overwrite_ab=True, overwrite_b=False)
+    if info == 0:
+        return x
+    if info > 0:
+        raise np.linalg.LinAlgError("singular matrix")
+    raise ValueError(f"illegal value in {-info}-th argument of internal gbsv")
+
+
 def _spline_system(x, y, w):
     """make_smoothing_spline's checks and its lam-independent banded matrices: X, wE, t, y, y.shape[1:]."""
     x = np.ascontiguousarray(x, dtype=float)
@@ -229,7 +251,7 @@ def _spline_system(x, y, w):
 
 def _solve_spline(X, wE, t, y, y_shape1, lam):
     """The rest of make_smoothing_spline: solve (X + lam wE) c = y, the BSpline of c."""
-    c = solve_banded((2, 2), X + lam * wE, y)
+    c = solve_banded_22(X + lam * wE, y)
     c = c.reshape((c.shape[0], *y_shape1))
     c0, c1 = c[0:1, ...], c[1:2, ...]
     cm0, cm1 = c[-1:-2:-1, ...], c[-2:-3:-1, ...]
@@ -545,9 +567,10 @@ def cv_mse(cand: Candidate, t, y, w, fold, k, domain, block=1):
 
 def _cv_score(e2, t, w, block):
     """Weighted MSE of the held-out squared errors e2 and its standard error over blocks."""
-    mse = float(np.sum(w * e2) / np.sum(w))
-    blk = np.arange(len(t)) // max(1, int(block))
-    per = np.array([np.sum((w * e2)[blk == b]) / np.sum(w[blk == b]) for b in np.unique(blk)])
+    we = w * e2
+    mse = float(np.sum(we) / np.sum(w))
+    b = max(1, int(block))  # block j = samples j b .. j b + b - 1 (a slice: the same elements as a mask, in order)
+    per = np.array([np.sum(we[i:i + b]) / np.sum(w[i:i + b]) for i in range(0, len(t), b)])
     se = float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else 0.0
     return mse, se
 

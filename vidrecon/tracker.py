@@ -438,12 +438,13 @@ def _grey_quantiles(img):
     return lev + 0.5 - (cdf[lev] - EXPOSURE_QUANTILES) / np.maximum(h[lev] / h.sum(), 1e-12)
 
 
-def exposure_fit(prev, cur):
+def exposure_fit(prev, cur, quantiles=None):
     """Gain and offset (g, o) with cur ~ g x prev + o, from the frames' grey-level quantiles (10-90 %,
     every 4th pixel; a straight line through the quantile pairs): an exposure or gain change acts on
     the whole image, a moving object changes a few quantiles only. Also the largest change it makes
-    at the 10 % and 90 % quantiles of prev (grey levels)."""
-    qa, qb = _grey_quantiles(prev), _grey_quantiles(cur)
+    at the 10 % and 90 % quantiles of prev (grey levels). `quantiles`: (_grey_quantiles(prev),
+    _grey_quantiles(cur)) when the caller has them already."""
+    qa, qb = quantiles if quantiles is not None else (_grey_quantiles(prev), _grey_quantiles(cur))
     if qa[-1] - qa[0] < 1.0:  # a flat frame: nothing to fit
         return 1.0, 0.0, 0.0
     da = qa - qa.mean()
@@ -452,7 +453,7 @@ def exposure_fit(prev, cur):
     return g, o, float(max(abs((g - 1) * qa[0] + o), abs((g - 1) * qa[-1] + o)))
 
 
-def match_exposure(prev, cur, conf):
+def match_exposure(prev, cur, conf, quantiles=None):
     """`prev` mapped to `cur`'s exposure (g x prev + o, exposure_fit) when the frames' exposure differs
     by more than `exposure_tol_grey` grey levels, for the Lucas-Kanade step, which assumes the same
     brightness in both frames (the template match is zero-mean normalised already); else prev itself
@@ -460,7 +461,7 @@ def match_exposure(prev, cur, conf):
     on the real clips of tests/data)."""
     if not conf.get("exposure_normalise", True):
         return prev
-    g, o, dev = exposure_fit(prev, cur)
+    g, o, dev = exposure_fit(prev, cur, quantiles)
     if dev <= conf.get("exposure_tol_grey", 8.0) or g <= 0:
         return prev
     return cv2.convertScaleAbs(prev, alpha=g, beta=o)
@@ -1327,6 +1328,7 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
     for d in (+1, -1):
         mine = [r for r in runs if r.direction == d]
         order = range(n) if d > 0 else range(n - 1, -1, -1)
+        quant = {}  # frame -> _grey_quantiles of it, for the last two frames (exposure matching)
         for k in order:
             act = [r for r in mine if not r.done and (k - r.start) * d > 0]
             if not act:
@@ -1334,7 +1336,12 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
             img, prev = frames[k], frames[k - d]
             lk_of = {}
             if conf["predictor"] == "lk" and any(r.gap == 0 and not r.static for r in act):
-                prev = match_exposure(prev, img, conf)  # LK assumes constant brightness: an exposure step breaks it
+                if conf.get("exposure_normalise", True):  # each frame's quantiles once: frame k is the next one's prev
+                    quant = {j: quant[j] if j in quant else _grey_quantiles(im) for j, im in ((k - d, prev), (k, img))}
+                    qs = (quant[k - d], quant[k])
+                else:
+                    qs = None
+                prev = match_exposure(prev, img, conf, qs)  # LK assumes constant brightness: an exposure step breaks it
             for i in sorted({r.run for r in act}):
                 tracking = [r for r in act if r.gap == 0 and r.run == i and not r.static and not r.shadow]
                 lk = (_lk_predict(prev, img, tracking, conf, n_rep) if conf["predictor"] == "lk"

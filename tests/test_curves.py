@@ -236,7 +236,7 @@ def test_long_track_noise_evenly_spaced(monkeypatch):
 
 def test_scipy_free_functions_are_scipys_bit_for_bit():
     """The replacements that keep scipy.signal and scipy.stats out of a run's imports give SciPy's bits:
-    ar1_filter = lfilter([1], [1, -a], H, axis=1) (signed zeros included), student_t_ppf = stats.t.ppf,
+    ar1_filter = lfilter([1], [1, -a], H, axis=1) (signed zeros and memory order included), student_t_ppf = stats.t.ppf,
     f_sf = stats.f.sf (also for F <= 0 and invalid degrees of freedom)."""
     from scipy import stats
     from scipy.signal import lfilter
@@ -249,7 +249,11 @@ def test_scipy_free_functions_are_scipys_bit_for_bit():
         for a in (0.0, -0.0, 0.37, 0.95, float(np.exp(-0.004 / 0.03)), -0.2):
             H = rng.normal(size=(9, n)) * rng.choice([1e-9, 1.0, 1e6])
             H[:, ::5], H[:, ::7] = 0.0, -0.0
-            assert np.array_equal(ar1_filter(H, a).view(np.int64), lfilter([1.0], [1.0, -a], H, axis=1).view(np.int64))
+            got, want = ar1_filter(H, a), lfilter([1.0], [1.0, -a], H, axis=1)
+            assert np.array_equal(got.view(np.int64), want.view(np.int64))
+            # and laid out as lfilter's (C order): einsum's sums over it then round the same way
+            assert got.flags.c_contiguous
+            assert np.array_equal(np.einsum("ij,ij->i", H, got), np.einsum("ij,ij->i", H, want))
     for dof in [*rng.uniform(0.5, 3000, 200), 1.0, 2.0, 1e9, np.inf]:
         assert student_t_ppf(0.975, dof) == stats.t.ppf(0.975, dof)
     for F in (-3.0, -0.0, 0.0, 1e-300, 0.7, 4.2, 1e8, np.inf, np.nan):

@@ -67,7 +67,7 @@ def ar1_filter(H, a):
         y = x * 1.0 + z
         f[j] = y
         z = x * 0.0 - y * na
-    return f.T
+    return np.ascontiguousarray(f.T)  # C order as lfilter returns it: einsum over it then sums in the same order
 
 
 # --------------------------------------------------------------------------------------------

@@ -49,15 +49,15 @@ Z95 = 1.959963984540054
 
 def student_t_ppf(q, dof):
     """Student's t quantile: scipy.stats.t.ppf(q, dof) for 0 < q < 1 (which calls scipy.special.stdtrit, so the
-    same bits), without importing scipy.stats (~0.5 s of every run's start)."""
+    same bits), without importing scipy.stats (with scipy.signal, ~0.5 s of CPU at every run's start)."""
     return stdtrit(dof, q)
 
 
 def ar1_filter(H, a):
     """f_j = h_j + a f_(j-1) along the rows of H (2-D): scipy.signal.lfilter([1], [1, -a], H, axis=1) with the
     same floating-point operations in the same order (its direct form II transposed: y = x * 1 + z, z = x * 0 -
-    y * (-a)), so the same bits, signed zeros included (tests/test_curves.py), without importing scipy.signal
-    (~1 s of every run's start)."""
+    y * (-a)), so the same bits, signed zeros included, and its C order (tests/test_curves.py), without importing
+    scipy.signal (docs/performance.md, "The speed pipeline's fixed costs")."""
     HT = np.ascontiguousarray(np.asarray(H, float).T)
     f = np.empty_like(HT)
     na = -a

@@ -232,3 +232,70 @@ def test_long_track_noise_evenly_spaced(monkeypatch):
     assert dense_e.dense and not lean_e.dense
     assert np.allclose(lean_e.std(Ge, parts=True)[1], dense_e.std(Ge, parts=True)[1], rtol=1e-10, atol=0)
     assert np.allclose(lean_e.std(Ge), dense_e.std(Ge), rtol=1e-10, atol=0)
+
+
+def test_scipy_free_functions_are_scipys_bit_for_bit():
+    """The replacements that keep scipy.signal and scipy.stats out of a run's imports give SciPy's bits:
+    ar1_filter = lfilter([1], [1, -a], H, axis=1) (signed zeros and memory order included), student_t_ppf = stats.t.ppf,
+    f_sf = stats.f.sf (also for F <= 0 and invalid degrees of freedom)."""
+    from scipy import stats
+    from scipy.signal import lfilter
+
+    from vidrecon.calibrate.solve import f_sf
+    from vidrecon.curves import ar1_filter, student_t_ppf
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 7, 601):
+        for a in (0.0, -0.0, 0.37, 0.95, float(np.exp(-0.004 / 0.03)), -0.2):
+            H = rng.normal(size=(9, n)) * rng.choice([1e-9, 1.0, 1e6])
+            H[:, ::5], H[:, ::7] = 0.0, -0.0
+            got, want = ar1_filter(H, a), lfilter([1.0], [1.0, -a], H, axis=1)
+            assert np.array_equal(got.view(np.int64), want.view(np.int64))
+            # and laid out as lfilter's (C order): einsum's sums over it then round the same way
+            assert got.flags.c_contiguous
+            assert np.array_equal(np.einsum("ij,ij->i", H, got), np.einsum("ij,ij->i", H, want))
+    for dof in [*rng.uniform(0.5, 3000, 200), 1.0, 2.0, 1e9, np.inf]:
+        assert student_t_ppf(0.975, dof) == stats.t.ppf(0.975, dof)
+    for F in (-3.0, -0.0, 0.0, 1e-300, 0.7, 4.2, 1e8, np.inf, np.nan):
+        for dfn, dfd in ((1, 1), (2, 17), (3, 0.5), (5, 1e6), (2, 0), (0, 4), (2, -1)):
+            want = float(stats.f.sf(F, dfn, dfd))
+            got = f_sf(F, dfn, dfd)
+            assert got == want or (np.isnan(got) and np.isnan(want)), (F, dfn, dfd, got, want)
+
+
+def test_spline_cv_scores_are_cv_mse_per_penalty():
+    """spline_cv_scores (one banded system per fold, solved for every penalty) gives cv_mse's scores for each
+    penalty bit for bit, on an irregular braking track, with the domain given and not."""
+    from vidrecon.curves import SPLINE_LAMS, cv_mse, folds_hblock, spline_cv_scores
+
+    t, x = braking_track(n=230, rho=0.5, seed=3)
+    t = t[np.r_[0:100, 103:230]]  # two missing samples
+    x = x[np.r_[0:100, 103:230]]
+    w = np.random.default_rng(4).uniform(0.5, 2.0, len(t))
+    fold, k = folds_hblock(len(t), 6, 5)
+    for domain in ((t[0], t[-1]), None):
+        got = spline_cv_scores(t, x, w, fold, k, domain, 6, SPLINE_LAMS)
+        want = [cv_mse(Candidate("smoothing_spline", lam_rel=L), t, x, w, fold, k, domain, 6) for L in SPLINE_LAMS]
+        assert got == want
+        assert all(np.isfinite(m) and m > 0 for m, _ in got)
+    few = folds_hblock(8, 1, 2)
+    assert spline_cv_scores(t[:8], x[:8], w[:8], *few, None, 1, SPLINE_LAMS[:3]) == [(np.inf, np.inf)] * 3
+
+
+def test_solve_banded_22_is_scipys():
+    """solve_banded_22 (LAPACK gbsv called directly) gives scipy.linalg.solve_banded((2, 2), ...)'s bits, one and
+    several right-hand sides, and raises as it does on a singular or non-finite system."""
+    from scipy.linalg import solve_banded
+
+    from vidrecon.curves import solve_banded_22
+
+    rng = np.random.default_rng(6)
+    for n in (2, 5, 101, 1000):
+        ab = rng.normal(size=(5, n))
+        ab[2] += 6.0
+        for b in (rng.normal(size=n), rng.normal(size=(n, 3))):
+            assert np.array_equal(solve_banded_22(ab, b), solve_banded((2, 2), ab, b))
+    with pytest.raises(np.linalg.LinAlgError):
+        solve_banded_22(np.zeros((5, 6)), np.ones(6))
+    with pytest.raises(ValueError):
+        solve_banded_22(np.full((5, 6), np.nan), np.ones(6))

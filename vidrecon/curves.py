@@ -37,15 +37,37 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.polynomial import Polynomial
 from scipy.interpolate import BSpline, make_smoothing_spline as scipy_spline
-from scipy.linalg import solve_banded
+from scipy.linalg import get_lapack_funcs, solve_banded
 from scipy.optimize import minimize_scalar
-from scipy.signal import lfilter
 import scipy.sparse as sp
-from scipy.stats import t as student_t
+from scipy.special import stdtrit
 
 from vidrecon.errors import VidreconError
 
 Z95 = 1.959963984540054
+
+
+def student_t_ppf(q, dof):
+    """Student's t quantile: scipy.stats.t.ppf(q, dof) for 0 < q < 1 (which calls scipy.special.stdtrit, so the
+    same bits), without importing scipy.stats (with scipy.signal, ~0.5 s of CPU at every run's start)."""
+    return stdtrit(dof, q)
+
+
+def ar1_filter(H, a):
+    """f_j = h_j + a f_(j-1) along the rows of H (2-D): scipy.signal.lfilter([1], [1, -a], H, axis=1) with the
+    same floating-point operations in the same order (its direct form II transposed: y = x * 1 + z, z = x * 0 -
+    y * (-a)), so the same bits, signed zeros included, and its C order (tests/test_curves.py), without importing
+    scipy.signal (docs/performance.md, "The speed pipeline's fixed costs")."""
+    HT = np.ascontiguousarray(np.asarray(H, float).T)
+    f = np.empty_like(HT)
+    na = -a
+    z = np.zeros(HT.shape[1:])
+    for j in range(len(HT)):
+        x = HT[j]
+        y = x * 1.0 + z
+        f[j] = y
+        z = x * 0.0 - y * na
+    return np.ascontiguousarray(f.T)  # C order as lfilter returns it: einsum over it then sums in the same order
 
 
 # --------------------------------------------------------------------------------------------
@@ -135,6 +157,54 @@ def make_smoothing_spline(x, y, w=None, lam=None, _system=False):
     against SciPy in tests/test_curves.py), ~100x faster on a 3000-sample track."""
     if lam is None or np.ndim(lam) != 0:
         return scipy_spline(x, y, w, lam=lam)
+    system = SplineSystem(x, y, w)
+    if lam < 0.0:
+        raise ValueError("Regularization parameter should be non-negative")
+    if _system:  # the banded system (5, n) and the knots, for SplineInfluence
+        return system.X + lam * system.wE, system.t
+    return system.spline(lam)
+
+
+class SplineSystem:
+    """What make_smoothing_spline(x, y, w, lam) computes before it uses lam: the banded design X and
+    penalty wE (5, n) and the knots t (_spline_system). `spline(lam)` then solves (X + lam wE) c = y
+    as make_smoothing_spline does, so the same bits, for any number of lam values on one system
+    (cross-validating the penalty: spline_cv_scores)."""
+
+    def __init__(self, x, y, w=None):
+        self.X, self.wE, self.t, self.y, self.y_shape1 = _spline_system(x, y, w)
+
+    def spline(self, lam):
+        """The BSpline make_smoothing_spline(x, y, w, lam=lam) returns (lam a scalar)."""
+        if lam < 0.0:
+            raise ValueError("Regularization parameter should be non-negative")
+        return _solve_spline(self.X, self.wE, self.t, self.y, self.y_shape1, lam)
+
+
+_DGBSV, = get_lapack_funcs(("gbsv",), (np.zeros((5, 5)), np.zeros(5)))
+
+
+def solve_banded_22(ab, b):
+    """scipy.linalg.solve_banded((2, 2), ab, b) for a float64 band ab (5, n), n >= 2, and b (n,) or (n, m): its
+    checks (finite, shapes) and its LAPACK gbsv call with the same arguments, so the same bits, without the
+    ~0.15 ms a call of its generic wrapper costs (27 penalties x 5 folds per fitted quantity)."""
+    a1, b1 = np.asarray_chkfinite(ab), np.asarray_chkfinite(b)
+    if a1.dtype != np.float64 or b1.dtype != np.float64 or a1.shape[0] != 5 or a1.shape[-1] < 2:
+        return solve_banded((2, 2), ab, b)
+    if a1.shape[-1] != b1.shape[0]:
+        raise ValueError("shapes of ab and b are not compatible.")
+    a2 = np.zeros((7, a1.shape[1]))
+    a2[2:, :] = a1
+    _, _, x, info = _DGBSV(2, 2, a2, b1, overwrite_ab=True, overwrite_b=False)
+    if info == 0:
+        return x
+    if info > 0:
+        raise np.linalg.LinAlgError("singular matrix")
+    raise ValueError(f"illegal value in {-info}-th argument of internal gbsv")
+
+
+def _spline_system(x, y, w):
+    """make_smoothing_spline's checks and its lam-independent banded matrices: X, wE, t, y, y.shape[1:]."""
     x = np.ascontiguousarray(x, dtype=float)
     y = np.ascontiguousarray(y, dtype=float)
     if np.any(x[1:] - x[:-1] <= 0):
@@ -176,11 +246,12 @@ def make_smoothing_spline(x, y, w=None, lam=None, _system=False):
     wE[:-1, -2] = -_divided_diff_coeffs(x[-4:]) / w[-4:]
     wE[:-2, -1] = _divided_diff_coeffs(x[-3:]) / w[-3:]
     wE *= 6
-    if lam < 0.0:
-        raise ValueError("Regularization parameter should be non-negative")
-    if _system:  # the banded system (5, n) and the knots, for SplineInfluence
-        return X + lam * wE, t
-    c = solve_banded((2, 2), X + lam * wE, y)
+    return X, wE, t, y, y_shape1
+
+
+def _solve_spline(X, wE, t, y, y_shape1, lam):
+    """The rest of make_smoothing_spline: solve (X + lam wE) c = y, the BSpline of c."""
+    c = solve_banded_22(X + lam * wE, y)
     c = c.reshape((c.shape[0], *y_shape1))
     c0, c1 = c[0:1, ...], c[1:2, ...]
     cm0, cm1 = c[-1:-2:-1, ...], c[-2:-3:-1, ...]
@@ -491,11 +562,50 @@ def cv_mse(cand: Candidate, t, y, w, fold, k, domain, block=1):
         except (VidreconError, np.linalg.LinAlgError, ValueError):
             return np.inf, np.inf
         e2[te] = (y[te] - fit(t[te])) ** 2
-    mse = float(np.sum(w * e2) / np.sum(w))
-    blk = np.arange(len(t)) // max(1, int(block))
-    per = np.array([np.sum((w * e2)[blk == b]) / np.sum(w[blk == b]) for b in np.unique(blk)])
+    return _cv_score(e2, t, w, block)
+
+
+def _cv_score(e2, t, w, block):
+    """Weighted MSE of the held-out squared errors e2 and its standard error over blocks."""
+    we = w * e2
+    mse = float(np.sum(we) / np.sum(w))
+    b = max(1, int(block))  # block j = samples j b .. j b + b - 1 (a slice: the same elements as a mask, in order)
+    per = np.array([np.sum(we[i:i + b]) / np.sum(w[i:i + b]) for i in range(0, len(t), b)])
     se = float(np.std(per, ddof=1) / np.sqrt(len(per))) if len(per) > 1 else 0.0
     return mse, se
+
+
+def spline_cv_scores(t, y, w, fold, k, domain, block, lams):
+    """[cv_mse(Candidate("smoothing_spline", lam_rel=L), t, y, w, fold, k, domain, block) for L in lams]:
+    each fold's banded system (fit_spline's scaling, SplineSystem) is built once and solved for every
+    penalty, instead of once per penalty; the same operations per fit, so the same numbers."""
+    cand = Candidate("smoothing_spline")
+    failed = [(np.inf, np.inf)] * len(lams)
+    e2 = np.full((len(lams), len(t)), np.nan)
+    ok = [True] * len(lams)
+    for f in range(k):
+        te = fold == f
+        tr = ~te
+        if tr.sum() < cand.min_samples() or not te.any():
+            return failed
+        tt, yy, ww = t[tr], y[tr], w[tr]
+        t0, t1 = _domain(tt, domain)  # fit_spline's scaling of the training samples
+        span = t1 - t0
+        try:
+            system = SplineSystem((tt - t0) / span, yy, ww / np.mean(ww))
+        except (VidreconError, np.linalg.LinAlgError, ValueError):
+            return failed
+        ue = (np.asarray(t[te], float) - t0) / span
+        for i, lam_rel in enumerate(lams):
+            if not ok[i]:
+                continue
+            try:
+                spl = system.spline(lam_rel * len(tt))
+            except (VidreconError, np.linalg.LinAlgError, ValueError):
+                ok[i] = False
+                continue
+            e2[i, te] = (y[te] - spl(ue) / span**0) ** 2  # Fit.__call__ of fit_spline's fit, order 0
+    return [_cv_score(e2[i], t, w, block) if ok[i] else (np.inf, np.inf) for i in range(len(lams))]
 
 
 def lag1(r) -> float:
@@ -547,8 +657,7 @@ def select(t, y, w, candidates: list[Candidate], block=0, k=5, fixed: str | None
         if n < c.min_samples() + 2:
             continue
         if c.family == "smoothing_spline":
-            scores = [(cv_mse(Candidate("smoothing_spline", lam_rel=L), t, y, w, fold, k, domain, block),
-                       L) for L in SPLINE_LAMS]
+            scores = list(zip(spline_cv_scores(t, y, w, fold, k, domain, block, SPLINE_LAMS), SPLINE_LAMS))
             (mse, se), lam = min(scores, key=lambda x: x[0][0])
             c = Candidate("smoothing_spline", lam_rel=float(lam))
         else:
@@ -643,14 +752,14 @@ class Noise:
             hac = self.rho[0] * hh
             for lag in lags:
                 hac = hac + 2.0 * self.rho[lag] * np.einsum("ij,ij->i", H[:, :-lag], H[:, lag:])
-            f = lfilter([1.0], [1.0, -self.rho1], H, axis=1)  # f_j = h_j + rho1 f_(j-1)
+            f = ar1_filter(H, self.rho1)  # f_j = h_j + rho1 f_(j-1)
             ar1 = 2.0 * np.einsum("ij,ij->i", H, f) - hh
             slow = np.zeros(len(H))
             for J, t, tau in self._slow:
                 Hs = G[i:i + _ROW_BLOCK] * J[None, :]
                 a = np.exp(-np.diff(t) / tau)
                 if len(a) and np.ptp(a) <= 1e-12 * a[0]:  # evenly spaced: one constant-coefficient filter
-                    f = lfilter([1.0], [1.0, -a[0]], Hs, axis=1)
+                    f = ar1_filter(Hs, a[0])
                     q = np.einsum("ij,ij->i", Hs, f)
                 else:
                     acc = Hs[:, 0].copy()
@@ -713,7 +822,7 @@ def noise_covariance(fit: Fit, track_sigma=None, lags=0) -> Noise:
     info = {"source": source, "sigma_rms": float(np.sqrt(np.mean(sig**2))),
             "lag1_autocorr": float(acf[1]) if L >= 1 else 0.0,
             "ar1_rho_bias_corrected": rho1, "hac_lags": L, "effective_dof": float(dof),
-            "t_factor": float(student_t.ppf(0.975, dof) / Z95),
+            "t_factor": float(student_t_ppf(0.975, dof) / Z95),
             "model": "max(Bartlett-tapered residual autocorrelation (>= 0), AR(1) with bias-corrected lag-1); "
                      "std scaled by t(0.975, effective dof) / 1.96"}
     if chi2 is not None:

@@ -30,7 +30,11 @@ Per point and frame, forwards and backwards in time from the pick (all points of
 Repeated tracking (seed 000, Appendix B: "tracked three times and averaged"): `repeats` runs,
 run 0 from the pick, the others from the pick moved by N(0, `pick_perturb_px`) and with the
 fit windows varied by `vary_windows`; per frame the runs that found the point are averaged
-(runs more than `outlier_px` from their median are dropped) and their spread is written.
+(runs more than `outlier_px` from their median are dropped; a majority of all runs is needed) and their
+spread is written. A target without a centre model (texture, wheel: PICK_TIED_KINDS) follows the point its
+template was cut at, so each repeat reports the pick's position (its template centre minus its perturbation,
+through the template's affine part: _at_pick), and a repeat lost where run 0 has a row is measured there from
+its own template (_follow_primary): run 0 decides identity, the repeats how the position depends on the pick.
 
 Rigid bodies (after the merge, _rigid_fill): where a point of a body in `rigid_bodies` has no row but
 other points of the same body do, its position is derived from their image motion (Track.derived, with
@@ -351,6 +355,25 @@ class _Run:
     mask: np.ndarray | None = None  # ... 0/1 float32 template weights: the pixels that move with the point
     wheel_grid: tuple | None = None  # wheel: offsets of its elliptical polar grid (subpixel.wheel_grid)
     wheel_ref: np.ndarray | None = None  # wheel: its polar image in the start frame, centred on the pick
+    # a target whose position is its template's (PICK_TIED_KINDS): the template centre minus the pick in the start
+    # frame (a repeat's perturbation); its rows are the pick's position (_at_pick), not its template centre's
+    pick_off: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    lin_of: dict = field(default_factory=dict)  # texture: frame -> the ECC's affine part there (_follow_primary)
+
+
+# kinds with no centre model of their own: the position is where the template (texture: the first template's ECC
+# alignment; wheel: the polar image about the pick) was cut, so a repeat started from a perturbed pick follows the
+# perturbed point
+PICK_TIED_KINDS = ("texture", "wheel")
+
+
+def _at_pick(run, p):
+    """The pick's position in the image when `run`'s template centre is at p: p - A pick_off, A the template's
+    affine part (run.lin; the identity but for texture targets), so every repeat of a pick-tied target reports the
+    same point (the pick) and its pick perturbation is not averaged into the track."""
+    if not run.pick_off.any():
+        return p
+    return np.asarray(p, float) - run.lin.astype(float) @ run.pick_off
 
 
 def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_offset, vary):
@@ -409,12 +432,14 @@ def _start_runs(frames, name, start_frame, px, conf, target, radius, run, rng_of
                 f"{np.round(px, 1).tolist()}, within 2.5 x {r} px), or it reaches out of the image. Pick the hub "
                 "where the whole wheel is in the image, set template_radius_px to about the rim's half width, "
                 'or use target "ellipse" or "texture"')
+    off = p - np.asarray(px, float) if kind in PICK_TIED_KINDS else np.zeros(2)
     runs = []
     for d in (+1, -1):
         runs.append(_Run(name, run, kind, d, start_frame, r, sigma, srad, ref, ref.copy(), p.copy(), sym,
-                         wheel_grid=wgrid, wheel_ref=wref))
+                         wheel_grid=wgrid, wheel_ref=wref, pick_off=off.copy()))
     q0 = 1.0 if kind == "blob" else max(0.0, sym)
-    runs[0].out[start_frame] = (float(p[0]), float(p[1]), float(q0))  # quality at the pick: the anchor score
+    u0, v0 = _at_pick(runs[0], p)
+    runs[0].out[start_frame] = (float(u0), float(v0), float(q0))  # quality at the pick: the anchor score
     for rr in runs:
         rr.hist.append((start_frame, float(p[0]), float(p[1])))
         rr.last_img = img0
@@ -912,7 +937,7 @@ def _step(run, img, k, lk_pred, conf, others):
         return None
     p, score, anchor, lin = m
     if lin is not None:
-        run.lin = lin
+        run.lin = run.lin_of[k] = lin
     if run.kind == "head" and run.sigma_next > 0:
         run.blob_sigma = run.sigma_next
     if wide:
@@ -932,7 +957,8 @@ def _step(run, img, k, lk_pred, conf, others):
     run.pos = p
     run.gap = 0
     run.steps += 1
-    run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score) * anchor))
+    u, v = _at_pick(run, p)
+    run.out[k] = (float(u), float(v), float(max(0.0, score) * anchor))
     run.hist.append((_abscissa(run, k), float(p[0]), float(p[1])))
     run.last_img = img
     if run.vehicle and run.kind == "texture" and conf["vehicle_mask"]:
@@ -1156,7 +1182,9 @@ def _static_finish(runs, conf):
                 run.lost[k] = "static_check"
                 continue
             p, score = m
-            run.out[k] = (float(p[0]), float(p[1]), float(max(0.0, score)))
+            # reported at the pick (_at_pick); along an edge the position is the pick's already: only its normal part
+            u, v = _at_pick(run, p) if normal is None else p - float(run.pick_off @ normal) * np.asarray(normal, float)
+            run.out[k] = (float(u), float(v), float(max(0.0, score)))
             run.steps += 1
         run.crops = {}
 
@@ -1434,6 +1462,8 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
         _track_repeats(frames, again, conf, clear_of, n_rep, None)
         runs = [r for r in runs if r.name not in drifting] + again
     _drop_mistaken_reacquisitions(runs, conf["min_separation_px"])
+    if conf.get("repeats_follow_primary", True):  # absent from an older [track] table: on, as the default
+        _follow_primary(frames, runs, conf)
     out = {}
     for pt in points:
         mine = [r for r in runs if r.name == pt["name"]]
@@ -1590,9 +1620,68 @@ def _drop_mistaken_reacquisitions(runs, sep_px):
                 r.lost[g] = "identity_gate"
 
 
+FOLLOW_REFUSED = ("identity_gate", "stopped_dead")  # a repeat's own lost reasons that _follow_primary respects
+
+
+def _follow_primary(frames, runs, conf):
+    """Repeats of a pick-tied target (PICK_TIED_KINDS) where run 0 has a row and they have none.
+
+    A repeat measures how the position depends on the pick and the fit windows; which object is the point
+    (identity) is decided by run 0, from the pick itself, in its re-acquisitions (motion-model gate, keep-clear,
+    look-alike and stopped-dead checks). A texture repeat's template is cut round its perturbed pick, so it holds
+    other pixels than run 0's (more or less of a background that changes, a rigid-body mask of another share):
+    after an occlusion it can stay below the re-acquisition thresholds near the point while run 0 is above them,
+    and the frame lost its majority (runs_disagree). So where run 0 has a row and a repeat (same direction) has
+    none, the repeat is searched for within `search_px` of run 0's position moved by its pick offset, with its
+    own templates, rigid-body mask and centre model held to the re-acquisition thresholds (_measure's wide
+    search: reacquire_ncc / mask_reacquire_ncc, the ECC check; no motion gate: the place is run 0's), its affine
+    part taken from run 0's in that frame (the same surface, templates cut in the same frame). Found (and not on
+    a place its own look-alike check banned), that is its row: the merge averages it and checks it against the
+    others (`outlier_px`); not found, the frame keeps the repeat's reason. Not in a segment of run 0 where the
+    repeat's own identity checks refused a frame (FOLLOW_REFUSED): they say run 0 took something else for the
+    point there. Targets with a centre model (quadrant, circle, blob, head, ...) start every repeat at the same
+    centre, so a repeat lost there failed on nearly the same pixels (its window differs by a pixel): its vote
+    stands (following run 0 put the vtest head on another pedestrian in frame 39)."""
+    prim = {(r.name, r.direction): r for r in runs if r.run == 0 and not r.shadow}
+    nan2 = np.full(2, np.nan)
+    sep = conf["min_separation_px"]
+    for rr in runs:
+        r0 = prim.get((rr.name, rr.direction))
+        if rr.run == 0 or rr.shadow or rr.static or r0 is None or r0.static or rr.kind not in PICK_TIED_KINDS:
+            continue
+        # not in a segment of run 0 where the repeat's own identity checks refused a frame (the motion gate, a
+        # look-alike, a dead stop): they say run 0 took something else for the point there
+        refused = {r0.seg_of.get(k) for k, why in rr.lost.items() if why in FOLLOW_REFUSED and k in r0.out}
+        todo = sorted((k for k in r0.out if k not in rr.out and r0.seg_of.get(k) not in refused),
+                      key=lambda k: rr.direction * k)
+        for k in todo:
+            img = frames[k]
+            if k in r0.lin_of:  # the same surface, templates cut in the same frame: the same affine part
+                rr.lin = r0.lin_of[k].copy()
+            pred = np.asarray(r0.out[k][:2], float) + rr.lin.astype(float) @ rr.pick_off
+            if not _inside(img, pred, rr.r):
+                continue
+            m, _ = _measure(rr, img, pred, conf["search_px"], True, nan2, conf)
+            if m is None or (rr.banned and np.min(np.hypot(*(np.asarray(rr.banned) - m[0]).T)) < sep):
+                continue
+            p, score, anchor, lin = m
+            if lin is not None:
+                rr.lin = lin
+            u, v = _at_pick(rr, p)
+            rr.out[k] = (float(u), float(v), float(max(0.0, score) * anchor))
+            rr.lost.pop(k, None)
+
+
+
 def _merge(runs, n_rep, conf, n_frames):
     """Average the runs of one point per frame; drop runs far from the median (two runs that
-    disagree drop the frame); keep frames found by at least `min_runs` runs. Every other frame
+    disagree drop the frame); keep frames found by at least `min_runs` runs (0: a majority of all `n_rep` runs).
+    A run without a position in a frame (after _follow_primary) counts against it, not as an abstention: a
+    row resting on fewer runs would rest on one run's identity decision (a lone run re-acquired on a passer-by is
+    what the majority rejects: Dublin car_corner's run 1 in 160-168) and, from one run, have no spread (u_std
+    NaN). The spread written is the sample standard deviation (ddof 1) of the runs averaged, n_runs of them:
+    the scatter of one run, so a conservative 1-sigma for their mean (that of the mean is u_std / sqrt(n_runs)).
+    Every other frame
     gets a reason: run 0's, else the most common among the runs, else runs_disagree (some runs
     found it) or gave_up (not searched: lost for more than max_lost_frames before)."""
     per = {}

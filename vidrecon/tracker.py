@@ -1645,32 +1645,33 @@ def _follow_primary(frames, runs, conf):
     prim = {(r.name, r.direction): r for r in runs if r.run == 0 and not r.shadow}
     nan2 = np.full(2, np.nan)
     sep = conf["min_separation_px"]
-    for rr in runs:
+    todo = []
+    for j, rr in enumerate(runs):
         r0 = prim.get((rr.name, rr.direction))
         if rr.run == 0 or rr.shadow or rr.static or r0 is None or r0.static or rr.kind not in PICK_TIED_KINDS:
             continue
         # not in a segment of run 0 where the repeat's own identity checks refused a frame (the motion gate, a
         # look-alike, a dead stop): they say run 0 took something else for the point there
         refused = {r0.seg_of.get(k) for k, why in rr.lost.items() if why in FOLLOW_REFUSED and k in r0.out}
-        todo = sorted((k for k in r0.out if k not in rr.out and r0.seg_of.get(k) not in refused),
-                      key=lambda k: rr.direction * k)
-        for k in todo:
-            img = frames[k]
-            if k in r0.lin_of:  # the same surface, templates cut in the same frame: the same affine part
-                rr.lin = r0.lin_of[k].copy()
-            pred = np.asarray(r0.out[k][:2], float) + rr.lin.astype(float) @ rr.pick_off
-            if not _inside(img, pred, rr.r):
-                continue
-            m, _ = _measure(rr, img, pred, conf["search_px"], True, nan2, conf)
-            if m is None or (rr.banned and np.min(np.hypot(*(np.asarray(rr.banned) - m[0]).T)) < sep):
-                continue
-            p, score, anchor, lin = m
-            if lin is not None:
-                rr.lin = lin
-            u, v = _at_pick(rr, p)
-            rr.out[k] = (float(u), float(v), float(max(0.0, score) * anchor))
-            rr.lost.pop(k, None)
-
+        todo += [(k, j) for k in r0.out if k not in rr.out and r0.seg_of.get(k) not in refused]
+    for k, j in sorted(todo):  # in frame order: one forward pass over a clip decoded on demand
+        rr = runs[j]
+        r0 = prim[rr.name, rr.direction]
+        img = frames[k]
+        if k in r0.lin_of:  # the same surface, templates cut in the same frame: the same affine part
+            rr.lin = r0.lin_of[k].copy()
+        pred = np.asarray(r0.out[k][:2], float) + rr.lin.astype(float) @ rr.pick_off
+        if not _inside(img, pred, rr.r):
+            continue
+        m, _ = _measure(rr, img, pred, conf["search_px"], True, nan2, conf)
+        if m is None or (rr.banned and np.min(np.hypot(*(np.asarray(rr.banned) - m[0]).T)) < sep):
+            continue
+        p, score, anchor, lin = m
+        if lin is not None:
+            rr.lin = lin
+        u, v = _at_pick(rr, p)
+        rr.out[k] = (float(u), float(v), float(max(0.0, score) * anchor))
+        rr.lost.pop(k, None)
 
 
 def _merge(runs, n_rep, conf, n_frames):

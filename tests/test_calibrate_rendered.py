@@ -44,6 +44,7 @@ def test_barrel_lens_found_and_vehicle_plane_within_3mm(barrel_staged):
     t = json.loads((d / "truth.json").read_text())
     sel = c["notes"]["distortion_selection"]
     assert sel["chosen"] == "k1", sel
+    assert sel["heldout"]["passed"] and sel["heldout"]["points"] == len(c["reference_points"])  # the stage's check
     k1 = c["camera"]["dist"][0]
     assert abs(k1 + 0.2) < 0.002, k1
     # world error of the tracked markers on the vehicle plane, every frame, against truth
@@ -78,6 +79,7 @@ def test_barrel_lens_pycolmap_agrees_with_scipy(barrel_staged, tmp_path):
     a = json.loads((out / "calibration.json").read_text())
     b = json.loads(calibrate(None, tmp_path / "case.json", tmp_path / "o").read_text())
     assert b["notes"]["refined_with"] == "pycolmap" and b["notes"]["distortion_selection"]["chosen"] == "k1"
+    assert b["notes"]["distortion_selection"]["heldout"]["passed"]  # the held-out solves refined by pycolmap too
     dk = abs(a["camera"]["dist"][0] - b["camera"]["dist"][0])
     dpos = np.linalg.norm(np.subtract(a["camera"]["pose"]["position_m"], b["camera"]["pose"]["position_m"]))
     print(f"pycolmap vs scipy: |dk1| {dk:.2e}, |dposition| {1000 * dpos:.2e} mm, RMS {b['rms_px']:.4f} vs "

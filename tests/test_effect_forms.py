@@ -136,7 +136,8 @@ def test_a_lens_calibrate_chose_counts_with_the_ideal_lens_as_before():
     true = lens_camera([0.0, -0.30, 0, 0, 0])
     W = reference_points(true)
     px = true.project(W) + np.random.default_rng(4).normal(0, PICK_PX, (len(W), 2))
-    cam, res, info = solve(W, px, SIZE, Camera(1100, 1100, 639.5, 359.5, width=1280, height=720), "pnp", "auto")
+    cam, res, info = solve(W, px, SIZE, Camera(1100, 1100, 639.5, 359.5, width=1280, height=720), "pnp", "auto",
+                           heldout_alpha=0.01)  # calibrate's own choice passes the held-out check too
     sel = info["distortion_selection"]
     std = dict(zip(info["free_parameters"], np.sqrt(np.diag(info["covariance"]))))
     calib = {"method": "pnp", "free_parameters": info["free_parameters"], "camera": cam.to_dict(),
@@ -146,6 +147,9 @@ def test_a_lens_calibrate_chose_counts_with_the_ideal_lens_as_before():
     assert sel["chosen"] == "k2" and f.claimed and set(f.params) == {"k2"} and inside(f.params["k2"], -0.30)
     assert f.evidence["residual_before"]["reference_points_rms_px"] > 3 * calib["rms_px"]
     assert lens_distortion.declared_rms_px(calib) == f.evidence["residual_before"]["reference_points_rms_px"]
+    held = f.evidence["test"]["heldout"]
+    assert held is sel["heldout"] and held["passed"] and held["p_value"] < 0.01 and held["points"] == len(W)
+    assert held["press_declared_px2"] > 5 * held["press_chosen_px2"]
 
 
 # --------------------------------------------------------------------------------------------

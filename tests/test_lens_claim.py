@@ -7,10 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vidrecon.calibrate.solve import solve
+from vidrecon.calibrate.solve import heldout_test, solve
 from vidrecon.camera import Camera
 from vidrecon.effects import rms
-from vidrecon.effects.lens_distortion import heldout_test
 from vidrecon.effects.unexplained import shapes
 
 SIZE = (640, 360)
@@ -54,6 +53,30 @@ def test_a_lens_fitted_to_pick_errors_does_not_predict_held_out_points():
     assert chosen != "none"
     ho_l = heldout_test(W, px_lens, SIZE, _known(), "pnp", True, "none", chosen)
     assert ho_l["p_value"] < 1e-3 and ho_l["press_declared_px2"] > 5 * ho_l["press_chosen_px2"], ho_l
+
+
+def test_calibrates_own_lens_choice_must_predict_held_out_points():
+    """A case that states no lens (calibrate's distortion auto, the held-out check at 0.01): on clean
+    seed 9's points the k1 of the in-sample selection is rejected by the same leave-one-out test and
+    the ideal lens is kept; through a real k2 = -0.30 lens the chosen lens passes it and stays."""
+    W, px = np.array(CLEAN9_W), np.array(CLEAN9_PX)
+    cam, res, info = solve(W, px, SIZE, _known(), "pnp", "auto", heldout_alpha=0.01)
+    sel = info["distortion_selection"]
+    assert sel["chosen"] == "none" and sel["chosen_in_sample"] == "k1", sel.get("heldout")
+    assert not sel["heldout"]["passed"] and sel["heldout"]["p_value"] > 0.01
+    assert sel["heldout"]["p_value"] == heldout_test(W, px, SIZE, _known(), "pnp", True, "none", "k1")["p_value"]
+    assert not np.any(cam.dist) and info["distortion_model"] == "none"
+    assert [r["model"] for r in sel["candidates"] if r["chosen"]] == ["none"]
+    _, res0, _ = solve(W, px, SIZE, _known(), "pnp", "none")
+    assert np.allclose(res, res0)
+    truth = Camera(550, 550, 319.5, 179.5, width=640, height=360, dist=[0, -0.30, 0, 0, 0])
+    truth.rvec, truth.tvec = cam.rvec.copy(), cam.tvec.copy()
+    px_lens = truth.project(W) + np.random.default_rng(9).normal(0, 0.5, (len(W), 2))
+    cam_l, _, info_l = solve(W, px_lens, SIZE, _known(), "pnp", "auto", heldout_alpha=0.01)
+    sel_l = info_l["distortion_selection"]
+    assert sel_l["chosen"] != "none" and "chosen_in_sample" not in sel_l
+    assert sel_l["heldout"]["passed"] and sel_l["heldout"]["p_value"] < 1e-3
+    assert abs(cam_l.dist[1] + 0.30) < 0.02
 
 
 def test_the_fisheye_must_pass_the_coefficient_f_test():

@@ -229,6 +229,12 @@ def format_report(doc) -> str:
                 extra = f", F-test vs {r['f_test_vs']}: p = {r['p_value']:.3g}" if "p_value" in r else ""
                 L.append(f"    {r['model']:6s} RMS {r['rms_px']:.3f} px, BIC "
                          f"{r['bic']:.1f}{extra}{'  <- chosen' if r['chosen'] else ''}")
+        ho = sel.get("heldout")
+        if ho:
+            L.append(f"    held out ({ho['points']} points left out one at a time): {ho['chosen']} vs {ho['declared']}, "
+                     f"PRESS {ho['press_chosen_px2']:.3g} vs {ho['press_declared_px2']:.3g} px^2, p = "
+                     f"{ho['p_value']:.3g} (alpha {ho['alpha']}): "
+                     + ("kept" if ho["passed"] else f"{ho['chosen']} rejected, the ideal lens kept"))
     if doc["notes"].get("assumption"):
         L.append("  assumption: " + doc["notes"]["assumption"])
     L.append(f"  reprojection RMS {doc['rms_px']:.3f} px, max {doc['max_px']:.3f} px over "

@@ -339,12 +339,41 @@ def select_distortion(cam0, world, px, base_free, refiner, criterion="ftest", al
     return chosen_name, fits, table
 
 
+def heldout_test(world, px, size, known, method, fix_pp, declared, chosen, refine_with="scipy"):
+    """Leave-one-out check of the `chosen` lens model against the `declared` one on the reference
+    points: each point's squared prediction error (px^2) from both lenses fitted without it; the
+    one-sided paired t-test that the chosen lens predicts better (Diebold-Mariano on the loss
+    differences). A point the others cannot solve without is left out.
+    Returns {"points", "press_declared_px2", "press_chosen_px2", "t_statistic", "p_value"}."""
+    world, px = np.asarray(world, float), np.asarray(px, float)
+    diff, e0, e1 = [], 0.0, 0.0
+    for i in range(len(world)):
+        keep = np.arange(len(world)) != i
+        try:
+            err = [float(np.sum((solve(world[keep], px[keep], size, known, method, m, fix_pp, refine_with)[0]
+                                 .project(world[i:i + 1])[0] - px[i]) ** 2)) for m in (declared, chosen)]
+        except (VidreconError, ValueError, np.linalg.LinAlgError):
+            continue
+        diff.append(err[0] - err[1])
+        e0, e1 = e0 + err[0], e1 + err[1]
+    d = np.asarray(diff, float)
+    out = {"points": len(d), "press_declared_px2": e0, "press_chosen_px2": e1, "t_statistic": None, "p_value": 1.0}
+    if len(d) >= 3 and np.std(d, ddof=1) > 0:
+        t = float(d.mean() / (np.std(d, ddof=1) / np.sqrt(len(d))))
+        out.update({"t_statistic": t, "p_value": float(stats.t.sf(t, len(d) - 1))})
+    return out
+
+
 def solve(world, px, size, known: Camera | None, method="auto", distortion="none", fix_principal_point=True,
-          refine_with="scipy", criterion="ftest", alpha=0.01):
+          refine_with="scipy", criterion="ftest", alpha=0.01, heldout_alpha=None):
     """Camera from reference points by least squares. world (N,3) m, px (N,2), size (w, h).
 
+    distortion = 'auto' chooses the lens (select_distortion); with `heldout_alpha` the lens chosen
+    must also predict the points it was not fitted to better than the ideal lens (heldout_test at
+    that level), else the ideal lens is kept (the in-sample choice stays in the table as
+    'chosen_in_sample').
     Returns (camera, residuals (N,2) px, info) with info['covariance'], ['free_parameters'],
-    ['sigma_px'] and, for distortion = 'auto', ['distortion_selection']."""
+    ['sigma_px'] and, for distortion = 'auto', ['distortion_selection'] (with 'heldout' when tested)."""
     coplanar = is_coplanar(world)
     info = {"coplanar": coplanar}
     method = resolve_method(method, known, coplanar)
@@ -364,11 +393,20 @@ def solve(world, px, size, known: Camera | None, method="auto", distortion="none
     if distortion == "auto":
         terms = ("k1", "k2") if refine_with == "pycolmap" else LENS_TERMS  # pycolmap: radial k1, k2 only
         chosen, fits, table = select_distortion(cam0, world, px, base_free, refiner, criterion, alpha, terms=terms)
-        info["distortion_selection"] = {"criterion": criterion, "alpha": alpha if criterion == "ftest" else None,
-                                        "method": "forward selection over " + ", ".join(terms)
-                                        + " then backward elimination" * (len(terms) > 2)
-                                        + "; the equidistant fisheye by BIC against it" * (len(terms) > 2),
-                                        "chosen": chosen, "candidates": table}
+        sel = {"criterion": criterion, "alpha": alpha if criterion == "ftest" else None,
+               "method": "forward selection over " + ", ".join(terms) + " then backward elimination" * (len(terms) > 2)
+               + "; the equidistant fisheye by BIC against it" * (len(terms) > 2)}
+        if heldout_alpha is not None and chosen != "none":  # the points the choice was not fitted to must agree
+            held = heldout_test(world, px, size, known, method, fix_principal_point, "none", chosen, refine_with)
+            held.update({"declared": "none", "chosen": chosen, "alpha": heldout_alpha,
+                         "passed": held["p_value"] < heldout_alpha})
+            sel["heldout"] = held
+            if not held["passed"]:
+                sel["chosen_in_sample"] = chosen
+                chosen = "none"
+                for r in table:
+                    r["chosen"] = r["model"] == chosen
+        info["distortion_selection"] = {**sel, "chosen": chosen, "candidates": table}
         info["distortion_model"] = chosen
         cam, res, cov, free, sigma = fits[chosen]
     else:

@@ -218,7 +218,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         check_geometry(world, names, MIN_POINTS[resolved], f"calibration ({resolved}: {why.get(resolved, '')})"
                        if method == "auto" else f"calibration ({method})")
         cam, res, info = solve(world, px, (w, h), known, method, distortion, conf["fix_principal_point"], refine_with,
-                               conf["distortion_criterion"], conf["distortion_alpha"])
+                               conf["distortion_criterion"], conf["distortion_alpha"], conf["distortion_heldout_alpha"])
         cov = info.pop("covariance")
         if lens_note:
             info["distortion_model"] = lens_note

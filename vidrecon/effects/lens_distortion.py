@@ -21,9 +21,12 @@ TEST       the chosen lens is not the declared one, an F-test of the chosen agai
            predict the held-out points. Distortion is only tested where it is identifiable (>= 6
            points reaching >= 40 % of the half-diagonal: otherwise the finding says it is not).
 APPLY      the case's lens becomes the chosen model; calibrate and motion re-run. A case that states
-           no lens model lets calibrate choose one itself (distortion "auto", the same selection):
-           the effect is then named with calibrate's table as its evidence and the ideal lens's
-           residual as "before" (the declared model); nothing is re-run (calibrate applied it).
+           no lens model lets calibrate choose one itself (distortion "auto", the same selection and
+           the same held-out check, vidrecon.calibrate.solve.heldout_test, against the ideal lens):
+           the effect is then named with calibrate's table and held-out test as its evidence and the
+           ideal lens's residual as "before" (the declared model); nothing is re-run (calibrate
+           applied it). A lens calibrate's held-out check rejected is not applied: the calibration
+           keeps the ideal lens and the effect is tested as for a declared ideal lens.
 """
 
 from __future__ import annotations
@@ -31,10 +34,10 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from vidrecon.calibrate.solve import EQUIDISTANT, LENS_TERMS, min_points_for, model_name, model_terms, solve
+from vidrecon.calibrate.solve import (EQUIDISTANT, LENS_TERMS, heldout_test, min_points_for, model_name,
+                                      model_terms, solve)
 from vidrecon.camera import Camera
 from vidrecon.effects import Finding, param
-from vidrecon.errors import VidreconError
 
 NAME = "lens_distortion"
 LEVEL = "image"
@@ -80,30 +83,6 @@ def _evidence(cal, candidates, chosen, declared, before, after, test, passed, **
         "residual_after": {"reference_points_rms_px": float(after)},
         "level_unit": "px",
     }
-
-
-def heldout_test(world, px, size, known, method, fix_pp, declared, chosen):
-    """Leave-one-out check of the chosen lens against the declared one on the reference points: each
-    point's squared prediction error (px^2) from both lenses fitted without it; the one-sided paired
-    t-test that the chosen lens predicts better (Diebold-Mariano on the loss differences).
-    Returns {"points", "press_declared_px2", "press_chosen_px2", "t_statistic", "p_value"}."""
-    world, px = np.asarray(world, float), np.asarray(px, float)
-    diff, e0, e1 = [], 0.0, 0.0
-    for i in range(len(world)):
-        keep = np.arange(len(world)) != i
-        try:
-            err = [float(np.sum((solve(world[keep], px[keep], size, known, method, m, fix_pp)[0]
-                                 .project(world[i:i + 1])[0] - px[i]) ** 2)) for m in (declared, chosen)]
-        except (VidreconError, ValueError, np.linalg.LinAlgError):  # a point the others cannot solve without
-            continue
-        diff.append(err[0] - err[1])
-        e0, e1 = e0 + err[0], e1 + err[1]
-    d = np.asarray(diff, float)
-    out = {"points": len(d), "press_declared_px2": e0, "press_chosen_px2": e1, "t_statistic": None, "p_value": 1.0}
-    if len(d) >= 3 and np.std(d, ddof=1) > 0:
-        t = float(d.mean() / (np.std(d, ddof=1) / np.sqrt(len(d))))
-        out.update({"t_statistic": t, "p_value": float(stats.t.sf(t, len(d) - 1))})
-    return out
 
 
 def detect(ctx, conf):
@@ -184,11 +163,14 @@ def _auto_selected(cal, sel):
         params["lens"] = "equidistant (fisheye r = f theta)"
     before = rows.get("none", {}).get("rms_px", cal["rms_px"])
     after = rows.get(chosen, {}).get("rms_px", cal["rms_px"])
+    held = sel.get("heldout")
     evidence = _evidence(
         cal, sel["candidates"], chosen, "none (the case states no lens model)", before, after,
         f"calibrate's lens selection ({sel.get('criterion')}, alpha {sel.get('alpha')}, "
-        f"{sel.get('method', 'sequential')})", True,
-        applied_by="calibrate (the case states no lens model: distortion auto)",
+        f"{sel.get('method', 'sequential')}), then the held-out points against the ideal lens "
+        + (f"(leave-one-out, paired t-test at alpha {held['alpha']})" if held else
+           "(not run: a calibration without calibrate's held-out check)"), True,
+        applied_by="calibrate (the case states no lens model: distortion auto)", heldout=held,
     )
     return Finding(NAME, "image", params, evidence, claimed=True, rerun=[], apply={})
 

@@ -3,6 +3,7 @@ its [name] table in vidrecon/defaults/diagnose.toml. A toy effect written by the
 of its own, with its table added to a copy of the defaults, is found, tried at its level and
 claimed -- no other file is touched."""
 
+import ast
 import json
 import shutil
 import sys
@@ -36,10 +37,22 @@ def apply(finding, state):
 '''
 
 
+def _declares_level(path: Path) -> bool:
+    """A module-level `LEVEL = ...` in the file's source (read as text, not imported)."""
+    return any(isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "LEVEL" for t in n.targets)
+               for n in ast.parse(path.read_text()).body)
+
+
 def test_registry_is_the_effect_modules_by_level():
+    """The registry is every module of the package that declares a LEVEL -- read from the files, so
+    adding an effect's file adds it here with no list of names to edit."""
     reg = effects.registry()
-    assert set(reg) == {"camera_motion", "lens_distortion", "frame_timing", "rolling_shutter", "out_of_plane",
-                        "vehicle_braking", "sim_parameters"}
+    on_disk = {p.stem for p in Path(effects.__file__).parent.glob("*.py") if p.stem != "__init__"
+               and _declares_level(p)}
+    assert set(reg) == on_disk
+    assert {"camera_motion", "lens_distortion", "frame_timing", "rolling_shutter", "out_of_plane",
+            "vehicle_braking", "sim_parameters"} <= set(reg)  # the library's effects
+    assert not {"context", "ballistic", "unexplained"} & set(reg)  # helper modules are not effects
     levels = [LEVELS.index(m.LEVEL) for m in reg.values()]
     assert levels == sorted(levels)  # image -> timing -> motion -> simulation
     defaults = config.load_defaults("diagnose")

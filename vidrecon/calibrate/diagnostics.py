@@ -231,9 +231,9 @@ def format_report(doc) -> str:
                          f"{r['bic']:.1f}{extra}{'  <- chosen' if r['chosen'] else ''}")
         ho = sel.get("heldout")
         if ho:
-            L.append(f"    held out ({ho['points']} points left out one at a time): {ho['chosen']} vs {ho['declared']}, "
-                     f"PRESS {ho['press_chosen_px2']:.3g} vs {ho['press_declared_px2']:.3g} px^2, p = "
-                     f"{ho['p_value']:.3g} (alpha {ho['alpha']}): "
+            L.append(f"    held out ({ho['points']} points left out one at a time): {ho['chosen']} vs "
+                     f"{ho['declared']}, PRESS {ho['press_chosen_px2']:.3g} vs {ho['press_declared_px2']:.3g} px^2, "
+                     f"p = {ho['p_value']:.3g} (alpha {ho['alpha']}): "
                      + ("kept" if ho["passed"] else f"{ho['chosen']} rejected, the ideal lens kept"))
     if doc["notes"].get("assumption"):
         L.append("  assumption: " + doc["notes"]["assumption"])

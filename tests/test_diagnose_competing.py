@@ -6,6 +6,7 @@ with their BIC, and widens an ambiguous finding's intervals over them."""
 import json
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -110,6 +111,49 @@ def test_rolling_shutter_either_direction(r_true):
     r, sr = cmp_["rolling"]["fitted"]["s_per_row"]
     assert np.sign(r) == np.sign(r_true) and abs(r - r_true) < 4 * sr + 0.1 * abs(r_true)
     assert cmp_["rolling"]["earns"]
+
+
+def _rising_flight(r_true, vy_mps, seed):
+    """A ball thrown up and still rising at the end (the test bed's rolling-shutter flight: no apex in
+    view), 46 frames at 100 fps, 0.04 px of noise; weighed as diagnose weighs it: (comparison, best, runner_up)."""
+    cam = Camera.look_at(550, 550, 319.5, 179.5, [2, -7, 1.2], [2, 0, 1.2], width=640, height=360)
+    t = np.arange(46) / 100.0
+    P = lambda tau: np.column_stack([1.0 + 3.0 * tau, vy_mps * tau, 1.0 + 5 * tau - 4.905 * tau**2])  # noqa
+    uv = cam.project(P(t))
+    for _ in range(5):  # row v is exposed r v later
+        uv = cam.project(P(t + r_true * uv[:, 1]))
+    uv = uv + np.random.default_rng(seed).normal(0, 0.04, uv.shape)
+    sd = np.full(uv.shape, 5e-4)
+    track = {"t": t, "u": uv[:, 0], "v": uv[:, 1], "frame": np.arange(46), "u_std": sd[:, 0], "v_std": sd[:, 1]}
+    conf = load_defaults("diagnose")
+    ff = ballistic.FreeFlight("ball", track, np.array([0, 1, 0, 0.0]), cam, 9.81, 0.01, 360, conf)
+    ctx = SimpleNamespace(conf=conf, calib={}, fps_used=100.0, clock=SimpleNamespace(container_fps=100.0),
+                          size=(640, 360), dt_frame=0.01)
+    cmp_ = ff.compare(10.0)
+    ballistic.weigh(ctx, cmp_)
+    ok = [a for a in ballistic.ALTERNATIVES if cmp_[a]["earns"] and cmp_[a]["admissible"]]
+    best = min(ok, key=lambda a: cmp_[a]["score"]) if ok else None
+    return cmp_, best, ballistic.runner_up(cmp_, best)
+
+
+def test_the_declared_priors_weigh_what_the_data_cannot_tell():
+    """A bottom-to-top read-out on a rising flight: a depth offset with a depth velocity fits it about
+    as well (BIC margins -3.7 to +7 on these seeds; by BIC alone seed 0 was out_of_plane). Scored
+    by their Occam factors under the declared priors (depth: 0.3 m, 3 m/s; read-out: up to one frame)
+    the read-out is named on every seed; where the data alone do not separate them it stays ambiguous.
+    A true depth velocity (2 m/s towards the camera, global shutter) is still out_of_plane."""
+    data_margins = []
+    for seed in range(5):
+        cmp_, best, ru = _rising_flight(-2.4e-5, 0.0, seed)
+        assert best == "rolling", (seed, ru)
+        assert cmp_["depth"]["occam_bic"] > 2 * np.log(cmp_["depth"]["n_eff_compare"])  # a broad prior pays
+        assert ru["ambiguous"] == (min(ru["bic_margin"], ru["bic_margin_data"]) < 6)
+        data_margins.append(ru["bic_margin_data"])
+    assert min(data_margins) < 0  # the data alone preferred the depth once: flagged, not hidden
+    cmp_, best, ru = _rising_flight(0.0, -2.0, 0)
+    assert best == "depth" and abs(cmp_["depth"]["fitted"]["velocity_mps"][0] + 2.0) < 0.05, ru
+    cmp_, best, _ = _rising_flight(0.0, 0.0, 0)
+    assert best is None  # nothing to explain: no alternative earns its place
 
 
 def test_a_large_shapeless_residual_is_unexplained(monkeypatch):

@@ -752,7 +752,9 @@ def format_report(doc) -> str:
     for e in doc["effects"]:
         t = e["evidence"].get("test", {})
         if t.get("ambiguous"):
-            L.append(f"  {e['name']} is ambiguous: {t['runner_up_effect']} is {t['bic_margin']:.1f} BIC behind")
+            data = t.get("bic_margin_data")
+            L.append(f"  {e['name']} is ambiguous: {t['runner_up_effect']} is {t['bic_margin']:.1f} behind on the "
+                     "score" + (f", {data:.1f} on the BIC alone (the data, no prior)" if data is not None else ""))
         for note in t.get("other_evidence", []) if e["name"] != "unexplained" else []:
             L.append(f"  evidence: {note}")
     L.append(f"  stages re-run: {', '.join(doc['stages_rerun']) or 'none'}")

@@ -162,6 +162,7 @@ class FreeFlight:
             C = lsq_covariance(f.jac, f.fun, rho)
             ps = {nm: (float(f.x[4 + i]), float(np.sqrt(max(C[4 + i, 4 + i], 0)))) for i, nm in enumerate(names)}
             out[alt] = {
+                "cov_own": C[4:, 4:].tolist(),  # covariance of the alternative's own parameters (weigh's Occam)
                 "rms_px": rms(f.fun),
                 "rss_px2": rss1,
                 "parameters": 4 + len(names),
@@ -214,8 +215,16 @@ def weigh(ctx, cmp_) -> None:
       time     the container's timestamps: a container rate that differs from the declared one and
                lies inside the fitted rate's interval (within 3 sigma) earns container_agrees_bic
                ([frame_timing]).
-    score = bic + prior_bic; the weights are exp(-score / 2) over the admissible alternatives that
-    earn their place."""
+    The alternatives' own parameters are scored by their Occam factor under these priors (Laplace's
+    approximation of the marginal likelihood), not by BIC's k ln n_eff (a unit-information prior):
+    occam_bic = ln(det S / det Sigma), S the prior's covariance (a uniform prior of width w: w^2 / 2 pi
+    per parameter), Sigma the fit's covariance of the parameters (`cov_own`), at least 0:
+      depth    Gaussian priors of sigma offset_prior_m, velocity_prior_mps;
+      rolling  uniform over read-outs up to max_readout_frames frame periods, either direction;
+      time     log-uniform time factor between 1 / time_factor_prior_max and time_factor_prior_max.
+    The shared in-plane parameters keep BIC's ln n_eff each (the same four in every alternative).
+    score = bic - k ln n_eff + occam_bic + prior_bic; the weights are exp(-score / 2) over the
+    admissible alternatives that earn their place."""
     conf = ctx.conf
     notes = cmp_.setdefault("evidence_notes", [])
     cal_notes = ctx.calib.get("notes") or {}
@@ -255,7 +264,9 @@ def weigh(ctx, cmp_) -> None:
                 r["why"].append(f"the container's timestamps say {container:.4g} fps, the case declares "
                                 f"{fps_used:.4g}; the fitted rate {fps:.4g} +/- {sf:.2g} "
                                 + ("agrees with the container" if agrees else "agrees with neither"))
-        r["score"] = float(r["bic"] + r["prior_bic"])
+        r["occam_bic"] = occam_bic(ctx, alt, r)
+        k_own = len(ALTERNATIVES[alt])
+        r["score"] = float(r["bic"] - k_own * np.log(r["n_eff_compare"]) + r["occam_bic"] + r["prior_bic"])
         notes += [f"{EFFECT_OF[alt]}: {w}" for w in r["why"]]
     ok = [a for a in ALTERNATIVES if cmp_[a]["earns"] and cmp_[a]["admissible"]]
     if ok:
@@ -264,6 +275,29 @@ def weigh(ctx, cmp_) -> None:
         tot = sum(w.values())
         for a in ALTERNATIVES:
             cmp_[a]["weight"] = float(w.get(a, 0.0) / tot)
+
+
+def occam_bic(ctx, alt, r) -> float:
+    """-2 ln of the Occam factor of alternative `alt`'s own parameters (Laplace): ln(det S / det Sigma),
+    S the declared prior's covariance (uniform of width w: w^2 / (2 pi)), Sigma the fit's (`cov_own`;
+    the time factor's in ln c). At least 0 (a posterior no narrower than its prior costs nothing);
+    an unusable covariance falls back to BIC's k ln n_eff."""
+    conf = ctx.conf
+    k = len(ALTERNATIVES[alt])
+    C = np.asarray(r.get("cov_own", []), float).reshape(k, k)
+    if alt == "depth":
+        S = np.diag([conf["out_of_plane"]["offset_prior_m"] ** 2, conf["out_of_plane"]["velocity_prior_mps"] ** 2])
+    elif alt == "rolling":
+        r_max = conf["rolling_shutter"]["max_readout_frames"] * ctx.dt_frame / max(ctx.size[1], 1)
+        S = np.array([[(2 * r_max) ** 2 / (2 * np.pi)]])
+    else:
+        c = r["fitted"]["time_factor"][0]
+        C = C / max(c, 1e-12) ** 2  # in ln c
+        S = np.array([[(2 * np.log(conf["frame_timing"]["time_factor_prior_max"])) ** 2 / (2 * np.pi)]])
+    det = float(np.linalg.det(C)) if C.size and np.all(np.isfinite(C)) else 0.0
+    if det <= 0:
+        return float(k * np.log(r["n_eff_compare"]))
+    return float(max(np.log(np.linalg.det(S) / det), 0.0))
 
 
 def best_alternative(ctx, threshold):
@@ -284,15 +318,20 @@ def best_alternative(ctx, threshold):
 
 def runner_up(cmp_, best, margin=6.0):
     """The next-best admissible earning alternative and its score margin over the best ({} when
-    none): a margin below `margin` ("strong" evidence: 6) means the two effects are hard to tell
-    apart on this body: the finding is `ambiguous`."""
-    ok = sorted((cmp_[a]["score"], a) for a in ALTERNATIVES
-                if a in cmp_ and cmp_[a]["earns"] and cmp_[a].get("admissible", True) and a != best)
-    if best is None or not ok:
+    none), and the best's BIC margin over the other admissible earning ones (`bic_margin_data`: the
+    data alone, the priors aside): either below `margin` ("strong" evidence: 6) means the effects are
+    hard to tell apart on this body: the finding is `ambiguous`."""
+    others = [a for a in ALTERNATIVES
+              if a in cmp_ and cmp_[a]["earns"] and cmp_[a].get("admissible", True) and a != best]
+    if best is None or not others:
         return {}
+    ok = sorted((cmp_[a]["score"], a) for a in others)
     m = float(ok[0][0] - cmp_[best]["score"])
+    # the data alone (BIC: the same sample count, k ln n_eff for every parameter, no prior) may not
+    # separate them even when the priors' Occam factors do: then it stays ambiguous
+    m_data = float(min(cmp_[a]["bic"] for a in others) - cmp_[best]["bic"])
     return {"runner_up": ok[0][1], "runner_up_effect": EFFECT_OF[ok[0][1]], "bic_margin": m,
-            "ambiguous": bool(m < margin)}
+            "bic_margin_data": m_data, "ambiguous": bool(min(m, m_data) < margin)}
 
 
 def alternatives_table(cmp_, fps_used) -> list:
@@ -304,7 +343,8 @@ def alternatives_table(cmp_, fps_used) -> list:
         r = cmp_[a]
         fps = fps_used / r["fitted"]["time_factor"][0] if a == "time" else fps_used
         out.append({"effect": EFFECT_OF[a], "alternative": a, "bic": r["bic"], "delta_bic": r["delta_bic"],
-                    "prior_bic": r.get("prior_bic", 0.0), "score": r.get("score", r["bic"]),
+                    "prior_bic": r.get("prior_bic", 0.0), "occam_bic": r.get("occam_bic"),
+                    "score": r.get("score", r["bic"]),
                     "weight": r.get("weight", 0.0), "earns": r["earns"], "admissible": r.get("admissible", True),
                     "why": r.get("why", []), "fps_implied": float(fps),
                     "params": {k: {"value": v[0], "std": v[1]} for k, v in r["fitted"].items()}})

@@ -149,6 +149,10 @@ def test_the_declared_priors_weigh_what_the_data_cannot_tell():
         assert cmp_["depth"]["occam_bic"] > 2 * np.log(cmp_["depth"]["n_eff_compare"])  # a broad prior pays
         assert ru["ambiguous"] == (min(ru["bic_margin"], ru["bic_margin_data"]) < 6)
         data_margins.append(ru["bic_margin_data"])
+        if ru["bic_margin_data"] < 0:  # the data alone preferred the depth: its interval weight says so
+            assert cmp_["depth"]["weight_data"] > 0.5 > cmp_["depth"]["weight"]
+            table = ballistic.alternatives_table(cmp_, 100.0, ru["data_ambiguous"])
+            assert {r["alternative"]: r["weight_average"] for r in table}["depth"] == cmp_["depth"]["weight_data"]
     assert min(data_margins) < 0  # the data alone preferred the depth once: flagged, not hidden
     cmp_, best, ru = _rising_flight(0.0, -2.0, 0)
     assert best == "depth" and abs(cmp_["depth"]["fitted"]["velocity_mps"][0] + 2.0) < 0.05, ru

@@ -224,7 +224,7 @@ def weigh(ctx, cmp_) -> None:
       time     log-uniform time factor between 1 / time_factor_prior_max and time_factor_prior_max.
     The shared in-plane parameters keep BIC's ln n_eff each (the same four in every alternative).
     score = bic - k ln n_eff + occam_bic + prior_bic; the weights are exp(-score / 2) over the
-    admissible alternatives that earn their place."""
+    admissible alternatives that earn their place (`weight_data`: exp(-bic / 2), the data alone)."""
     conf = ctx.conf
     notes = cmp_.setdefault("evidence_notes", [])
     cal_notes = ctx.calib.get("notes") or {}
@@ -270,11 +270,12 @@ def weigh(ctx, cmp_) -> None:
         notes += [f"{EFFECT_OF[alt]}: {w}" for w in r["why"]]
     ok = [a for a in ALTERNATIVES if cmp_[a]["earns"] and cmp_[a]["admissible"]]
     if ok:
-        s0 = min(cmp_[a]["score"] for a in ok)
-        w = {a: np.exp(-0.5 * (cmp_[a]["score"] - s0)) for a in ok}
-        tot = sum(w.values())
-        for a in ALTERNATIVES:
-            cmp_[a]["weight"] = float(w.get(a, 0.0) / tot)
+        for key, by in (("weight", "score"), ("weight_data", "bic")):  # the data alone: BIC weights
+            s0 = min(cmp_[a][by] for a in ok)
+            w = {a: np.exp(-0.5 * (cmp_[a][by] - s0)) for a in ok}
+            tot = sum(w.values())
+            for a in ALTERNATIVES:
+                cmp_[a][key] = float(w.get(a, 0.0) / tot)
 
 
 def occam_bic(ctx, alt, r) -> float:
@@ -331,13 +332,17 @@ def runner_up(cmp_, best, margin=6.0):
     # separate them even when the priors' Occam factors do: then it stays ambiguous
     m_data = float(min(cmp_[a]["bic"] for a in others) - cmp_[best]["bic"])
     return {"runner_up": ok[0][1], "runner_up_effect": EFFECT_OF[ok[0][1]], "bic_margin": m,
-            "bic_margin_data": m_data, "ambiguous": bool(min(m, m_data) < margin)}
+            "bic_margin_data": m_data, "data_ambiguous": bool(m_data < margin),
+            "ambiguous": bool(min(m, m_data) < margin)}
 
 
-def alternatives_table(cmp_, fps_used) -> list:
+def alternatives_table(cmp_, fps_used, data_ambiguous=False) -> list:
     """The competing explanations of one body for diagnosis.json: effect, BIC, prior, score,
     weight, admissible (and why), and the frame rate each implies (the declared one unless it is
-    the time alternative): what the speed scales with."""
+    the time alternative): what the speed scales with. `weight_average` is what an ambiguous
+    finding's intervals are averaged with: the data's own (BIC) weights when the data alone do not
+    separate the alternatives (`data_ambiguous`), else the score's, so the widened interval does
+    not rest on the priors' widths."""
     out = []
     for a in ALTERNATIVES:
         r = cmp_[a]
@@ -345,14 +350,16 @@ def alternatives_table(cmp_, fps_used) -> list:
         out.append({"effect": EFFECT_OF[a], "alternative": a, "bic": r["bic"], "delta_bic": r["delta_bic"],
                     "prior_bic": r.get("prior_bic", 0.0), "occam_bic": r.get("occam_bic"),
                     "score": r.get("score", r["bic"]),
-                    "weight": r.get("weight", 0.0), "earns": r["earns"], "admissible": r.get("admissible", True),
+                    "weight": r.get("weight", 0.0), "weight_data": r.get("weight_data", 0.0),
+                    "weight_average": r.get("weight_data" if data_ambiguous else "weight", 0.0),
+                    "earns": r["earns"], "admissible": r.get("admissible", True),
                     "why": r.get("why", []), "fps_implied": float(fps),
                     "params": {k: {"value": v[0], "std": v[1]} for k, v in r["fitted"].items()}})
     return out
 
 
 def averaged(table, name, value, std, declared=0.0):
-    """Model average of parameter `name` over the alternatives of `table` (BIC weights): the ones
+    """Model average of parameter `name` over the alternatives of `table` (`weight_average`): the ones
     without it hold it at its declared value (std 0). Returns (mean, std including the spread
     between the alternatives)."""
     m = v = 0.0
@@ -362,7 +369,7 @@ def averaged(table, name, value, std, declared=0.0):
         x, s = (p["value"], p["std"]) if p is not None else (declared, 0.0)
         if r["alternative"] == "time" and name == "fps":
             x, s = r["fps_implied"], std
-        rows.append((r["weight"], x, s))
+        rows.append((r.get("weight_average", r["weight"]), x, s))
     for w, x, _ in rows:
         m += w * x
     for w, x, s in rows:
@@ -373,6 +380,7 @@ def averaged(table, name, value, std, declared=0.0):
 def alternative_evidence(signature, criterion, name, cmp_, best, alternative, threshold, claimed, ff):
     """The evidence block of a free-flight alternative (`alternative`: "time", "rolling", "depth"):
     its test against the other alternatives and the body's residual (px and mm) before and after."""
+    ru = runner_up(cmp_, best)
     return {
         "signature": signature,
         "test": {
@@ -383,8 +391,8 @@ def alternative_evidence(signature, criterion, name, cmp_, best, alternative, th
             "best": best,
             "passed": bool(claimed),
             "other_evidence": cmp_.get("evidence_notes", []),
-            "alternatives_table": alternatives_table(cmp_, 1.0 / ff.dt_frame),
-            **runner_up(cmp_, best),
+            "alternatives_table": alternatives_table(cmp_, 1.0 / ff.dt_frame, ru.get("data_ambiguous", False)),
+            **ru,
         },
         "residual_before": {
             f"{name}_rms_px": cmp_["declared"]["rms_px"],
@@ -403,7 +411,7 @@ def alternative_evidence(signature, criterion, name, cmp_, best, alternative, th
 
 def widen(finding) -> None:
     """An ambiguous finding (its test's `ambiguous`): each of its fitted parameters gets the model
-    average over the competing alternatives (BIC weights; an alternative without the parameter
+    average over the competing alternatives (`weight_average`; an alternative without the parameter
     holds it at its declared value) and its 95 % interval is widened to cover that average's
     (spread between the alternatives included). The narrow fit is kept as `ci95_this_model`."""
     test = finding.evidence.get("test", {})
@@ -422,7 +430,8 @@ def widen(finding) -> None:
         lo, hi = p["ci95"]
         p["ci95_this_model"] = [lo, hi]
         p["ci95"] = [min(lo, m - 1.96 * sd), max(hi, m + 1.96 * sd)]
-        p["model_averaged"] = {"mean": m, "std": sd, "over": [r["effect"] for r in table if r["weight"] > 0]}
+        p["model_averaged"] = {"mean": m, "std": sd,
+                               "over": [r["effect"] for r in table if r.get("weight_average", r["weight"]) > 0]}
 
 
 def speed_factors(findings) -> list:
@@ -432,8 +441,8 @@ def speed_factors(findings) -> list:
     for f in findings:
         test = f.evidence.get("test", {})
         if test.get("ambiguous") and test.get("alternatives_table"):
-            out += [(r["weight"], r["fps_implied"], r["alternative"] == test.get("best"))
-                    for r in test["alternatives_table"] if r["weight"] > 0]
+            out += [(w, r["fps_implied"], r["alternative"] == test.get("best"))
+                    for r in test["alternatives_table"] if (w := r.get("weight_average", r["weight"])) > 0]
     return out
 
 

@@ -162,6 +162,7 @@ class FreeFlight:
             C = lsq_covariance(f.jac, f.fun, rho)
             ps = {nm: (float(f.x[4 + i]), float(np.sqrt(max(C[4 + i, 4 + i], 0)))) for i, nm in enumerate(names)}
             out[alt] = {
+                "cov_own": C[4:, 4:].tolist(),  # covariance of the alternative's own parameters (weigh's Occam)
                 "rms_px": rms(f.fun),
                 "rss_px2": rss1,
                 "parameters": 4 + len(names),
@@ -214,8 +215,16 @@ def weigh(ctx, cmp_) -> None:
       time     the container's timestamps: a container rate that differs from the declared one and
                lies inside the fitted rate's interval (within 3 sigma) earns container_agrees_bic
                ([frame_timing]).
-    score = bic + prior_bic; the weights are exp(-score / 2) over the admissible alternatives that
-    earn their place."""
+    The alternatives' own parameters are scored by their Occam factor under these priors (Laplace's
+    approximation of the marginal likelihood), not by BIC's k ln n_eff (a unit-information prior):
+    occam_bic = ln(det S / det Sigma), S the prior's covariance (a uniform prior of width w: w^2 / 2 pi
+    per parameter), Sigma the fit's covariance of the parameters (`cov_own`), at least 0:
+      depth    Gaussian priors of sigma offset_prior_m, velocity_prior_mps;
+      rolling  uniform over read-outs up to max_readout_frames frame periods, either direction;
+      time     log-uniform time factor between 1 / time_factor_prior_max and time_factor_prior_max.
+    The shared in-plane parameters keep BIC's ln n_eff each (the same four in every alternative).
+    score = bic - k ln n_eff + occam_bic + prior_bic; the weights are exp(-score / 2) over the
+    admissible alternatives that earn their place (`weight_data`: exp(-bic / 2), the data alone)."""
     conf = ctx.conf
     notes = cmp_.setdefault("evidence_notes", [])
     cal_notes = ctx.calib.get("notes") or {}
@@ -255,15 +264,41 @@ def weigh(ctx, cmp_) -> None:
                 r["why"].append(f"the container's timestamps say {container:.4g} fps, the case declares "
                                 f"{fps_used:.4g}; the fitted rate {fps:.4g} +/- {sf:.2g} "
                                 + ("agrees with the container" if agrees else "agrees with neither"))
-        r["score"] = float(r["bic"] + r["prior_bic"])
+        r["occam_bic"] = occam_bic(ctx, alt, r)
+        k_own = len(ALTERNATIVES[alt])
+        r["score"] = float(r["bic"] - k_own * np.log(r["n_eff_compare"]) + r["occam_bic"] + r["prior_bic"])
         notes += [f"{EFFECT_OF[alt]}: {w}" for w in r["why"]]
     ok = [a for a in ALTERNATIVES if cmp_[a]["earns"] and cmp_[a]["admissible"]]
     if ok:
-        s0 = min(cmp_[a]["score"] for a in ok)
-        w = {a: np.exp(-0.5 * (cmp_[a]["score"] - s0)) for a in ok}
-        tot = sum(w.values())
-        for a in ALTERNATIVES:
-            cmp_[a]["weight"] = float(w.get(a, 0.0) / tot)
+        for key, by in (("weight", "score"), ("weight_data", "bic")):  # the data alone: BIC weights
+            s0 = min(cmp_[a][by] for a in ok)
+            w = {a: np.exp(-0.5 * (cmp_[a][by] - s0)) for a in ok}
+            tot = sum(w.values())
+            for a in ALTERNATIVES:
+                cmp_[a][key] = float(w.get(a, 0.0) / tot)
+
+
+def occam_bic(ctx, alt, r) -> float:
+    """-2 ln of the Occam factor of alternative `alt`'s own parameters (Laplace): ln(det S / det Sigma),
+    S the declared prior's covariance (uniform of width w: w^2 / (2 pi)), Sigma the fit's (`cov_own`;
+    the time factor's in ln c). At least 0 (a posterior no narrower than its prior costs nothing);
+    an unusable covariance falls back to BIC's k ln n_eff."""
+    conf = ctx.conf
+    k = len(ALTERNATIVES[alt])
+    C = np.asarray(r.get("cov_own", []), float).reshape(k, k)
+    if alt == "depth":
+        S = np.diag([conf["out_of_plane"]["offset_prior_m"] ** 2, conf["out_of_plane"]["velocity_prior_mps"] ** 2])
+    elif alt == "rolling":
+        r_max = conf["rolling_shutter"]["max_readout_frames"] * ctx.dt_frame / max(ctx.size[1], 1)
+        S = np.array([[(2 * r_max) ** 2 / (2 * np.pi)]])
+    else:
+        c = r["fitted"]["time_factor"][0]
+        C = C / max(c, 1e-12) ** 2  # in ln c
+        S = np.array([[(2 * np.log(conf["frame_timing"]["time_factor_prior_max"])) ** 2 / (2 * np.pi)]])
+    det = float(np.linalg.det(C)) if C.size and np.all(np.isfinite(C)) else 0.0
+    if det <= 0:
+        return float(k * np.log(r["n_eff_compare"]))
+    return float(max(np.log(np.linalg.det(S) / det), 0.0))
 
 
 def best_alternative(ctx, threshold):
@@ -284,35 +319,47 @@ def best_alternative(ctx, threshold):
 
 def runner_up(cmp_, best, margin=6.0):
     """The next-best admissible earning alternative and its score margin over the best ({} when
-    none): a margin below `margin` ("strong" evidence: 6) means the two effects are hard to tell
-    apart on this body: the finding is `ambiguous`."""
-    ok = sorted((cmp_[a]["score"], a) for a in ALTERNATIVES
-                if a in cmp_ and cmp_[a]["earns"] and cmp_[a].get("admissible", True) and a != best)
-    if best is None or not ok:
+    none), and the best's BIC margin over the other admissible earning ones (`bic_margin_data`: the
+    data alone, the priors aside): either below `margin` ("strong" evidence: 6) means the effects are
+    hard to tell apart on this body: the finding is `ambiguous`."""
+    others = [a for a in ALTERNATIVES
+              if a in cmp_ and cmp_[a]["earns"] and cmp_[a].get("admissible", True) and a != best]
+    if best is None or not others:
         return {}
+    ok = sorted((cmp_[a]["score"], a) for a in others)
     m = float(ok[0][0] - cmp_[best]["score"])
+    # the data alone (BIC: the same sample count, k ln n_eff for every parameter, no prior) may not
+    # separate them even when the priors' Occam factors do: then it stays ambiguous
+    m_data = float(min(cmp_[a]["bic"] for a in others) - cmp_[best]["bic"])
     return {"runner_up": ok[0][1], "runner_up_effect": EFFECT_OF[ok[0][1]], "bic_margin": m,
-            "ambiguous": bool(m < margin)}
+            "bic_margin_data": m_data, "data_ambiguous": bool(m_data < margin),
+            "ambiguous": bool(min(m, m_data) < margin)}
 
 
-def alternatives_table(cmp_, fps_used) -> list:
+def alternatives_table(cmp_, fps_used, data_ambiguous=False) -> list:
     """The competing explanations of one body for diagnosis.json: effect, BIC, prior, score,
     weight, admissible (and why), and the frame rate each implies (the declared one unless it is
-    the time alternative): what the speed scales with."""
+    the time alternative): what the speed scales with. `weight_average` is what an ambiguous
+    finding's intervals are averaged with: the data's own (BIC) weights when the data alone do not
+    separate the alternatives (`data_ambiguous`), else the score's, so the widened interval does
+    not rest on the priors' widths."""
     out = []
     for a in ALTERNATIVES:
         r = cmp_[a]
         fps = fps_used / r["fitted"]["time_factor"][0] if a == "time" else fps_used
         out.append({"effect": EFFECT_OF[a], "alternative": a, "bic": r["bic"], "delta_bic": r["delta_bic"],
-                    "prior_bic": r.get("prior_bic", 0.0), "score": r.get("score", r["bic"]),
-                    "weight": r.get("weight", 0.0), "earns": r["earns"], "admissible": r.get("admissible", True),
+                    "prior_bic": r.get("prior_bic", 0.0), "occam_bic": r.get("occam_bic"),
+                    "score": r.get("score", r["bic"]),
+                    "weight": r.get("weight", 0.0), "weight_data": r.get("weight_data", 0.0),
+                    "weight_average": r.get("weight_data" if data_ambiguous else "weight", 0.0),
+                    "earns": r["earns"], "admissible": r.get("admissible", True),
                     "why": r.get("why", []), "fps_implied": float(fps),
                     "params": {k: {"value": v[0], "std": v[1]} for k, v in r["fitted"].items()}})
     return out
 
 
 def averaged(table, name, value, std, declared=0.0):
-    """Model average of parameter `name` over the alternatives of `table` (BIC weights): the ones
+    """Model average of parameter `name` over the alternatives of `table` (`weight_average`): the ones
     without it hold it at its declared value (std 0). Returns (mean, std including the spread
     between the alternatives)."""
     m = v = 0.0
@@ -322,7 +369,7 @@ def averaged(table, name, value, std, declared=0.0):
         x, s = (p["value"], p["std"]) if p is not None else (declared, 0.0)
         if r["alternative"] == "time" and name == "fps":
             x, s = r["fps_implied"], std
-        rows.append((r["weight"], x, s))
+        rows.append((r.get("weight_average", r["weight"]), x, s))
     for w, x, _ in rows:
         m += w * x
     for w, x, s in rows:
@@ -333,6 +380,7 @@ def averaged(table, name, value, std, declared=0.0):
 def alternative_evidence(signature, criterion, name, cmp_, best, alternative, threshold, claimed, ff):
     """The evidence block of a free-flight alternative (`alternative`: "time", "rolling", "depth"):
     its test against the other alternatives and the body's residual (px and mm) before and after."""
+    ru = runner_up(cmp_, best)
     return {
         "signature": signature,
         "test": {
@@ -343,8 +391,8 @@ def alternative_evidence(signature, criterion, name, cmp_, best, alternative, th
             "best": best,
             "passed": bool(claimed),
             "other_evidence": cmp_.get("evidence_notes", []),
-            "alternatives_table": alternatives_table(cmp_, 1.0 / ff.dt_frame),
-            **runner_up(cmp_, best),
+            "alternatives_table": alternatives_table(cmp_, 1.0 / ff.dt_frame, ru.get("data_ambiguous", False)),
+            **ru,
         },
         "residual_before": {
             f"{name}_rms_px": cmp_["declared"]["rms_px"],
@@ -363,7 +411,7 @@ def alternative_evidence(signature, criterion, name, cmp_, best, alternative, th
 
 def widen(finding) -> None:
     """An ambiguous finding (its test's `ambiguous`): each of its fitted parameters gets the model
-    average over the competing alternatives (BIC weights; an alternative without the parameter
+    average over the competing alternatives (`weight_average`; an alternative without the parameter
     holds it at its declared value) and its 95 % interval is widened to cover that average's
     (spread between the alternatives included). The narrow fit is kept as `ci95_this_model`."""
     test = finding.evidence.get("test", {})
@@ -382,7 +430,8 @@ def widen(finding) -> None:
         lo, hi = p["ci95"]
         p["ci95_this_model"] = [lo, hi]
         p["ci95"] = [min(lo, m - 1.96 * sd), max(hi, m + 1.96 * sd)]
-        p["model_averaged"] = {"mean": m, "std": sd, "over": [r["effect"] for r in table if r["weight"] > 0]}
+        p["model_averaged"] = {"mean": m, "std": sd,
+                               "over": [r["effect"] for r in table if r.get("weight_average", r["weight"]) > 0]}
 
 
 def speed_factors(findings) -> list:
@@ -392,8 +441,8 @@ def speed_factors(findings) -> list:
     for f in findings:
         test = f.evidence.get("test", {})
         if test.get("ambiguous") and test.get("alternatives_table"):
-            out += [(r["weight"], r["fps_implied"], r["alternative"] == test.get("best"))
-                    for r in test["alternatives_table"] if r["weight"] > 0]
+            out += [(w, r["fps_implied"], r["alternative"] == test.get("best"))
+                    for r in test["alternatives_table"] if (w := r.get("weight_average", r["weight"])) > 0]
     return out
 
 

@@ -22,8 +22,9 @@ in a child process, one after the other:
                motion.png: the lean speed pipeline);
   run          `python -m vidrecon run case.json` (the default pipeline: + log, report with the
                overlay, diagnose, dossier).
-Wall time; peak memory = the highest sum of VmRSS over the process and its children (polled
-every 20 ms: the tracking workers count), with the kernel's VmHWM of the largest process beside it.
+Wall time and CPU time (user + system, the workers included); peak memory = the highest sum of
+VmRSS over the process and its children (polled every 20 ms: the tracking workers count), with the
+kernel's VmHWM of the largest process beside it.
 Printed per clip: the four times, run/plain+video (issue 26: <= 2), run/plain, speed/plain (<= 1.5),
 time per frame of run and speed against the 100-frame clip's (<= 1.3), peak MiB (<= 600), the
 load average, the run's stage times and the tracking error of the vehicle markers against truth
@@ -193,7 +194,9 @@ def _rss_tree_kb(pid):
 
 
 def measure(cmd, env=None, cwd=None):
-    """Run cmd; (wall s, peak MiB of the process tree, VmHWM MiB, returncode, stderr text).
+    """Run cmd; (wall s, peak MiB of the process tree, VmHWM MiB, returncode, stderr text, CPU s).
+    CPU s = user + system time of the child and every descendant it waited for (wait4's rusage:
+    the tracking workers are joined, so they count); less moved by other people's load than wall.
     VmHWM is the kernel's high-water mark of the largest process's resident memory (no polling
     error; read until the process exits). ru_maxrss from wait4 is not used: it also counts this
     bench process's own memory at the fork before exec (Linux keeps the larger high-water mark
@@ -216,7 +219,7 @@ def measure(cmd, env=None, cwd=None):
     wall = time.perf_counter() - t0
     reader.join(10)
     p.returncode = os.waitstatus_to_exitcode(status)
-    return wall, peak / 1024, hwm / 1024, p.returncode, "".join(chunks)
+    return wall, peak / 1024, hwm / 1024, p.returncode, "".join(chunks), ru.ru_utime + ru.ru_stime
 
 
 # --- the plain loop (child) ----------------------------------------------------------------------
@@ -375,12 +378,12 @@ def main(argv=None):
                                "--pipeline", "speed"], str(ROOT)),
                     ("run", [sys.executable, "-m", "vidrecon", "run", str(case), "--out", str(clip / "out")],
                      str(ROOT))):
-                wall, peak, hwm, rc, err = measure(cmd, env, cwd=cwd)
+                wall, peak, hwm, rc, err, cpu = measure(cmd, env, cwd=cwd)
                 if rc:
                     raise SystemExit(f"{key} failed on {case}:\n{err[-3000:]}")
-                out[key] = (wall, peak, hwm, err)
+                out[key] = (wall, peak, hwm, err, cpu)
             rms, cover = _track_error_px(clip, pdir)
-            rw, rm, rr, err = out["run"]
+            rw, rm, rr, err, rc_cpu = out["run"]
             with open("/proc/loadavg") as fh:
                 load = fh.read().split()[:3]
             r = {"res": res, "frames": n, "run_s": rw, "run_peak_mib": rm, "run_hwm_mib": rr,
@@ -388,13 +391,16 @@ def main(argv=None):
                  "plain_video_s": out["plain_video"][0], "plain_video_peak_mib": out["plain_video"][1],
                  "speed_s": out["speed"][0], "speed_peak_mib": out["speed"][1],
                  "speed_stages_s": _stage_times(out["speed"][3]),
+                 "cpu_s": {k: v[4] for k, v in out.items()},
                  "stages_s": _stage_times(err), "marker_rms_px": rms, "marker_coverage": cover, "loadavg": load,
                  "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
             results[(res, n)] = r
             store.write_text(json.dumps(sorted(results.values(), key=lambda r: (r["res"], r["frames"])), indent=1))
             print(f"{res}p {n:5d} frames: run {rw:7.1f} s, peak {rm:5.0f} MiB (VmHWM {rr:.0f}) | plain + video "
                   f"{r['plain_video_s']:6.1f} s | speed pipeline {r['speed_s']:6.1f} s, {r['speed_peak_mib']:5.0f} MiB "
-                  f"| plain {r['plain_s']:6.1f} s | markers {rms:.3f} px RMS, {100 * cover:.1f} % found | load "
+                  f"| plain {r['plain_s']:6.1f} s | CPU s run {rc_cpu:.1f}, plain + video {out['plain_video'][4]:.1f} "
+                  f"(run/pv {rc_cpu / out['plain_video'][4]:.2f}), speed {out['speed'][4]:.1f}, plain "
+                  f"{out['plain'][4]:.1f} | markers {rms:.3f} px RMS, {100 * cover:.1f} % found | load "
                   f"{' '.join(load)}", flush=True)
     results = sorted(results.values(), key=lambda r: (r["res"], r["frames"]))
     print(f"\nload average at the start: {' '.join(load0)}")

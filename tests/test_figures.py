@@ -151,3 +151,27 @@ def test_scale_bar_matches_the_tracked_motion(cctv_overlay, cctv_run):
     assert abs(px_per_m / slope - 1) < 0.03 and "hub_front" in note
     L = draw.nice_length_m(px_per_m, video.size[0])
     assert 0.08 <= L * px_per_m / video.size[0] <= 0.25
+
+
+@pytest.mark.parametrize("colour", [False, True])
+def test_overlay_frames_drawn_into_one_buffer_are_the_same_pixels(cctv_overlay, monkeypatch, colour):
+    """overlay_frames(reuse=True) (what overlay.mp4 is encoded from) draws every frame into one
+    array: the same pixels as a fresh array per frame, for a grey and a colour source."""
+    import cv2
+
+    from vidrecon import report
+
+    case, video, cam, tracks, lost = cctv_overlay
+    if colour:  # the same frames as a colour source (BGR from display_frames)
+        real = report.display_frames
+        monkeypatch.setattr(report, "display_frames", lambda *a: ((i, cv2.cvtColor(g, cv2.COLOR_GRAY2BGR))
+                                                                  if g.ndim == 2 else (i, g) for i, g in real(*a)))
+    fresh = [(i, im) for i, im in report.overlay_frames(case, video, cam, tracks, None, lost, frames=(0, 11))]
+    ids, reused = set(), []
+    for i, im in report.overlay_frames(case, video, cam, tracks, None, lost, frames=(0, 11), reuse=True):
+        ids.add(id(im))
+        reused.append((i, im.copy()))
+    assert len(fresh) == len(reused) == 12 and len({id(im) for _, im in fresh}) == 12 and len(ids) == 1
+    for (i, a), (j, b) in zip(fresh, reused):
+        assert i == j and np.array_equal(a, b), i
+    assert any(not np.array_equal(fresh[0][1], im) for _, im in fresh[1:])  # the frames differ

@@ -84,6 +84,33 @@ def test_write_video_threads_are_reproducible(tmp_path):
     assert a == b
 
 
+@pytest.mark.parametrize("kw", [dict(preset="veryfast", threads=2, convert="opencv"), dict(convert="swscale"),
+                                dict(convert="opencv", times_s=[0.0, 0.05, 0.07, 0.1, 0.2, 0.21, 0.3, 0.4, 0.45, 0.5])])
+def test_write_video_one_frame_refilled_gives_the_bytes_of_fresh_frames(tmp_path, monkeypatch, kw):
+    """write_video keeps one PyAV frame and overwrites it for every frame: the encoder (x264 on two
+    frame threads, with its lookahead) must have copied each picture, so the file is the same bytes
+    as when every frame gets a fresh PyAV frame; BGR and grey frames, an odd size (padded)."""
+    from vidrecon import video
+
+    rng = np.random.default_rng(1)
+    base = rng.integers(0, 256, (47, 65, 3), np.uint8)
+    frames = [np.roll(base, 3 * k, axis=1) for k in range(10)]
+    grey = [f[..., 1].copy() for f in frames]
+    got = [write_video(tmp_path / f"a{i}.mp4", iter(fr), 25, crf=20, **kw).read_bytes()
+           for i, fr in enumerate((frames, grey))]
+    real = video._refill
+    monkeypatch.setattr(video, "_refill", lambda held, *a: (held.clear(), real(held, *a))[1])
+    want = [write_video(tmp_path / f"b{i}.mp4", iter(fr), 25, crf=20, **kw).read_bytes()
+            for i, fr in enumerate((frames, grey))]
+    assert got == want and got[0] != got[1]
+    with av.open(str(tmp_path / "a0.mp4")) as c:  # and every frame is its own picture, in order
+        back = [f.to_ndarray(format="bgr24") for f in c.decode(c.streams.video[0])]
+    assert len(back) == 10
+    for k, im in enumerate(back):
+        errs = [np.abs(im[:47, :65].astype(int) - f).mean() for f in frames]
+        assert int(np.argmin(errs)) == k
+
+
 def test_overlay_encoding_by_clip_size():
     from vidrecon.report import OVERLAY_LARGE_THREADS, OVERLAY_MEDIUM_MAX_FRAMES, overlay_encoding
 

@@ -140,7 +140,7 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
     (first, last) frame index shown (default every frame, see overlay_range)."""
     lo, hi = frames if frames is not None else (0, len(video) - 1)
     drawn = (im for _, im in overlay_frames(case, video, cam, tracks, motion, lost, prov, predict_max_frames,
-                                            (lo, hi)))
+                                            (lo, hi), reuse=True))  # write_video is done with each frame
     with atomic_path(path) as tmp:
         write_video(tmp, drawn, fps_out or min(video.fps, 50.0), crf=20,
                     metadata={"comment": comment} if comment else None, lookahead_mb=lookahead_mb,
@@ -148,13 +148,17 @@ def overlay(case, video, cam, tracks, motion, path, fps_out=None, comment=None, 
     return path
 
 
-def overlay_frames(case, video, cam, tracks, motion, lost=None, prov=None, predict_max_frames=5, frames=None):
+def overlay_frames(case, video, cam, tracks, motion, lost=None, prov=None, predict_max_frames=5, frames=None,
+                   reuse=False):
     """Yield (index, BGR image) of every frame (or of frames = (first, last)) with the tracked
     points (green, named), the fitted reference point (magenta, inside its tracked span), lost
     points at a position the tool has a reason for (red dashed, "predicted", see lost_positions)
     or else listed with their reason; a legend, a scale bar (metres on the tracked point's plane)
     and the inputs (case, video with sha256, version, fps, frame, time). Sizes scale with the
-    frame height (vidrecon.draw)."""
+    frame height (vidrecon.draw). `reuse`: every frame is drawn into the same array (the one
+    yielded before is overwritten), for a consumer done with a frame before it asks for the next
+    (write_video): no fresh frame-sized buffer per frame (each a new mapping under the fixed mmap
+    threshold, vidrecon.video.fix_malloc_threshold: ~1.9 ms of a 1280x720 frame, 0.1 ms reused)."""
     fits = _fits(motion) if motion else {}
     ref = motion.get("reference_point") if motion else None
     fit_px = fit_frames = None
@@ -196,8 +200,17 @@ def overlay_frames(case, video, cam, tracks, motion, lost=None, prov=None, predi
     corners = draw.choose_corners(sizes, np.concatenate(pts) if pts else np.zeros((0, 2)), (size[1], size[0]), st)
 
     lo, hi = frames if frames is not None else (0, len(video) - 1)
+    buf = None
     for i, img in display_frames(video, lo, hi + 1):
-        im = img.copy() if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        if img.ndim == 3:
+            im = img.copy() if buf is None or buf.shape != img.shape else buf
+            if im is buf:
+                np.copyto(buf, img)
+        else:
+            im = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR, dst=buf if buf is not None and buf.shape[:2] == img.shape
+                              else None)
+        if reuse:
+            buf = im
         lab = draw.Labels(im, st)
         here = gone.get(i, [])
         lines = head + [(frame_line(i), draw.WHITE_BGR)]

@@ -1087,6 +1087,24 @@ def x264_lookahead(preset: str, width: int, height: int, budget_mb: float | None
     return None if fits >= full else max(1, fits)
 
 
+def _refill(held: dict, av, fmt: str, w: int, h: int, planes):
+    """The PyAV frame of format fmt (w x h px) kept in `held`, its planes overwritten with `planes`
+    (uint8 arrays of each plane's rows x bytes), pts reset (the encoder numbers it as a new frame).
+    One frame for the whole clip instead of a fresh frame-sized buffer per frame (from_ndarray):
+    with the fixed mmap threshold each was a new mapping, faulted in and zeroed. Safe to refill:
+    the encoder has copied the picture when encode() returns (x264 copies its input picture;
+    avcodec only references the frame until then); tested: the same bytes as fresh frames."""
+    vf = held.get(fmt)
+    if vf is None:
+        vf = held[fmt] = av.VideoFrame(w, h, fmt)
+    for plane, src in zip(vf.planes, planes):
+        rows, row_b = src.shape[0], src.shape[1] * (src.shape[2] if src.ndim == 3 else 1)
+        dst = np.frombuffer(plane, np.uint8).reshape(plane.buffer_size // plane.line_size, plane.line_size)
+        dst[:rows, :row_b] = src.reshape(rows, row_b)
+    vf.pts = None
+    return vf
+
+
 def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264", tune: str | None = None,
                 metadata: dict | None = None, preset: str = "medium", lookahead_mb: float | None = None,
                 threads: int = 1, convert: str = "swscale", times_s=None):
@@ -1143,7 +1161,8 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
         if convert not in ("swscale", "opencv"):
             raise ValueError(f"convert must be 'swscale' or 'opencv', not {convert!r}")
         cv_yuv = convert == "opencv"
-        yuv = None  # one I420 buffer for every frame (from_ndarray copies it): no frame-sized block per frame
+        yuv = None  # one I420 buffer for every frame: no frame-sized block per frame
+        held = {}  # one PyAV frame per pixel format, refilled for every frame (_refill)
         for im in frames:
             if im.shape[:2] != (h0, w0):
                 raise VidreconError(f"{path}: frame of {im.shape[1]}x{im.shape[0]} px in a video of {w0}x{h0} px")
@@ -1151,10 +1170,11 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
                 im = cv2.copyMakeBorder(im, 0, pad_b, 0, pad_r, cv2.BORDER_REPLICATE)
             if cv_yuv and im.ndim == 3:
                 yuv = cv2.cvtColor(im, cv2.COLOR_BGR2YUV_I420, dst=yuv)
-                vf = av.VideoFrame.from_ndarray(yuv, format="yuv420p")
+                vf = _refill(held, av, "yuv420p", w, h, (yuv[:h], yuv[h:h + h // 4].reshape(h // 2, w // 2),
+                                                         yuv[h + h // 4:].reshape(h // 2, w // 2)))
             else:
                 fmt = "gray" if im.ndim == 2 else "bgr24"
-                vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(im), format=fmt)
+                vf = _refill(held, av, fmt, w, h, (im.reshape(h, -1),))
             if times_s is not None:
                 vf.pts, vf.time_base = next(pts), tb
             for pkt in s.encode(vf):

@@ -65,3 +65,25 @@ def test_user_setting_in_the_environment_is_kept():
     # the user's own (dynamic-threshold-disabling) setting is left alone: 8 MiB keeps the frame on the heap
     got = _probe("fix", {"MALLOC_MMAP_THRESHOLD_": str(8 * 2**20)})
     assert got["name"] == "[heap]"
+
+
+def test_threshold_fixed_from_the_log_report_pass_not_at_opening(tmp_path, monkeypatch):
+    """A large clip's mmap threshold is fixed when `run` reaches the pass over every frame (log +
+    report), not when the clip is opened: calibrate, track, motion keep glibc's own threshold."""
+    from vidrecon import pipeline
+    from vidrecon import stages as registry
+    from vidrecon import video
+
+    seen = []
+    monkeypatch.setattr(video, "_MALLOC_FIXED", False)
+    monkeypatch.setattr(video, "LARGE_CLIP_PIXEL_FRAMES", 0)  # the 40-frame CCTV sample counts as large
+    monkeypatch.setattr(pipeline, "fix_malloc_threshold", lambda: seen.append("fix"))
+    monkeypatch.setattr(registry, "run_stage", lambda name, *a, **k: (seen.append(name), tmp_path / name)[1])
+    case = ROOT / "samples/cctv/case.json"
+    pipeline.run(case, tmp_path, stages=("calibrate", "track", "log", "report"), quiet=True)
+    assert seen == ["calibrate", "track", "fix", "log", "report"]
+    assert video._MALLOC_FIXED is False  # opening the clip did not fix it
+    seen.clear()
+    monkeypatch.setattr(video, "LARGE_CLIP_PIXEL_FRAMES", 10**12)  # a small clip: never
+    pipeline.run(case, tmp_path, stages=("calibrate", "log", "report"), quiet=True)
+    assert seen == ["calibrate", "log", "report"]

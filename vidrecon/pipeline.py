@@ -32,7 +32,7 @@ from vidrecon.outputs import ensure_dir, write_bytes_atomic, write_json_atomic
 from vidrecon.rundir import RunDir
 from vidrecon.speedpoint import speed_label
 from vidrecon.track import tracking_summary
-from vidrecon.video import case_view, open_case_video
+from vidrecon.video import case_view, fix_malloc_threshold, large_clip, open_case_video
 
 STAGES = registry.DEFAULT_PIPELINE
 
@@ -154,6 +154,10 @@ def run(case_path, out_dir, override: dict | None = None, stages=STAGES, quiet=F
         opened = contextlib.nullcontext(video if video is None else case_view(case, video))
     with opened as video:
         for group in _groups(stages):
+            if video is not None and CONCURRENT & set(group) and large_clip(len(video), *video.size):
+                # the pass over every frame (log + report, x264 on frame threads) grew glibc's heap ~1 MiB
+                # per frame under its moving mmap threshold: fixed from here on (vidrecon.video)
+                fix_malloc_threshold()
             if video is not None:
                 # each stage reads its own frames: what the one before cached is dropped and the freed
                 # heap handed back (a sequential pass, log + report, needs no random-access cache at all)

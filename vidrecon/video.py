@@ -120,8 +120,16 @@ M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (mallo
 _MALLOC_FIXED = False
 # the threshold is fixed only for a clip beyond the overlay's small-clip limit (report.OVERLAY_MEDIUM_*:
 # 400 frames of 1280x720): each frame-sized buffer on its own mapping costs page faults (~8 ms a 1080p
-# frame drawn and encoded; +1.5 s system time on samples/staged), and a small clip's heap stays small
+# frame drawn and encoded; +1.5 s system time on samples/staged), and a small clip's heap stays small;
+# and only from the pass whose heap grew (log + report, vidrecon.pipeline; write_video on x264 frame
+# threads), not from the clip's opening: calibrate, track and motion kept a flat heap with glibc's own
+# threshold and spent ~14 % more CPU under the fixed one (docs/performance.md)
 LARGE_CLIP_PIXEL_FRAMES = 400 * 1280 * 720
+
+
+def large_clip(n_frames: int, width: int, height: int) -> bool:
+    """Whether a clip is beyond the overlay's small-clip limit (LARGE_CLIP_PIXEL_FRAMES)."""
+    return n_frames * width * height > LARGE_CLIP_PIXEL_FRAMES
 
 
 def fix_malloc_threshold():
@@ -1287,9 +1295,6 @@ class FrameReader:
         if not self._n:
             self.close()
             raise VidreconError(f"{self.path}: no frames could be decoded")
-        cc = self._stream.codec_context
-        if self._n * (cc.width or 0) * (cc.height or 0) > LARGE_CLIP_PIXEL_FRAMES:
-            fix_malloc_threshold()
         try:
             self._seek_to(None)
             self._first()

@@ -1170,7 +1170,10 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
             raise ValueError(f"convert must be 'swscale' or 'opencv', not {convert!r}")
         cv_yuv = convert == "opencv"
         yuv = None  # one I420 buffer for every frame: no frame-sized block per frame
-        held = {}  # one PyAV frame per pixel format, refilled for every frame (_refill)
+        # one PyAV frame per pixel format, refilled for every frame (_refill): x264 copies its input
+        # picture in encode(); another encoder (avcodec's frame threads may keep a reference) gets fresh ones
+        keep = {}
+        held = (lambda: keep) if codec == "libx264" else dict
         for im in frames:
             if im.shape[:2] != (h0, w0):
                 raise VidreconError(f"{path}: frame of {im.shape[1]}x{im.shape[0]} px in a video of {w0}x{h0} px")
@@ -1178,11 +1181,11 @@ def write_video(path, frames, fps: float, crf: int = 16, codec: str = "libx264",
                 im = cv2.copyMakeBorder(im, 0, pad_b, 0, pad_r, cv2.BORDER_REPLICATE)
             if cv_yuv and im.ndim == 3:
                 yuv = cv2.cvtColor(im, cv2.COLOR_BGR2YUV_I420, dst=yuv)
-                vf = _refill(held, av, "yuv420p", w, h, (yuv[:h], yuv[h:h + h // 4].reshape(h // 2, w // 2),
-                                                         yuv[h + h // 4:].reshape(h // 2, w // 2)))
+                vf = _refill(held(), av, "yuv420p", w, h, (yuv[:h], yuv[h:h + h // 4].reshape(h // 2, w // 2),
+                                                           yuv[h + h // 4:].reshape(h // 2, w // 2)))
             else:
                 fmt = "gray" if im.ndim == 2 else "bgr24"
-                vf = _refill(held, av, fmt, w, h, (im.reshape(h, -1),))
+                vf = _refill(held(), av, fmt, w, h, (im.reshape(h, -1),))
             if times_s is not None:
                 vf.pts, vf.time_base = next(pts), tb
             for pkt in s.encode(vf):

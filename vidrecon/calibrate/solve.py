@@ -10,7 +10,7 @@ import re
 
 import cv2
 import numpy as np
-from scipy.special import fdtrc
+from scipy.special import fdtrc, stdtr
 
 from vidrecon import frontal
 from vidrecon.calibrate.refine import POSE, jacobian, pack_camera, refine, refine_pycolmap
@@ -368,7 +368,8 @@ def heldout_test(world, px, size, known, method, fix_pp, declared, chosen, refin
     out = {"points": len(d), "press_declared_px2": e0, "press_chosen_px2": e1, "t_statistic": None, "p_value": 1.0}
     if len(d) >= 3 and np.std(d, ddof=1) > 0:
         t = float(d.mean() / (np.std(d, ddof=1) / np.sqrt(len(d))))
-        out.update({"t_statistic": t, "p_value": float(stats.t.sf(t, len(d) - 1))})
+        # stdtr(df, -t) is stats.t.sf(t, df) (SciPy defines it so): scipy.stats is not imported here
+        out.update({"t_statistic": t, "p_value": float(stdtr(len(d) - 1, -t))})
     return out
 
 

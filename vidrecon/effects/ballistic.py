@@ -265,8 +265,9 @@ def weigh(ctx, cmp_) -> None:
                                 f"{fps_used:.4g}; the fitted rate {fps:.4g} +/- {sf:.2g} "
                                 + ("agrees with the container" if agrees else "agrees with neither"))
         r["occam_bic"] = occam_bic(ctx, alt, r)
-        k_own = len(ALTERNATIVES[alt])
-        r["score"] = float(r["bic"] - k_own * np.log(r["n_eff_compare"]) + r["occam_bic"] + r["prior_bic"])
+        # BIC's own-parameter charge k ln n_eff, replaced by the Occam factor (both 0 without a sample count)
+        k_ln_n = len(ALTERNATIVES[alt]) * np.log(r["n_eff_compare"]) if "n_eff_compare" in r else 0.0
+        r["score"] = float(r["bic"] - k_ln_n + r["occam_bic"] + r["prior_bic"])
         notes += [f"{EFFECT_OF[alt]}: {w}" for w in r["why"]]
     ok = [a for a in ALTERNATIVES if cmp_[a]["earns"] and cmp_[a]["admissible"]]
     if ok:
@@ -285,11 +286,14 @@ def occam_bic(ctx, alt, r) -> float:
     an unusable covariance falls back to BIC's k ln n_eff."""
     conf = ctx.conf
     k = len(ALTERNATIVES[alt])
-    C = np.asarray(r.get("cov_own", []), float).reshape(k, k)
+    C = np.asarray(r.get("cov_own", []), float)
+    if C.size != k * k or "n_eff_compare" not in r:  # no fit covariance: BIC's k ln n_eff (or nothing)
+        return float(k * np.log(r["n_eff_compare"])) if "n_eff_compare" in r else 0.0
+    C = C.reshape(k, k)
     if alt == "depth":
         S = np.diag([conf["out_of_plane"]["offset_prior_m"] ** 2, conf["out_of_plane"]["velocity_prior_mps"] ** 2])
     elif alt == "rolling":
-        r_max = conf["rolling_shutter"]["max_readout_frames"] * ctx.dt_frame / max(ctx.size[1], 1)
+        r_max = conf["rolling_shutter"]["max_readout_frames"] / (max(ctx.size[1], 1) / max(ctx.dt_frame, 1e-12))
         S = np.array([[(2 * r_max) ** 2 / (2 * np.pi)]])
     else:
         c = r["fitted"]["time_factor"][0]

@@ -136,6 +136,18 @@ def test_an_input_invisible_at_the_baseline_is_rechecked_at_the_fit():
     assert not d["not_identifiable"]
 
 
+def test_a_single_with_a_narrow_valley_between_the_scan_points_is_found():
+    """c's chi2 valley (a cusp at c = 0.62, |r| ~ sqrt|c - 0.62|) is narrower than the scan step: the
+    bracket halving around the best scanned point follows it to its floor; c is named alone, fitted
+    within 0.01 of the truth, with an interval covering it."""
+    pri = {**PRIORS, "c": {"key": "c", "low": -1.0, "high": 1.0, "group": "pedestrian"}}
+    d = _run({"c": 0.62}, ["a", "b", "c"], pri)
+    assert d["status"] == "explained" and [x["input"] for x in d["claim"]] == ["c"]
+    (c,) = d["claim"]
+    assert c["fitted"] == pytest.approx(0.62, abs=0.01) and c["ci95"][0] <= 0.62 <= c["ci95"][1]
+    assert d["chi2_after"] < 0.01 * d["chi2_before"]
+
+
 def test_measured_and_priors_tables_are_validated_naming_the_field():
     with pytest.raises(VidreconError, match=r"measured.events.separation_s"):
         ms.validate_measured({"events": {"separation_s": {"value": 0.7}}})

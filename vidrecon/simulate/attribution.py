@@ -20,14 +20,16 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      is < IDENT_EFFECT sigma cannot be located within its prior even alone (end to end it changes
      chi2 by < 3.84): unless selected it is reported not_identifiable, its 95 % interval its prior.
   3. forward selection by BIC = chi2 + k ln n. Singles: every candidate at GRID_U of
-     its range and at its linearised optimum (the Jacobian's runs count as points too); the
-     N_REFINE best are fitted by a bounded Levenberg-Marquardt (Gauss-Newton on r, forward
-     differences of FD_STEP, at most LM_ITERS steps). Pairs, only if the best single still leaves
-     chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best, the best
-     fitted single with each of the other N_REFINE - 1 refined singles, and the best single with each
-     of the FORWARD_PAIRS inputs that best fit
-     the residual it leaves (linearised: the baseline Jacobian's columns against the residual at the
-     single's fit); each fitted by the same LM from the best of its linearised optimum, the single
+     its range (9 points) and at its linearised optimum (the Jacobian's runs count as points too); the
+     N_ZOOM best scanned are refined by bracket halving (_zoom: the midpoints between the best point and
+     its neighbours, ZOOM_ROUNDS rounds: a valley narrower than the scan step is followed to its floor
+     once a scan point lies on its flank); the N_REFINE best are then fitted from their best point by a
+     bounded Levenberg-Marquardt (Gauss-Newton on r, forward differences of FD_STEP, at most LM_ITERS
+     steps). Pairs, only if the best single still leaves chi2 > ln n (else no pair can win): the
+     MAX_PAIRS the linearised model ranks best, the best fitted single with each of the other
+     N_REFINE - 1 refined singles, and the best single with each of the FORWARD_PAIRS inputs that
+     best fit the residual it leaves (linearised at the single's fit: forward differences of FD_STEP
+     there, one simulation per input); each fitted by the same LM from the best of its linearised optimum, the single
      fits combined, each single fit alone (so a pair never ends worse than its singles) and the
      PAIR_START_GRID^2 points (events only: PAIR_START_GRID_EVENTS^2, LM from the PAIR_LM_STARTS best
      starts). Weak inputs (< IDENT_EFFECT) are re-linearised at the best model's fit; one acting there
@@ -66,7 +68,11 @@ PRELOAD = ("vidrecon.simulate.run",)  # what a warm worker imports before its fi
 JAC_STEP = 0.1          # central-difference half step, fraction of the prior range
 SEPARABLE_FRACTION = 0.1
 MIN_EFFECT = 0.5        # sigma over the whole prior range (linearised)
-GRID_U = (0.0, 0.25, 0.5, 0.75, 1.0)  # single-candidate scan (plus the linearised optimum and the Jacobian's points)
+GRID_U = tuple(i / 8 for i in range(9))  # single-candidate scan (plus the linearised optimum, the Jacobian's points)
+RECHECK_U = (0.0, 0.25, 0.5, 0.75, 1.0)  # starts of a weak input re-checked at the fit (_weak_recheck)
+N_ZOOM = 4              # singles (best scanned first) whose best point is refined by bracket halving
+ZOOM_ROUNDS = 5         # halvings of the scan step around the best point (0.125 -> 0.004 of the range)
+ZOOM_TOL = 1e-3         # a bracket side narrower than this (fraction of the range) is not halved again
 N_REFINE = 3            # singles refined by Levenberg-Marquardt
 MAX_PAIRS = 1           # pairs ranked best by the linearised model at the baseline
 FORWARD_PAIRS = 2       # the best single + the inputs that best fit what it leaves
@@ -517,6 +523,8 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         req += [(nm, u) for u in us]
     for (nm, u), e in zip(req, prob.evaluate([{**x0, nm: _x(priors[nm], u)} for nm, u in req])):
         scan[nm][round(float(u), 9)] = e["chi2"]
+    prob.stage = "single_zoom"
+    _zoom(prob, x0, scan, sorted(active, key=lambda nm: min(scan[nm].values()))[:N_ZOOM])
     prob.stage = "single_fits"
     top = sorted(active, key=lambda nm: min(scan[nm].values()))[:N_REFINE]
     fits1 = {nm: _LM([nm], [min(scan[nm], key=scan[nm].get)]) for nm in top}
@@ -546,10 +554,11 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         s1 = min(fits1, key=lambda nm: fits1[nm].chi2) if fits1 else None
         if s1 is not None and fits1[s1].r is not None:
             r1 = fits1[s1].r
+            J1 = _jacobian_at(prob, names, active, {**x0, s1: _x(priors[s1], fits1[s1].u[0])}, r1, [s1])
             fwd = []
             for nm in active:
                 j = names.index(nm)
-                col = J[:, j]
+                col = J1[:, j]
                 if nm == s1 or not col @ col > 0:
                     continue
                 du = float(np.clip(-(col @ r1) / (col @ col), -u0[j], 1.0 - u0[j]))
@@ -641,6 +650,39 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
     return out
 
 
+def _zoom(prob: Problem, x0: dict, scan: dict, names) -> None:
+    """Bracket halving of each single's scan (chi2 against u, updated in place): per round, the midpoints
+    between the best scanned point and its two neighbours are simulated (one batch for all `names`),
+    ZOOM_ROUNDS rounds, or until both neighbours are within ZOOM_TOL. A valley narrower than the scan step
+    that the coarse scan touches (its best point lies on the valley's flank) is followed to its floor."""
+    for _ in range(ZOOM_ROUNDS):
+        req = []
+        for nm in names:
+            us = sorted(scan[nm])
+            ub = min(scan[nm], key=scan[nm].get)
+            i = us.index(ub)
+            for nb in ([us[i - 1]] if i > 0 else []) + ([us[i + 1]] if i + 1 < len(us) else []):
+                if abs(nb - ub) > ZOOM_TOL:
+                    req.append((nm, round(0.5 * (ub + nb), 9)))
+        if not req:
+            return
+        for (nm, u), e in zip(req, prob.evaluate([{**x0, nm: _x(prob.priors[nm], u)} for nm, u in req])):
+            scan[nm][u] = e["chi2"]
+
+
+def _jacobian_at(prob: Problem, names, active, xf: dict, rf, skip) -> np.ndarray:
+    """d r / d u at the point xf (whose residual is rf) by forward differences of FD_STEP (backwards at the
+    upper bound), for the `active` inputs not in `skip` (their other columns 0): n x len(names)."""
+    cols = [nm for nm in active if nm not in skip]
+    hs = {nm: (FD_STEP if _u(prob.priors[nm], xf[nm]) + FD_STEP <= 1.0 else -FD_STEP) for nm in cols}
+    pts = [{**xf, nm: _x(prob.priors[nm], _u(prob.priors[nm], xf[nm]) + hs[nm])} for nm in cols]
+    J = np.zeros((len(prob.items), len(names)))
+    for nm, e in zip(cols, prob.evaluate(pts)):
+        if e["r"] is not None:
+            J[:, names.index(nm)] = (np.asarray(e["r"]) - np.asarray(rf)) / hs[nm]
+    return J
+
+
 def _best_u(models, scan, key):
     """Positions u of a model's best point: its LM fit, or for a single the scan point when better."""
     m = models[key]
@@ -656,7 +698,7 @@ def _weak_recheck(prob, x0, names, effect, models, scan, chi2_0, lnn) -> dict:
     """Inputs too weak at the baseline to be located within their prior (whole range < IDENT_EFFECT
     sigma, linearised) are re-linearised at the best model's fit (central differences); one that acts
     there (>= IDENT_EFFECT) is fitted with the selected input (if it is a single) and in place of each
-    selected input: from the others' fitted values and the weak input at GRID_U, then LM. The models
+    selected input: from the others' fitted values and the weak input at RECHECK_U, then LM. The models
     join the BIC comparison. Returns {input: {effect at the fit, models tried}}."""
     weak = [nm for nm in names if effect[nm] < IDENT_EFFECT]
     bk, bm = min(models.items(), key=lambda kv: kv[1]["bic"])
@@ -686,7 +728,7 @@ def _weak_recheck(prob, x0, names, effect, models, scan, chi2_0, lnn) -> dict:
         return out
     fixed = dict(zip(bk, ub))
     flat = [(m, np.array([float(fixed[x]) if x != w else gu for x in m]))
-            for m, w in new.items() for gu in GRID_U]
+            for m, w in new.items() for gu in RECHECK_U]
     ev = prob.evaluate([_point(prob, x0, m, u) for m, u in flat])
     start = {}
     for (m, u), e in zip(flat, ev):

@@ -138,6 +138,7 @@ def attribution_twins(a) -> int:
                "forehead_rmse_m_before": rms_b, "forehead_rmse_m_after": rms_a,
                "simulations": d["simulations"], "wall_s": round(wall, 1),
                "chi2": [d["chi2_before"], d.get("chi2_after")], "cost": d["cost"],
+               "residual_structure_z": (d.get("residual_structure") or {}).get("z"),
                "models": (d.get("models") or [])[:6], "effect_sigma_per_range": d.get("effect_sigma_per_range"),
                "weak_recheck": d.get("weak_recheck"),
                "left_alone": {k: v for k, v in (d.get("left_alone") or {}).items() if k in tw["truth"]}}
@@ -149,7 +150,9 @@ def attribution_twins(a) -> int:
         ratio = "" if rms_a is None else f" (x{rms_b / max(rms_a, 1e-12):.0f})"
         what = "claimed" if claim else "fitted, not claimed" if d.get("fitted") else "fitted"
         print(f"{'outside' if tw['outside'] else 'twin   '} {i:2d} truth {tr}: {d['status']} (chi2 "
-              f"{d['chi2_before']:.4g} -> {d.get('chi2_after')}); {what} {cl}; named {named}, "
+              f"{d['chi2_before']:.4g} -> {d.get('chi2_after')}"
+              + (f", lag-1 z {row['residual_structure_z']:.3g}" if row["residual_structure_z"] is not None else "")
+              + f"); {what} {cl}; named {named}, "
               f"covered {covered}" + (f" (not identifiable: {', '.join(sorted(ni))}; counted: named {named_ni}, "
                                       f"covered {covered_ni})" if ni and not tw["outside"] else "")
               + f"; forehead RMSE {1000 * rms_b:.1f} -> "

@@ -3,6 +3,7 @@
 (tests/sim_attr_helpers.py) whose event times are known functions of the inputs; one short MuJoCo
 run checks the real runner's residual."""
 
+import math
 import re
 import tomllib
 from pathlib import Path
@@ -146,6 +147,23 @@ def test_a_single_with_a_narrow_valley_between_the_scan_points_is_found():
     (c,) = d["claim"]
     assert c["fitted"] == pytest.approx(0.62, abs=0.01) and c["ci95"][0] <= 0.62 <= c["ci95"][1]
     assert d["chi2_after"] < 0.01 * d["chi2_before"]
+
+
+def test_structure_left_in_a_series_residual_is_detected_at_its_stated_level():
+    """Independent unit-normal residuals of a 21-sample forehead series are called structured in ~5 % of
+    draws (the stated one-sided level); a smooth miss of 1 sigma amplitude, whose chi2 (21) is well within
+    chi2_95(42) = 58, is structured; events (no series) are not tested."""
+    import numpy as np
+
+    t = [round(0.05 * i, 3) for i in range(21)]
+    fh = ms.measured_items({"forehead": {"t_s": t, "x_m": [0.0] * 21, "z_m": [1.0] * 21, "sigma_m": 0.01}})
+    rng = np.random.default_rng(0)
+    rate = np.mean([at.residual_structure(fh, rng.normal(size=len(fh)))["structured"] for _ in range(4000)])
+    assert 0.035 < rate < 0.065
+    smooth = [math.sin(2 * math.pi * it["t_s"]) for it in fh]
+    st = at.residual_structure(fh, smooth)
+    assert st["structured"] and sum(x * x for x in smooth) < 58.1
+    assert at.residual_structure(_measured({"a": 0.3}), [1.0, 1.0, 1.0, 1.0]) is None
 
 
 def test_measured_and_priors_tables_are_validated_naming_the_field():

@@ -42,9 +42,12 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      per side check it: at the predicted end, then at half of it (if the end is outside) or twice
      it (if inside); the reported end is the nearest checked point outside (conservative), or the
      prior bound when none is.
+  5. structure left: along a measured series (the forehead X, Z in time order) the fit's residual must look
+     like independent noise of the stated sigma: z = sum r_i r_(i+1) / sqrt(terms) <= STRUCTURE_Z (one-sided
+     5 %; residual_structure). A fit within chi2_95 whose residual is a smooth systematic miss is not a cause.
   status: within_uncertainty | explained (claim: the inputs changed, with intervals) |
-          partly_explained (BIC earns, but chi2 after > chi2_95(n - k): values given for calibration,
-          no cause claimed) | unexplained (no candidate earns its place: nothing claimed).
+          partly_explained (BIC earns, but chi2 after > chi2_95(n - k) or the series' residual is structured:
+          values given for calibration, no cause claimed) | unexplained (no candidate earns its place: nothing claimed).
 attribution.json "cost": simulations, wall time and per-simulation CPU / wall per stage.
 Deterministic (the simulation is; the design has no randomness).
 """
@@ -87,6 +90,7 @@ FD_STEP = 0.02          # forward-difference step of the LM Jacobian, fraction o
 WINDOW_MARGIN_S = 0.6   # runs stop this long after the last measured event / forehead sample
 CLAIM_DBIC = 6.0        # "strong" evidence (Kass and Raftery 1995)
 Q95_1DOF = 3.841
+STRUCTURE_Z = 1.645     # one-sided 5 %: the fit's series residual is smoother than independent noise allows
 
 
 def runner(params: dict, seed: int) -> dict:
@@ -598,7 +602,8 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
     best_k, best = min(models.items(), key=lambda kv: kv[1]["bic"])
     dbic = chi2_0 - best["bic"]
     out["criterion"] = (f"BIC = chi2 + k ln n (n = {n}); a model is claimed if it beats the baseline by >= "
-                        f"{CLAIM_DBIC:g} and its chi2 is within chi2_95(n - k)")
+                        f"{CLAIM_DBIC:g}, its chi2 is within chi2_95(n - k) and the residual left along a measured "
+                        f"series is not structured (lag-1 z <= {STRUCTURE_Z:g})")
     if not best_k or dbic < CLAIM_DBIC:
         for nm in active:
             left.setdefault(nm, f"did not earn its place: best single fit chi2 {models[(nm,)]['chi2']:.2f} "
@@ -620,7 +625,9 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
     iv_u = _profile(prob, x0, fit, thr)
     iv = {nm: (_x(priors[nm], lo), _x(priors[nm], hi), alo, ahi) for nm, (lo, hi, alo, ahi) in iv_u.items()}
     after_ev = prob.evaluate([{**x0, **xb}])[0]
-    consistent = chi2_min <= crit
+    structure = residual_structure(items, after_ev["r"]) if after_ev["r"] is not None else None
+    structured = bool(structure and structure["structured"])
+    consistent = chi2_min <= crit and not structured
     changed = []
     for nm in best_k:
         lo, hi, alo, ahi = iv[nm]
@@ -643,7 +650,14 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
                chi2_after=round(chi2_min, 4), chi2_95_after=round(crit, 4), delta_bic=round(dbic, 4),
                birge_ratio_squared=round(birge2, 4), left_alone=left,
                quantities=_quantities(items, base, after_ev), simulations=prob.n_runs, engine=prob.engine)
-    if not consistent:
+    if structure:
+        out["residual_structure"] = structure
+    if structured and chi2_min <= crit:
+        out["note"] = (f"the selected inputs reduce chi2 {chi2_0:.1f} -> {chi2_min:.1f} (within chi2_95 {crit:.1f}), "
+                       f"but the measured series' residual left is structured (lag-1 z = {structure['z']:.2f} > "
+                       f"{STRUCTURE_Z:g}: smoother than independent noise of the stated sigma): a systematic miss, "
+                       "so the values are a calibration, not a claimed cause")
+    elif not consistent:
         out["note"] = (f"the selected inputs reduce chi2 {chi2_0:.1f} -> {chi2_min:.1f} but the fit still misses "
                        f"(> {crit:.1f}): their values are a calibration, not a claimed cause; the intervals are "
                        f"inflated by the Birge ratio (x{math.sqrt(birge2):.2f})")
@@ -681,6 +695,29 @@ def _jacobian_at(prob: Problem, names, active, xf: dict, rf, skip) -> np.ndarray
         if e["r"] is not None:
             J[:, names.index(nm)] = (np.asarray(e["r"]) - np.asarray(rf)) / hs[nm]
     return J
+
+
+def residual_structure(items, r) -> dict | None:
+    """Structure left in the residual along each measured series (the forehead X and Z, in time order): the
+    lag-1 sum S = sum_i r_i r_(i+1) in units of the stated sigma. Independent residuals of unit variance (what
+    chi2_95 assumes too) give E[S] = 0 and Var[S] = m - 1 per series of m samples, so z = S / sqrt(sum (m - 1))
+    is ~N(0, 1); z > STRUCTURE_Z (one-sided 5 %) says the residual is a smooth systematic miss, not noise,
+    whatever its chi2. None without a series of >= 3 samples."""
+    groups: dict = {}
+    for i, it in enumerate(items):
+        if "t_s" in it:
+            groups.setdefault(it.get("axis"), []).append((float(it["t_s"]), float(r[i])))
+    lag1, terms = 0.0, 0
+    for g in groups.values():
+        v = [x for _, x in sorted(g)]
+        lag1 += float(sum(a * b for a, b in zip(v, v[1:])))
+        terms += len(v) - 1
+    if terms < 2:
+        return None
+    z = lag1 / math.sqrt(terms)
+    return {"lag1_sum": round(lag1, 4), "terms": terms, "z": round(z, 3), "structured": z > STRUCTURE_Z,
+            "definition": "z = sum r_i r_(i+1) / sqrt(terms) over each series in time order (r in stated sigma); "
+                          f"> {STRUCTURE_Z:g}: structured (one-sided 5 % for independent noise)"}
 
 
 def _best_u(models, scan, key):
@@ -859,4 +896,5 @@ def markdown(doc: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-__all__ = ["attribute", "identifiability", "load_case", "markdown", "run_for_scenario", "runner", "window_s"]
+__all__ = ["attribute", "identifiability", "load_case", "markdown", "residual_structure", "run_for_scenario", "runner",
+           "window_s"]

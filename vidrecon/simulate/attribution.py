@@ -20,14 +20,16 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      is < IDENT_EFFECT sigma cannot be located within its prior even alone (end to end it changes
      chi2 by < 3.84): unless selected it is reported not_identifiable, its 95 % interval its prior.
   3. forward selection by BIC = chi2 + k ln n. Singles: every candidate at GRID_U of
-     its range and at its linearised optimum (the Jacobian's runs count as points too); the
-     N_REFINE best are fitted by a bounded Levenberg-Marquardt (Gauss-Newton on r, forward
-     differences of FD_STEP, at most LM_ITERS steps). Pairs, only if the best single still leaves
-     chi2 > ln n (else no pair can win): the MAX_PAIRS the linearised model ranks best, the best
-     fitted single with each of the other N_REFINE - 1 refined singles, and the best single with each
-     of the FORWARD_PAIRS inputs that best fit
-     the residual it leaves (linearised: the baseline Jacobian's columns against the residual at the
-     single's fit); each fitted by the same LM from the best of its linearised optimum, the single
+     its range (9 points) and at its linearised optimum (the Jacobian's runs count as points too); the
+     N_ZOOM best scanned are refined by bracket halving (_zoom: the midpoints between the best point and
+     its neighbours, ZOOM_ROUNDS rounds: a valley narrower than the scan step is followed to its floor
+     once a scan point lies on its flank); the N_REFINE best are then fitted from their best point by a
+     bounded Levenberg-Marquardt (Gauss-Newton on r, forward differences of FD_STEP, at most LM_ITERS
+     steps). Pairs, only if the best single still leaves chi2 > ln n (else no pair can win): the
+     MAX_PAIRS the linearised model ranks best, the best fitted single with each of the other
+     N_REFINE - 1 refined singles, and the best single with each of the FORWARD_PAIRS inputs that
+     best fit the residual it leaves (linearised at the single's fit: forward differences of FD_STEP
+     there, one simulation per input); each fitted by the same LM from the best of its linearised optimum, the single
      fits combined, each single fit alone (so a pair never ends worse than its singles) and the
      PAIR_START_GRID^2 points (events only: PAIR_START_GRID_EVENTS^2, LM from the PAIR_LM_STARTS best
      starts). Weak inputs (< IDENT_EFFECT) are re-linearised at the best model's fit; one acting there
@@ -40,9 +42,12 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      per side check it: at the predicted end, then at half of it (if the end is outside) or twice
      it (if inside); the reported end is the nearest checked point outside (conservative), or the
      prior bound when none is.
+  5. structure left: along a measured series (the forehead X, Z in time order) the fit's residual must look
+     like independent noise of the stated sigma: z = sum r_i r_(i+1) / sqrt(terms) <= STRUCTURE_Z (one-sided
+     5 %; residual_structure). A fit within chi2_95 whose residual is a smooth systematic miss is not a cause.
   status: within_uncertainty | explained (claim: the inputs changed, with intervals) |
-          partly_explained (BIC earns, but chi2 after > chi2_95(n - k): values given for calibration,
-          no cause claimed) | unexplained (no candidate earns its place: nothing claimed).
+          partly_explained (BIC earns, but chi2 after > chi2_95(n - k) or the series' residual is structured:
+          values given for calibration, no cause claimed) | unexplained (no candidate earns its place: nothing claimed).
 attribution.json "cost": simulations, wall time and per-simulation CPU / wall per stage.
 Deterministic (the simulation is; the design has no randomness).
 """
@@ -66,7 +71,11 @@ PRELOAD = ("vidrecon.simulate.run",)  # what a warm worker imports before its fi
 JAC_STEP = 0.1          # central-difference half step, fraction of the prior range
 SEPARABLE_FRACTION = 0.1
 MIN_EFFECT = 0.5        # sigma over the whole prior range (linearised)
-GRID_U = (0.0, 0.25, 0.5, 0.75, 1.0)  # single-candidate scan (plus the linearised optimum and the Jacobian's points)
+GRID_U = tuple(i / 8 for i in range(9))  # single-candidate scan (plus the linearised optimum, the Jacobian's points)
+RECHECK_U = (0.0, 0.25, 0.5, 0.75, 1.0)  # starts of a weak input re-checked at the fit (_weak_recheck)
+N_ZOOM = 4              # singles (best scanned first) whose best point is refined by bracket halving
+ZOOM_ROUNDS = 5         # halvings of the scan step around the best point (0.125 -> 0.004 of the range)
+ZOOM_TOL = 1e-3         # a bracket side narrower than this (fraction of the range) is not halved again
 N_REFINE = 3            # singles refined by Levenberg-Marquardt
 MAX_PAIRS = 1           # pairs ranked best by the linearised model at the baseline
 FORWARD_PAIRS = 2       # the best single + the inputs that best fit what it leaves
@@ -81,6 +90,7 @@ FD_STEP = 0.02          # forward-difference step of the LM Jacobian, fraction o
 WINDOW_MARGIN_S = 0.6   # runs stop this long after the last measured event / forehead sample
 CLAIM_DBIC = 6.0        # "strong" evidence (Kass and Raftery 1995)
 Q95_1DOF = 3.841
+STRUCTURE_Z = 1.645     # one-sided 5 %: the fit's series residual is smoother than independent noise allows
 
 
 def runner(params: dict, seed: int) -> dict:
@@ -517,6 +527,8 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         req += [(nm, u) for u in us]
     for (nm, u), e in zip(req, prob.evaluate([{**x0, nm: _x(priors[nm], u)} for nm, u in req])):
         scan[nm][round(float(u), 9)] = e["chi2"]
+    prob.stage = "single_zoom"
+    _zoom(prob, x0, scan, sorted(active, key=lambda nm: min(scan[nm].values()))[:N_ZOOM])
     prob.stage = "single_fits"
     top = sorted(active, key=lambda nm: min(scan[nm].values()))[:N_REFINE]
     fits1 = {nm: _LM([nm], [min(scan[nm], key=scan[nm].get)]) for nm in top}
@@ -546,10 +558,11 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         s1 = min(fits1, key=lambda nm: fits1[nm].chi2) if fits1 else None
         if s1 is not None and fits1[s1].r is not None:
             r1 = fits1[s1].r
+            J1 = _jacobian_at(prob, names, active, {**x0, s1: _x(priors[s1], fits1[s1].u[0])}, r1, [s1])
             fwd = []
             for nm in active:
                 j = names.index(nm)
-                col = J[:, j]
+                col = J1[:, j]
                 if nm == s1 or not col @ col > 0:
                     continue
                 du = float(np.clip(-(col @ r1) / (col @ col), -u0[j], 1.0 - u0[j]))
@@ -589,7 +602,8 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
     best_k, best = min(models.items(), key=lambda kv: kv[1]["bic"])
     dbic = chi2_0 - best["bic"]
     out["criterion"] = (f"BIC = chi2 + k ln n (n = {n}); a model is claimed if it beats the baseline by >= "
-                        f"{CLAIM_DBIC:g} and its chi2 is within chi2_95(n - k)")
+                        f"{CLAIM_DBIC:g}, its chi2 is within chi2_95(n - k) and the residual left along a measured "
+                        f"series is not structured (lag-1 z <= {STRUCTURE_Z:g})")
     if not best_k or dbic < CLAIM_DBIC:
         for nm in active:
             left.setdefault(nm, f"did not earn its place: best single fit chi2 {models[(nm,)]['chi2']:.2f} "
@@ -611,7 +625,9 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
     iv_u = _profile(prob, x0, fit, thr)
     iv = {nm: (_x(priors[nm], lo), _x(priors[nm], hi), alo, ahi) for nm, (lo, hi, alo, ahi) in iv_u.items()}
     after_ev = prob.evaluate([{**x0, **xb}])[0]
-    consistent = chi2_min <= crit
+    structure = residual_structure(items, after_ev["r"]) if after_ev["r"] is not None else None
+    structured = bool(structure and structure["structured"])
+    consistent = chi2_min <= crit and not structured
     changed = []
     for nm in best_k:
         lo, hi, alo, ahi = iv[nm]
@@ -634,11 +650,74 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
                chi2_after=round(chi2_min, 4), chi2_95_after=round(crit, 4), delta_bic=round(dbic, 4),
                birge_ratio_squared=round(birge2, 4), left_alone=left,
                quantities=_quantities(items, base, after_ev), simulations=prob.n_runs, engine=prob.engine)
-    if not consistent:
+    if structure:
+        out["residual_structure"] = structure
+    if structured and chi2_min <= crit:
+        out["note"] = (f"the selected inputs reduce chi2 {chi2_0:.1f} -> {chi2_min:.1f} (within chi2_95 {crit:.1f}), "
+                       f"but the measured series' residual left is structured (lag-1 z = {structure['z']:.2f} > "
+                       f"{STRUCTURE_Z:g}: smoother than independent noise of the stated sigma): a systematic miss, "
+                       "so the values are a calibration, not a claimed cause")
+    elif not consistent:
         out["note"] = (f"the selected inputs reduce chi2 {chi2_0:.1f} -> {chi2_min:.1f} but the fit still misses "
                        f"(> {crit:.1f}): their values are a calibration, not a claimed cause; the intervals are "
                        f"inflated by the Birge ratio (x{math.sqrt(birge2):.2f})")
     return out
+
+
+def _zoom(prob: Problem, x0: dict, scan: dict, names) -> None:
+    """Bracket halving of each single's scan (chi2 against u, updated in place): per round, the midpoints
+    between the best scanned point and its two neighbours are simulated (one batch for all `names`),
+    ZOOM_ROUNDS rounds, or until both neighbours are within ZOOM_TOL. A valley narrower than the scan step
+    that the coarse scan touches (its best point lies on the valley's flank) is followed to its floor."""
+    for _ in range(ZOOM_ROUNDS):
+        req = []
+        for nm in names:
+            us = sorted(scan[nm])
+            ub = min(scan[nm], key=scan[nm].get)
+            i = us.index(ub)
+            for nb in ([us[i - 1]] if i > 0 else []) + ([us[i + 1]] if i + 1 < len(us) else []):
+                if abs(nb - ub) > ZOOM_TOL:
+                    req.append((nm, round(0.5 * (ub + nb), 9)))
+        if not req:
+            return
+        for (nm, u), e in zip(req, prob.evaluate([{**x0, nm: _x(prob.priors[nm], u)} for nm, u in req])):
+            scan[nm][u] = e["chi2"]
+
+
+def _jacobian_at(prob: Problem, names, active, xf: dict, rf, skip) -> np.ndarray:
+    """d r / d u at the point xf (whose residual is rf) by forward differences of FD_STEP (backwards at the
+    upper bound), for the `active` inputs not in `skip` (their other columns 0): n x len(names)."""
+    cols = [nm for nm in active if nm not in skip]
+    hs = {nm: (FD_STEP if _u(prob.priors[nm], xf[nm]) + FD_STEP <= 1.0 else -FD_STEP) for nm in cols}
+    pts = [{**xf, nm: _x(prob.priors[nm], _u(prob.priors[nm], xf[nm]) + hs[nm])} for nm in cols]
+    J = np.zeros((len(prob.items), len(names)))
+    for nm, e in zip(cols, prob.evaluate(pts)):
+        if e["r"] is not None:
+            J[:, names.index(nm)] = (np.asarray(e["r"]) - np.asarray(rf)) / hs[nm]
+    return J
+
+
+def residual_structure(items, r) -> dict | None:
+    """Structure left in the residual along each measured series (the forehead X and Z, in time order): the
+    lag-1 sum S = sum_i r_i r_(i+1) in units of the stated sigma. Independent residuals of unit variance (what
+    chi2_95 assumes too) give E[S] = 0 and Var[S] = m - 1 per series of m samples, so z = S / sqrt(sum (m - 1))
+    is ~N(0, 1); z > STRUCTURE_Z (one-sided 5 %) says the residual is a smooth systematic miss, not noise,
+    whatever its chi2. None without a series of >= 3 samples."""
+    groups: dict = {}
+    for i, it in enumerate(items):
+        if "t_s" in it:
+            groups.setdefault(it.get("axis"), []).append((float(it["t_s"]), float(r[i])))
+    lag1, terms = 0.0, 0
+    for g in groups.values():
+        v = [x for _, x in sorted(g)]
+        lag1 += float(sum(a * b for a, b in zip(v, v[1:])))
+        terms += len(v) - 1
+    if terms < 2:
+        return None
+    z = lag1 / math.sqrt(terms)
+    return {"lag1_sum": round(lag1, 4), "terms": terms, "z": round(z, 3), "structured": z > STRUCTURE_Z,
+            "definition": "z = sum r_i r_(i+1) / sqrt(terms) over each series in time order (r in stated sigma); "
+                          f"> {STRUCTURE_Z:g}: structured (one-sided 5 % for independent noise)"}
 
 
 def _best_u(models, scan, key):
@@ -656,7 +735,7 @@ def _weak_recheck(prob, x0, names, effect, models, scan, chi2_0, lnn) -> dict:
     """Inputs too weak at the baseline to be located within their prior (whole range < IDENT_EFFECT
     sigma, linearised) are re-linearised at the best model's fit (central differences); one that acts
     there (>= IDENT_EFFECT) is fitted with the selected input (if it is a single) and in place of each
-    selected input: from the others' fitted values and the weak input at GRID_U, then LM. The models
+    selected input: from the others' fitted values and the weak input at RECHECK_U, then LM. The models
     join the BIC comparison. Returns {input: {effect at the fit, models tried}}."""
     weak = [nm for nm in names if effect[nm] < IDENT_EFFECT]
     bk, bm = min(models.items(), key=lambda kv: kv[1]["bic"])
@@ -686,7 +765,7 @@ def _weak_recheck(prob, x0, names, effect, models, scan, chi2_0, lnn) -> dict:
         return out
     fixed = dict(zip(bk, ub))
     flat = [(m, np.array([float(fixed[x]) if x != w else gu for x in m]))
-            for m, w in new.items() for gu in GRID_U]
+            for m, w in new.items() for gu in RECHECK_U]
     ev = prob.evaluate([_point(prob, x0, m, u) for m, u in flat])
     start = {}
     for (m, u), e in zip(flat, ev):
@@ -817,4 +896,5 @@ def markdown(doc: dict) -> str:
     return "\n".join(L) + "\n"
 
 
-__all__ = ["attribute", "identifiability", "load_case", "markdown", "run_for_scenario", "runner", "window_s"]
+__all__ = ["attribute", "identifiability", "load_case", "markdown", "residual_structure", "run_for_scenario", "runner",
+           "window_s"]

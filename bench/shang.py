@@ -190,7 +190,9 @@ def main(argv=None):
         _, _, _, x0_dst = at.load_case_priors(scen(dst), groups)
         in_file = {pri[nm]["key"]: x0_dst[nm] for nm in pri}
         want = {**declared, **cal}
-        differs = {k: [in_file[k], round(v, 6)] for k, v in want.items() if abs(in_file[k] - v) > 1e-6}
+        # the file holds each value as written (`:.6g`, set_key): compared at that precision
+        differs = {k: [in_file[k], round(v, 6)] for k, v in want.items()
+                   if abs(in_file[k] - float(f"{v:.6g}")) > 1e-9 * max(1.0, abs(v))}
         runs = [({"scenario": str(scen(dst)), **declared}, 0), ({"scenario": str(scen(dst)), **want}, 0)]
         for c in fitted:
             for end in c["ci95"]:

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 
 from vidrecon.config import load_defaults
-from vidrecon.tracker import _follow_primary, _merge, _pass, _start_runs, track_points
+from vidrecon.tracker import _follow_primary, _merge, _pass, _pass_worker, _start_runs, track_points
 
 N = 24
 PICK = np.array([100.0, 90.0])
@@ -77,3 +77,48 @@ def test_lost_repeat_measured_at_run_0s_position():
     merged = _merge(runs, 3, conf, N)
     assert {s.frame for s in merged} == set(range(N)) - {20}  # 20: run 0 alone (20 px off) is outvoted
     assert merged.lost[20] == "runs_disagree"
+
+
+class _Opened(list):
+    """Frames as a worker opens them (FramesSource.open): indexable, closed after the pass."""
+
+    def close(self):
+        pass
+
+
+class _Source:
+    def __init__(self, frames):
+        self.frames = frames
+
+    def open(self):
+        return _Opened(self.frames)
+
+
+def test_lost_repeat_measured_after_a_worker_pass():
+    """Repeats tracked in a worker process come back with their results only (_pass_worker), but a texture
+    repeat keeps its templates: _follow_primary measures it afterwards as it does after a pass in this process
+    (the same rows; on a clip long enough for workers it failed on the missing template)."""
+    frames, _ = _clip()
+    conf = _conf()
+    threads = cv2.getNumThreads()
+    got = []
+    try:
+        for worker in (False, True):
+            runs = []
+            for i, off in enumerate(([0.0, 0.0], [1.2, -0.9], [-1.0, 0.7])):
+                runs += _start_runs(frames, "T", 0, PICK, conf, "texture", None, i, np.array(off), True)[0]
+            if worker:
+                runs = [r for r in runs if r.run == 0] + _pass_worker(_Source(frames), [r for r in runs if r.run > 0],
+                                                                      conf, {"T": []}, 3)
+                _pass(frames, [r for r in runs if r.run == 0], conf, {"T": []}, 3)
+            else:
+                _pass(frames, runs, conf, {"T": []}, 3)
+            for r in (r for r in runs if r.run > 0 and r.direction > 0):
+                for k in range(12, N):
+                    del r.out[k]
+                    r.lost[k] = "occluded"
+            _follow_primary(frames, runs, conf)
+            got.append(sorted((r.run, r.direction, k, v) for r in runs for k, v in r.out.items()))
+    finally:
+        cv2.setNumThreads(threads)
+    assert got[0] == got[1] and sum(1 for run, d, k, _ in got[1] if run > 0 and d > 0 and k >= 12) == 2 * (N - 12)

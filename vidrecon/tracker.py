@@ -1549,9 +1549,13 @@ def _pass_worker(source, runs, conf, clear_of, n_rep):
         _pass(frames, runs, conf, clear_of, n_rep)
     finally:
         frames.close()
-    for r in runs:  # only the results travel back (and a static point's template and images: _static_finish)
-        r.last_img, r.snap, r.tmpl, r.mask_stack = None, None, None, []
-        if not r.static:
+    for r in runs:  # only the results travel back (and a static point's template and images: _static_finish; a
+        # pick-tied target's templates: _follow_primary and _rigid_measure measure the repeat with them afterwards)
+        tied = r.kind in PICK_TIED_KINDS and not r.static
+        r.last_img, r.snap, r.mask_stack = None, None, []
+        if not tied:
+            r.tmpl = None
+        if not r.static and not tied:
             r.ref = None
     return runs
 

@@ -237,7 +237,11 @@ def test_dublin_car_corner_reacquired_on_its_own_pixels():
     pixels no longer match (a cyclist, then a pedestrian at the corner, 155-193), its position is derived from the
     mark's image motion (a translation from one point; Track.derived, not rows), with a stated 1-sigma: every
     visible annotated frame then has a row or a derived position, the derived ones within 1.5 px of the picks (0
-    identity errors); the mark gets none (it has rows in every frame). With rigid_fill off there is none."""
+    identity errors); the mark gets none (it has rows in every frame). With rigid_fill off there is none.
+    Where the mark puts it, the corner's own pixels are then measured (rigid_measure: its masked NCC peak inside
+    3 x the derived 1-sigma): rows in >= 90 % of the visible annotated frames (40 of 42 here; 36 without), within
+    the picking noise + 0.3 px RMS, none in the frames the cyclist hides it (160, 165), no frame with both a row
+    and a derived position."""
     d = bench.load_picks("dublin")
     p = d["points"]["car_corner"]
     v = open_video(ROOT / d["clip"])
@@ -269,3 +273,5 @@ def test_dublin_car_corner_reacquired_on_its_own_pixels():
     assert {x.lost for x in s.derived} <= {"occluded", "runs_disagree"}
     assert sc["coverage_all"] >= 0.9 and not sc["derived_identity_errors"] and sc["derived_max_px"] <= 1.5
     assert all(0 < x.u_std <= 1.0 and 0 < x.v_std <= 1.0 for x in s.derived)
+    assert not {x.frame for x in s.derived} & {x.frame for x in s} and any("rigid_measure" in n for n in s.notes)
+    assert sc["coverage"] >= 0.9 and not sc["hidden_rows"] and sc["rms_px"] <= sc["picking_noise_px"] + 0.3

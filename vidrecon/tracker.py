@@ -39,6 +39,9 @@ its own template (_follow_primary): run 0 decides identity, the repeats how the 
 Rigid bodies (after the merge, _rigid_fill): where a point of a body in `rigid_bodies` has no row but
 other points of the same body do, its position is derived from their image motion (Track.derived, with
 a measured uncertainty); not a measurement, so not a row (the track stage writes tracks_derived.csv).
+A texture point with a derived position is then measured there from its own pixels (_rigid_measure): its
+identity is the body's, so its template need only match inside the derived position's gate; such a frame gets
+a row and loses its derived position.
 """
 from __future__ import annotations
 
@@ -1470,6 +1473,7 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
         mine = [r for r in runs if r.name == pt["name"]]
         out[pt["name"]] = (_merge(mine, n_rep, conf, len(frames)), kinds[pt["name"]])
     _rigid_fill(out, points, conf, np.shape(frames[0]))  # after the merge: from the rows of the others
+    _rigid_measure(frames, out, runs, points, n_rep, conf)  # a texture point's own pixels where its body puts it
     for pt in points:
         mine = [r for r in runs if r.name == pt["name"]]
         if pt["name"] in drifting:
@@ -1700,26 +1704,12 @@ def _merge(runs, n_rep, conf, n_frames):
     for r in runs:
         for f, s in r.out.items():
             per.setdefault(f, {})[r.run] = s
-    need = conf["min_runs"] if conf["min_runs"] > 0 else (n_rep // 2 + 1)
-    need = min(need, n_rep)
     out = Track()
     for f in sorted(per):
-        a = np.array(list(per[f].values()))
-        if len(a) > 2:
-            med = np.median(a[:, :2], axis=0)
-            a = a[np.hypot(*(a[:, :2] - med).T) <= conf["outlier_px"]]
-        elif len(a) == 2 and np.hypot(*(a[0, :2] - a[1, :2])) > conf["outlier_px"]:
-            continue  # two runs that disagree: no way to tell which is right
-        if len(a) < need:
-            continue
-        m = a.mean(0)
-        sd = a[:, :2].std(0, ddof=1) if len(a) > 1 else np.full(2, np.nan)
-        out.append(Sample(f, float(m[0]), float(m[1]), float(m[2]), float(sd[0]), float(sd[1]), len(a)))
-    seg = 0
-    for i, s in enumerate(out):
-        if i and s.frame != out[i - 1].frame + 1:
-            seg += 1
-        s.segment = seg
+        s = _merge_frame(f, list(per[f].values()), n_rep, conf)
+        if s is not None:
+            out.append(s)
+    _number_segments(out)
     have = {s.frame for s in out}
     out.lost = {}
     for f in range(n_frames):
@@ -1736,6 +1726,119 @@ def _merge(runs, n_rep, conf, n_frames):
         else:
             out.lost[f] = "gave_up"
     return out
+
+
+def _merge_frame(f, vals, n_rep, conf):
+    """_merge's rule in one frame f: the Sample averaged from the runs' (u, v, quality) `vals`, or None (too few
+    runs agree: a majority of all `n_rep` runs, or `min_runs`)."""
+    need = conf["min_runs"] if conf["min_runs"] > 0 else (n_rep // 2 + 1)
+    need = min(need, n_rep)
+    a = np.array(vals)
+    if len(a) > 2:
+        med = np.median(a[:, :2], axis=0)
+        a = a[np.hypot(*(a[:, :2] - med).T) <= conf["outlier_px"]]
+    elif len(a) == 2 and np.hypot(*(a[0, :2] - a[1, :2])) > conf["outlier_px"]:
+        return None  # two runs that disagree: no way to tell which is right
+    if len(a) < need:
+        return None
+    m = a.mean(0)
+    sd = a[:, :2].std(0, ddof=1) if len(a) > 1 else np.full(2, np.nan)
+    return Sample(f, float(m[0]), float(m[1]), float(m[2]), float(sd[0]), float(sd[1]), len(a))
+
+
+def _number_segments(track):
+    """Sample.segment: the index of each sample's run of consecutive frames (track sorted by frame)."""
+    seg = 0
+    for i, s in enumerate(track):
+        if i and s.frame != track[i - 1].frame + 1:
+            seg += 1
+        s.segment = seg
+
+
+def _warp_to(a, lin, nearest=False):
+    """_in_image_frame with the affine part `lin` (not the run's own)."""
+    if a is None or np.allclose(lin, np.eye(2), atol=1e-6):
+        return a
+    r = a.shape[0] // 2
+    c = np.array([r, r], np.float32)
+    M = np.column_stack([lin, c - lin @ c]).astype(np.float32)
+    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.warpAffine(a, M, a.shape[::-1], flags=flags, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _rigid_measure(frames, out, runs, points, n_rep, conf):
+    """Rows of a texture point of a rigid body measured where its body puts it (after _rigid_fill).
+
+    In a frame where the point has a derived position (Track.derived: its body's other points found there carry it,
+    with a measured 1-sigma) it was not re-acquired, because its own pixels were held to the re-acquisition
+    thresholds (reacquire_ncc / mask_reacquire_ncc, the ECC check, the motion gate): those decide identity, from the
+    point's appearance alone. Where the body puts it, identity is the body's, so the appearance need only be there:
+    each run's first template (and its rigid-body mask), in the image's affine frame of run 0 nearest in time
+    (the same surface; a repeat's own one may have been spoilt by an occluder it followed), is matched by masked NCC
+    within `rigid_measure_sigma` x the derived 1-sigma (larger axis) of the derived position moved by the run's
+    pick offset (a run's own row there is taken as it is). A run's match counts when its NCC peak lies inside that
+    gate (a better match just outside it is something else: a passer-by's edge) and scores at least
+    `rigid_measure_ncc`; the runs are merged as in _merge (a majority within `outlier_px`). The frame then has a
+    row (a measurement of the point's own pixels), loses its lost reason and its derived position. Not in frames
+    where the point's own identity checks refused a match (identity_gate, stopped_dead: FOLLOW_REFUSED), nor for
+    targets with a centre model (they are re-acquired from it)."""
+    if not conf.get("rigid_measure", True) or not conf["rigid_fill"]:
+        return
+    k_sig, floor = float(conf.get("rigid_measure_sigma", 3.0)), float(conf.get("rigid_measure_ncc", 0.4))
+    sep = conf["min_separation_px"]
+    rows = {nm: {s.frame: np.array([s.u, s.v]) for s in tr} for nm, (tr, _) in out.items()}  # before any is added
+    for pt in points:
+        track, kind = out[pt["name"]]
+        if kind != "texture" or not track.derived:
+            continue
+        mine = {(r.run, r.direction): r for r in runs if r.name == pt["name"] and not r.shadow and not r.static}
+        added, keep = [], []
+        for x in track.derived:
+            k = x.frame
+            d = 1 if k >= pt["frame"] else -1
+            r0 = mine.get((0, d))
+            if r0 is None or track.lost.get(k) in FOLLOW_REFUSED:
+                keep.append(x)
+                continue
+            near = min(r0.lin_of, key=lambda f: (abs(f - k), f)) if r0.lin_of else None
+            lin = r0.lin_of[near] if near is not None else r0.lin
+            gate = k_sig * max(x.u_std, x.v_std)
+            img = frames[k]
+            clear = [at[k] for nm, at in rows.items() if nm != pt["name"] and k in at]
+            vals = []
+            for i in range(n_rep):
+                r = mine.get((i, d))
+                if r is None:
+                    continue
+                if k in r.out:
+                    vals.append(r.out[k])
+                    continue
+                off = lin.astype(float) @ r.pick_off
+                pred = np.array([x.u, x.v]) + off
+                if not _inside(img, pred, r.r + int(math.ceil(gate)) + 1):
+                    continue
+                p, sc = _ncc_peak(img, _warp_to(r.ref, lin), pred, int(math.ceil(gate)) + 1,
+                                  _warp_to(r.mask, lin, nearest=True))
+                if p is None or sc < floor or np.hypot(*(p - pred)) > gate:
+                    continue
+                q = p - off
+                if any(np.hypot(*(q - c)) < sep for c in clear):
+                    continue
+                vals.append((float(q[0]), float(q[1]), float(max(0.0, sc))))
+            s = _merge_frame(k, vals, n_rep, conf) if vals else None
+            if s is None:
+                keep.append(x)
+                continue
+            added.append(s)
+            track.lost.pop(k, None)
+        if added:
+            track.extend(added)
+            track.sort(key=lambda s: s.frame)
+            _number_segments(track)
+            track.derived[:] = keep
+            track.notes.append(
+                f"track: {pt['name']}: {len(added)} frames measured where its rigid body's other points put it (its "
+                "own pixels, matched inside the body's predicted 1-sigma x rigid_measure_sigma; rigid_measure)")
 
 
 def track_point(frames, start_frame, start_px, conf, target="auto", radius=None, progress=None, repeats=1):

@@ -17,12 +17,14 @@ annotated frames (every 5th frame, plus a few extra) by their visibility label:
 - re-acq: after each stretch of annotated frames where the point is not visible (occluded /
   ambiguous / outside), is the first visible annotated frame after it found within GATE_PX
   (k of n; "<1s" = those stretches shorter than 1 s);
-- lost: the tracker's reasons for the frames without rows (whole clip);
+- lost: the tracker's reasons for the frames without rows (whole clip); the track's notes follow (e.g. how many
+  rows of a vehicle point were measured where its rigid body put it: vidrecon.tracker._rigid_measure);
 - derived: positions of a rigid-body point in frames where it has no row, derived from the body's other points
   (vidrecon.tracker._rigid_fill; tracks_derived.csv, not measurements): how many fall in visible annotated frames,
   their RMS and max px against the picks, identity errors, their median stated 1-sigma. "cover" counts the rows;
   "+der" the visible annotated frames with a row or a derived position. The Done-when check of a vehicle point
-  counts both (coverage, RMS, identity errors over rows and derived positions together).
+  counts rows only ("followed" = measured in that frame: a derived position is carried from the body's other
+  points, not a measurement of this one; rows + derived are printed beside it, not counted).
 
 Done-when figures of issue 27 are checked per point and printed as PASS / FAIL.
 """
@@ -174,14 +176,13 @@ def done_when(p: dict, s: dict) -> tuple[bool, str]:
         ok = s["coverage"] >= 0.8 and not s["identity_errors"] and all(x["reacquired"] for x in short)
         return ok, "head: >= 80 %, re-acquired after every < 1 s occlusion, 0 id err"
     floor = s["picking_noise_px"] if math.isfinite(s["picking_noise_px"]) else 0.0
-    # rows and derived positions (marked as such in tracks_derived.csv) together
-    ident = s["identity_errors"] + s["derived_identity_errors"]
-    ok = s["coverage_all"] >= 0.9 and not ident and (not found_any(s) or s["rms_all_px"] <= floor + 0.3)
-    return ok, f"vehicle point: >= 90 %, RMS <= pick noise + 0.3 = {floor + 0.3:.2f} px, 0 id err (rows + derived)"
+    # rows only: a derived position (tracks_derived.csv) is not a measurement of the point
+    ok = s["coverage"] >= 0.9 and not s["identity_errors"] and (not found_any(s) or s["rms_px"] <= floor + 0.3)
+    return ok, f"vehicle point: rows >= 90 %, RMS <= pick noise + 0.3 = {floor + 0.3:.2f} px, 0 id err"
 
 
 def found_any(s):
-    return s["found_all"] > len(s["identity_errors"]) + len(s["derived_identity_errors"])
+    return s["found"] > len(s["identity_errors"])
 
 
 def run_clip(clip: str, conf: dict, repeats=None, targets=None) -> dict:
@@ -208,6 +209,7 @@ def run_clip(clip: str, conf: dict, repeats=None, targets=None) -> dict:
         s["kind"], s["body"] = kind, p["body"]
         s["rows"], s["frames"] = len(samples), len(v)
         s["lost"] = lost_counts(samples.lost)
+        s["notes"] = list(samples.notes)
         s["done"], s["rule"] = done_when(p, s)
         out[name] = s
     return {"points": out, "seconds": dt, "frames": len(v)}
@@ -256,6 +258,8 @@ def main(argv=None):
                   + (f"; id err at {s['identity_errors']}" if s["identity_errors"] else "")
                   + (f"; rows while occluded at {s['hidden_rows']}" if s["hidden_rows"] else "")
                   + (f"; rows in unscored (ambiguous) frames at {s['ambiguous_rows']}" if s["ambiguous_rows"] else ""))
+            for note in s["notes"]:
+                print(f"  {'':<13}{note}")
             if s["derived_rows"]:
                 print(f"  {'':<13}derived (not measured, tracks_derived.csv): {s['derived_rows']} frames, "
                       f"{s['derived_found']} of them visible annotated: RMS {_f(s['derived_rms_px'])} px, max "

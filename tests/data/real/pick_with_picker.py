@@ -3,12 +3,15 @@ driven headless by playwright (Debian's /usr/bin/chromium), and write <clip>/pic
 
 clicks.json holds the positions the picker (an AI agent) decided on from zoomed crops (see README.md):
 per clip and point, pass "A" (every 5th frame) and pass "B" (a repeat of some frames from crops at
-other offsets), and a visibility label per annotated frame. For each clip and pass, this script makes a
+other offsets), a visibility label per annotated frame, and optionally further passes (e.g. "C", a reading by
+another picker or method), each named in the point's "extra_passes" with its own "picked_by" and "method"; they
+go to picks.json as extra_passes: {"C": {"picked_by", "method", "picks"}}. For each clip and pass, this script makes a
 temporary case with one tracked point per (point, frame), named point.fFRAME, opens the picker page,
 clicks each prompted point at the CSS position of the decided px (on a 1/64 CSS px grid, so the picker records the px to
 ~0.005 px), saves with Enter, and reads the picks back from the saved case file.
 
-Run from the repository root: python tests/data/real/pick_with_picker.py
+Run from the repository root: python tests/data/real/pick_with_picker.py [clip ...]
+(no clip names: every clip of clicks.json)
 """
 from __future__ import annotations
 
@@ -98,9 +101,14 @@ def main():
     import cv2
 
     clicks = json.loads((HERE / "clicks.json").read_text())
+    only = sys.argv[1:]
+    if set(only) - set(clicks):
+        raise SystemExit(f"unknown clips {sorted(set(only) - set(clicks))}; clicks.json has {sorted(clicks)}")
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         for tag, c in clicks.items():
+            if only and tag not in only:
+                continue
             clip = ROOT / c["clip"]
             cap = cv2.VideoCapture(str(clip))
             size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
@@ -114,26 +122,35 @@ def main():
                               "tests/data/real/pick_with_picker.py; see tests/data/real/README.md"),
                    "convention": "px: OpenCV (origin at the centre of the top-left pixel); frames from 0",
                    "points": {}}
-            for pas in ("A", "B"):
-                entries = [(f"{pt}.f{f}", int(f), uv) for pt, d in c["points"].items() for f, uv in d[pas].items()]
+            extra = sorted({x for d in c["points"].values() for x in d.get("extra_passes", {})})
+            for pas in ("A", "B", *extra):
+                entries = [(f"{pt}.f{f}", int(f), uv) for pt, d in c["points"].items()
+                           for f, uv in d.get(pas, {}).items()]
                 got = pick_pass(browser, clip, c["fps"], entries, size)
                 for pt, d in c["points"].items():
+                    if pas not in d:
+                        continue
                     o = out["points"].setdefault(pt, {
                         "body": d["body"], "kind": d["kind"], "template_radius_px": d["radius"],
                         "description": d["description"], "visibility": d["visibility"],
                         **({"start_frame": d["start_frame"]} if "start_frame" in d else {}),
                         # points added later by another picker say who and how
                         **({k: d[k] for k in ("picked_by", "method") if k in d})})
-                    key = "picks" if pas == "A" else "repeat_picks"
-                    o[key] = {str(f): [round(float(a), 3) for a in px]
-                              for n, (f, px) in sorted(got.items(), key=lambda kv: kv[1][0])
-                              if n.rsplit(".f", 1)[0] == pt}
-                    miss = [f for f in d[pas] if f not in o[key]]
+                    saved = {str(f): [round(float(a), 3) for a in px]
+                             for n, (f, px) in sorted(got.items(), key=lambda kv: kv[1][0])
+                             if n.rsplit(".f", 1)[0] == pt}
+                    if pas in ("A", "B"):
+                        o["picks" if pas == "A" else "repeat_picks"] = saved
+                    else:
+                        o.setdefault("extra_passes", {})[pas] = {**d["extra_passes"][pas], "picks": saved}
+                    miss = [f for f in d[pas] if f not in saved]
                     if miss:
                         raise RuntimeError(f"{tag}.{pt}: the picker saved no pick for frames {miss}")
             (HERE / tag).mkdir(exist_ok=True)
             (HERE / tag / "picks.json").write_text(json.dumps(out, indent=1) + "\n")
-            print(f"{tag}: {sum(len(v['picks']) + len(v['repeat_picks']) for v in out['points'].values())} picks")
+            n = sum(len(v["picks"]) + len(v["repeat_picks"])
+                    + sum(len(x["picks"]) for x in v.get("extra_passes", {}).values()) for v in out["points"].values())
+            print(f"{tag}: {n} picks")
         browser.close()
 
 

@@ -10,8 +10,11 @@ annotated frames (every 5th frame, plus a few extra) by their visibility label:
 
 - cover: visible annotated frames that have a row, of all visible annotated frames;
 - RMS: px error of those rows against the pick (a static point: against the mean of its picks),
-  identity errors left out; pick = the picking noise of one pick of that point (RMS of pass A - pass B
-  over the frames picked twice, / sqrt 2; the error's floor: an RMS near it is as good as the picks);
+  identity errors left out; the reference is always pass A; pick = the picking noise of one pick of that point
+  (RMS of pass A - pass B over the frames picked twice, / sqrt 2; a point with further passes, e.g. C by another
+  method (picks.json extra_passes), pools every pairwise difference of every pair of passes in their common
+  frames; the error's floor: an RMS near it is as good as the picks); "A-B px" prints the A-B figure beside it,
+  and such a point gets a line with every pair's figure;
 - id err: rows further than GATE_PX from the pick (on another object or the background);
 - hidden rows: rows in frames labelled occluded (a position the tracker could not have seen);
 - re-acq: after each stretch of annotated frames where the point is not visible (occluded /
@@ -67,8 +70,12 @@ def load_picks(clip: str) -> dict:
         vis = {int(f): v for f, v in p["visibility"].items()}
         if not vis or set(vis.values()) - set(LABELS) or max(vis) >= n or min(vis) < 0:
             raise ValueError(f"{where}.visibility: labels must be {LABELS} for frames 0..{n - 1}")
-        for key in ("picks", "repeat_picks"):
-            for f, uv in p[key].items():
+        for x, e in p.get("extra_passes", {}).items():
+            if x in ("A", "B") or not e.get("picked_by") or not e.get("method") or not isinstance(e.get("picks"), dict):
+                raise ValueError(f"{where}.extra_passes.{x}: needs picked_by, method and picks (and not A or B)")
+        for key, picks in [("picks", p["picks"]), ("repeat_picks", p["repeat_picks"])] + [
+                (f"extra_passes.{x}.picks", e["picks"]) for x, e in p.get("extra_passes", {}).items()]:
+            for f, uv in picks.items():
                 if vis.get(int(f)) != "visible":
                     raise ValueError(f"{where}.{key}.{f}: a pick in a frame not labelled visible")
                 if len(uv) != 2 or not all(math.isfinite(a) and a >= -0.5 for a in uv):
@@ -87,20 +94,35 @@ def load_picks(clip: str) -> dict:
     return d
 
 
-def picking_noise(p: dict) -> tuple[float, int]:
-    """(px, n): picking noise of one pick = RMS 2-D distance between pass A and pass B / sqrt(2); for
-    a static point (one position) the RMS 2-D scatter of all its picks about their mean (n - 1 dof)."""
-    a, b = p["picks"], p["repeat_picks"]
+def passes(p: dict) -> dict:
+    """{pass name: {frame: [u, v]}}: "A" (picks, the scored reference), "B" (repeat_picks), then any extra passes."""
+    return {"A": p["picks"], "B": p["repeat_picks"], **{x: e["picks"] for x, e in p.get("extra_passes", {}).items()}}
+
+
+def picking_noise(p: dict, which=None) -> tuple[float, int]:
+    """(px, n): picking noise of one pick, from the passes named in `which` (default all of them). A moving point:
+    RMS 2-D distance between two passes' picks of the same frame / sqrt(2), pooled over every pair of passes and
+    every frame the pair has in common (n = the number of such differences; with passes A and B only, the RMS
+    A - B / sqrt 2 over the frames picked twice). A static point (one position): the RMS 2-D scatter of all its
+    picks about their mean (n - 1 dof)."""
+    ps = passes(p)
+    ps = [ps[k] for k in (which or ps) if k in ps]
     if p["body"] == "static":
-        x = np.array(list(a.values()) + list(b.values()), float)
+        x = np.array([uv for q in ps for uv in q.values()], float)
         if len(x) < 2:
             return float("nan"), 0
         return math.sqrt(float(((x - x.mean(0)) ** 2).sum()) / (len(x) - 1)), len(x)
-    both = [f for f in b if f in a]
-    if not both:
+    d2 = [(a[f][0] - b[f][0]) ** 2 + (a[f][1] - b[f][1]) ** 2
+          for i, a in enumerate(ps) for b in ps[i + 1:] for f in a if f in b]
+    if not d2:
         return float("nan"), 0
-    d2 = [(a[f][0] - b[f][0]) ** 2 + (a[f][1] - b[f][1]) ** 2 for f in both]
-    return math.sqrt(float(np.mean(d2)) / 2), len(both)
+    return math.sqrt(float(np.mean(d2)) / 2), len(d2)
+
+
+def pair_noise(p: dict) -> dict:
+    """{"A-B": (px, n), "A-C": ...}: picking_noise of every pair of passes (frames they have in common)."""
+    names = list(passes(p))
+    return {f"{a}-{b}": picking_noise(p, (a, b)) for i, a in enumerate(names) for b in names[i + 1:]}
 
 
 def truth_at(p: dict, f: int):
@@ -142,6 +164,7 @@ def score_point(p: dict, rows: dict, fps: float, derived: dict | None = None) ->
         else:
             i += 1
     noise, n_noise = picking_noise(p)
+    noise_ab, n_ab = picking_noise(p, ("A", "B"))
     rms = math.sqrt(float(np.mean([e * e for _, e in err]))) if err else float("nan")
     d_err, d_ident, d_sd = [], [], []
     for f in visible:
@@ -163,7 +186,9 @@ def score_point(p: dict, rows: dict, fps: float, derived: dict | None = None) ->
             "rms_px": rms, "max_px": max((e for _, e in err), default=float("nan")),
             "identity_errors": [f for f, _ in ident], "hidden_rows": hidden, "ambiguous_rows": unscored,
             "stretches": stretches,
-            "picking_noise_px": noise, "picking_noise_n": n_noise}
+            "picking_noise_px": noise, "picking_noise_n": n_noise, "picking_noise_ab_px": noise_ab,
+            "picking_noise_ab_n": n_ab, "passes": list(passes(p)),
+            "picking_noise_pairs": {k: {"px": v, "n": n} for k, (v, n) in pair_noise(p).items()}}
 
 
 def done_when(p: dict, s: dict) -> tuple[bool, str]:
@@ -240,8 +265,8 @@ def main(argv=None):
         r = run_clip(clip, conf, args.repeats, targets)
         allres[clip] = r
         print(f"\n{clip}: {r['frames']} frames, tracked in {r['seconds']:.1f} s")
-        print(f"  {'point':<13}{'body':<16}{'kind':<9}{'cover':>12}{'+der':>6}{'RMS px':>8}{'pick px':>8}{'max px':>8}"
-              f"{'id err':>7}{'hidden':>7}{'re-acq':>8}{'<1s':>6}  done-when")
+        print(f"  {'point':<13}{'body':<16}{'kind':<9}{'cover':>12}{'+der':>6}{'RMS px':>8}{'pick px':>8}{'A-B px':>8}"
+              f"{'max px':>8}{'id err':>7}{'hidden':>7}{'re-acq':>8}{'<1s':>6}  done-when")
         for name, s in r["points"].items():
             st = s["stretches"]
             short = [x for x in st if x["gap_s"] < 1.0]
@@ -251,13 +276,19 @@ def main(argv=None):
             n_pass += s["done"]
             n_all += 1
             print(f"  {name:<13}{s['body']:<16}{s['kind']:<9}{cover:>12}{s['found_all']:>6}{_f(s['rms_px']):>8}"
-                  f"{_f(s['picking_noise_px']):>8}{_f(s['max_px']):>8}{len(s['identity_errors']):>7}"
+                  f"{_f(s['picking_noise_px']):>8}{_f(s['picking_noise_ab_px']):>8}{_f(s['max_px']):>8}"
+                  f"{len(s['identity_errors']):>7}"
                   f"{len(s['hidden_rows']):>7}{reacq:>8}{reacq_s:>6}  {'PASS' if s['done'] else 'FAIL'} ({s['rule']})")
             lost = ", ".join(f"{v} {k}" for k, v in s["lost"].items())
             print(f"  {'':<13}rows {s['rows']}/{s['frames']} frames; lost: {lost or 'none'}"
                   + (f"; id err at {s['identity_errors']}" if s["identity_errors"] else "")
                   + (f"; rows while occluded at {s['hidden_rows']}" if s["hidden_rows"] else "")
                   + (f"; rows in unscored (ambiguous) frames at {s['ambiguous_rows']}" if s["ambiguous_rows"] else ""))
+            if len(s["passes"]) > 2:
+                pairs = ", ".join(f"{k} {_f(v['px'])} (n {v['n']})" for k, v in s["picking_noise_pairs"].items())
+                print(f"  {'':<13}pick noise pooled over passes {'/'.join(s['passes'])}: "
+                      f"{_f(s['picking_noise_px'])} px (n {s['picking_noise_n']}); per pair: {pairs}; "
+                      "scored against pass A")
             for note in s["notes"]:
                 print(f"  {'':<13}{note}")
             if s["derived_rows"]:

@@ -60,6 +60,46 @@ def test_bad_picks_are_refused(tmp_path, monkeypatch):
         bench.load_picks("vtest")
 
 
+def test_picking_noise_pools_every_pair_of_passes(tmp_path, monkeypatch):
+    """A point with passes A, B, C: the picking noise pools every pairwise difference in common frames / sqrt 2,
+    the A-B figure is kept beside it, the score stays against pass A, and a bad extra pass is refused."""
+    vis = {str(f): "visible" for f in range(4)}
+    a = {str(f): [10.0 + f, 20.0] for f in range(4)}
+    b = {f: [u + 0.3, v + 0.4] for f, (u, v) in a.items()}  # |A-B| = 0.5 in frames 0-3
+    c = {f: [u, v + 1.0] for f, (u, v) in a.items() if f != "3"}  # |A-C| = 1, |B-C| = |(0.3, -0.6)|; frames 0-2
+    p = {"body": "vehicle", "visibility": vis, "picks": a, "repeat_picks": b,
+         "extra_passes": {"C": {"picked_by": "test", "method": "shifted by 1 px", "picks": c}}}
+    want = np.sqrt((4 * 0.25 + 3 * 1.0 + 3 * (0.3 ** 2 + 0.6 ** 2)) / 10 / 2)
+    noise, n = bench.picking_noise(p)
+    assert n == 10 and noise == pytest.approx(want)
+    assert bench.picking_noise(p, ("A", "B")) == (pytest.approx(np.sqrt(0.25 / 2)), 4)
+    two = {k: v for k, v in p.items() if k != "extra_passes"}
+    assert bench.picking_noise(two) == bench.picking_noise(p, ("A", "B"))
+    pairs = bench.pair_noise(p)
+    assert list(pairs) == ["A-B", "A-C", "B-C"] and pairs["A-C"] == (pytest.approx(np.sqrt(0.5)), 3)
+    sc = bench.score_point(p, {int(f): uv for f, uv in a.items()}, 25.0)
+    assert sc["rms_px"] == 0.0 and sc["picking_noise_px"] == pytest.approx(want)
+    assert sc["picking_noise_ab_px"] == pytest.approx(np.sqrt(0.125)) and sc["passes"] == ["A", "B", "C"]
+    # the real bikes hub has passes by two methods; its pooled figure lies within its pairs' range
+    hub = bench.load_picks("bikes")["points"]["car_hub"]
+    figs = [v for v, _ in bench.pair_noise(hub).values()]
+    assert len(figs) >= 3 and min(figs) <= bench.picking_noise(hub)[0] <= max(figs)
+    # an extra pass with a pick in a frame not labelled visible, or without its method, is refused
+    d = json.loads((bench.DATA / "vtest/picks.json").read_text())
+    (tmp_path / "vtest").mkdir()
+    monkeypatch.setattr(bench, "DATA", tmp_path)
+    head = d["points"]["head"]
+    f_occ = next(f for f, lab in head["visibility"].items() if lab != "visible")
+    head["extra_passes"] = {"C": {"picked_by": "test", "method": "m", "picks": {f_occ: [430.0, 240.0]}}}
+    (tmp_path / "vtest/picks.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=rf"points\.head\.extra_passes\.C\.picks\.{f_occ}: a pick in a frame not"):
+        bench.load_picks("vtest")
+    head["extra_passes"] = {"C": {"picked_by": "test", "picks": {}}}
+    (tmp_path / "vtest/picks.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"points\.head\.extra_passes\.C: needs picked_by, method"):
+        bench.load_picks("vtest")
+
+
 def test_static_points_on_dublin_kept():
     """The road marking on the Dublin CCTV (217 frames, H.264, cyclists ride over it) declared static:
     kept in >= 98 % of the annotated frames where it is visible, within 1 px of its pick, and reported

@@ -243,9 +243,10 @@ def test_bikes_wheel_hub_followed_while_visible():
     """bikes (25 fps, hand-held, H.264): the rear hub of the dark car that crosses behind the street fence,
     its alloy rim seen obliquely (an ellipse ~9 x 31 px with spokes), moving ~6 px/frame. Picked in frame 18
     (where the whole rim is clear), on frames 10-30 of the clip: followed in every visible annotated frame
-    (16-22), every row there within 2.5 px of the picks (0 identity errors) and RMS <= 1.5 px. Not yet the
-    Done-when figure (RMS <= picking noise + 0.3 px; the RMS is ~1.05 px, most of it at frame 16, where a fence
-    bar cuts the rim's lower edge in the crops the picks were read from); see bench/track_real.py."""
+    (16-22), every row there within 2.5 px of the picks (0 identity errors) and RMS <= 1.5 px. Against the A-B
+    picking noise (0.24 px) it misses the Done-when figure (RMS ~1.0 px, most of it at frame 16, where a fence
+    bar cuts the rim's lower edge in the crops the picks were read from); against the noise pooled with the blind
+    pass C (1.06 px, another reading of the hub) it meets it; see bench/track_real.py."""
     d = bench.load_picks("bikes")
     p = d["points"]["car_hub"]
     v = open_video(ROOT / d["clip"])

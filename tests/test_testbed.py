@@ -71,6 +71,36 @@ def test_rolling_shutter_rows_come_from_different_times():
     assert np.mean(np.abs(full - bands)) < 0.5 and np.percentile(np.abs(full - bands), 99.5) < 8
 
 
+def _free_flight_px(name):
+    """(frames, true px (n, 2) of the ball, min / max u of the vehicle markers) after the release
+    (impact + 2 frames) to the clip's end, from the generator's truth (no render)."""
+    im, mo = _imager(name)
+    v = im.v
+    fr = np.arange(v.impact_frame + 2, v.frames)
+    px = np.array([im.seen("ball", f / v.fps)[0] for f in fr])
+    mk = np.array([im.project(f / v.fps, mo.point(m, f / v.fps))[0] for f in range(v.frames)
+                   for m in tb.STAGED_MARKERS])
+    im.scene.close()
+    return fr, px, mk
+
+
+def test_apex_variant_shows_the_apex_in_view():
+    """rolling_shutter_bottom_up_apex: the ball's apex (its highest image row) is inside the clip with
+    >= 30 frames of descent after it, and the ball and the vehicle markers stay >= 8 px inside the
+    image for the whole flight (the older rolling_shutter_bottom_up's apex is past its last frame);
+    clean_apex is the same scene with a global shutter."""
+    fr, px, mk = _free_flight_px("rolling_shutter_bottom_up_apex")
+    apex = int(fr[np.argmin(px[:, 1])])
+    assert fr[0] + 30 <= apex <= fr[-1] - 30, apex
+    for q in (px, mk):
+        assert q[:, 0].min() >= 8 and q[:, 0].max() <= tb.W - 9 and q[:, 1].min() >= 8 and q[:, 1].max() <= tb.H - 9
+    fr_old, px_old, _ = _free_flight_px("rolling_shutter_bottom_up")
+    assert int(fr_old[np.argmin(px_old[:, 1])]) == fr_old[-1]  # still rising at its last frame
+    a, c = VARIANTS["rolling_shutter_bottom_up_apex"], VARIANTS["clean_apex"]
+    assert c.readout is None and c.effect is None
+    assert dataclasses.replace(a, readout=None, line_time_s=0.0, effect=None, note=c.note) == c
+
+
 def test_clock_model_drops_dups_jitter():
     rng = np.random.default_rng(0)
     c = tb.clock(VARIANTS["drops3"], rng)

@@ -43,6 +43,8 @@ class Variant:
 
 
 STAGED_LENS = dict(kind="staged", frames=50, impact_frame=20)
+# a free flight whose apex is well inside the clip (rolling_shutter_bottom_up_apex and its clean twin)
+APEX_SCENE = dict(fps=100.0, frames=100, impact_frame=12, speed_mps=4.5, ball_velocity_mps=(-1.5, 5.0))
 
 VARIANTS: dict[str, Variant] = {
     "clean": Variant("staged", None, "nothing undeclared (staged side view, ball, static points)"),
@@ -77,6 +79,11 @@ VARIANTS: dict[str, Variant] = {
                                          "(8.6 ms per frame at 100 fps); ball thrown up at 5 m/s", fps=100.0,
                                          frames=60, impact_frame=12, ball_velocity_mps=(-1.5, 5.0),
                                          readout="bottom_up", line_time_s=2.4e-5),
+    # the same throw and read-out filmed for 1 s: the apex (frame 62) and 37 frames of descent in view, as a
+    # real ball toss shows them; the vehicle at 4.5 m/s keeps the ball and the markers in the image
+    "rolling_shutter_bottom_up_apex": Variant("staged", "rolling_shutter", "rows read bottom to top, 24 us per "
+                                              "row; ball thrown up at 5 m/s, apex at frame 62 of 100; vehicle "
+                                              "4.5 m/s", **APEX_SCENE, readout="bottom_up", line_time_s=2.4e-5),
     "wrong_fps_nominal_focal": Variant("side30", "frame_timing", "30 fps container, the case says 25; scale bar, "
                                        "no intrinsics (focal_nominal); ball tossed in the vehicle's plane",
                                        fps=30.0, frames=45, impact_frame=12, speed_mps=3.0,
@@ -88,4 +95,6 @@ VARIANTS: dict[str, Variant] = {
     "vehicle_surge": Variant("staged", "unexplained", "the vehicle surges fore-aft 3 mm at 8 Hz (no effect models it)",
                              frames=80, extra={"surge_m": 0.003, "surge_hz": 8.0}),
     "clean_mjpeg": Variant("staged", None, "nothing undeclared, MJPEG codec", codec="mjpeg"),
+    "clean_apex": Variant("staged", None, "nothing undeclared: rolling_shutter_bottom_up_apex's scene with a global "
+                          "shutter", **APEX_SCENE),
 }

@@ -175,6 +175,10 @@ SCHEMA = _obj("One video and what the user knows about it. World frame: X along 
                                       "the equidistant fisheye by BIC against it), none, full, equidistant (fisheye "
                                       "r = f theta), or the coefficients' names joined in this order, e.g. k1, k1k2, "
                                       "k2, k1k2p1"},
+        "distortion_from_data": {"type": "boolean",
+                                 "description": "the lens model `distortion` names was chosen from these data "
+                                                "(diagnose's lens_distortion): the speed's interval averages over "
+                                                "the lens forms the data do not clearly reject (docs/calibration.md)"},
         "refine": {"enum": ["scipy", "pycolmap"], "description": "refinement back-end"},
         "points": _arr("scale_bar: the two reference points of the bar", _NAME, 2),
         "pairs": _arr("two_pair: [[a1, a2], [a3, a4]]", _arr("one pair of reference points", _NAME, 2), 2),

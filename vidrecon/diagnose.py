@@ -51,6 +51,7 @@ from vidrecon.effects.frame_timing import along_track_m
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import atomic_path, dumps_json, provenance, read_json, write_bytes_atomic
 from vidrecon.rundir import TRACK_COLUMNS, RunDir
+from vidrecon.uncertainty import widened_to_mixture
 
 
 # --------------------------------------------------------------------------------------------
@@ -91,6 +92,8 @@ def _write_case(ctx, folder: Path, edits: dict) -> Path:
         else:
             doc.pop("camera", None)
         doc.setdefault("calibration", {})["distortion"] = edits["distortion"]
+        if edits.get("distortion_from_data"):  # chosen by diagnose: calibrate lists the competing forms
+            doc["calibration"]["distortion_from_data"] = True
     if "fps" in edits:
         doc["fps"] = float(edits["fps"])
     for name, px in edits.get("reference_px", {}).items():
@@ -426,6 +429,9 @@ def diagnose(conf, case_path, out_dir, video=None, quiet=False, series=None):
     }
     if "final_mps" in doc["speed"]:
         _average_speed(doc["speed"], ballistic.speed_factors(claimed), ctx.fps_used)
+        lens = (m_final.get("speed_uncertainty") or {}).get("lens_forms")
+        if lens:  # the lens form chosen from the data: the final interval spans the forms the data allow
+            doc["speed"]["lens_forms"] = lens
         doc["speed"]["headline"] = _headline(doc["speed"], claimed, ctx0.rd)
         _widen_for_unexplained(doc["speed"], [f for f in left if f.claimed])
     if ctx0.cache.get("static_warning"):
@@ -462,10 +468,8 @@ def _average_speed(sp, factors, fps_final):
     for w, fps, best in factors:
         scale = (fps_final if best else fps) / fps_final  # the speed scales with the frame rate
         rows.append((w, v * scale, sd * scale))
-    m = sum(w * x for w, x, _ in rows)
-    s = float(np.sqrt(sum(w * (e * e + (x - m) ** 2) for w, x, e in rows)))
     sp["final_ci95_this_model_mps"] = [lo, hi]
-    sp["final_ci95_mps"] = [min(lo, m - 1.96 * s), max(hi, m + 1.96 * s)]
+    sp["final_ci95_mps"], m, s = widened_to_mixture([lo, hi], rows)
     sp["model_averaged"] = {"mean_mps": m, "std_mps": s, "alternatives": [
         {"weight": w, "speed_mps": x} for w, x, _ in rows],
         "note": "the finding is ambiguous: the interval spans the competing explanations (BIC weights)"}

@@ -59,7 +59,7 @@ from vidrecon.speedpoint import (
     target_kinds,
 )
 from vidrecon.timing import prepare_timing
-from vidrecon.uncertainty import UNC_NOTE, Geometry, Measured, derivative_series, uncertainty_doc
+from vidrecon.uncertainty import UNC_NOTE, Geometry, Measured, derivative_series, lens_averaged, uncertainty_doc
 
 
 # --------------------------------------------------------------------------------------------
@@ -186,6 +186,7 @@ def _vehicle(case, geo, tr, ref, conf, timing):
                       f"{mx.fit.label})")
     v, tot, comp = mx.std_components([t_imp], 1)
     v, tot = float(v[0]), float(tot[0])
+    ci, lens_doc = lens_averaged(mx, [t_imp], 1, v, tot, comp)
     # per-candidate speed at impact, for the score table
     for row in curves["x"]["selection"]["scores"]:
         row["speed_mps"] = float(mx.sel.fits[row["label"]](np.array([t_imp]), 1)[0])
@@ -193,12 +194,13 @@ def _vehicle(case, geo, tr, ref, conf, timing):
             row["speed_at_impact_mps"] = row["speed_mps"]
     series = derivative_series(mx, d["frame"], t)
     doc = {
-        "reference_point": ref, **speed_keys(v, [v - Z95 * tot, v + Z95 * tot], t_imp, case.impact_frame),
+        "reference_point": ref, **speed_keys(v, ci, t_imp, case.impact_frame),
         "speed_definition": definition,
         "speed_uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                               "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
                               "centre_sigma_px": conf["centre_sigma_px"],
-                              "texture_targets": [n for n in [ref] if geo.is_texture(n)]},
+                              "texture_targets": [n for n in [ref] if geo.is_texture(n)],
+                              **({"lens_forms": lens_doc} if lens_doc else {})},
         "speed_series": {"definition": f"dX/dt of {ref} ({mx.fit.label}) at each tracked frame, m/s, 95 % interval",
                          **{("speed_mps" if k == "value" else k): v_ for k, v_ in series.items()}},
         "curves": curves,

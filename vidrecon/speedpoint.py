@@ -9,7 +9,7 @@ from vidrecon.curves import Z95, parse_candidates
 from vidrecon.errors import VidreconError
 from vidrecon.path import PathDistance
 from vidrecon.rundir import RunDir
-from vidrecon.uncertainty import UNC_NOTE, Measured, derivative_series, uncertainty_doc
+from vidrecon.uncertainty import UNC_NOTE, Measured, derivative_series, lens_averaged, uncertainty_doc
 
 
 def target_kinds(out_dir, case) -> dict:
@@ -104,6 +104,7 @@ def along_track(case, geo, ref, conf, timing, t_eval=None):
         where = f"at t = {t_eval:.3f} s (the middle of the track; no impact frame given)"
     v, tot, comp = m.std_components([t_eval], 1)
     v, tot = float(v[0]), float(tot[0])
+    ci, lens_doc = lens_averaged(m, [t_eval], 1, v, tot, comp)
     series = derivative_series(m, d["frame"], t)
     warnings = []
     limit = float(conf["heading_warn_deg"])
@@ -116,13 +117,14 @@ def along_track(case, geo, ref, conf, timing, t_eval=None):
     return {"point": ref, "measured": m, "direction": u, "path": path, "t_eval": t_eval, "yaw_rate_radps": yaw,
             "impact_frame": case.impact_frame,
             "speed_mps": v, "std_mps": tot,
-            "ci95_mps": [v - Z95 * tot, v + Z95 * tot], "components": comp, "warnings": warnings,
+            "ci95_mps": ci, "components": comp, "warnings": warnings,
             "distance_m": m.y, "t_s": np.asarray(t, float), "frames_all": np.asarray(d["frame"], int),
             "definition": f"d/dt of the distance of {ref} along its fitted path (heading change "
                           f"{path.heading_change_deg:.1f} deg; {m.fit.label}, {len(t)} frames) {where}",
             "uncertainty": {**uncertainty_doc(comp, tot, UNC_NOTE), "calibration_mc_samples": len(geo.cams),
                             "pick_sigma_px": conf["pick_sigma_px"], "plane_sigma_m": conf["plane_sigma_m"],
-                            "centre_sigma_px": conf["centre_sigma_px"], "texture_target": geo.is_texture(ref)},
+                            "centre_sigma_px": conf["centre_sigma_px"], "texture_target": geo.is_texture(ref),
+                            **({"lens_forms": lens_doc} if lens_doc else {})},
             "series": series, "frames": [int(d["frame"][0]), int(d["frame"][-1])]}
 
 

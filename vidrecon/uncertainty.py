@@ -349,6 +349,79 @@ class Measured:
         return curve_doc(self.fit, unit, scale, shift, self.sel, self.noise_info)
 
 
+def mixture(rows) -> tuple[float, float]:
+    """Mean and std of a mixture of normals: rows (weight, mean, std), weights summing to 1; the std
+    includes the spread between the means (the model average of Raftery 1995 / Hoeting et al. 1999)."""
+    m = float(sum(w * x for w, x, _ in rows))
+    return m, float(np.sqrt(sum(w * (s * s + (x - m) ** 2) for w, x, s in rows)))
+
+
+def widened_to_mixture(ci, rows) -> tuple[list, float, float]:
+    """A 95 % interval `ci` widened to cover the mixture of `rows` (mixture): (interval, mean, std)."""
+    m, s = mixture(rows)
+    return [min(ci[0], m - Z95 * s), max(ci[1], m + Z95 * s)], m, s
+
+
+def lens_form_rows(m: Measured, t_eval, order, value, total, comp) -> list:
+    """The quantity under each competing lens form of the calibration (calibration.json `lens_forms`,
+    vidrecon.calibrate.solve.lens_forms): value_j = value + G (y_j - y), y_j the coordinate with the
+    tracks back-projected through form j's camera and G the fitted model's linear influence (the
+    propagation the calibration's Monte Carlo uses); std_j = the total with the calibration part
+    replaced by form j's (its own covariance's Monte Carlo, t-expanded, scaled as the chosen form's
+    is by its jackknife). Rows {"model", "weight", "delta_bic", "chosen", "value", "std"}; [] without
+    lens forms."""
+    geo = m.geo
+    forms = (geo.calib.get("lens_forms") or {}).get("forms") or []
+    if len(forms) < 2:
+        return []
+    t_eval = np.atleast_1d(np.asarray(t_eval, float))
+    G = m.fit.influence(t_eval, order)
+    n_ref = len(geo.calib.get("reference_points", []))
+    cal0 = float(np.atleast_1d(comp.get("calibration", 0.0))[0])
+    ds = geo.draws("calibration")
+    mc0 = float(m._propagate(G, "calibration", ds).std(axis=0)[0]) * geo.calibration_t_factor if len(ds) > 1 else 0.0
+    scale = cal0 / mc0 if mc0 > 0 else 1.0  # the chosen form's jackknife-to-covariance ratio (>= 1)
+    nom = geo.nominal()
+
+    def quantity(cam):
+        return float((G @ m.extract({**nom, **{n: geo.world(n, cam=cam) for n in m.names}}))[0])
+
+    q_0 = float((G @ m.y)[0])
+    rows = []
+    for f in forms:
+        row = {"model": f["model"], "weight": float(f["weight"]), "delta_bic": float(f["delta_bic"]),
+               "chosen": bool(f["chosen"])}
+        if f["chosen"]:
+            rows.append({**row, "value": float(value), "std": float(total)})
+            continue
+        cal_j = {"camera": f["camera"], "covariance": f["covariance"]}
+        q_j = quantity(Camera.from_dict(f["camera"]))
+        cams = calibration_samples(cal_j, geo.n_mc, geo.seed)
+        dof = max(1, 2 * n_ref - len(f["covariance"]["names"]))
+        tf = float(student_t_ppf(0.975, dof) / Z95)
+        mc = float(np.std([quantity(c) for c in cams])) * tf if len(cams) > 1 else 0.0
+        sd = float(np.sqrt(max(total**2 - cal0**2 + (mc * scale) ** 2, 0.0)))
+        rows.append({**row, "value": float(value) + q_j - q_0, "std": sd})
+    return rows
+
+
+def lens_averaged(m: Measured, t_eval, order, value, total, comp, unit="mps"):
+    """(95 % interval, lens-form doc or None) of a quantity whose calibration's lens form was chosen from
+    the data: the interval of the chosen form, widened to the mixture over the competing forms
+    (lens_form_rows, widened_to_mixture) when there are any."""
+    ci = [float(value) - Z95 * float(total), float(value) + Z95 * float(total)]
+    rows = lens_form_rows(m, t_eval, order, value, total, comp)
+    if not rows:
+        return ci, None
+    wide, mean, sd = widened_to_mixture(ci, [(r["weight"], r["value"], r["std"]) for r in rows])
+    doc = {"forms": [{"model": r["model"], "weight": r["weight"], "delta_bic": r["delta_bic"], "chosen": r["chosen"],
+                      f"value_{unit}": r["value"], f"std_{unit}": r["std"]} for r in rows],
+           f"mean_{unit}": mean, f"std_{unit}": sd, f"ci95_this_lens_{unit}": ci, f"ci95_{unit}": wide,
+           "note": "the lens form was chosen from the data: the interval spans the mixture over the forms the data "
+                   "do not clearly reject (calibration.json lens_forms, BIC weights)"}
+    return wide, doc
+
+
 def derivative_series(m: Measured, frames, t, order=1):
     t = np.asarray(t, float)
     if len(t) <= DENSE_MAX_SAMPLES:

@@ -373,6 +373,56 @@ def heldout_test(world, px, size, known, method, fix_pp, declared, chosen, refin
     return out
 
 
+def lens_form_weights(table, chosen, margin_bic=10.0) -> list:
+    """The lens forms a selection table (select_distortion's) does not clearly reject, with their BIC
+    weights: every fitted form whose BIC is within `margin_bic` of the lowest (10: "very strong"
+    evidence against the rest, Kass & Raftery 1995; a form further behind would carry < 0.7 % of the
+    best's weight), and the `chosen` one in any case. weight = exp(-(BIC - BIC_min) / 2), normalised
+    over the forms kept (Schwarz's approximation of the posterior model probability with equal prior
+    odds). Rows: {"model", "bic", "delta_bic", "rms_px", "weight", "chosen"}, the chosen first."""
+    rows = {r["model"]: r for r in table if "bic" in r}
+    if chosen not in rows or len(rows) < 2:
+        return []
+    b0 = min(r["bic"] for r in rows.values())
+    keep = [r for m, r in rows.items() if m == chosen or r["bic"] - b0 <= margin_bic]
+    w = np.array([np.exp(-0.5 * (r["bic"] - b0)) for r in keep])
+    w = w / w.sum()
+    out = [{"model": r["model"], "bic": float(r["bic"]), "delta_bic": float(r["bic"] - b0),
+            "rms_px": float(r["rms_px"]), "weight": float(x), "chosen": r["model"] == chosen}
+           for r, x in zip(keep, w)]
+    return sorted(out, key=lambda r: (not r["chosen"], -r["weight"]))
+
+
+def lens_forms(world, px, size, known, method, fix_pp, table, chosen, margin_bic=10.0, refine_with="scipy") -> dict:
+    """The competing lens forms of a lens chosen from the data (lens_form_weights), each solved from the
+    same picks: {"criterion", "margin_bic", "chosen", "forms": [weight row + "camera" (Camera.to_dict)
+    and "covariance" {"names", "matrix"}; the chosen form's camera is the calibration's own]}. The
+    speed's interval is their mixture (vidrecon.uncertainty.lens_form_rows). {} when only the chosen
+    form is left (it has all the weight)."""
+    rows = lens_form_weights(table, chosen, margin_bic)
+    if len(rows) < 2:
+        return {}
+    forms = []
+    for r in rows:
+        if r["chosen"]:
+            forms.append(dict(r))
+            continue
+        try:
+            cam, _, info = solve(world, px, size, known, method, r["model"], fix_pp, refine_with)
+        except (VidreconError, ValueError, np.linalg.LinAlgError):
+            continue  # a form that cannot be solved alone is no competitor
+        cov = np.asarray(info["covariance"], float)
+        forms.append({**r, "camera": cam.to_dict(),
+                      "covariance": {"names": list(info["free_parameters"]), "matrix": cov.tolist()}})
+    tot = sum(f["weight"] for f in forms)
+    for f in forms:
+        f["weight"] = float(f["weight"] / tot)
+    if len(forms) < 2:
+        return {}
+    return {"criterion": "BIC weights exp(-dBIC / 2) over the fitted lens forms within margin_bic of the lowest BIC",
+            "margin_bic": float(margin_bic), "chosen": chosen, "forms": forms}
+
+
 def solve(world, px, size, known: Camera | None, method="auto", distortion="none", fix_principal_point=True,
           refine_with="scipy", criterion="ftest", alpha=0.01, heldout_alpha=None):
     """Camera from reference points by least squares. world (N,3) m, px (N,2), size (w, h).

@@ -41,6 +41,7 @@ from vidrecon.calibrate.solve import (
     MIN_POINTS,
     check_geometry,
     is_coplanar,
+    lens_forms,
     resolve_method,
     solve,
     solve_frontal,
@@ -188,6 +189,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     if method == "auto" and len(world) == 2 and not given:
         method = "scale_bar"
     used = np.ones(len(world), bool)
+    forms = {}  # competing lens forms (a lens chosen from the data only)
     if method in ("scale_bar", "two_pair"):
         sel = _frontal_points(case, method, names)
         missing_sel = [s for s in sel if s not in names]
@@ -222,6 +224,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         cov = info.pop("covariance")
         if lens_note:
             info["distortion_model"] = lens_note
+        forms = _lens_forms(case, conf, world, px, (w, h), known, info, distortion, refine_with)
     free = info["free_parameters"]
     pattern, warns = residual_pattern(cam, px, res, names, conf)
     if info["method"] in ("scale_bar", "two_pair"):
@@ -302,6 +305,7 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         "world_frame": world_frame,
         "reference_cover_check": covered,
         "notes": {k: v for k, v in info.items() if k not in ("free_parameters", "sigma_px", "method")},
+        **({"lens_forms": forms} if forms else {}),
         "conventions": "pose: X_cam = R X_world + t (OpenCV); pixels: origin at the centre of the top-left pixel; "
                        "dist: OpenCV [k1, k2, p1, p2, k3]",
     }
@@ -309,6 +313,31 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     for wmsg in warns:
         print(f"calibrate: warning: {wmsg}", file=sys.stderr)
     return out
+
+
+def _lens_forms(case, conf, world, px, size, known, info, distortion, refine_with) -> dict:
+    """calibration.json's `lens_forms` (vidrecon.calibrate.solve.lens_forms) when the lens form was chosen
+    from the data: by auto (a lens kept, not the ideal one), or named by the case with
+    "distortion_from_data" (diagnose's lens_distortion chose it by the same selection, which is
+    re-run here for its table). {} otherwise: a declared lens is not averaged."""
+    sel = info.get("distortion_selection")
+    method = info["method"]
+    fix_pp = conf["fix_principal_point"]
+    if sel is not None:
+        table, chosen = sel["candidates"], sel["chosen"]
+        if chosen == "none":
+            return {}
+    elif case.calibration.get("distortion_from_data") and distortion not in ("auto", "none"):
+        try:
+            _, _, sinfo = solve(world, px, size, known, method, "auto", fix_pp, refine_with,
+                                conf["distortion_criterion"], conf["distortion_alpha"])
+        except (VidreconError, ValueError, np.linalg.LinAlgError):
+            return {}
+        table, chosen = sinfo["distortion_selection"]["candidates"], distortion
+    else:
+        return {}
+    return lens_forms(world, px, size, known, method, fix_pp, table, chosen, conf["distortion_average_bic_margin"],
+                      refine_with)
 
 
 def load_calibration(out_dir) -> tuple[Camera, dict]:

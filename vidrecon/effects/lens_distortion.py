@@ -180,4 +180,5 @@ def apply(finding, state):
     the lens itself: the finding's apply is empty)."""
     if "distortion" in finding.apply:
         state.edits["distortion"] = finding.apply["distortion"]
+        state.edits["distortion_from_data"] = True  # the speed's interval averages over the forms the data allow
         state.recalibrate = state.changed = True

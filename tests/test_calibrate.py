@@ -182,3 +182,32 @@ def test_unresolved_saddle_keeps_the_click_not_an_edge():
         q, how = refine_point(fr, r["px"], smooth(fr))
         assert how == "saddle", name
         assert np.hypot(*(q - truth[name]["px"][r["frame"]])) < 0.15, name
+
+
+def _disc_on_pole(c, pole_x=22.0, half_px=5.0, ss=8, size=41):
+    """A white disc with a black centre (r 3.5 / 2 px) centred at c on a pole (a vertical band, edges
+    at pole_x +- half_px), box-filtered from an 8x grid: anti-aliased edges, as a renderer draws them."""
+    yy, xx = (np.mgrid[0:size * ss, 0:size * ss] + 0.5) / ss - 0.5
+    img = np.full(xx.shape, 70.0)
+    img[np.abs(xx - pole_x) < half_px] = 150.0
+    r = np.hypot(xx - c[0], yy - c[1])
+    img[r < 3.5] = 235.0
+    img[r < 2.0] = 15.0
+    return img.reshape(size, ss, size, ss).mean(axis=(1, 3)).astype(np.uint8)
+
+
+def test_a_disc_next_to_an_edge_refines_to_its_centre():
+    """The test bed's pole targets: cornerSubPix on a disc next to a pole's edge converges to one
+    point 0.6-1.3 px towards the edge whatever the pick (the same bias on every render: over 50
+    staged test-bed renders the camera came out 3.9 mm, 0.05 % of its distance, too far); the
+    radial-symmetry centre finds the disc."""
+    from vidrecon.subpixel import refine_point, smooth
+
+    for c in [(20.3, 19.6), (20.0, 20.0), (21.7, 20.4)]:
+        img = _disc_on_pole(c)
+        for off in [(0.4, -0.3), (-0.5, 0.2)]:
+            p = np.add(c, off)
+            q, how = refine_point(img, p, smooth(img))
+            assert how == "circle" and np.hypot(*(q - c)) < 0.08, (c, off, q)
+            q_corner, how_c = refine_point(img, p, smooth(img), "corner")
+            assert how_c == "corner" and q_corner[0] - c[0] < -0.5  # the cause: pulled towards the edge

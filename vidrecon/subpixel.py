@@ -1,4 +1,5 @@
-"""Sub-pixel localisation of targets: quadrant (X-corner) saddle points and L-corners.
+"""Sub-pixel localisation of targets: quadrant (X-corner) saddle points, round targets' centres and
+L-corners.
 
 Saddle model (after Lucchese & Mastio 2002): on the Gaussian-smoothed image a quadrant target's
 centre is a stationary saddle point (point symmetry makes the gradient vanish there). A quadric
@@ -91,13 +92,19 @@ def corner_refine(img, p, win: int = 5, max_shift: float = 2.0):
     return r.astype(float), float(np.linalg.eigvalsh(M)[0])
 
 
-def refine_point(img, p, blurred=None, kind: str = "auto"):
+def refine_point(img, p, blurred=None, kind: str = "auto", circle_radius_px: float = 5.0,
+                 circle_min_radial: float = 0.9, circle_min_symmetry: float = 0.9):
     """Best sub-pixel location of a picked target near `p`.
 
-    kind: 'quadrant' (saddle only), 'corner' (cornerSubPix only), 'auto' (saddle if its iteration
-    converges, the pick unchanged if a saddle was found but did not settle, else an L-corner if the
-    structure is strong, else the pick unchanged).
-    Returns (p, method) with method in {'saddle', 'corner', 'pick'}."""
+    kind: 'quadrant' (saddle only), 'circle' (a disc's or ring's centre only), 'corner' (cornerSubPix
+    only), 'auto' (saddle if its iteration converges, the pick unchanged if a saddle was found but
+    did not settle, else a round target's centre when the feature is one, else an L-corner if the
+    structure is strong, else the pick unchanged). A round target is the radial-symmetry centre
+    within `circle_radius_px` (radial_center) whose gradients point along the radius
+    (`circle_min_radial` of their energy) and about which the image is point symmetric
+    (`circle_min_symmetry`); cornerSubPix is no centre model for a disc: next to a strong edge (a
+    disc on a pole) it converges 0.4-1.0 px towards the edge, the same way on every render.
+    Returns (p, method) with method in {'saddle', 'circle', 'corner', 'pick'}."""
     p = np.asarray(p, float)
     if kind in ("auto", "quadrant"):
         b = blurred if blurred is not None else smooth(img)
@@ -109,6 +116,11 @@ def refine_point(img, p, blurred=None, kind: str = "auto"):
             # foreshortened to resolve (cornerSubPix then locks onto one of its edges, ~1 px off):
             # the click is the better estimate
             return p, "pick"
+    if kind in ("auto", "circle"):
+        q, score = radial_center(img, p, circle_radius_px, 0.0)
+        if q is not None and score >= circle_min_radial and point_symmetry(img, q, circle_radius_px) >= \
+                circle_min_symmetry:
+            return q, "circle"
     if kind in ("auto", "corner"):
         q, lam = corner_refine(img, p)
         if q is not None and lam > 20.0:

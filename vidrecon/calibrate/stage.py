@@ -165,7 +165,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         if kind != "pick":
             if r.frame not in blurred_cache:
                 blurred_cache[r.frame] = smooth(img)
-            q, m = refine_point(img, r.px, blurred_cache[r.frame], kind)
+            q, m = refine_point(img, r.px, blurred_cache[r.frame], kind, conf["circle_radius_px"],
+                                conf["circle_min_radial"], conf["circle_min_symmetry"])
         else:
             q, m = r.px, "pick"
         names.append(r.name), world.append(r.world), px_raw.append(r.px), px.append(q), how.append(m)

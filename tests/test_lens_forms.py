@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vidrecon.calibrate.solve import solve
+from vidrecon.calibrate.solve import lens_form_weights, lens_forms, solve
 from vidrecon.camera import Camera
 from vidrecon.curves import fit_polynomial
 from vidrecon.effects.camera_motion import camera_centres, fit_poses
@@ -121,3 +121,37 @@ def test_rolling_readout_limit_uses_its_interval(std, admissible):
     assert cmp_["rolling"]["admissible"] is admissible
     assert "1.06 frame periods" in cmp_["rolling"]["why"][0]
     assert (cmp_["rolling"]["weight"] > 0.9) is admissible
+
+
+def test_lens_forms_weigh_the_forms_the_data_allow():
+    """A k1 = -0.2 lens seen on 40 points with 0.3 px pick noise: the ideal lens is rejected by far
+    (no weight), the chosen k1 comes first, the weights are exp(-dBIC / 2) over the forms within the
+    margin, and each form's camera is that form solved from the same picks (its own residual)."""
+    rng, W = _scene()
+    true = Camera.look_at(550, 550, 319.5, 179.5, (2, -9, 1.5), (2, 0, 0.7), dist=[-0.2, 0, 0, 0, 0],
+                          width=640, height=360)
+    px = true.project(W) + rng.normal(0, 0.3, (len(W), 2))
+    known = Camera(550, 550, 319.5, 179.5, width=640, height=360)
+    _, _, info = solve(W, px, (640, 360), known, "pnp", "auto")
+    sel = info["distortion_selection"]
+    table, chosen = sel["candidates"], sel["chosen"]
+    rows = lens_form_weights(table, chosen, 10.0)
+    assert rows[0]["model"] == chosen == "k1" and rows[0]["chosen"]
+    assert "none" not in {r["model"] for r in rows}  # thousands of BIC behind
+    assert sum(r["weight"] for r in rows) == pytest.approx(1.0)
+    bic = {r["model"]: r["bic"] for r in table if "bic" in r}
+    b0 = min(bic.values())
+    assert all(r["delta_bic"] <= 10.0 for r in rows if not r["chosen"])
+    for a in rows:
+        for b in rows:
+            assert a["weight"] / b["weight"] == pytest.approx(np.exp(-0.5 * (bic[a["model"]] - bic[b["model"]])))
+    assert {r["model"] for r in rows} == {m for m, b in bic.items() if b - b0 <= 10.0} | {chosen}
+    forms = lens_forms(W, px, (640, 360), known, "pnp", True, table, chosen, 10.0)
+    assert forms["chosen"] == "k1" and len(forms["forms"]) == len(rows) >= 2
+    for f in forms["forms"][1:]:
+        cam = Camera.from_dict(f["camera"])
+        rms = np.sqrt(np.mean(np.sum((cam.project(W) - px) ** 2, axis=1)))
+        assert rms == pytest.approx(f["rms_px"], rel=1e-6)
+        assert len(f["covariance"]["names"]) == len(f["covariance"]["matrix"])
+    # a margin nothing else is within leaves the chosen form alone: no averaging
+    assert lens_forms(W, px, (640, 360), known, "pnp", True, table, chosen, -1.0) == {}

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import truth
+from vidrecon.camera import Camera
 from vidrecon.config import stage_config
 from vidrecon.curves import evaluate_curve
 from vidrecon.motion import main as motion
@@ -197,3 +198,41 @@ def test_long_track_path_gives_the_dense_results(staged_run, tmp_path, monkeypat
         assert [r["label"] for r in a] == [r["label"] for r in b]
         assert np.allclose([r["n_params"] for r in a], [r["n_params"] for r in b], rtol=1e-6)
         assert lean["curves"][c]["label"] == dense["curves"][c]["label"]
+
+
+def test_speed_interval_spans_the_lens_forms(staged_run, tmp_path):
+    """calibration.json `lens_forms` (a lens form chosen from the data): each form's speed is the speed
+    a motion run with that form's camera gives (the linear propagation against a full re-run), and
+    the interval spans the mixture of the forms; without lens_forms the interval is the chosen form's."""
+    from tests.conftest import ROOT
+
+    base = _motion(staged_run)
+    cal = json.loads((staged_run / "calibration.json").read_text())
+    c = Camera.from_dict(cal["camera"])
+    alt = Camera(c.fx, c.fy, c.cx, c.cy, dist=c.dist, rvec=c.rvec, tvec=1.01 * c.tvec, width=c.width,
+                 height=c.height).to_dict()  # a camera 1 % further: the speed ~1 % higher
+    cov = cal["covariance"]
+    forms = [{"model": "none", "weight": 0.5, "delta_bic": 0.0, "chosen": True, "rms_px": cal["rms_px"]},
+             {"model": "k1", "weight": 0.5, "delta_bic": 0.0, "chosen": False, "rms_px": cal["rms_px"],
+              "camera": alt, "covariance": cov}]
+    out = _copy_outputs(staged_run, tmp_path / "forms")
+    (out / "calibration.json").write_text(json.dumps({**cal, "lens_forms": {"chosen": "none", "forms": forms}}))
+    conf = stage_config("motion", {}, {"motion": {"calibration_mc_samples": 20}})  # a few draws: seconds
+    m = json.loads(motion(conf, ROOT / "samples/staged/case.json", out).read_text())
+    plain = json.loads(motion(conf, ROOT / "samples/staged/case.json", _copy_outputs(staged_run, tmp_path / "p"))
+                       .read_text())
+    other = _copy_outputs(staged_run, tmp_path / "alt")
+    (other / "calibration.json").write_text(json.dumps({**cal, "camera": alt}))
+    m_alt = json.loads(motion(conf, ROOT / "samples/staged/case.json", other).read_text())
+    v, v_alt = base["speed_at_impact_mps"], m_alt["speed_at_impact_mps"]
+    lf = m["speed_uncertainty"]["lens_forms"]
+    got = {f["model"]: f for f in lf["forms"]}
+    assert m["speed_at_impact_mps"] == pytest.approx(v, rel=1e-12)  # the speed stays the chosen form's
+    assert got["none"]["value_mps"] == pytest.approx(v, rel=1e-12)
+    assert abs(v_alt / v - 1) > 0.005
+    assert got["k1"]["value_mps"] == pytest.approx(v_alt, rel=2e-4)  # the propagation matches the re-run
+    lo, hi = m["speed_ci95_mps"]
+    assert lf["ci95_this_lens_mps"] == pytest.approx(plain["speed_ci95_mps"], rel=1e-12)
+    assert "lens_forms" not in plain["speed_uncertainty"]
+    assert lo <= min(v, v_alt) and hi >= max(v, v_alt) and hi > plain["speed_ci95_mps"][1]
+    assert lf["mean_mps"] == pytest.approx(0.5 * (v + got["k1"]["value_mps"]), rel=1e-12)

@@ -749,6 +749,10 @@ def format_report(doc) -> str:
         lo, hi = sp["final_ci95_mps"]
         L.append(f"  speed before -> after: {sp['declared_mps']:.4f} -> {sp['final_mps']:.4f} m/s, 95% [{lo:.4f}, "
                  f"{hi:.4f}]" + (" (widened over the competing explanations)" if "model_averaged" in sp else ""))
+        if sp.get("lens_forms"):
+            L.append("  lens forms the data allow (BIC weight, speed): " + ", ".join(
+                f"{f['model']} {f['weight']:.2f} {f['value_mps']:.4f}" for f in sp["lens_forms"]["forms"])
+                     + " m/s: the interval spans their mixture")
         h = sp.get("headline")
         if h and h.get("motion_json_mps") is not None and h["source"] != "motion.json":
             L.append(f"  headline speed: {h['mps']:.4f} m/s from the {h['source']} -- not motion.json's "

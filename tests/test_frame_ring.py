@@ -81,3 +81,30 @@ def test_the_decode_starts_at_the_readers_first_frame(tmp_path):
     for g in got:
         assert len(g) == len(order) and all(np.array_equal(im, ref[k]) for k, im in zip(order, g))
     assert misses == [0, 0]
+
+
+def test_a_worker_reuses_its_copies_only_when_nobody_holds_them(tmp_path):
+    """A reader in another process copies each frame out of the ring into a buffer of its own pool
+    (no fresh frame-sized mapping per frame); a frame the caller still holds (a run's last image) is
+    never overwritten by a later copy."""
+    path = _gop_video(tmp_path / "gop.mp4", n=40, gop=7)
+    ref, _ = decode_all(path)
+    with open_video(path) as v:
+        ring = FrameRing(v.frames.source(), 2, ref[0].shape, slots=4).start()
+        fwd = [k for k in range(1, 40) for k in (k, k - 1)]
+        r0, r1 = ring.reader(0, v.frames), pickle.loads(pickle.dumps(ring.reader(1)))
+        t = threading.Thread(target=_read, args=(r0, fwd, []))
+        t.start()
+        held, pool = {}, None
+        for k in fwd:
+            im = r1[k]
+            if k % 5 == 0:
+                held[k] = im  # kept without a copy
+        pool = len(r1._pool)
+        r1.close()
+        t.join(60)
+        misses = ring.misses()
+        ring.close()
+    assert misses == [0, 0]
+    assert all(np.array_equal(im, ref[k]) for k, im in held.items())  # not overwritten by later frames
+    assert pool <= len(held) + 3  # the rest reused: the pass holds frames k and k - 1 only

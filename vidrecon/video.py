@@ -16,6 +16,7 @@ import itertools
 import os
 import queue
 import re
+import sys
 import threading
 import time
 from collections import OrderedDict
@@ -287,9 +288,11 @@ class Frames(Sequence):
                 yield self._video.frame(k)
 
     def peek(self, j):
-        """Frame j like self[j], but neither it nor the frames decoded on the way to it are cached: a
-        frame sampled from the clip (a sequence that has no peek: `peek(frames, j)`)."""
-        return self._video.frame(self._frame_number(j), keep=False)
+        """Frame j like self[j], but the frames decoded on the way to it are not converted or cached: a
+        frame sampled from the clip (a sequence that has no peek: `peek(frames, j)`). Frame j itself is
+        cached (bounded by CACHE_MB like any other): calibrate's interlace test and coverage check sample
+        nearly the same frames (frame pairs k, k + 1 and frames at the same spacing), each from its keyframe."""
+        return self._video.frame(self._frame_number(j), keep="frame")
 
     def subset(self, index):
         """The frames at positions `index` of this sequence, as a new lazy sequence."""
@@ -337,6 +340,7 @@ class FramesSource:
 RING_SLOTS = 8  # frames the shared decode of FrameRing may run ahead of its slowest reader
 RING_WAIT_S = 10.0  # longest the decoder waits for a reader before going on without it
 RING_START_S = 60.0  # ... for a reader's first frames (a worker process starting)
+RING_POOL = 16  # frame buffers a reader of the ring reuses for its copies (RingFrames._buffer)
 
 
 class FrameRing:
@@ -451,6 +455,7 @@ class RingFrames(Sequence):
         self._opened = False
         self._last = OrderedDict()  # the two frames returned last (a pass reads k and k - 1)
         self._prev_k = -1
+        self._pool = []  # frame buffers the ring's frames are copied into, reused once nothing else holds them
 
     def __getstate__(self):
         return {"ring": self.ring, "i": self.i}
@@ -485,8 +490,23 @@ class RingFrames(Sequence):
         s = k % R
         if w[2 + s] != k:
             return None
-        im = r.buf[s].copy()
+        im = self._buffer()
+        np.copyto(im, r.buf[s])
         return im if w[2 + s] == k else None
+
+    def _buffer(self):
+        """A frame-sized array for a copy from the ring: one of the pool's that no one but the pool holds
+        any more (the pass keeps frame k - 1, a run its last image; a view counts as a holder), else a new
+        one (kept in the pool up to RING_POOL arrays). A fresh array per frame cost the worker a new mapping,
+        faulted in and zeroed (~225 page faults a 720p frame: 1.3 s of system time per 1000 frames and
+        worker). Same pixels either way."""
+        for a in self._pool:
+            if sys.getrefcount(a) <= 3:  # the pool's list, the loop variable and getrefcount's argument
+                return a
+        a = np.empty(self.ring.shape, np.uint8)
+        if len(self._pool) < RING_POOL:
+            self._pool.append(a)
+        return a
 
     def __getitem__(self, k):
         if isinstance(k, slice):
@@ -510,6 +530,7 @@ class RingFrames(Sequence):
             self._own.close()
         self._own, self._opened = None, False
         self._last.clear()
+        self._pool = []
         if self.ring._stop is None:  # attached in another process
             self.ring.words = self.ring.buf = None
             self.ring.shm.close()
@@ -601,9 +622,10 @@ class Video:
             return w, h
         return self._reader.size
 
-    def frame(self, k: int, fmt: str = "gray", keep: bool = True):
+    def frame(self, k: int, fmt: str = "gray", keep: bool | str = True):
         """Frame k as (H, W) uint8 grey (or (H, W, 3) BGR with fmt="bgr24"); do not modify it.
-        `keep=False`: not added to the cache (a sequential pass that will not come back)."""
+        `keep=False`: not added to the cache (a sequential pass that will not come back); "frame": k is,
+        the frames decoded on the way to it are not (FrameReader.read)."""
         k = int(k)
         if not 0 <= k < len(self):
             n = len(self)
@@ -876,7 +898,8 @@ def _field_order_ratio(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[
 
 
 def peek(frames, j):
-    """Frame j of `frames` without caching the frames decoded to reach it (Frames.peek), or frames[j]."""
+    """Frame j of `frames` without caching the frames decoded to reach it (Frames.peek: j itself is), or
+    frames[j]."""
     return frames.peek(j) if isinstance(frames, Frames) else frames[j]
 
 
@@ -1394,16 +1417,18 @@ class FrameReader:
                 return cv2.LUT(_luma(fr), lut)
         return fr.to_ndarray(format=fmt)
 
-    def read(self, k: int, fmt: str = "gray", keep: bool = True):
+    def read(self, k: int, fmt: str = "gray", keep: bool | str = True):
         """Frame k as (H, W) uint8 grey (fmt="gray") or (H, W, 3) uint8 BGR (fmt="bgr24").
         The array may be shared with other callers: do not modify it. `keep=False`: neither k
-        nor the frames decoded on the way are cached (one sequential pass)."""
+        nor the frames decoded on the way are cached (one sequential pass); `keep="frame"`: k is, the
+        frames decoded on the way are not (a sampled frame, Frames.peek)."""
         if fmt not in ("gray", "bgr24"):
             raise ValueError(f"fmt must be 'gray' or 'bgr24', not {fmt!r}")
         k = int(k)
         if not 0 <= k < self._n:
             n = self._n
             raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {n} frames, 0..{n - 1})")
+        way = keep is True  # the frames decoded on the way to k are kept too
         key = (k, fmt)
         with self._lock:
             if key in self._cache:
@@ -1427,7 +1452,7 @@ class FrameReader:
                         self._pos = -1
                     for fr in self._decoder:
                         self._pos += 1
-                        if self._pos == k or (keep and self._pos > k - self._cache_frames):
+                        if self._pos == k or (way and self._pos > k - self._cache_frames):
                             im = self._array(fr, fmt)
                             got = im if self._pos == k else got
                             if keep:
@@ -1447,7 +1472,7 @@ class FrameReader:
                             continue  # leading frames of an open GOP that belong before the seek point
                         self._pos = j
                         # the frames up to k are kept: reading backwards then finds them cached
-                        if j == k or (keep and j > k - self._cache_frames):
+                        if j == k or (way and j > k - self._cache_frames):
                             im = self._array(fr, fmt)
                             got = im if j == k else got
                             if keep:

@@ -53,7 +53,7 @@ from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance, read_json
 from vidrecon.rundir import RunDir
 from vidrecon.subpixel import refine_point, smooth
-from vidrecon.video import open_case_video
+from vidrecon.video import open_case_video, peek
 
 def _default_plane(case, method):
     if "plane" in case.calibration:
@@ -159,7 +159,9 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
             raise VidreconError(f"reference_points.{r.name}.frame: {r.frame} is past the last frame ({len(video) - 1})")
         if not (-0.5 <= r.px[0] <= w - 0.5 and -0.5 <= r.px[1] <= h - 0.5):
             raise VidreconError(f"reference_points.{r.name}.px: {r.px.tolist()} is outside the {w}x{h} image")
-        img = video.frames[r.frame]
+        # the frames decoded on the way are not kept: the interlace test's sampled frames stay cached for the
+        # coverage check (covered_reference_points), which samples nearly the same frames
+        img = peek(video.frames, r.frame)
         kind = "pick" if r.refine is False else conf["refine_picks"]
         if kind != "pick":
             if r.frame not in blurred_cache:

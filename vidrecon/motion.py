@@ -58,7 +58,7 @@ from vidrecon.speedpoint import (
     speed_point,
     target_kinds,
 )
-from vidrecon.timing import prepare_timing
+from vidrecon.timing import frame_crops_key, prepare_timing
 from vidrecon.uncertainty import UNC_NOTE, Geometry, Measured, derivative_series, uncertainty_doc
 
 
@@ -105,6 +105,8 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
     else:
         ref = speed_point(case, tr, conf, warnings=chose)
     timing = prepare_timing(case, tr, cam, conf, video, ref, kinds)
+    if video is not None:  # the track stage's crops round the reference point (timing.FrameCrops): done with
+        video.memo.pop(frame_crops_key(ref, len(video)), None)
     tr = timing.tracks
     geo = Geometry(case, cam, calib, tr, kinds, conf, timing.clock.samples_per_frame)
     doc = {"provenance": prov, "settings": conf}

@@ -28,6 +28,7 @@ Shared by the motion and speed stages (`prepare_timing`); times in s, positions 
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,10 +42,60 @@ from vidrecon.video import open_case_video
 
 
 # --------------------------------------------------------------------------------------------
-def image_differences(frames, uv_by_frame, margin=40):
+DIFF_MIN_MARGIN_PX = 40  # image_differences' box: at least this far round the point (_find_duplicates)
+CROP_SLACK_PX = 8  # FrameCrops: kept beyond the box expected (the repeats' mean lies near repeat 0's position)
+CROP_MEMO_MB = 64  # FrameCrops: at most this many MiB of crops per run (~12 KiB a 1080p frame on the bench clips)
+
+
+class FrameCrops:
+    """Crops of the frames round one tracked point (`name`), kept while the track stage decodes them
+    (vidrecon.tracker.track_points' `on_frame`, called with each frame and the runs active in it), for
+    the duplicate-frame test's image differences (image_differences' `crops`): without them `motion`
+    decodes the point's track span a second time. Crop k is centred on repeat 0's position in frame k,
+    max(DIFF_MIN_MARGIN_PX, 1.5 v) + v + CROP_SLACK_PX px each way (v = the fastest step per frame of
+    repeat 0 so far), clipped to the image; a box that does not fit in it (a faster point later, a frame
+    repeat 0 lost) is read from the frames as before. Exact pixels either way, so the same differences
+    bit for bit. At most `max_mb` MiB are kept."""
+
+    def __init__(self, name: str, max_mb: float = CROP_MEMO_MB):
+        self.name, self.crops, self.nbytes, self.limit, self.vmax = name, {}, 0, max_mb * 2**20, 0.0
+
+    def __call__(self, k, img, runs):
+        r = next((r for r in runs if r.name == self.name and r.run == 0 and not r.shadow and k in r.out), None)
+        if r is None or k in self.crops or self.nbytes >= self.limit:
+            return
+        self.vmax = max(self.vmax, float(np.hypot(*r.vel)))
+        half = int(math.ceil(max(DIFF_MIN_MARGIN_PX, 1.5 * self.vmax) + self.vmax + CROP_SLACK_PX))
+        u, v = r.out[k][:2]
+        h, w = img.shape[:2]
+        x0, y0 = max(0, int(u) - half), max(0, int(v) - half)
+        x1, y1 = min(w, int(u) + half + 1), min(h, int(v) + half + 1)
+        if x1 > x0 and y1 > y0:
+            c = np.array(img[y0:y1, x0:x1])
+            self.crops[k] = (x0, y0, c)
+            self.nbytes += c.nbytes
+
+
+def frame_crops_key(name, n_frames):
+    """The key of a point's FrameCrops in the run's shared Video.memo (`n_frames`: the frames they index)."""
+    return ("frame_crops", name, int(n_frames))
+
+
+def _box(frames, crops, k, x0, y0, x1, y1):
+    """frames[k][y0:y1, x0:x1], from crops[k] (FrameCrops.crops) when it holds the whole box."""
+    c = crops.get(k) if crops else None
+    if c is not None:
+        cx, cy, a = c
+        if cx <= x0 and cy <= y0 and x1 <= cx + a.shape[1] and y1 <= cy + a.shape[0]:
+            return a[y0 - cy:y1 - cy, x0 - cx:x1 - cx]
+    return frames[k][y0:y1, x0:x1]
+
+
+def image_differences(frames, uv_by_frame, margin=DIFF_MIN_MARGIN_PX, crops=None):
     """d[k] = mean |I_k - I_(k-1)| (grey levels) in a box around the tracked point's positions in
     frames k-1 and k (+- margin px), for the frames in uv_by_frame's span (lost frames in between
-    interpolated); nan elsewhere."""
+    interpolated); nan elsewhere. `crops`: {k: (x0, y0, pixels)} of the frames kept by the track
+    stage (FrameCrops); a box is read from there when it fits, else from `frames`."""
     n = len(frames)
     d = np.full(n, np.nan)
     if not uv_by_frame:
@@ -59,7 +110,7 @@ def image_differences(frames, uv_by_frame, margin=40):
         y0, y1 = int(max(0, min(p[1], q[1]) - margin)), int(min(h, max(p[1], q[1]) + margin + 1))
         if x1 - x0 < 8 or y1 - y0 < 8:
             continue
-        a, b = frames[k - 1][y0:y1, x0:x1], frames[k][y0:y1, x0:x1]
+        a, b = _box(frames, crops, k - 1, x0, y0, x1, y1), _box(frames, crops, k, x0, y0, x1, y1)
         d[k] = float(np.mean(np.abs(a.astype(np.int16) - b.astype(np.int16))))
     return d
 
@@ -245,9 +296,9 @@ def _step_px(d):
     return float(np.median(np.linalg.norm(np.diff(uv, axis=0), axis=1)[one])) if np.any(one) else 0.0
 
 
-def _find_duplicates(video, d, conf):
+def _find_duplicates(video, d, conf, name=None):
     uvf = {int(f): (u, v) for f, u, v in zip(d["frame"], d["u"], d["v"])}
-    margin = int(max(40, 1.5 * _step_px(d)))
+    margin = int(max(DIFF_MIN_MARGIN_PX, 1.5 * _step_px(d)))
     # the differences of one track are needed by motion and again by diagnose's re-runs: kept on
     # the run's shared Video (a pass over the clip), keyed by the exact positions and margin
     key = ("image_differences", margin, hashlib.sha256(np.array(
@@ -256,7 +307,8 @@ def _find_duplicates(video, d, conf):
     if memo is not None and key in memo:
         diffs = memo[key].copy()
     else:
-        diffs = image_differences(video.frames, uvf, margin=margin)
+        crops = memo.get(frame_crops_key(name, len(video))) if memo is not None else None
+        diffs = image_differences(video.frames, uvf, margin=margin, crops=crops and crops.crops)
         if memo is not None:
             memo[key] = diffs.copy()
     return detect_duplicates(diffs, conf["dup_ratio"])
@@ -288,7 +340,7 @@ def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
     report["nominal_interval_s"] = dt_n
     report["fps_used"] = clock.rate_hz
     # duplicates (near-identical images around the reference point); re-track a broken track
-    dups = _find_duplicates(video, d_ref, conf)
+    dups = _find_duplicates(video, d_ref, conf, ref)
     gaps, dups_in = _broken(d_ref, dups)
     n_before = len(d_ref["frame"])
     step_px = _step_px(d_ref)
@@ -308,7 +360,7 @@ def prepare_timing(case, tracks, cam, conf, video, ref, kinds=None) -> Timing:
                 kinds[ref] = kind
             report["retracked"] = {"point": ref, "reason": f"stored track had {reason}", "search_px": search,
                                    "frames_before": int(n_before), "frames_after": int(len(new["frame"]))}
-            more = _find_duplicates(video, d_ref, conf)
+            more = _find_duplicates(video, d_ref, conf, ref)
             if set(more) <= set(dups):
                 break
             dups = sorted(set(dups) | set(more))

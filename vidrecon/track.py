@@ -30,6 +30,7 @@ from vidrecon.config import stage_config
 from vidrecon.errors import VidreconError
 from vidrecon.outputs import provenance
 from vidrecon.rundir import LOST_COLUMNS, TRACK_COLUMNS, RunDir
+from vidrecon.timing import FrameCrops, frame_crops_key
 from vidrecon.tracker import LOST_REASONS, lost_counts, pick_frame_check, short_track_warning, track_points
 from vidrecon.video import case_view, interlace_summary
 
@@ -72,6 +73,10 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         disable=not conf["progress"],
     )
     keep_clear = [r.px for r in case.reference_points if r.px is not None]
+    # the vehicle's reference point: its frames' crops, kept for motion's duplicate-frame test on the run's
+    # shared Video (timing.FrameCrops; motion would otherwise decode its track span again)
+    ref = (case.vehicle or {}).get("reference")
+    crops = FrameCrops(ref) if ref in {t.name for t in todo} and getattr(video, "memo", None) is not None else None
     res = track_points(
         video.frames,
         [
@@ -88,8 +93,11 @@ def main(conf: dict | None, case_path, out_dir, video=None) -> Path:
         conf,
         progress=lambda: bar.update(1),
         keep_clear=keep_clear,
+        on_frame=crops,
     )
     bar.close()
+    if crops is not None and crops.crops:
+        video.memo[frame_crops_key(ref, len(video))] = crops
     rows, lost_rows, derived_rows, kinds, warnings, pick_checks = [], [], [], {}, [], {}
     for i, t in enumerate(case.track):
         if t.px is None:

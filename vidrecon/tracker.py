@@ -1376,14 +1376,16 @@ def _rigid_check(found, name, sub, conf):
     return frames, P, Q, P_std, dq, res
 
 
-def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None):
+def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None, on_frame=None):
     """Track several points through `frames` (indexable by frame number; (H, W) uint8 grey images).
 
     points: list of dicts {name, frame, px, target ('auto'|'quadrant'|'texture'), radius (px or
     None), body (optional: vehicle|pedestrian_head|free|static)}. keep_clear: px positions of
     static things (reference points) no re-acquired point may land on.
     Returns {name: (Track of Sample sorted by frame, target kind)}; frames where the point was
-    lost (in too few runs) have no Sample and a reason in Track.lost."""
+    lost (in too few runs) have no Sample and a reason in Track.lost. `on_frame(k, img, runs)`: called
+    after each frame of the tracking pass with the runs active in it (those of repeat 0 at least: the
+    others may be in worker processes), e.g. vidrecon.timing.FrameCrops; it must not change them."""
     n_rep = int(repeats if repeats is not None else conf["repeats"])
     if n_rep < 1:
         raise VidreconError(f"config.track.repeats: {n_rep}; must be >= 1")
@@ -1438,7 +1440,7 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
     for r in shadows:
         r.shadow, r.start_pos = True, r.pos.copy()
     every = runs + shadows
-    _track_repeats(frames, every, conf, clear_of, n_rep, progress)
+    _track_repeats(frames, every, conf, clear_of, n_rep, progress, on_frame)
     runs, shadows = every[:len(runs)], every[len(runs):]
     drifting = {}
     for pt in points:  # static points: verified in every frame from the image kept around them
@@ -1491,7 +1493,7 @@ PARALLEL_MIN_FRAMES = 300  # shorter clips track the repeats in this process (st
 SHARED_DECODE = True  # the parallel repeats read one decode of the clip (FrameRing), not one decoder each
 
 
-def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
+def _pass(frames, runs, conf, clear_of, n_rep, progress=None, on_frame=None):
     """Track `runs` (any repeats' runs, both directions) frame by frame. The repeats do not
     interact: each has its own LK step (_lk_predict's share rule) and its own keep-clear list
     (`placed`), so tracking them together, one by one, or in separate processes gives the same
@@ -1537,6 +1539,8 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
                     placed.setdefault(r.run, []).append((r.name, p))
                 if progress and r.run == 0 and not r.shadow:
                     progress()
+            if on_frame is not None:
+                on_frame(k, img, act)
     return runs
 
 
@@ -1556,7 +1560,7 @@ def _pass_worker(source, runs, conf, clear_of, n_rep):
     return runs
 
 
-def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
+def _track_repeats(frames, runs, conf, clear_of, n_rep, progress, on_frame=None):
     """Run _pass on every repeat: repeat 0 here, the others in `track.workers` worker processes
     (0: one per core) when the clip is long enough and its frames can be opened again
     (Frames.source). Same positions either way (_pass); the runs keep their order in `runs`."""
@@ -1565,7 +1569,7 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
         if workers <= 0 else workers
     source = frames.source() if hasattr(frames, "source") else None
     if n_rep < 2 or workers < 2 or source is None or len(frames) < PARALLEL_MIN_FRAMES:
-        _pass(frames, runs, conf, clear_of, n_rep, progress)
+        _pass(frames, runs, conf, clear_of, n_rep, progress, on_frame)
         return
     # lazy import: the pool only when repeats are tracked in parallel
     import multiprocessing
@@ -1589,7 +1593,7 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
                        for m, i in enumerate(others)}
             mine = frames if ring is None else ring.reader(0, frames)
             try:
-                _pass(mine, [runs[j] for j in by_rep.get(0, [])], conf, clear_of, n_rep, progress)
+                _pass(mine, [runs[j] for j in by_rep.get(0, [])], conf, clear_of, n_rep, progress, on_frame)
             finally:
                 if ring is not None:
                     mine.close()  # the shared decode goes on for the workers without waiting for this pass

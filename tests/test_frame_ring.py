@@ -108,3 +108,38 @@ def test_a_worker_reuses_its_copies_only_when_nobody_holds_them(tmp_path):
     assert misses == [0, 0]
     assert all(np.array_equal(im, ref[k]) for k, im in held.items())  # not overwritten by later frames
     assert pool <= len(held) + 3  # the rest reused: the pass holds frames k and k - 1 only
+
+
+def test_the_decoder_computes_each_frames_stats_once_for_all_readers(tmp_path):
+    """FrameRing `stats` (the tracker's grey-level quantiles): computed by the decoder once per frame,
+    handed to every reader with the frame, the same numbers as computed from the frame itself."""
+    from vidrecon.tracker import EXPOSURE_QUANTILES, _grey_quantiles
+
+    path = _gop_video(tmp_path / "gop.mp4", n=30, gop=7)
+    ref, _ = decode_all(path)
+    calls = []
+
+    def stats(im):
+        calls.append(1)
+        return _grey_quantiles(im)
+
+    with open_video(path) as v:
+        ring = FrameRing(v.frames.source(), 2, ref[0].shape, slots=4, stats=stats,
+                         stats_len=len(EXPOSURE_QUANTILES)).start()
+        r0, r1 = ring.reader(0, v.frames), pickle.loads(pickle.dumps(ring.reader(1)))
+        got = {0: [], 1: []}
+
+        def read(r, i):
+            for k in range(30):
+                r[k]
+                got[i].append(r.stats(k))
+            r.close()
+
+        t = threading.Thread(target=read, args=(r0, 0))
+        t.start()
+        read(r1, 1)
+        t.join(60)
+        ring.close()
+    assert len(calls) == 30  # once per frame, not once per reader
+    for i in (0, 1):
+        assert all(q is not None and np.array_equal(q, _grey_quantiles(ref[k])) for k, q in enumerate(got[i]))

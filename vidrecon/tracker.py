@@ -1511,7 +1511,8 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None, on_frame=None):
             lk_of = {}
             if conf["predictor"] == "lk" and any(r.gap == 0 and not r.static for r in act):
                 if conf.get("exposure_normalise", True):  # each frame's quantiles once: frame k is the next one's prev
-                    quant = {j: quant[j] if j in quant else _grey_quantiles(im) for j, im in ((k - d, prev), (k, img))}
+                    quant = {j: quant[j] if j in quant else _frame_quantiles(frames, j, im)
+                             for j, im in ((k - d, prev), (k, img))}
                     qs = (quant[k - d], quant[k])
                 else:
                     qs = None
@@ -1542,6 +1543,13 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None, on_frame=None):
             if on_frame is not None:
                 on_frame(k, img, act)
     return runs
+
+
+def _frame_quantiles(frames, k, img):
+    """_grey_quantiles of frame k (`img`): from the shared decode when it computed them (FrameRing's stats: once
+    per frame for all repeats' processes), else from the image; the same numbers either way."""
+    q = frames.stats(k) if isinstance(frames, RingFrames) else None
+    return _grey_quantiles(img) if q is None else q
 
 
 def _pass_worker(source, runs, conf, clear_of, n_rep):
@@ -1583,7 +1591,9 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress, on_frame=None)
     # queued behind another would hold the shared decode up); the same frames, so the same tracks
     first = frames[0]
     k0 = min((r.start for r in runs if r.direction > 0), default=0)  # the forward passes start there
-    ring = (FrameRing(source, len(by_rep), first.shape, first=k0).start()
+    quantiles = conf["predictor"] == "lk" and conf.get("exposure_normalise", True)  # _pass's exposure match
+    ring = (FrameRing(source, len(by_rep), first.shape, first=k0, stats=_grey_quantiles if quantiles else None,
+                      stats_len=len(EXPOSURE_QUANTILES)).start()
             if SHARED_DECODE and len(by_rep) - 1 <= workers and first.ndim == 2 else None)
     try:
         with ProcessPoolExecutor(min(workers, len(by_rep) - 1), mp_context=ctx) as ex:

@@ -351,16 +351,20 @@ class FrameRing:
     k from the ring while it is held there, else decodes it itself (`frames`, or `source` opened
     when first needed: a backward pass, a frame the ring no longer holds), so the frames are the
     same bytes either way; only the work differs (one decode instead of one per process). Call
-    start() before the readers read and close() after the last one is done."""
+    start() before the readers read and close() after the last one is done. `stats` (a function of a
+    frame giving `stats_len` float64 numbers, e.g. the tracker's grey-level quantiles): computed once per
+    frame by the decoder and held with it (RingFrames.stats), instead of once per reader."""
 
-    def __init__(self, source: FramesSource, readers: int, shape, slots: int = RING_SLOTS, first: int = 0):
+    def __init__(self, source: FramesSource, readers: int, shape, slots: int = RING_SLOTS, first: int = 0,
+                 stats=None, stats_len: int = 0):
         from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
 
         self.source, self.readers, self.slots = source, int(readers), int(slots)
         self.shape, self.n = tuple(int(s) for s in shape), int(source.n_frames)
         self.first = max(0, int(first))  # the decode starts here (the readers' first frame)
         self._head_words = 2 + self.slots + 2 * self.readers  # head, finished, tags, reader positions, misses
-        size = 8 * self._head_words + self.slots * int(np.prod(self.shape))
+        self._stats, self.stats_len = stats, int(stats_len) if stats is not None else 0
+        size = self._stats_offset() + 8 * self.slots * self.stats_len
         self.shm = shared_memory.SharedMemory(create=True, size=size)
         self.name = self.shm.name
         self._views()
@@ -370,14 +374,21 @@ class FrameRing:
         self._stop = threading.Event()
         self._thread = None
         self._local = {}  # k -> the decoded frame itself, for this process's reader (no copy)
+        self._local_stats = {}  # k -> its stats, for this process's reader
+
+    def _stats_offset(self):
+        return -(-(8 * self._head_words + self.slots * int(np.prod(self.shape))) // 8) * 8
 
     def _views(self):
         self.words = np.ndarray((self._head_words,), np.int64, self.shm.buf)
         self.buf = np.ndarray((self.slots, *self.shape), np.uint8, self.shm.buf, offset=8 * self._head_words)
+        self.stats_buf = np.ndarray((self.slots, self.stats_len), np.float64, self.shm.buf,
+                                    offset=self._stats_offset())
 
     def __getstate__(self):
         return {"source": self.source, "readers": self.readers, "slots": self.slots, "shape": self.shape,
-                "n": self.n, "first": self.first, "_head_words": self._head_words, "name": self.name}
+                "n": self.n, "first": self.first, "_head_words": self._head_words, "name": self.name,
+                "stats_len": self.stats_len}
 
     def __setstate__(self, st):
         from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
@@ -385,7 +396,7 @@ class FrameRing:
         self.__dict__.update(st)
         self.shm = shared_memory.SharedMemory(name=self.name)
         self._views()
-        self._stop, self._thread, self._local = None, None, None
+        self._stop, self._thread, self._local, self._local_stats, self._stats = None, None, None, None, None
 
     def start(self):
         self._thread = threading.Thread(target=self._publish, name="vidrecon-ring", daemon=True)
@@ -418,6 +429,10 @@ class FrameRing:
                 s = k % R
                 w[2 + s] = -1  # a reader copying this slot now sees the change and decodes k itself
                 self.buf[s] = im
+                if self._stats is not None:
+                    self.stats_buf[s] = st = self._stats(im)
+                    self._local_stats[k] = st
+                    self._local_stats.pop(k - R, None)
                 w[2 + s] = k
                 self._local[k] = im
                 self._local.pop(k - R, None)
@@ -439,8 +454,8 @@ class FrameRing:
             self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        self.words = self.buf = None
-        self._local = {}
+        self.words = self.buf = self.stats_buf = None
+        self._local, self._local_stats = {}, {}
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):
             self.shm.unlink()
@@ -508,6 +523,20 @@ class RingFrames(Sequence):
             self._pool.append(a)
         return a
 
+    def stats(self, k):
+        """The ring's stats of frame k (FrameRing `stats`) while it holds them, else None (compute them from
+        the frame: it is the same frame whichever decoder gave it)."""
+        r = self.ring
+        if not r.stats_len or r.words is None:
+            return None
+        if r._local_stats is not None:  # the decoding process
+            return r._local_stats.get(int(k))
+        s = int(k) % r.slots
+        if r.words[2 + s] != k:
+            return None
+        st = r.stats_buf[s].copy()
+        return st if r.words[2 + s] == k else None
+
     def __getitem__(self, k):
         if isinstance(k, slice):
             raise TypeError("RingFrames: no slices")
@@ -532,7 +561,7 @@ class RingFrames(Sequence):
         self._last.clear()
         self._pool = []
         if self.ring._stop is None:  # attached in another process
-            self.ring.words = self.ring.buf = None
+            self.ring.words = self.ring.buf = self.ring.stats_buf = None
             self.ring.shm.close()
 
 

@@ -56,6 +56,58 @@ def test_random_access_matches_sequential_decode(tmp_path):
             r.read(40)
 
 
+def _bframe_video(path, n=40, gop=20):
+    """A smooth moving pattern with little noise: x264 uses B-frames (pyramid: some are not references)."""
+    import av
+
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:48, 0:64]
+    with av.open(str(path), "w", format="mp4") as out:
+        s = out.add_stream("libx264", rate=Fraction(25))
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        s.options = {"crf": "20", "bf": "3", "threads": "1", "g": str(gop)}
+        for i in range(n):
+            im = 100 + 60 * np.sin((xx + 1.5 * i) / 7.0) * np.cos(yy / 9.0) + rng.normal(0, 2, (48, 64))
+            for p in s.encode(av.VideoFrame.from_ndarray(np.clip(im, 0, 255).astype(np.uint8), format="gray")):
+                out.mux(p)
+        for p in s.encode():
+            out.mux(p)
+    with av.open(str(path)) as c:
+        order = [p.pts for p in c.demux(c.streams.video[0]) if p.size]
+    assert order != sorted(order)  # B-frames: decode order is not display order
+    return path
+
+
+def test_sampled_frames_skip_the_unneeded_frames_and_match_the_sequential_decode(tmp_path, monkeypatch):
+    """A sampled frame (keep="frame", Frames.peek; keep=False) is decoded from its keyframe without the
+    non-reference frames shown before it (skip_frame NONREF: nothing is predicted from them): the same
+    frames as a plain decode, in any order, mixed with ordinary reads (which decode every frame)."""
+    path = _bframe_video(tmp_path / "bframes.mp4")
+    ref, _ = decode_all(path)
+    decoded = []
+    plain = FrameReader._decode
+
+    def counted(self):
+        for fr in plain(self):
+            decoded.append(fr.pts)
+            yield fr
+
+    monkeypatch.setattr(FrameReader, "_decode", counted)
+    out = {}
+    for keep in (True, "frame"):  # a frame late in the first GOP, from a fresh reader (frame 0 decoded at open)
+        with FrameReader(path, cache_frames=4) as r:
+            decoded.clear()
+            assert np.array_equal(r.read(17, keep=keep), ref[17])
+        out[keep] = len(decoded)
+    assert out[True] >= 17 and out["frame"] <= 0.75 * out[True]  # the non-reference B-frames on the way skipped
+    rng = np.random.default_rng(1)
+    with FrameReader(path, cache_frames=4) as r:
+        order = [(int(k), ("frame", False, True)[int(k) % 3]) for k in rng.permutation(40)]
+        order += [(k, True) for k in range(40)] + [(k, "frame") for k in range(39, -1, -3)]
+        for k, keep in order:
+            assert np.array_equal(r.read(k, keep=keep), ref[k]), f"frame {k}, keep={keep}"
+
+
 def test_image_folder(tmp_path):
     import cv2
 

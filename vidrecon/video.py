@@ -1315,6 +1315,7 @@ class FrameReader:
             raise VidreconError(f"{self.path}: corrupt video: reading its packets failed after "
                                 f"{len(pts or [])} ({e})") from None
         self._decoder = None  # live decode iterator, positioned after frame self._pos
+        self._skip_below = None  # a pts: non-reference frames shown before it are not decoded (_decode)
         self._pos = None
         if pts and len(set(pts)) < len(pts):
             # packets sharing a timestamp (broken exports, e.g. every pts 0): they cannot index the
@@ -1418,9 +1419,26 @@ class FrameReader:
             self._container.seek(0)
         else:
             self._container.seek(key_pts, stream=self._stream, backward=True, any_frame=False)
-        self._decoder = self._container.decode(self._stream)
+        self._decoder = self._decode()
         self._pos = None
         self._floor = key_pts
+
+    def _decode(self):
+        """The stream's frames (container.decode), except that a packet of a frame shown before
+        `_skip_below` (a pts; None: every packet) goes to the decoder with skip_frame "NONREF": a frame no
+        other frame is predicted from, and that is not wanted (before the target of a sampled frame's read,
+        whose way from its keyframe is not kept), is not decoded. The frames decoded are the same pixels
+        (nothing depends on a non-reference frame); about half the way is skipped with B-frames (x264's
+        default), nothing without them."""
+        cc = self._stream.codec_context
+        skipping = None  # set on the first packet: a decoder reused after a seek may have been left skipping
+        for pkt in self._container.demux(self._stream):
+            below = self._skip_below
+            skip = bool(below is not None and pkt.size and pkt.pts is not None and pkt.pts < below)
+            if skip != skipping:
+                cc.skip_frame = "NONREF" if skip else "DEFAULT"
+                skipping = skip
+            yield from pkt.decode()
 
     def _array(self, fr, fmt):
         """A decoded frame as an array: grey from the luma plane by swscale's own table (luma_lut;
@@ -1491,26 +1509,35 @@ class FrameReader:
                 else:
                     target = self._pts[k]
                     kp = self._keys[max(bisect.bisect_right(self._keys, target) - 1, 0)]
-                    # keep decoding forward unless a whole keyframe interval or more lies between the
-                    # decoder position and the target (then jump to the target's keyframe)
-                    if self._pos is None or self._pos >= k or self._index[kp] > self._pos + 1:
-                        self._seek_to(kp)
-                    for fr in self._decoder:
-                        j = self._index.get(fr.pts)
-                        if j is None or (self._floor is not None and fr.pts < self._floor):
-                            continue  # leading frames of an open GOP that belong before the seek point
-                        self._pos = j
-                        # the frames up to k are kept: reading backwards then finds them cached
-                        if j == k or (way and j > k - self._cache_frames):
-                            im = self._array(fr, fmt)
-                            got = im if j == k else got
-                            if keep:
-                                self._remember((j, fmt), im)
-                        if j >= k:
+                    # the frames on the way are not kept: those no other frame needs are not decoded (_decode);
+                    # should the target not come out that way, it is decoded again without skipping
+                    for skip in ((target, None) if not way else (None,)):
+                        self._skip_below = skip
+                        # keep decoding forward unless a whole keyframe interval or more lies between the
+                        # decoder position and the target (then jump to the target's keyframe)
+                        if (self._pos is None or self._pos >= k or self._index[kp] > self._pos + 1
+                                or skip is None and not way):
+                            self._seek_to(kp)
+                        for fr in self._decoder:
+                            j = self._index.get(fr.pts)
+                            if j is None or (self._floor is not None and fr.pts < self._floor):
+                                continue  # leading frames of an open GOP that belong before the seek point
+                            self._pos = j
+                            # the frames up to k are kept: reading backwards then finds them cached
+                            if j == k or (way and j > k - self._cache_frames):
+                                im = self._array(fr, fmt)
+                                got = im if j == k else got
+                                if keep:
+                                    self._remember((j, fmt), im)
+                            if j >= k:
+                                break
+                        if got is not None:
                             break
             except av.error.FFmpegError as e:  # corrupt stream: one error naming the file and the frame
                 self._pos = None
                 raise VidreconError(f"{self.path}: corrupt video: decoding frame {k} failed ({e})") from None
+            finally:
+                self._skip_below = None
             if got is None:
                 raise VidreconError(f"{self.path}: frame {k} could not be decoded")
             return got

@@ -1379,14 +1379,16 @@ def _rigid_check(found, name, sub, conf):
     return frames, P, Q, P_std, dq, res
 
 
-def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None):
+def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=None, on_frame=None):
     """Track several points through `frames` (indexable by frame number; (H, W) uint8 grey images).
 
     points: list of dicts {name, frame, px, target ('auto'|'quadrant'|'texture'), radius (px or
     None), body (optional: vehicle|pedestrian_head|free|static)}. keep_clear: px positions of
     static things (reference points) no re-acquired point may land on.
     Returns {name: (Track of Sample sorted by frame, target kind)}; frames where the point was
-    lost (in too few runs) have no Sample and a reason in Track.lost."""
+    lost (in too few runs) have no Sample and a reason in Track.lost. `on_frame(k, img, runs)`: called
+    after each frame of the tracking pass with the runs active in it (those of repeat 0 at least: the
+    others may be in worker processes), e.g. vidrecon.timing.FrameCrops; it must not change them."""
     n_rep = int(repeats if repeats is not None else conf["repeats"])
     if n_rep < 1:
         raise VidreconError(f"config.track.repeats: {n_rep}; must be >= 1")
@@ -1441,7 +1443,7 @@ def track_points(frames, points, conf, repeats=None, progress=None, keep_clear=N
     for r in shadows:
         r.shadow, r.start_pos = True, r.pos.copy()
     every = runs + shadows
-    _track_repeats(frames, every, conf, clear_of, n_rep, progress)
+    _track_repeats(frames, every, conf, clear_of, n_rep, progress, on_frame)
     runs, shadows = every[:len(runs)], every[len(runs):]
     drifting = {}
     for pt in points:  # static points: verified in every frame from the image kept around them
@@ -1495,7 +1497,7 @@ PARALLEL_MIN_FRAMES = 300  # shorter clips track the repeats in this process (st
 SHARED_DECODE = True  # the parallel repeats read one decode of the clip (FrameRing), not one decoder each
 
 
-def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
+def _pass(frames, runs, conf, clear_of, n_rep, progress=None, on_frame=None):
     """Track `runs` (any repeats' runs, both directions) frame by frame. The repeats do not
     interact: each has its own LK step (_lk_predict's share rule) and its own keep-clear list
     (`placed`), so tracking them together, one by one, or in separate processes gives the same
@@ -1513,7 +1515,8 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
             lk_of = {}
             if conf["predictor"] == "lk" and any(r.gap == 0 and not r.static for r in act):
                 if conf.get("exposure_normalise", True):  # each frame's quantiles once: frame k is the next one's prev
-                    quant = {j: quant[j] if j in quant else _grey_quantiles(im) for j, im in ((k - d, prev), (k, img))}
+                    quant = {j: quant[j] if j in quant else _frame_quantiles(frames, j, im)
+                             for j, im in ((k - d, prev), (k, img))}
                     qs = (quant[k - d], quant[k])
                 else:
                     qs = None
@@ -1541,7 +1544,16 @@ def _pass(frames, runs, conf, clear_of, n_rep, progress=None):
                     placed.setdefault(r.run, []).append((r.name, p))
                 if progress and r.run == 0 and not r.shadow:
                     progress()
+            if on_frame is not None:
+                on_frame(k, img, act)
     return runs
+
+
+def _frame_quantiles(frames, k, img):
+    """_grey_quantiles of frame k (`img`): from the shared decode when it computed them (FrameRing's stats: once
+    per frame for all repeats' processes), else from the image; the same numbers either way."""
+    q = frames.stats(k) if isinstance(frames, RingFrames) else None
+    return _grey_quantiles(img) if q is None else q
 
 
 def _pass_worker(source, runs, conf, clear_of, n_rep):
@@ -1564,7 +1576,7 @@ def _pass_worker(source, runs, conf, clear_of, n_rep):
     return runs
 
 
-def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
+def _track_repeats(frames, runs, conf, clear_of, n_rep, progress, on_frame=None):
     """Run _pass on every repeat: repeat 0 here, the others in `track.workers` worker processes
     (0: one per core) when the clip is long enough and its frames can be opened again
     (Frames.source). Same positions either way (_pass); the runs keep their order in `runs`."""
@@ -1573,7 +1585,7 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
         if workers <= 0 else workers
     source = frames.source() if hasattr(frames, "source") else None
     if n_rep < 2 or workers < 2 or source is None or len(frames) < PARALLEL_MIN_FRAMES:
-        _pass(frames, runs, conf, clear_of, n_rep, progress)
+        _pass(frames, runs, conf, clear_of, n_rep, progress, on_frame)
         return
     # lazy import: the pool only when repeats are tracked in parallel
     import multiprocessing
@@ -1587,7 +1599,9 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
     # queued behind another would hold the shared decode up); the same frames, so the same tracks
     first = frames[0]
     k0 = min((r.start for r in runs if r.direction > 0), default=0)  # the forward passes start there
-    ring = (FrameRing(source, len(by_rep), first.shape, first=k0).start()
+    quantiles = conf["predictor"] == "lk" and conf.get("exposure_normalise", True)  # _pass's exposure match
+    ring = (FrameRing(source, len(by_rep), first.shape, first=k0, stats=_grey_quantiles if quantiles else None,
+                      stats_len=len(EXPOSURE_QUANTILES)).start()
             if SHARED_DECODE and len(by_rep) - 1 <= workers and first.ndim == 2 else None)
     try:
         with ProcessPoolExecutor(min(workers, len(by_rep) - 1), mp_context=ctx) as ex:
@@ -1597,7 +1611,7 @@ def _track_repeats(frames, runs, conf, clear_of, n_rep, progress):
                        for m, i in enumerate(others)}
             mine = frames if ring is None else ring.reader(0, frames)
             try:
-                _pass(mine, [runs[j] for j in by_rep.get(0, [])], conf, clear_of, n_rep, progress)
+                _pass(mine, [runs[j] for j in by_rep.get(0, [])], conf, clear_of, n_rep, progress, on_frame)
             finally:
                 if ring is not None:
                     mine.close()  # the shared decode goes on for the workers without waiting for this pass

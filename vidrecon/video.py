@@ -16,6 +16,7 @@ import itertools
 import os
 import queue
 import re
+import sys
 import threading
 import time
 from collections import OrderedDict
@@ -287,9 +288,11 @@ class Frames(Sequence):
                 yield self._video.frame(k)
 
     def peek(self, j):
-        """Frame j like self[j], but neither it nor the frames decoded on the way to it are cached: a
-        frame sampled from the clip (a sequence that has no peek: `peek(frames, j)`)."""
-        return self._video.frame(self._frame_number(j), keep=False)
+        """Frame j like self[j], but the frames decoded on the way to it are not converted or cached: a
+        frame sampled from the clip (a sequence that has no peek: `peek(frames, j)`). Frame j itself is
+        cached (bounded by CACHE_MB like any other): calibrate's interlace test and coverage check sample
+        nearly the same frames (frame pairs k, k + 1 and frames at the same spacing), each from its keyframe."""
+        return self._video.frame(self._frame_number(j), keep="frame")
 
     def subset(self, index):
         """The frames at positions `index` of this sequence, as a new lazy sequence."""
@@ -337,6 +340,7 @@ class FramesSource:
 RING_SLOTS = 8  # frames the shared decode of FrameRing may run ahead of its slowest reader
 RING_WAIT_S = 10.0  # longest the decoder waits for a reader before going on without it
 RING_START_S = 60.0  # ... for a reader's first frames (a worker process starting)
+RING_POOL = 16  # frame buffers a reader of the ring reuses for its copies (RingFrames._buffer)
 
 
 class FrameRing:
@@ -347,16 +351,20 @@ class FrameRing:
     k from the ring while it is held there, else decodes it itself (`frames`, or `source` opened
     when first needed: a backward pass, a frame the ring no longer holds), so the frames are the
     same bytes either way; only the work differs (one decode instead of one per process). Call
-    start() before the readers read and close() after the last one is done."""
+    start() before the readers read and close() after the last one is done. `stats` (a function of a
+    frame giving `stats_len` float64 numbers, e.g. the tracker's grey-level quantiles): computed once per
+    frame by the decoder and held with it (RingFrames.stats), instead of once per reader."""
 
-    def __init__(self, source: FramesSource, readers: int, shape, slots: int = RING_SLOTS, first: int = 0):
+    def __init__(self, source: FramesSource, readers: int, shape, slots: int = RING_SLOTS, first: int = 0,
+                 stats=None, stats_len: int = 0):
         from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
 
         self.source, self.readers, self.slots = source, int(readers), int(slots)
         self.shape, self.n = tuple(int(s) for s in shape), int(source.n_frames)
         self.first = max(0, int(first))  # the decode starts here (the readers' first frame)
         self._head_words = 2 + self.slots + 2 * self.readers  # head, finished, tags, reader positions, misses
-        size = 8 * self._head_words + self.slots * int(np.prod(self.shape))
+        self._stats, self.stats_len = stats, int(stats_len) if stats is not None else 0
+        size = self._stats_offset() + 8 * self.slots * self.stats_len
         self.shm = shared_memory.SharedMemory(create=True, size=size)
         self.name = self.shm.name
         self._views()
@@ -366,14 +374,21 @@ class FrameRing:
         self._stop = threading.Event()
         self._thread = None
         self._local = {}  # k -> the decoded frame itself, for this process's reader (no copy)
+        self._local_stats = {}  # k -> its stats, for this process's reader
+
+    def _stats_offset(self):
+        return -(-(8 * self._head_words + self.slots * int(np.prod(self.shape))) // 8) * 8
 
     def _views(self):
         self.words = np.ndarray((self._head_words,), np.int64, self.shm.buf)
         self.buf = np.ndarray((self.slots, *self.shape), np.uint8, self.shm.buf, offset=8 * self._head_words)
+        self.stats_buf = np.ndarray((self.slots, self.stats_len), np.float64, self.shm.buf,
+                                    offset=self._stats_offset())
 
     def __getstate__(self):
         return {"source": self.source, "readers": self.readers, "slots": self.slots, "shape": self.shape,
-                "n": self.n, "first": self.first, "_head_words": self._head_words, "name": self.name}
+                "n": self.n, "first": self.first, "_head_words": self._head_words, "name": self.name,
+                "stats_len": self.stats_len}
 
     def __setstate__(self, st):
         from multiprocessing import shared_memory  # lazy import: only when repeats share a decode
@@ -381,7 +396,7 @@ class FrameRing:
         self.__dict__.update(st)
         self.shm = shared_memory.SharedMemory(name=self.name)
         self._views()
-        self._stop, self._thread, self._local = None, None, None
+        self._stop, self._thread, self._local, self._local_stats, self._stats = None, None, None, None, None
 
     def start(self):
         self._thread = threading.Thread(target=self._publish, name="vidrecon-ring", daemon=True)
@@ -414,6 +429,10 @@ class FrameRing:
                 s = k % R
                 w[2 + s] = -1  # a reader copying this slot now sees the change and decodes k itself
                 self.buf[s] = im
+                if self._stats is not None:
+                    self.stats_buf[s] = st = self._stats(im)
+                    self._local_stats[k] = st
+                    self._local_stats.pop(k - R, None)
                 w[2 + s] = k
                 self._local[k] = im
                 self._local.pop(k - R, None)
@@ -435,8 +454,8 @@ class FrameRing:
             self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        self.words = self.buf = None
-        self._local = {}
+        self.words = self.buf = self.stats_buf = None
+        self._local, self._local_stats = {}, {}
         self.shm.close()
         with contextlib.suppress(FileNotFoundError):
             self.shm.unlink()
@@ -451,6 +470,7 @@ class RingFrames(Sequence):
         self._opened = False
         self._last = OrderedDict()  # the two frames returned last (a pass reads k and k - 1)
         self._prev_k = -1
+        self._pool = []  # frame buffers the ring's frames are copied into, reused once nothing else holds them
 
     def __getstate__(self):
         return {"ring": self.ring, "i": self.i}
@@ -485,8 +505,37 @@ class RingFrames(Sequence):
         s = k % R
         if w[2 + s] != k:
             return None
-        im = r.buf[s].copy()
+        im = self._buffer()
+        np.copyto(im, r.buf[s])
         return im if w[2 + s] == k else None
+
+    def _buffer(self):
+        """A frame-sized array for a copy from the ring: one of the pool's that no one but the pool holds
+        any more (the pass keeps frame k - 1, a run its last image; a view counts as a holder), else a new
+        one (kept in the pool up to RING_POOL arrays). A fresh array per frame cost the worker a new mapping,
+        faulted in and zeroed (~225 page faults a 720p frame: 1.3 s of system time per 1000 frames and
+        worker). Same pixels either way."""
+        for a in self._pool:
+            if sys.getrefcount(a) <= 3:  # the pool's list, the loop variable and getrefcount's argument
+                return a
+        a = np.empty(self.ring.shape, np.uint8)
+        if len(self._pool) < RING_POOL:
+            self._pool.append(a)
+        return a
+
+    def stats(self, k):
+        """The ring's stats of frame k (FrameRing `stats`) while it holds them, else None (compute them from
+        the frame: it is the same frame whichever decoder gave it)."""
+        r = self.ring
+        if not r.stats_len or r.words is None:
+            return None
+        if r._local_stats is not None:  # the decoding process
+            return r._local_stats.get(int(k))
+        s = int(k) % r.slots
+        if r.words[2 + s] != k:
+            return None
+        st = r.stats_buf[s].copy()
+        return st if r.words[2 + s] == k else None
 
     def __getitem__(self, k):
         if isinstance(k, slice):
@@ -510,8 +559,9 @@ class RingFrames(Sequence):
             self._own.close()
         self._own, self._opened = None, False
         self._last.clear()
+        self._pool = []
         if self.ring._stop is None:  # attached in another process
-            self.ring.words = self.ring.buf = None
+            self.ring.words = self.ring.buf = self.ring.stats_buf = None
             self.ring.shm.close()
 
 
@@ -601,9 +651,10 @@ class Video:
             return w, h
         return self._reader.size
 
-    def frame(self, k: int, fmt: str = "gray", keep: bool = True):
+    def frame(self, k: int, fmt: str = "gray", keep: bool | str = True):
         """Frame k as (H, W) uint8 grey (or (H, W, 3) BGR with fmt="bgr24"); do not modify it.
-        `keep=False`: not added to the cache (a sequential pass that will not come back)."""
+        `keep=False`: not added to the cache (a sequential pass that will not come back); "frame": k is,
+        the frames decoded on the way to it are not (FrameReader.read)."""
         k = int(k)
         if not 0 <= k < len(self):
             n = len(self)
@@ -876,7 +927,8 @@ def _field_order_ratio(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[
 
 
 def peek(frames, j):
-    """Frame j of `frames` without caching the frames decoded to reach it (Frames.peek), or frames[j]."""
+    """Frame j of `frames` without caching the frames decoded to reach it (Frames.peek: j itself is), or
+    frames[j]."""
     return frames.peek(j) if isinstance(frames, Frames) else frames[j]
 
 
@@ -1263,6 +1315,7 @@ class FrameReader:
             raise VidreconError(f"{self.path}: corrupt video: reading its packets failed after "
                                 f"{len(pts or [])} ({e})") from None
         self._decoder = None  # live decode iterator, positioned after frame self._pos
+        self._skip_below = None  # a pts: non-reference frames shown before it are not decoded (_decode)
         self._pos = None
         if pts and len(set(pts)) < len(pts):
             # packets sharing a timestamp (broken exports, e.g. every pts 0): they cannot index the
@@ -1366,9 +1419,26 @@ class FrameReader:
             self._container.seek(0)
         else:
             self._container.seek(key_pts, stream=self._stream, backward=True, any_frame=False)
-        self._decoder = self._container.decode(self._stream)
+        self._decoder = self._decode()
         self._pos = None
         self._floor = key_pts
+
+    def _decode(self):
+        """The stream's frames (container.decode), except that a packet of a frame shown before
+        `_skip_below` (a pts; None: every packet) goes to the decoder with skip_frame "NONREF": a frame no
+        other frame is predicted from, and that is not wanted (before the target of a sampled frame's read,
+        whose way from its keyframe is not kept), is not decoded. The frames decoded are the same pixels
+        (nothing depends on a non-reference frame); about half the way is skipped with B-frames (x264's
+        default), nothing without them."""
+        cc = self._stream.codec_context
+        skipping = None  # set on the first packet: a decoder reused after a seek may have been left skipping
+        for pkt in self._container.demux(self._stream):
+            below = self._skip_below
+            skip = bool(below is not None and pkt.size and pkt.pts is not None and pkt.pts < below)
+            if skip != skipping:
+                cc.skip_frame = "NONREF" if skip else "DEFAULT"
+                skipping = skip
+            yield from pkt.decode()
 
     def _array(self, fr, fmt):
         """A decoded frame as an array: grey from the luma plane by swscale's own table (luma_lut;
@@ -1394,16 +1464,18 @@ class FrameReader:
                 return cv2.LUT(_luma(fr), lut)
         return fr.to_ndarray(format=fmt)
 
-    def read(self, k: int, fmt: str = "gray", keep: bool = True):
+    def read(self, k: int, fmt: str = "gray", keep: bool | str = True):
         """Frame k as (H, W) uint8 grey (fmt="gray") or (H, W, 3) uint8 BGR (fmt="bgr24").
         The array may be shared with other callers: do not modify it. `keep=False`: neither k
-        nor the frames decoded on the way are cached (one sequential pass)."""
+        nor the frames decoded on the way are cached (one sequential pass); `keep="frame"`: k is, the
+        frames decoded on the way are not (a sampled frame, Frames.peek)."""
         if fmt not in ("gray", "bgr24"):
             raise ValueError(f"fmt must be 'gray' or 'bgr24', not {fmt!r}")
         k = int(k)
         if not 0 <= k < self._n:
             n = self._n
             raise VidreconError(f"{self.path}: frame {k} out of range (the clip has {n} frames, 0..{n - 1})")
+        way = keep is True  # the frames decoded on the way to k are kept too
         key = (k, fmt)
         with self._lock:
             if key in self._cache:
@@ -1427,7 +1499,7 @@ class FrameReader:
                         self._pos = -1
                     for fr in self._decoder:
                         self._pos += 1
-                        if self._pos == k or (keep and self._pos > k - self._cache_frames):
+                        if self._pos == k or (way and self._pos > k - self._cache_frames):
                             im = self._array(fr, fmt)
                             got = im if self._pos == k else got
                             if keep:
@@ -1437,26 +1509,35 @@ class FrameReader:
                 else:
                     target = self._pts[k]
                     kp = self._keys[max(bisect.bisect_right(self._keys, target) - 1, 0)]
-                    # keep decoding forward unless a whole keyframe interval or more lies between the
-                    # decoder position and the target (then jump to the target's keyframe)
-                    if self._pos is None or self._pos >= k or self._index[kp] > self._pos + 1:
-                        self._seek_to(kp)
-                    for fr in self._decoder:
-                        j = self._index.get(fr.pts)
-                        if j is None or (self._floor is not None and fr.pts < self._floor):
-                            continue  # leading frames of an open GOP that belong before the seek point
-                        self._pos = j
-                        # the frames up to k are kept: reading backwards then finds them cached
-                        if j == k or (keep and j > k - self._cache_frames):
-                            im = self._array(fr, fmt)
-                            got = im if j == k else got
-                            if keep:
-                                self._remember((j, fmt), im)
-                        if j >= k:
+                    # the frames on the way are not kept: those no other frame needs are not decoded (_decode);
+                    # should the target not come out that way, it is decoded again without skipping
+                    for skip in ((target, None) if not way else (None,)):
+                        self._skip_below = skip
+                        # keep decoding forward unless a whole keyframe interval or more lies between the
+                        # decoder position and the target (then jump to the target's keyframe)
+                        if (self._pos is None or self._pos >= k or self._index[kp] > self._pos + 1
+                                or skip is None and not way):
+                            self._seek_to(kp)
+                        for fr in self._decoder:
+                            j = self._index.get(fr.pts)
+                            if j is None or (self._floor is not None and fr.pts < self._floor):
+                                continue  # leading frames of an open GOP that belong before the seek point
+                            self._pos = j
+                            # the frames up to k are kept: reading backwards then finds them cached
+                            if j == k or (way and j > k - self._cache_frames):
+                                im = self._array(fr, fmt)
+                                got = im if j == k else got
+                                if keep:
+                                    self._remember((j, fmt), im)
+                            if j >= k:
+                                break
+                        if got is not None:
                             break
             except av.error.FFmpegError as e:  # corrupt stream: one error naming the file and the frame
                 self._pos = None
                 raise VidreconError(f"{self.path}: corrupt video: decoding frame {k} failed ({e})") from None
+            finally:
+                self._skip_below = None
             if got is None:
                 raise VidreconError(f"{self.path}: frame {k} could not be decoded")
             return got

@@ -149,6 +149,32 @@ def test_a_single_with_a_narrow_valley_between_the_scan_points_is_found():
     assert d["chi2_after"] < 0.01 * d["chi2_before"]
 
 
+def test_the_pair_step_tries_the_best_single_with_each_of_the_best_singles():
+    """The best pair (a, p) is missed by the linearised rankings: p acts through a cubic (its Jacobian at
+    p = 0 says ~4 sigma per range, its end 19 sigma), so the baseline's linearised pairs and the forward
+    step at a's fit both prefer the decoys d1, d2 (linear, with side effects), and p is only the 4th single.
+    The pair step pairs the best single with each of the next best singles too: (a, p) is fitted, wins by
+    BIC and is claimed with intervals covering the truth."""
+    from sim_attr_helpers import pair_events
+
+    pri = {k: {"key": k, "low": -1.0, "high": 1.0, "group": "rig"} for k in ("a", "p", "d1", "d2")}
+    truth = {"a": 0.6, "p": 0.8}
+    y = pair_events(truth, 0)
+    m = {"events": {k: {"value": y[ms.SIM_KEY.get(k, k)], "sigma": SIGMA[k]}
+                    for k in ("head_vehicle_contact_s", "separation_s", "head_ground_contact_s")},
+         "throw_distance_m": {"value": y["throw_distance_m"], "sigma": SIGMA["throw_distance_m"]}}
+    items = ms.measured_items(ms.validate_measured(m))
+    d = at.attribute("sim_attr_helpers:pair_events", {}, items, pri, {k: 0.0 for k in pri}, None, workers=1)
+    singles = sorted((mo["chi2"], mo["inputs"][0]) for mo in d["models"] if len(mo["inputs"]) == 1)
+    assert [nm for _, nm in singles] == ["a", "d1", "d2", "p"]  # p is not among the 3 refined singles
+    assert d["status"] == "explained", d["models"][:3]
+    got = {c["input"]: c for c in d["claim"]}
+    assert set(got) == {"a", "p"}
+    for nm, v in truth.items():
+        assert got[nm]["ci95"][0] <= v <= got[nm]["ci95"][1], (nm, got[nm])
+    assert d["chi2_after"] < 1.0
+
+
 def test_structure_left_in_a_series_residual_is_detected_at_its_stated_level():
     """Independent unit-normal residuals of a 21-sample forehead series are called structured in ~5 % of
     draws (the stated one-sided level); a smooth miss of 1 sigma amplitude, whose chi2 (21) is well within

@@ -27,13 +27,15 @@ workers spawned and imported once) or Ray. Positions u in [0, 1] of each prior r
      bounded Levenberg-Marquardt (Gauss-Newton on r, forward differences of FD_STEP, at most LM_ITERS
      steps). Pairs, only if the best single still leaves chi2 > ln n (else no pair can win): the
      MAX_PAIRS the linearised model ranks best, the best fitted single with each of the other
-     N_REFINE - 1 refined singles, and the best single with each of the FORWARD_PAIRS inputs that
-     best fit the residual it leaves (linearised at the single's fit: forward differences of FD_STEP
-     there, one simulation per input); each fitted by the same LM from the best of its linearised optimum, the single
-     fits combined, each single fit alone (so a pair never ends worse than its singles) and the
-     PAIR_START_GRID^2 points (events only: PAIR_START_GRID_EVENTS^2, LM from the PAIR_LM_STARTS best
-     starts). Weak inputs (< IDENT_EFFECT) are re-linearised at the best model's fit; one acting there
-     is fitted with / in place of the selected inputs (_weak_recheck). The model with the lowest BIC
+     N_REFINE - 1 refined singles and with each of the next PAIR_SINGLES - 1 singles by their best chi2
+     (an input acting nonlinearly, whose linearised ranking is poor), and the best single with each of
+     the FORWARD_PAIRS inputs that best fit the residual it leaves (linearised at the single's fit:
+     forward differences of FD_STEP there, one simulation per input); each fitted by the same LM from
+     the best of its linearised optimum, the single fits combined, each single fit alone (so a pair
+     never ends worse than its singles) and the PAIR_START_GRID^2 points (events only:
+     PAIR_START_GRID_EVENTS^2, LM from the PAIR_LM_STARTS best starts). Weak inputs (< IDENT_EFFECT)
+     are re-linearised at the best model's fit; one acting there is fitted with / in place of the
+     selected inputs (_weak_recheck). The model with the lowest BIC
      wins if it beats the baseline by >= CLAIM_DBIC.
   4. profile intervals (95 %): the set where chi2 <= chi2_min + 3.84 B^2, B^2 = max(1, chi2_min / (n - k))
      (the Birge ratio inflates the interval when the fitted model still misses). The Gauss-Newton
@@ -79,6 +81,7 @@ ZOOM_TOL = 1e-3         # a bracket side narrower than this (fraction of the ran
 N_REFINE = 3            # singles refined by Levenberg-Marquardt
 MAX_PAIRS = 1           # pairs ranked best by the linearised model at the baseline
 FORWARD_PAIRS = 2       # the best single + the inputs that best fit what it leaves
+PAIR_SINGLES = 4        # the best single + each of the next PAIR_SINGLES - 1 singles (by their best chi2)
 PAIR_START_GRID = (0.0, 0.5, 1.0)  # a pair's LM starts from the best of this grid^2 and its linearised starts
 # events only (no forehead series): event times react to the inputs in steps (a landing switches segment, the
 # body leaves the bonnet or not), so the pair starts are a finer grid and LM runs from the best PAIR_LM_STARTS
@@ -543,9 +546,13 @@ def _attribute(prob: Problem, items, priors, x0, candidates, pairs) -> dict:
         ranked = sorted((_linear_pair(J, r0, u0, names.index(a), names.index(b)), a, b)
                         for a, b in itertools.combinations(active, 2))
         chosen = {(a, b): lin[1] for lin, a, b in ranked[:MAX_PAIRS]}
-        # the best fitted single with each of the other refined singles
+        # the best single with each of the other refined singles and with each of the next PAIR_SINGLES - 1
+        # singles by their best chi2 (a pair the linearised rankings miss: an input acting nonlinearly)
         ranked1 = sorted(top, key=lambda nm: models[(nm,)]["chi2"])
-        for other in ranked1[1:]:
+        ranked_all = sorted(active, key=lambda nm: models[(nm,)]["chi2"])
+        for other in [*ranked1[1:], *ranked_all[:PAIR_SINGLES]]:
+            if other == ranked1[0]:
+                continue
             a, b = sorted((ranked1[0], other), key=active.index)
             chosen.setdefault((a, b), _linear_pair(J, r0, u0, names.index(a), names.index(b))[1])
 

@@ -16,7 +16,9 @@ annotated frames (every 5th frame, plus a few extra) by their visibility label:
   frames; the error's floor: an RMS near it is as good as the picks); "A-B px" prints the A-B figure beside it,
   and such a point gets a line with every pair's figure;
 - id err: rows further than GATE_PX from the pick (on another object or the background);
-- hidden rows: rows in frames labelled occluded (a position the tracker could not have seen);
+- hidden rows: rows in frames labelled occluded (a position the tracker could not have seen); for a point that
+  moves (vehicle, free, head) the Done-when counts them as identity errors (a row while the target is hidden is a
+  position of something else: issue 27's "rows on the wrong object"); a static point's row is its fixed pick;
 - re-acq: after each stretch of annotated frames where the point is not visible (occluded /
   ambiguous / outside), is the first visible annotated frame after it found within GATE_PX
   (k of n; "<1s" = those stretches shorter than 1 s);
@@ -197,13 +199,16 @@ def done_when(p: dict, s: dict) -> tuple[bool, str]:
     if body == "static":
         return s["coverage"] >= 0.98 and not s["identity_errors"], "static: kept >= 98 %, 0 id err"
     short = [x for x in s["stretches"] if x["gap_s"] < 1.0]
+    # a moving point's row in a frame labelled occluded is a position of something else: an identity error
+    wrong = bool(s["identity_errors"]) or bool(s["hidden_rows"])
     if body == "pedestrian_head":
-        ok = s["coverage"] >= 0.8 and not s["identity_errors"] and all(x["reacquired"] for x in short)
-        return ok, "head: >= 80 %, re-acquired after every < 1 s occlusion, 0 id err"
+        ok = s["coverage"] >= 0.8 and not wrong and all(x["reacquired"] for x in short)
+        return ok, "head: >= 80 %, re-acquired after every < 1 s occlusion, 0 id err (hidden rows count)"
     floor = s["picking_noise_px"] if math.isfinite(s["picking_noise_px"]) else 0.0
     # rows only: a derived position (tracks_derived.csv) is not a measurement of the point
-    ok = s["coverage"] >= 0.9 and not s["identity_errors"] and (not found_any(s) or s["rms_px"] <= floor + 0.3)
-    return ok, f"vehicle point: rows >= 90 %, RMS <= pick noise + 0.3 = {floor + 0.3:.2f} px, 0 id err"
+    ok = s["coverage"] >= 0.9 and not wrong and (not found_any(s) or s["rms_px"] <= floor + 0.3)
+    return ok, (f"vehicle point: rows >= 90 %, RMS <= pick noise + 0.3 = {floor + 0.3:.2f} px, 0 id err "
+                "(hidden rows count)")
 
 
 def found_any(s):

@@ -60,6 +60,21 @@ def test_bad_picks_are_refused(tmp_path, monkeypatch):
         bench.load_picks("vtest")
 
 
+def test_a_moving_points_row_in_an_occluded_frame_fails_its_done_when():
+    """A row in a frame labelled occluded is a position of something else: it fails a vehicle point's and a head's
+    Done-when like an identity error; a static point (its row is its fixed pick) is not failed by it."""
+    vis = {"0": "visible", "5": "visible", "10": "occluded", "15": "visible"}
+    a = {f: [10.0 + int(f), 20.0] for f in ("0", "5", "15")}
+    rows = {int(f): uv for f, uv in a.items()}
+    for body in ("vehicle", "pedestrian_head"):
+        p = {"body": body, "visibility": vis, "picks": a, "repeat_picks": a}
+        assert bench.done_when(p, bench.score_point(p, rows, 25.0))[0]
+        sc = bench.score_point(p, {**rows, 10: (20.0, 20.0)}, 25.0)
+        assert sc["hidden_rows"] == [10] and not sc["identity_errors"] and not bench.done_when(p, sc)[0]
+    st = {"body": "static", "visibility": vis, "picks": {"0": [10.0, 20.0]}, "repeat_picks": {"5": [10.2, 20.0]}}
+    assert bench.done_when(st, bench.score_point(st, {f: (10.0, 20.0) for f in (0, 5, 10, 15)}, 25.0))[0]
+
+
 def test_picking_noise_pools_every_pair_of_passes(tmp_path, monkeypatch):
     """A point with passes A, B, C: the picking noise pools every pairwise difference in common frames / sqrt 2,
     the A-B figure is kept beside it, the score stays against pass A, and a bad extra pass is refused."""
